@@ -1,0 +1,40 @@
+# snhi tasks. Set up once with `python3 -m venv .venv && .venv/bin/pip install -e '.[dev]'`;
+# the recipes find the venv's tools whether or not it is activated.
+
+export PATH := justfile_directory() / ".venv/bin:" + env_var("PATH")
+
+# list the recipes
+default:
+    @just --list
+
+# start every node of deploy/dataflow.yaml on this machine (Ctrl-C or `just down` stops them)
+up *ARGS:
+    snhi up {{ARGS}}
+
+# stop what `just up` started
+down:
+    snhi down
+
+# the whole test suite
+test *ARGS:
+    python -m pytest -q {{ARGS}}
+
+# run the benchmarks and rewrite tests/bench/RESULTS.md
+bench *ARGS:
+    python -m tests.bench.run {{ARGS}}
+
+# send an instruction and follow its replies, e.g. just say "go to the cafe"
+say TEXT:
+    snhi say "{{TEXT}}"
+
+# who is alive, their counters and the robot's state
+status:
+    snhi status
+
+# publish a recorded MCAP log back onto zenoh, e.g. just replay logs/latest/all.mcap --rate 2
+replay FILE *ARGS:
+    snhi replay {{FILE}} {{ARGS}}
+
+# what an MCAP log holds
+info FILE:
+    snhi info {{FILE}}

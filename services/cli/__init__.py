@@ -1,0 +1,47 @@
+"""`snhi`: one command for every node and tool. Each subcommand's module is imported only when used,
+so `snhi status` does not pay for torch."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module with add_args(parser) and run(args), one-line help)
+COMMANDS = {
+    "up": ("services.launcher.up", "start the dataflow of deploy/dataflow.yaml (what `just up` runs)"),
+    "down": ("services.launcher.down", "stop what `snhi up` started"),
+    "router": ("services.router.node", "run the local zenoh router"),
+    "record": ("services.recorder.node", "record snhi/** to an MCAP file"),
+    "replay": ("services.replay.node", "publish an MCAP log back onto zenoh"),
+    "info": ("services.cli.info", "channels, counts and time span of an MCAP log"),
+    "say": ("services.cli.say", "send an instruction and print the replies"),
+    "status": ("services.cli.status", "which nodes are alive, their counters, the robot's state"),
+}
+
+
+def usage() -> str:
+    width = max(map(len, COMMANDS))
+    lines = ["usage: snhi COMMAND [options]   (snhi COMMAND --help for its options)", "", "commands:"]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def run_command(name: str, argv: list[str] | None = None) -> int:
+    module_name, help_ = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"snhi {name}", description=help_)
+    module.add_args(parser)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    return module.run(args) or 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    if argv[0] not in COMMANDS:
+        print(f"snhi: unknown command {argv[0]!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    return run_command(argv[0], argv[1:])

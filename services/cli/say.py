@@ -1,0 +1,64 @@
+"""`snhi say "TEXT"`: publish an instruction, then print the task and status replies until the task
+ends (arrived, failed, cancelled) or the timeout passes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import uuid
+
+from shared import keys, messages
+from shared.runtime import Node, add_zenoh_args, config_from_args
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("text", help='what to say, e.g. "go to the cafe and keep away from people"')
+    add_zenoh_args(parser)
+    parser.add_argument("--timeout", type=float, default=60.0, metavar="S", help="give up after S seconds (default 60)")
+    parser.add_argument("--no-wait", action="store_true", help="publish and exit")
+
+
+def describe(msg) -> str:
+    if isinstance(msg, messages.Task):
+        cons = "; ".join(f"{c.label} ({c.object}, a={c.radius:g} m)" for c in msg.constraints) or "none"
+        head = "cancelled" if not msg.active else f"goal {msg.goal_place} at ({msg.goal_xy[0]:.2f}, {msg.goal_xy[1]:.2f})"
+        return f"task {msg.task_id} r{msg.revision}: {head}; constraints: {cons}"
+    return f"{msg.node}: {msg.state.value}" + (f" ({msg.reason})" if msg.reason else "")
+
+
+def run(args: argparse.Namespace) -> int:
+    ins = messages.Instruction(text=args.text, source="snhi say", id=uuid.uuid4().hex[:12])
+    with Node("say-" + ins.id[:6], args.robot, config_from_args(args), log_level="warning") as node:
+        task_ids: set[str] = set()
+        done = {"final": None}
+
+        def on_task(task: messages.Task) -> None:
+            if task.instruction_id == ins.id:
+                task_ids.add(task.task_id)
+                print(describe(task), flush=True)
+
+        def on_status(st: messages.Status) -> None:
+            if st.instruction_id == ins.id or st.task_id in task_ids:
+                print(describe(st), flush=True)
+                if st.final and (st.task_id in task_ids or not st.task_id):
+                    done["final"] = st
+
+        node.subscribe(keys.TASK, on_task)
+        node.subscribe(keys.STATUS, on_status)
+        pub = node.publisher(keys.INSTRUCTION)
+        if not pub.wait_for_subscribers(min(3.0, args.timeout)):
+            print(f"warning: nothing subscribes to {pub.key}: is the nlp node running? (see `snhi status`)",
+                  file=sys.stderr)
+        pub.put(ins)
+        print(f"said: {args.text!r} (instruction {ins.id})", flush=True)
+        if args.no_wait:
+            time.sleep(0.2)
+            return 0
+        end = time.monotonic() + args.timeout
+        while done["final"] is None and time.monotonic() < end:
+            node.spin_once(0.1)
+        if done["final"] is None:
+            print(f"no final reply within {args.timeout:g} s", file=sys.stderr)
+            return 1
+        return 0 if done["final"].state == messages.State.ARRIVED else 3

@@ -1,0 +1,115 @@
+"""`snhi up`: start the nodes of deploy/dataflow.yaml as child processes, one log file each, and
+stop them all on Ctrl-C, SIGTERM or `snhi down`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from services.launcher.dataflow import DEFAULT_DATAFLOW, load_dataflow
+
+PIDFILE = Path("run/up.json")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataflow", default=str(DEFAULT_DATAFLOW), help="dataflow file (default %(default)s)")
+    parser.add_argument("--profile", default="local", help="zenoh profile in the dataflow (default %(default)s)")
+    parser.add_argument("--host", default="all", help="start only this host's nodes (default: all, on this machine)")
+    parser.add_argument("--robot", help="robot name (default: the dataflow's)")
+    parser.add_argument("--logs", default="logs", help="parent folder of the run's log folder")
+
+
+def _router_port(config_file: str) -> int | None:
+    """The loopback port a router config listens on, to wait for it before starting the peers."""
+    text = Path(config_file).read_text()
+    marker = "tcp/127.0.0.1:"
+    i = text.find(marker)
+    if i < 0:
+        return None
+    digits = "".join(c for c in text[i + len(marker):i + len(marker) + 6] if c.isdigit())
+    return int(digits) if digits else None
+
+
+def _wait_port(port: int, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.1)
+    return False
+
+
+def _stop(children: list[tuple[str, subprocess.Popen]], grace: float = 5.0) -> None:
+    """SIGTERM the nodes in reverse start order (the router last), SIGKILL what outlives the grace."""
+    for _, p in reversed(children):
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(grace)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def run(args: argparse.Namespace) -> int:
+    flow = load_dataflow(args.dataflow, args.profile)
+    robot = args.robot or flow.robot
+    specs = flow.for_host(args.host)
+    if not specs:
+        print(f"snhi up: no nodes for host {args.host!r} in {args.dataflow}", file=sys.stderr)
+        return 2
+    logdir = Path(args.logs) / time.strftime("%Y%m%d-%H%M%S")
+    logdir.mkdir(parents=True, exist_ok=True)
+    latest = Path(args.logs) / "latest"
+    if latest.is_symlink() or latest.exists():
+        latest.unlink()
+    latest.symlink_to(logdir.name)
+
+    stopping = {"flag": False}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stopping.__setitem__("flag", True))
+
+    children: list[tuple[str, subprocess.Popen]] = []
+    print(f"snhi up: robot {robot}, profile {args.profile}, host {args.host}; logs in {logdir}/", flush=True)
+    try:
+        for spec in specs:
+            cmd = [a.format(logdir=logdir, robot=robot) for a in spec.cmd]
+            if cmd[0] == "snhi":  # the snhi of this very install, wherever PATH points
+                cmd = [sys.executable, "-m", "services.cli"] + cmd[1:]
+            cmd += ["--robot", robot, "--zenoh-config", spec.zenoh]
+            log = open(logdir / f"{spec.id}.log", "ab")
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 start_new_session=True)  # Ctrl-C reaches us, and we stop them in order
+            children.append((spec.id, p))
+            print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(spec.cmd)}", flush=True)
+            port = _router_port(spec.zenoh) if spec.id == "router" else None
+            if port and not _wait_port(port, 10.0):
+                print(f"snhi up: the router did not open port {port}; see {logdir}/router.log", file=sys.stderr)
+                return 1
+        PIDFILE.parent.mkdir(parents=True, exist_ok=True)
+        PIDFILE.write_text(json.dumps({"pid": os.getpid(), "logdir": str(logdir),
+                                       "children": {n: p.pid for n, p in children}}))
+        print("snhi up: running; Ctrl-C or `just down` stops everything", flush=True)
+        exited: set[str] = set()
+        while not stopping["flag"]:
+            for name, p in children:
+                if name not in exited and p.poll() is not None:
+                    exited.add(name)
+                    print(f"snhi up: {name} exited with code {p.returncode}; see {logdir}/{name}.log", flush=True)
+            if len(exited) == len(children):
+                return 1
+            time.sleep(0.2)
+        return 0
+    finally:
+        _stop(children)
+        if PIDFILE.exists() and json.loads(PIDFILE.read_text()).get("pid") == os.getpid():
+            PIDFILE.unlink()
+        print("snhi up: stopped", flush=True)

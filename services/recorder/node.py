@@ -1,0 +1,50 @@
+"""The recorder node: every sample under snhi/** into one MCAP file, flushed every second."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from shared import keys
+from shared.mcaplog import LogWriter, key_matches
+from shared.runtime import Node, add_zenoh_args, config_from_args
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_args(parser)
+    parser.add_argument("--out", help="MCAP file to write (default logs/records/<time>.mcap)")
+    parser.add_argument("--keys", nargs="+", metavar="PATTERN",
+                        help="only keys matching these shell patterns, e.g. 'snhi/*/scan'")
+    parser.add_argument("--all-robots", action="store_true", help="record snhi/** rather than this robot's keys")
+    parser.add_argument("--flush-every", type=float, default=1.0, metavar="S",
+                        help="close a chunk at least this often: the most a crash can lose (default 1 s)")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
+
+
+def default_path() -> Path:
+    return Path("logs/records") / time.strftime("%Y%m%d-%H%M%S.mcap")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else default_path()
+    node = Node("recorder", args.robot, config_from_args(args), log_level=args.log_level)
+    writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()})
+
+    def on_sample(item) -> None:
+        key, payload, received = item
+        if key_matches(key, args.keys):
+            writer.write(key, payload, log_time=received)
+
+    node.subscribe(keys.all_keys("*" if args.all_robots else args.robot), on_sample, queue_size=100_000,
+                   name="recorded")
+    node.every(args.flush_every, writer.flush)
+    node.log.info("recording", path=str(out))
+    try:
+        node.spin(args.duration)
+        node.spin_once(0.0)  # what already arrived still goes in the file
+    finally:
+        writer.close()
+        node.log.info("closed", path=str(out), messages=writer.count)
+        node.close()
+    return 0

@@ -1,0 +1,89 @@
+"""Every zenoh key expression snhi uses, as a function of the robot's name, next to its message.
+
+No other file spells out a key. Robots share one zenoh network by having different names:
+`snhi/tb1/scan` and `snhi/tb2/scan` never mix.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from shared import messages as m
+
+ROOT = "snhi"
+DEFAULT_ROBOT = "tb1"
+_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A published key: its suffix under snhi/<robot>/ and the record it carries."""
+
+    suffix: str
+    type: type
+    doc: str
+
+    def key(self, robot: str) -> str:
+        return f"{robot_root(robot)}/{self.suffix}"
+
+
+def robot_root(robot: str) -> str:
+    if not _NAME.match(robot):
+        raise ValueError(f"robot name {robot!r}: use letters, digits, '_' or '-'")
+    return f"{ROOT}/{robot}"
+
+
+# The dataflow's topics. Instruction also accepts plain UTF-8 text.
+INSTRUCTION = Topic("instruction", m.Instruction, "what a person said")
+TASK = Topic("task", m.Task, "nlp: the grounded goal and constraint list")
+CONSTRAINTS = Topic("constraints", m.GroundedObjects, "perception: constraint objects in the map")
+DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection, for display")
+SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser")
+ODOM = Topic("odom", m.Odometry, "driver: pose and velocity")
+RGBD = Topic("rgbd", m.RGBDFrame, "driver: colour + depth camera")
+CMD_VEL = Topic("cmd_vel", m.VelocityCommand, "onboard: velocity command to the base")
+STATUS = Topic("status", m.Status, "every node: state changes with a reason")
+GLOBAL_PATH = Topic("path/global", m.Path, "onboard: RRT plan on the static map")
+LOCAL_PATH = Topic("path/local", m.Path, "onboard: A* plan on the local costmap")
+COSTMAP = Topic("costmap", m.Costmap, "onboard: downsampled local costmap")
+
+TOPICS = [
+    INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, ODOM, RGBD, CMD_VEL, STATUS,
+    GLOBAL_PATH, LOCAL_PATH, COSTMAP,
+]
+
+
+def topic_for_key(key: str) -> Topic | None:
+    """The Topic a concrete key belongs to (snhi/<robot>/<suffix>), or None."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    return next((t for t in TOPICS if t.suffix == parts[2]), None)
+
+
+def all_keys(robot: str = "*") -> str:
+    """Everything under one robot (or all robots): what the recorder subscribes to."""
+    return f"{ROOT}/{robot}/**" if robot != "*" else f"{ROOT}/**"
+
+
+# Node plumbing: liveliness tokens and stats queryables, one per node.
+def alive(robot: str, node: str) -> str:
+    return f"{robot_root(robot)}/alive/{node}"
+
+
+def alive_all(robot: str = "*") -> str:
+    return f"{ROOT}/{robot}/alive/*"
+
+
+def stats(robot: str, node: str) -> str:
+    return f"{robot_root(robot)}/stats/{node}"
+
+
+def stats_all(robot: str = "*") -> str:
+    return f"{ROOT}/{robot}/stats/*"
+
+
+def service(robot: str, name: str) -> str:
+    """A request/reply queryable such as snhi/<robot>/nlp/parse."""
+    return f"{robot_root(robot)}/{name}"

@@ -1,0 +1,129 @@
+"""The user's entry points: `zenoh put`, `snhi say`, `snhi up`/`down`, `snhi info`, the deploy configs."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from shared import keys, mcaplog, messages
+from tests.conftest import ROOT, free_port, output, snhi_cmd, spawn_logged, stop, wait_until
+
+ZENOH = shutil.which("zenoh") or str(Path(sys.executable).parent / "zenoh")
+
+
+def test_zenoh_cli_put_of_plain_text_reaches_a_subscriber_as_an_instruction(router):
+    with router.node("listener") as node:
+        got = []
+        node.subscribe(keys.INSTRUCTION, got.append)
+        time.sleep(0.3)
+        # The README's command, pointed at the test router.
+        cmd = [ZENOH, "--mode", "client", "--connect", router.endpoint, "--cfg", "scouting/multicast/enabled:false",
+               "put", "-k", keys.INSTRUCTION.key("tb1"), "-v", "go to the cafe"]
+        assert subprocess.run(cmd, capture_output=True, timeout=30).returncode == 0
+        assert wait_until(lambda: (node.spin_once(0.05), bool(got))[1])
+    assert isinstance(got[0], messages.Instruction)
+    assert got[0].text == "go to the cafe" and got[0].source == "text"
+
+
+def test_say_prints_the_replies_and_ends_with_the_task(router):
+    """A stand-in for nlp + onboard answers the instruction; `snhi say` follows the task to its end."""
+    with router.node("nlp") as nlp:
+        task_pub, status_pub = nlp.publisher(keys.TASK), nlp.publisher(keys.STATUS)
+
+        def answer(ins: messages.Instruction) -> None:
+            task_pub.put(messages.Task(task_id="t7", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                       instruction=ins.text, instruction_id=ins.id))
+            status_pub.put(messages.Status(node="onboard", state=messages.State.NAVIGATING, task_id="t7"))
+            status_pub.put(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t7",
+                                           reason="within 0.3 m of cafe"))
+
+        nlp.subscribe(keys.INSTRUCTION, answer)
+        say = router.spawn("say", "go to the cafe", "--timeout", "20")
+        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+    text = output(say)
+    assert say.returncode == 0, text
+    assert "task t7 r1: goal cafe at (3.00, 4.00)" in text
+    assert "onboard: arrived (within 0.3 m of cafe)" in text
+
+
+def test_say_without_anyone_listening_times_out_with_a_reason(router):
+    out = subprocess.run(snhi_cmd("say", "go to the lab", "--timeout", "1", *router.args()),
+                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1
+    assert "nothing subscribes to snhi/tb1/instruction" in out.stderr and "no final reply" in out.stderr
+
+
+def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
+    """`snhi up` on a copy of the dataflow whose zenoh configs use a free port, in its own folder."""
+    port = free_port()
+    (tmp_path / "deploy/zenoh").mkdir(parents=True)
+    for name in ("local-router.json5", "local-peer.json5"):
+        text = (ROOT / "deploy/zenoh" / name).read_text().replace(":7447", f":{port}")
+        (tmp_path / "deploy/zenoh" / name).write_text(text)
+    shutil.copy(ROOT / "deploy/dataflow.yaml", tmp_path / "deploy/dataflow.yaml")
+    up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+    try:
+        assert wait_until(lambda: "running" in output(up), 30.0), output(up)
+        assert re.search(r"logs in logs/\d{8}-\d{6}/", output(up))
+        status = subprocess.run(snhi_cmd("status", "--json", "--connect", f"tcp/127.0.0.1:{port}"), cwd=tmp_path,
+                                capture_output=True, text=True, timeout=30)
+        assert {"tb1/router", "tb1/recorder"} <= set(json.loads(status.stdout)["nodes"])
+        down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0 and "stopped" in down.stdout
+        assert up.wait(30) == 0
+    finally:
+        stop(up)
+    assert not (tmp_path / "run/up.json").exists()
+    log = (tmp_path / "logs/latest/recorder.log").read_text()
+    assert '"event": "closed"' in log  # the recorder finished its file
+    assert not mcaplog.summarize(tmp_path / "logs/latest/all.mcap")["truncated"]
+
+
+def test_up_stops_everything_on_ctrl_c(tmp_path):
+    port = free_port()
+    (tmp_path / "deploy/zenoh").mkdir(parents=True)
+    for name in ("local-router.json5", "local-peer.json5"):
+        (tmp_path / "deploy/zenoh" / name).write_text((ROOT / "deploy/zenoh" / name).read_text().replace(":7447", f":{port}"))
+    shutil.copy(ROOT / "deploy/dataflow.yaml", tmp_path / "deploy/dataflow.yaml")
+    up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+    assert wait_until(lambda: "running" in output(up), 30.0), output(up)
+    pids = json.loads((tmp_path / "run/up.json").read_text())["children"].values()
+    up.send_signal(signal.SIGINT)
+    assert up.wait(30) == 0
+    for pid in pids:
+        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+
+
+def test_info_prints_channels(tmp_path):
+    path = tmp_path / "a.mcap"
+    with mcaplog.LogWriter(path) as w:
+        for i in range(10):
+            w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=0.0, y=0.0, yaw=0.0)), log_time=10 + i * 0.1)
+    out = subprocess.run(snhi_cmd("info", str(path)), cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert "10 messages" in out.stdout and "snhi/tb1/odom" in out.stdout and "Odometry" in out.stdout
+
+
+def test_snhi_help_and_unknown_command():
+    assert "commands:" in subprocess.run(snhi_cmd("--help"), capture_output=True, text=True).stdout
+    assert subprocess.run(snhi_cmd("fly"), capture_output=True, text=True).returncode == 2
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "deploy/zenoh").rglob("*.json5")), ids=lambda p: p.name)
+def test_every_zenoh_config_has_multicast_off_and_explicit_endpoints(path):
+    import json5
+
+    conf = json5.loads(path.read_text())
+    assert conf["scouting"]["multicast"]["enabled"] is False
+    endpoints = conf["listen"]["endpoints"] + conf["connect"]["endpoints"]
+    assert endpoints and all(e.startswith("tcp/") for e in endpoints)
+    assert all(":0" not in e or e.endswith(":0") for e in endpoints)
+    if path.parent.name == "zenoh":  # the local (default) configs: loopback only
+        assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints)

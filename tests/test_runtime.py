@@ -1,0 +1,121 @@
+"""The node runtime between real processes on loopback: messages, counters, liveliness, shutdown."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from shared import keys, messages
+from tests.conftest import ROOT, output, snhi_cmd, spawn_logged, stop, wait_until
+
+
+def test_two_processes_exchange_messages(router):
+    echo = spawn_logged([sys.executable, "-m", "tests.support.echo_node", *router.args()])
+    try:
+        with router.node("tester") as node:
+            got: list[bytes] = []
+            node.session.declare_subscriber(keys.service("tb1", "test/pong"), lambda s: got.append(s.payload.to_bytes()))
+            ping = node.session.declare_publisher(keys.service("tb1", "test/ping"))
+            scan = messages.LaserScan(angle_min=-1.5, angle_increment=0.006, range_max=6.0,
+                                      ranges=np.random.default_rng(0).random(512, dtype=np.float32))
+            payload = messages.encode(scan)
+            assert wait_until(lambda: (ping.put(payload), time.sleep(0.1), bool(got))[2], 15.0), output(echo)
+            back = messages.decode(got[-1], messages.LaserScan)
+            np.testing.assert_array_equal(back.ranges, scan.ranges)
+    finally:
+        stop(echo)
+
+
+def test_malformed_samples_are_counted_and_dropped_and_the_node_keeps_going(router):
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        got = []
+        rx.subscribe(keys.ODOM, got.append)
+        pub = tx.publisher(keys.ODOM)
+        junk = tx.publisher(keys.ODOM.key("tb1"))
+        time.sleep(0.5)
+        for payload in (b"\x00garbage", messages.encode(messages.VelocityCommand(v=1, w=0)), b""):
+            junk.put(payload)
+        pub.put(messages.Odometry(x=1.0, y=2.0, yaw=0.0))
+        assert wait_until(lambda: (rx.spin_once(0.05), bool(got))[1])
+        assert got[0].x == 1.0
+        assert rx.counters.get("odom.malformed") == 3
+        assert rx.counters.get("odom.received") == 4
+
+
+def test_handler_errors_are_counted_not_fatal(router):
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        seen = []
+
+        def handler(cmd):
+            seen.append(cmd)
+            if len(seen) == 1:
+                raise RuntimeError("bug in a handler")
+
+        rx.subscribe(keys.CMD_VEL, handler)
+        pub = tx.publisher(keys.CMD_VEL)
+        time.sleep(0.5)
+        pub.put(messages.VelocityCommand(v=0.1, w=0.0))
+        pub.put(messages.VelocityCommand(v=0.2, w=0.0))
+        assert wait_until(lambda: (rx.spin_once(0.05), len(seen) == 2)[1])
+        assert rx.counters.get("cmd_vel.errors") == 1
+
+
+def test_latest_subscription_keeps_only_the_newest(router):
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        got = []
+        rx.subscribe(keys.ODOM, got.append, latest=True)
+        pub = tx.publisher(keys.ODOM)
+        time.sleep(0.5)
+        for i in range(20):
+            pub.put(messages.Odometry(x=float(i), y=0.0, yaw=0.0))
+        assert wait_until(lambda: rx.counters.get("odom.received") == 20)
+        rx.spin_once(0.0)
+        assert [o.x for o in got] == [19.0]
+        assert rx.counters.get("odom.dropped") == 19
+
+
+def test_timers_run_on_the_loop(router):
+    with router.node("timed") as node:
+        ticks = []
+        node.every(0.05, lambda: ticks.append(threading.current_thread()))
+        node.spin(0.5)
+        assert 5 <= len(ticks) <= 11
+        assert all(t is threading.current_thread() for t in ticks)
+
+
+def _status(router, *extra) -> dict:
+    out = subprocess.run(snhi_cmd("status", "--json", "--listen-for", "1.0", *router.args(), *extra),
+                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)
+
+
+def test_status_sees_live_nodes_with_counters_and_forgets_dead_ones(router, tmp_path):
+    rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
+    try:
+        assert wait_until(lambda: "tb1/recorder" in _status(router)["nodes"], 20.0), output(rec)
+        with router.node("sender") as tx:
+            pub = tx.publisher(keys.ODOM)
+            time.sleep(0.5)
+            for _ in range(5):
+                pub.put(messages.Odometry(x=0.0, y=0.0, yaw=0.0))
+            assert wait_until(lambda: _status(router)["nodes"]["tb1/recorder"]["counters"].get("recorded.received") == 5)
+        rec.send_signal(signal.SIGKILL)
+        rec.wait(10)
+        assert wait_until(lambda: "tb1/recorder" not in _status(router)["nodes"], 20.0)
+    finally:
+        stop(rec)
+
+
+def test_sigterm_shuts_a_node_down_cleanly(router, tmp_path):
+    rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
+    assert wait_until(lambda: "recording" in output(rec), 20.0), output(rec)
+    assert stop(rec, signal.SIGTERM) == 0
+    events = [json.loads(line)["event"] for line in output(rec).splitlines() if line.startswith("{")]
+    assert events[-2:] == ["closed", "stopped"]
