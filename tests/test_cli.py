@@ -118,11 +118,11 @@ def test_snhi_help_and_unknown_command():
 
 @pytest.mark.parametrize("path", sorted((ROOT / "deploy/zenoh").rglob("*.json5")), ids=lambda p: p.name)
 def test_every_zenoh_config_has_multicast_off_and_explicit_endpoints(path):
-    import json5
+    import zenoh
 
-    conf = json5.loads(path.read_text())
-    assert conf["scouting"]["multicast"]["enabled"] is False
-    endpoints = conf["listen"]["endpoints"] + conf["connect"]["endpoints"]
+    conf = zenoh.Config.from_file(str(path))  # zenoh itself parses and validates the file
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    endpoints = json.loads(conf.get_json("listen/endpoints")) + json.loads(conf.get_json("connect/endpoints"))
     assert endpoints and all(e.startswith("tcp/") for e in endpoints)
     assert all(":0" not in e or e.endswith(":0") for e in endpoints)
     if path.parent.name == "zenoh":  # the local (default) configs: loopback only
