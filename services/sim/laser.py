@@ -1,0 +1,94 @@
+"""A 2-D laser scanner: analytic ray casting against segments and circles, vectorised over beams.
+
+Beams are ordered counter-clockwise from angle_min (the ROS LaserScan convention), so beam 0 looks to
+the robot's right and the last beam to its left. A beam that hits nothing returns range_max (what
+Long et al.'s policy expects as input), not inf.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class LaserConfig:
+    beams: int = 512
+    fov: float = math.pi  # radians, centred on the robot's heading
+    range_max: float = 6.0
+    range_min: float = 0.0
+    noise_std: float = 0.0  # metres, Gaussian, added to hits only
+
+    @property
+    def angle_min(self) -> float:
+        return -self.fov / 2
+
+    @property
+    def angle_max(self) -> float:
+        return self.fov / 2
+
+    @property
+    def angle_increment(self) -> float:
+        # ROS: angle_max = angle_min + (beams - 1) * angle_increment
+        return self.fov / (self.beams - 1)
+
+    def angles(self) -> np.ndarray:
+        return np.linspace(self.angle_min, self.angle_max, self.beams)
+
+
+def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: np.ndarray,
+         range_max: float) -> np.ndarray:
+    """Ranges (B,) from one origin: min over segments (S, 4) and circles (C, 3); misses -> range_max."""
+    ox, oy = float(origin[0]), float(origin[1])
+    c, s = np.cos(yaw), np.sin(yaw)
+    if angles.min() >= -np.pi / 2 and angles.max() <= np.pi / 2:
+        # A front-facing scanner cannot hit anything wholly behind the robot (robot-frame x < 0).
+        if len(segments):
+            bx0 = (segments[:, 0] - ox) * c + (segments[:, 1] - oy) * s
+            bx1 = (segments[:, 2] - ox) * c + (segments[:, 3] - oy) * s
+            segments = segments[(bx0 >= 0) | (bx1 >= 0)]
+        if len(circles):
+            circles = circles[(circles[:, 0] - ox) * c + (circles[:, 1] - oy) * s + circles[:, 2] >= 0]
+    # float32 halves the memory traffic of the (beams x primitives) arrays; ranges stay mm-exact
+    a = (angles + yaw).astype(np.float32)
+    dx, dy = np.cos(a), np.sin(a)
+    best = np.full(len(angles), range_max, np.float32)
+    segments = segments.astype(np.float32)
+    circles = circles.astype(np.float32)
+    ox, oy = np.float32(ox), np.float32(oy)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if len(segments):
+            px, py = segments[:, 0] - ox, segments[:, 1] - oy
+            ex, ey = segments[:, 2] - segments[:, 0], segments[:, 3] - segments[:, 1]
+            denom = dx[:, None] * ey[None] - dy[:, None] * ex[None]  # cross(d, e), (B, S)
+            inv = 1.0 / denom
+            t = (px * ey - py * ex)[None] * inv  # cross(p - o, e) / cross(d, e)
+            u = (px[None] * dy[:, None] - py[None] * dx[:, None]) * inv  # cross(p - o, d) / cross(d, e)
+            t = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
+            best = np.minimum(best, t.min(axis=1))
+        if len(circles):
+            fx, fy, r = circles[:, 0] - ox, circles[:, 1] - oy, circles[:, 2]
+            tc = dx[:, None] * fx[None] + dy[:, None] * fy[None]  # projection of centre on the ray
+            h2 = (r * r - fx * fx - fy * fy)[None] + tc * tc
+            h = np.sqrt(np.maximum(h2, 0.0))
+            t = np.where((h2 >= 0) & (tc + h > 0), np.maximum(tc - h, 0.0), np.inf)
+            best = np.minimum(best, t.min(axis=1))
+    return best
+
+
+class Laser:
+    """A configured scanner; `scan` casts from one pose against pre-culled primitives."""
+
+    def __init__(self, config: LaserConfig = LaserConfig()):
+        self.config = config
+        self.angles = config.angles()
+
+    def scan(self, pose, segments, circles, rng: np.random.Generator | None = None) -> np.ndarray:
+        cfg = self.config
+        r = cast(pose[:2], pose[2], self.angles, segments, circles, cfg.range_max)
+        if cfg.noise_std > 0 and rng is not None:
+            hit = r < cfg.range_max
+            r = np.where(hit, r + rng.normal(0.0, cfg.noise_std, r.shape), r)
+        return np.clip(r, cfg.range_min, cfg.range_max).astype(np.float32)

@@ -1,0 +1,266 @@
+"""Vectorised multi-robot environment for RL (laser only, no camera), Gymnasium/SB3-VecEnv style.
+
+    env = VecEnv(VecEnvConfig(scenario="random", num_robots=16))
+    obs = env.reset(seed=0)                       # dict: scan (N, 512), goal (N, 2), vel (N, 2)
+    obs, reward, terminated, truncated, infos = env.step(actions)   # actions (N, 2) [v, w]
+
+Observations per robot: `scan` ranges in metres (misses = range_max); `goal` = (distance m, angle rad)
+of the goal in the robot frame (polar, as Long et al. 2018); `vel` = (v, w) actually executed.
+A robot that arrives, collides or times out is reset on its own (new start and goal; its scene keeps
+running) and its infos[i] carries `terminal_observation`, `episode` {r, l}, `is_success`, `collided`,
+`TimeLimit.truncated`, as stable-baselines3 expects.
+
+Scenarios: "random" (10x10 m, random boxes and cylinders), "circle_crossing" (one robot, 5 or 10
+people crossing a 4 m circle, CrowdNav style), "robots_circle" (all robots of a scene on one circle,
+swapping sides, Long et al.), "campus" and "lab" (the shipped worlds with their crowds, random goals).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from shared.world import OccupancyMap, PedestrianGroup, StaticObject, load_world
+
+from .crowd import CrowdConfig
+from .geometry import StaticGeometry
+from .laser import LaserConfig
+from .robot import RobotConfig, wrap
+from .scene import Scene
+
+
+def long2018_reward(prev_dist, dist, arrived, collided, w) -> np.ndarray:
+    """Long et al. 2018: 2.5 * progress, +15 on arrival, -15 on collision, -0.1 |w| when |w| > 0.7."""
+    r = np.where(arrived, 15.0, 2.5 * (prev_dist - dist))
+    r = np.where(collided, -15.0, r)
+    return r + np.where(np.abs(w) > 0.7, -0.1 * np.abs(w), 0.0)
+
+
+@dataclass
+class VecEnvConfig:
+    scenario: str = "random"  # random | circle_crossing | robots_circle | campus | lab
+    num_robots: int = 16
+    robots_per_scene: int | None = None  # None: scenario default (random 4, circle_crossing 1, robots_circle all, worlds 4)
+    people: int = 5  # circle_crossing only: 5 or 10 (any count works)
+    dt: float = 0.1  # Long et al. control at 10 Hz
+    max_steps: int = 400  # truncation
+    goal_tolerance: float = 0.3
+    obstacles: int = 6  # random scenario
+    arena: float = 10.0  # random scenario side, metres
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    laser: LaserConfig = field(default_factory=LaserConfig)
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
+    reward_fn: Callable = long2018_reward
+
+
+def _open_grid(width: float, height: float, res: float = 0.05, origin=(0.0, 0.0)) -> OccupancyMap:
+    """An empty map: its border is the only wall (the map edge counts as one)."""
+    shape = (round(height / res), round(width / res))
+    return OccupancyMap(np.zeros(shape, bool), np.zeros(shape, bool), res, (origin[0], origin[1], 0.0))
+
+
+class _SceneSpec:
+    """One scene's geometry, crowd groups and how to pick robot starts and goals."""
+
+    def __init__(self, cfg: VecEnvConfig, n_robots: int, rng: np.random.Generator):
+        self.cfg, self.n_robots = cfg, n_robots
+        sc, r = cfg.scenario, cfg.robot.radius
+        self.circle = None
+        if sc == "random":
+            a = cfg.arena
+            objs = []
+            for k in range(cfg.obstacles):
+                x, y = rng.uniform(1.5, a - 1.5, 2)
+                if rng.random() < 0.5:
+                    objs.append(StaticObject(f"box_{k}", "dining table", "box",
+                                             (rng.uniform(0.3, 1.5), rng.uniform(0.3, 1.5), 0.8), (128, 128, 128),
+                                             (x, y, rng.uniform(-np.pi, np.pi))))
+                else:
+                    objs.append(StaticObject(f"cyl_{k}", "potted plant", "cylinder", (rng.uniform(0.15, 0.6), 1.0),
+                                             (60, 140, 50), (x, y, 0.0)))
+            self.statics = StaticGeometry.build(_open_grid(a, a), objs)
+            self.groups: list[PedestrianGroup] = []
+        elif sc in ("circle_crossing", "robots_circle"):
+            R = 4.0 if sc == "circle_crossing" else max(4.0, n_robots * 2.5 * r * 2 / (2 * np.pi) + 1.0)
+            side = 2 * R + 4.0
+            self.center = np.array([side / 2, side / 2])
+            self.circle = R
+            self.statics = StaticGeometry.build(_open_grid(side, side), [])
+            self.groups = []
+            if sc == "circle_crossing":
+                # CrowdNav layout: the robot crosses from the bottom of the circle to the top; people
+                # start on the circle clear of each other and of the robot's start and goal.
+                taken = [self.center + (0, -R), self.center + (0, R)]
+                for k in range(cfg.people):
+                    for _ in range(500):
+                        ang = rng.uniform(0, 2 * np.pi)
+                        p = self.center + R * np.array([np.cos(ang), np.sin(ang)])
+                        if min(np.linalg.norm(p - t) for t in taken) > 1.0:
+                            break
+                    taken.append(p)
+                    q = self.center - (p - self.center) + rng.uniform(-0.3, 0.3, 2)
+                    self.groups.append(PedestrianGroup(f"p{k}", 1, (p[0] - 0.3, p[1] - 0.3, p[0] + 0.3, p[1] + 0.3),
+                                                       route=(tuple(q), tuple(p)), speed=(0.8, 1.2), radius=0.25))
+        elif sc in ("campus", "lab"):
+            world = load_world(sc)
+            self.statics = StaticGeometry.build(world.map, world.objects)
+            self.groups = world.pedestrians
+            free = world.reachable_mask(r + 0.15)
+            self.free_cells = world.map.cell_to_world(np.argwhere(free))
+        else:
+            raise ValueError(f"unknown scenario {sc!r}")
+
+    def sample_pose_goal(self, rng, others: np.ndarray, people: np.ndarray, slot: int | None = None):
+        """A start pose and goal for one robot, clear of statics, other robots and people."""
+        cfg, r = self.cfg, self.cfg.robot.radius
+        if self.circle is not None and slot is not None:  # fixed slots on the circle, goal opposite
+            ang = -np.pi / 2 + 2 * np.pi * slot / self.n_robots
+            p = self.center + self.circle * np.array([np.cos(ang), np.sin(ang)])
+            g = 2 * self.center - p
+            yaw = math.atan2(*(g - p)[::-1]) + rng.uniform(-0.5, 0.5)
+            return np.array([p[0], p[1], yaw]), g
+        min_goal = 3.0 if cfg.scenario in ("random", "robots_circle", "circle_crossing") else 5.0
+        blockers = np.concatenate([others[:, :2], people[:, :2]]) if len(people) else others[:, :2]
+        for _ in range(200):
+            if cfg.scenario in ("campus", "lab"):
+                pts = self.free_cells[rng.integers(len(self.free_cells), size=2)] + rng.uniform(-0.02, 0.02, (2, 2))
+            else:
+                lo, hi = np.array(self.statics.grid.bounds[:2]) + 0.5, np.array(self.statics.grid.bounds[2:]) - 0.5
+                pts = lo + (hi - lo) * rng.random((2, 2))
+            if np.linalg.norm(pts[0] - pts[1]) < min_goal:
+                continue
+            if (self.statics.clearance(pts) < r + 0.1).any():
+                continue
+            if len(blockers) and (np.linalg.norm(blockers - pts[0], axis=1) < 1.0).any():
+                continue
+            return np.array([pts[0, 0], pts[0, 1], rng.uniform(-np.pi, np.pi)]), pts[1]
+        raise RuntimeError("could not sample a robot start and goal")
+
+
+class VecEnv:
+    def __init__(self, config: VecEnvConfig = VecEnvConfig()):
+        self.config = cfg = config
+        per = cfg.robots_per_scene or {"random": 4, "circle_crossing": 1, "robots_circle": cfg.num_robots}.get(cfg.scenario, 4)
+        per = min(per, cfg.num_robots)
+        self.num_envs = cfg.num_robots
+        self._layout = [min(per, cfg.num_robots - i) for i in range(0, cfg.num_robots, per)]
+        self.beams = cfg.laser.beams
+        self.observation_shapes = {"scan": (self.beams,), "goal": (2,), "vel": (2,)}
+        self.action_low = np.array([cfg.robot.v_min, -cfg.robot.w_max], np.float32)
+        self.action_high = np.array([cfg.robot.v_max, cfg.robot.w_max], np.float32)
+        self.scenes: list[Scene] = []
+        self.reset(seed=0)
+
+    # robot index -> (scene, robot within scene)
+    def _iter(self):
+        i = 0
+        for s, n in enumerate(self._layout):
+            for k in range(n):
+                yield i, s, k
+                i += 1
+
+    def reset(self, seed: int | None = None) -> dict:
+        cfg = self.config
+        self._rng = np.random.default_rng(seed)
+        self.specs, self.scenes = [], []
+        n = cfg.num_robots
+        self.goal = np.zeros((n, 2))
+        self.steps = np.zeros(n, np.int64)
+        self.returns = np.zeros(n)
+        for n_r in self._layout:
+            spec = _SceneSpec(cfg, n_r, self._rng)
+            scene = Scene(spec.statics, spec.groups, n_r, cfg.robot, cfg.laser, cfg.dt, cfg.crowd)
+            poses = np.zeros((n_r, 3))
+            goals = np.zeros((n_r, 2))
+            for k in range(n_r):
+                poses[k], goals[k] = spec.sample_pose_goal(self._rng, poses[:k], np.zeros((0, 2)), slot=k)
+            scene.reset(self._rng, poses)
+            self.specs.append(spec)
+            self.scenes.append(scene)
+            base = sum(len(s.pose) for s in self.scenes[:-1])
+            self.goal[base:base + n_r] = goals
+        self.dist = self._goal_polar()[:, 0]
+        return self._obs()
+
+    def _poses(self) -> np.ndarray:
+        return np.concatenate([s.pose for s in self.scenes])
+
+    def _vels(self) -> np.ndarray:
+        return np.concatenate([s.vel for s in self.scenes])
+
+    def _goal_polar(self) -> np.ndarray:
+        p = self._poses()
+        d = self.goal - p[:, :2]
+        return np.stack([np.hypot(d[:, 0], d[:, 1]), wrap(np.arctan2(d[:, 1], d[:, 0]) - p[:, 2])], 1)
+
+    def _obs(self) -> dict:
+        scans = np.empty((self.num_envs, self.beams), np.float32)
+        for i, s, k in self._iter():
+            scans[i] = self.scenes[s].scan(k)
+        return {"scan": scans, "goal": self._goal_polar().astype(np.float32), "vel": self._vels().astype(np.float32)}
+
+    def step(self, actions):
+        cfg = self.config
+        actions = np.asarray(actions, np.float64).reshape(self.num_envs, 2)
+        collided = np.zeros(self.num_envs, bool)
+        i0 = 0
+        for s, scene in enumerate(self.scenes):
+            n = len(scene.pose)
+            for e in scene.step(actions[i0:i0 + n]):
+                collided[i0 + e["robot"]] = True
+            i0 += n
+        self.steps += 1
+        polar = self._goal_polar()
+        dist = polar[:, 0]
+        arrived = (dist < cfg.goal_tolerance) & ~collided
+        reward = np.asarray(cfg.reward_fn(self.dist, dist, arrived, collided, self._vels()[:, 1]), np.float64)
+        self.returns += reward
+        self.dist = dist
+        terminated = arrived | collided
+        truncated = (self.steps >= cfg.max_steps) & ~terminated
+        obs = self._obs()
+        infos = [{} for _ in range(self.num_envs)]
+        done = np.nonzero(terminated | truncated)[0]
+        if len(done):
+            for i in done:
+                infos[i] = {
+                    "terminal_observation": {k: v[i].copy() for k, v in obs.items()},
+                    "episode": {"r": float(self.returns[i]), "l": int(self.steps[i])},
+                    "is_success": bool(arrived[i]), "collided": bool(collided[i]),
+                    "TimeLimit.truncated": bool(truncated[i]),
+                }
+            self._reset_robots(done)
+            fresh = self._obs()  # auto-reset robots report their new episode's first observation
+            for k in obs:
+                obs[k][done] = fresh[k][done]
+        return obs, reward.astype(np.float32), terminated, truncated, infos
+
+    def _reset_robots(self, idx):
+        idx = set(int(i) for i in idx)
+        for i, s, k in self._iter():
+            if i not in idx:
+                continue
+            scene, spec = self.scenes[s], self.specs[s]
+            if spec.circle is not None and (scene.n_robots == 1 or self.config.scenario == "robots_circle"):
+                if scene.n_robots == 1:  # circle crossing: fresh people too
+                    pose, goal = spec.sample_pose_goal(self._rng, np.zeros((0, 3)), np.zeros((0, 2)), slot=0)
+                    scene.reset(self._rng, pose[None])
+                else:  # back to its slot on the circle
+                    pose, goal = spec.sample_pose_goal(self._rng, scene.pose, scene.people(), slot=k)
+                    scene.set_robot(k, pose)
+            else:
+                others = np.delete(scene.pose, k, axis=0)
+                pose, goal = spec.sample_pose_goal(self._rng, others, scene.people())
+                scene.set_robot(k, pose)
+            self.goal[i] = goal
+            self.steps[i] = 0
+            self.returns[i] = 0.0
+        p = self._goal_polar()
+        for i in idx:
+            self.dist[i] = p[i, 0]
+
+    def close(self):
+        self.scenes = []

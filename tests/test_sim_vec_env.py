@@ -1,0 +1,73 @@
+"""check_env-style test of the vectorised RL environment."""
+
+import numpy as np
+import pytest
+
+from services.sim.vec_env import VecEnv, VecEnvConfig, long2018_reward
+
+
+def _check_obs(obs, n):
+    assert set(obs) == {"scan", "goal", "vel"}
+    assert obs["scan"].shape == (n, 512) and obs["scan"].dtype == np.float32
+    assert obs["goal"].shape == (n, 2) and obs["goal"].dtype == np.float32
+    assert obs["vel"].shape == (n, 2) and obs["vel"].dtype == np.float32
+    for v in obs.values():
+        assert np.isfinite(v).all()
+    assert (obs["scan"] >= 0).all() and (obs["scan"] <= 6.0).all()
+    assert (np.abs(obs["goal"][:, 1]) <= np.pi + 1e-6).all()
+
+
+@pytest.mark.parametrize("scenario,kw", [("random", {}), ("circle_crossing", {"people": 5}),
+                                         ("circle_crossing", {"people": 10}), ("robots_circle", {}),
+                                         ("lab", {})])
+def test_vec_env_api(scenario, kw):
+    n = 8
+    env = VecEnv(VecEnvConfig(scenario=scenario, num_robots=n, max_steps=40, **kw))
+    obs = env.reset(seed=0)
+    _check_obs(obs, n)
+    rng = np.random.default_rng(0)
+    finished = 0
+    for _ in range(60):
+        obs, rew, term, trunc, infos = env.step(rng.uniform([0, -1.8], [0.7, 1.8], (n, 2)))
+        _check_obs(obs, n)
+        assert rew.shape == (n,) and rew.dtype == np.float32 and np.isfinite(rew).all()
+        assert term.dtype == bool and trunc.dtype == bool and len(infos) == n
+        for i in np.nonzero(term | trunc)[0]:
+            info = infos[i]
+            finished += 1
+            _check_obs({k: v[None] for k, v in info["terminal_observation"].items()}, 1)
+            assert info["episode"]["l"] >= 1
+            assert info["TimeLimit.truncated"] == bool(trunc[i])
+            # auto-reset: the new episode starts at step 0
+            assert env.steps[i] == 0
+    assert finished > 0  # max_steps 40 forces truncations
+
+
+def test_vec_env_deterministic():
+    a = VecEnv(VecEnvConfig(scenario="circle_crossing", num_robots=2))
+    b = VecEnv(VecEnvConfig(scenario="circle_crossing", num_robots=2))
+    oa, ob = a.reset(seed=5), b.reset(seed=5)
+    for _ in range(20):
+        oa = a.step(np.full((2, 2), 0.3))[0]
+        ob = b.step(np.full((2, 2), 0.3))[0]
+    assert all(np.array_equal(oa[k], ob[k]) for k in oa)
+
+
+def test_reward_terms():
+    r = long2018_reward(np.array([5.0, 5.0, 5.0, 5.0]), np.array([4.9, 0.1, 4.0, 5.0]),
+                        np.array([False, True, False, False]), np.array([False, False, True, False]),
+                        np.array([0.0, 0.0, 0.0, 1.0]))
+    assert np.allclose(r, [0.25, 15.0, -15.0, -0.1])
+
+
+def test_go_to_goal_reaches_goal_in_open_circle():
+    env = VecEnv(VecEnvConfig(scenario="circle_crossing", num_robots=1, people=0))
+    obs = env.reset(seed=0)
+    for _ in range(200):
+        g = obs["goal"]
+        a = np.stack([np.clip(g[:, 0], 0, 0.7) * (np.abs(g[:, 1]) < 0.5), np.clip(2 * g[:, 1], -1.8, 1.8)], 1)
+        obs, rew, term, trunc, infos = env.step(a)
+        if term[0]:
+            assert infos[0]["is_success"] and infos[0]["episode"]["r"] > 15
+            return
+    pytest.fail("did not arrive")
