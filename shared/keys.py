@@ -47,10 +47,13 @@ STATUS = Topic("status", m.Status, "every node: state changes with a reason")
 GLOBAL_PATH = Topic("path/global", m.Path, "onboard: RRT plan on the static map")
 LOCAL_PATH = Topic("path/local", m.Path, "onboard: A* plan on the local costmap")
 COSTMAP = Topic("costmap", m.Costmap, "onboard: downsampled local costmap")
+# Ground truth from the simulator, read only by evaluation.
+SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, collision count")
+SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision")
 
 TOPICS = [
     INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, ODOM, RGBD, CMD_VEL, STATUS,
-    GLOBAL_PATH, LOCAL_PATH, COSTMAP,
+    GLOBAL_PATH, LOCAL_PATH, COSTMAP, SIM_TRUTH, SIM_COLLISION,
 ]
 
 

@@ -229,6 +229,29 @@ class Status:
 
 
 @message
+class SimTruth:
+    """Simulator ground truth, for evaluation only (no navigation node may read it)."""
+
+    sim_time: float
+    robot_pose: list[float]  # [x, y, yaw] in map
+    people: np.ndarray  # float32 (N, 5): x, y, vx, vy, radius
+    collisions: int  # total so far
+    stamp: float = field(default_factory=now)
+
+
+@message
+class Collision:
+    """The robot touched something: what (wall, object, person, robot), its label, where."""
+
+    sim_time: float
+    what: str
+    label: str
+    x: float
+    y: float
+    stamp: float = field(default_factory=now)
+
+
+@message
 class NodeStats:
     """A node's counters, answered by its stats queryable."""
 

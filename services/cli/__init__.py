@@ -15,6 +15,7 @@ COMMANDS = {
     "record": ("services.recorder.node", "record snhi/** to an MCAP file"),
     "replay": ("services.replay.node", "publish an MCAP log back onto zenoh"),
     "info": ("services.cli.info", "channels, counts and time span of an MCAP log"),
+    "sim": ("services.sim.node", "the simulator on the robot's keys (scan, odom, rgbd out; cmd_vel in)"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
     "status": ("services.cli.status", "which nodes are alive, their counters, the robot's state"),
 }
