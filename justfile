@@ -23,6 +23,14 @@ test *ARGS:
 bench *ARGS:
     python -m tests.bench.run {{ARGS}}
 
+# train the phrase classifier and its baselines; writes models/nlp/{phrase_classifier.pt,REPORT.md,loss_curves.png}
+train-nlp *ARGS:
+    python -m models.nlp.train {{ARGS}}
+
+# parse an instruction against a world's (or a JSON file's) places, e.g. just parse lab "go to the canteen"
+parse MAP TEXT:
+    snhi parse --map {{MAP}} "{{TEXT}}"
+
 # send an instruction and follow its replies, e.g. just say "go to the cafe"
 say TEXT:
     snhi say "{{TEXT}}"

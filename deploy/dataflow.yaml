@@ -27,3 +27,7 @@ nodes:
   - id: recorder
     host: robot
     cmd: snhi record --out {logdir}/all.mcap
+
+  - id: nlp
+    host: gpu
+    cmd: snhi nlp --map campus

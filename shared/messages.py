@@ -229,6 +229,16 @@ class Status:
 
 
 @message
+class ParseResult:
+    """The nlp service's full parse of one instruction (the answer of snhi/<robot>/nlp/parse), as the
+    JSON object `snhi parse` prints."""
+
+    text: str
+    result_json: str
+    stamp: float = field(default_factory=now)
+
+
+@message
 class SimTruth:
     """Simulator ground truth, for evaluation only (no navigation node may read it)."""
 

@@ -7,7 +7,8 @@ import argparse
 import importlib
 import sys
 
-# name -> (module with add_args(parser) and run(args), one-line help)
+# name -> (module with add_args(parser) and run(args), or "module:prefix" for add_<prefix>_args and
+# run_<prefix>, one-line help)
 COMMANDS = {
     "up": ("services.launcher.up", "start the dataflow of deploy/dataflow.yaml (what `just up` runs)"),
     "down": ("services.launcher.down", "stop what `snhi up` started"),
@@ -16,6 +17,9 @@ COMMANDS = {
     "replay": ("services.replay.node", "publish an MCAP log back onto zenoh"),
     "info": ("services.cli.info", "channels, counts and time span of an MCAP log"),
     "sim": ("services.sim.node", "the simulator on the robot's keys (scan, odom, rgbd out; cmd_vel in)"),
+    "nlp": ("services.nlp.node", "the nlp service: instruction -> grounded Task"),
+    "parse": ("services.nlp.cli:parse", "parse an instruction against a semantic map (prints JSON)"),
+    "classify": ("services.nlp.cli:classify", "classify phrases from stdin (prints JSON lines)"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
     "status": ("services.cli.status", "which nodes are alive, their counters, the robot's state"),
 }
@@ -29,12 +33,15 @@ def usage() -> str:
 
 
 def run_command(name: str, argv: list[str] | None = None) -> int:
-    module_name, help_ = COMMANDS[name]
+    target, help_ = COMMANDS[name]
+    module_name, _, prefix = target.partition(":")
     module = importlib.import_module(module_name)
+    add_args, run = (getattr(module, f"add_{prefix}_args"), getattr(module, f"run_{prefix}")) if prefix \
+        else (module.add_args, module.run)
     parser = argparse.ArgumentParser(prog=f"snhi {name}", description=help_)
-    module.add_args(parser)
+    add_args(parser)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    return module.run(args) or 0
+    return run(args) or 0
 
 
 def main(argv: list[str] | None = None) -> int:

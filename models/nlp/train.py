@@ -1,0 +1,243 @@
+"""Train the phrase classifier (Att-Bi-LSTM) and the paper's two baselines; write the weights and a report.
+
+    just train-nlp            # = python -m models.nlp.train
+
+Data: models/nlp/data/instructions.jsonl (see its README). Training phrases are the annotated
+phrases of the train split plus the phrases our own splitter makes of the same instructions,
+labelled by the annotation they cover, so the network learns the phrases it will really see.
+The test split is never trained on. Writes models/nlp/phrase_classifier.pt, models/nlp/REPORT.md and
+models/nlp/loss_curves.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from services.nlp import model
+from services.nlp.embed import Embedder
+from services.nlp.split import split_phrases
+from services.nlp.text import words
+
+HERE = Path(__file__).parent
+
+
+@dataclass
+class Args:
+    data: str = str(HERE / "data" / "instructions.jsonl")
+    """the annotated instructions"""
+    out: str = str(HERE)
+    """where the weights, REPORT.md and loss_curves.png go"""
+    epochs: int = 20
+    """passes over the training phrases"""
+    batch_size: int = 32
+    lr: float = 2e-3
+    """Adam learning rate"""
+    embed_dim: int = 64
+    hidden: int = 64
+    dropout: float = 0.3
+    weight_decay: float = 1e-5
+    seed: int = 0
+    threads: int = 2
+    kinds: str = "lstm,bilstm,att-bilstm"
+    """which networks to train (the last one listed is not special: att-bilstm is what is saved)"""
+
+
+def parse_args() -> Args:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(Args):
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default)
+    return Args(**vars(p.parse_args()))
+
+
+def _labelled_splits(row: dict) -> list[tuple[str, str]]:
+    """Our splitter's phrases of one instruction, each labelled by the annotated phrases it covers:
+    goal or constraint if it covers exactly one of those kinds, else uninformative; a phrase that
+    mixes a goal and a constraint (a missed split) is left out."""
+    text = row["text"].lower()
+    spans, pos = [], 0
+    for phrase, label in row["phrases"]:
+        i = text.find(phrase.lower(), pos)
+        spans.append((i, i + len(phrase), label))
+        pos = i + len(phrase)
+    out, pos = [], 0
+    for piece in split_phrases(row["text"]):
+        i = text.find(piece.lower(), pos)
+        j = i + len(piece)
+        pos = j
+        covered = {lab for a, b, lab in spans if min(b, j) - max(a, i) > 0}
+        informative = covered - {"uninformative"}
+        if len(informative) <= 1:
+            out.append((piece, informative.pop() if informative else "uninformative"))
+    return out
+
+
+def load_phrases(path: str) -> tuple[list[tuple[str, str]], list[tuple[str, str]], list[dict]]:
+    rows = [json.loads(line) for line in open(path)]
+    train, test = [], []
+    for r in rows:
+        annotated = [(p, lab) for p, lab in r["phrases"]]
+        if r["split"] == "test":
+            test += annotated
+        else:
+            train += annotated + _labelled_splits(r)
+    train = list(dict.fromkeys(train))  # the same phrase twice teaches nothing new
+    return train, test, [r for r in rows if r["split"] == "test"]
+
+
+def batches(items, size, rng):
+    idx = list(range(len(items)))
+    rng.shuffle(idx)
+    for k in range(0, len(idx), size):
+        yield [items[i] for i in idx[k:k + size]]
+
+
+def evaluate(net, data, embedder, max_words) -> tuple[float, np.ndarray]:
+    net.eval()
+    with torch.no_grad():
+        x, lengths = model.phrase_tensors([p for p, _ in data], embedder, max_words)
+        pred = net(x, lengths)[0].argmax(1).numpy()
+    truth = np.array([model.LABELS.index(lab) for _, lab in data])
+    confusion = np.zeros((3, 3), int)
+    np.add.at(confusion, (truth, pred), 1)
+    net.train()
+    return float((pred == truth).mean()), confusion
+
+
+def train_one(kind: str, args: Args, train, test, embedder) -> tuple[model.PhraseClassifier, dict]:
+    torch.manual_seed(args.seed)
+    rng = random.Random(args.seed)
+    cfg = model.ClassifierConfig(kind=kind, embed_dim=args.embed_dim, hidden=args.hidden, dropout=args.dropout)
+    net = model.PhraseClassifier(cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    loss_fn = nn.CrossEntropyLoss()
+    losses, accs = [], []
+    for epoch in range(args.epochs):
+        total, n = 0.0, 0
+        for batch in batches(train, args.batch_size, rng):
+            x, lengths = model.phrase_tensors([p for p, _ in batch], embedder, cfg.max_words)
+            y = torch.tensor([model.LABELS.index(lab) for _, lab in batch])
+            loss = loss_fn(net(x, lengths)[0], y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total, n = total + loss.item() * len(batch), n + len(batch)
+        losses.append(total / n)
+        accs.append(evaluate(net, test, embedder, cfg.max_words)[0])
+        print(f"  {kind:<10} epoch {epoch + 1:>2}/{args.epochs}  loss {losses[-1]:.4f}  test acc {accs[-1]:.3f}", flush=True)
+    acc, confusion = evaluate(net, test, embedder, cfg.max_words)
+    return net, {"kind": kind, "loss": losses, "test_acc": accs, "final_acc": acc, "confusion": confusion.tolist()}
+
+
+def end_to_end(rows: list[dict], classifier: model.Classifier, embedder: Embedder) -> dict:
+    """Goal place and constraint labels of whole test instructions, grounded against one map that
+    holds every place named in the data (46 places: harder than either world alone)."""
+    from services.nlp.parser import Parser
+
+    places = sorted({r["goal"] for r in rows + _train_rows() if r.get("goal")})
+    parser = Parser([{"name": p, "xy": [0.0, 0.0]} for p in places], embedder, classifier=classifier)
+    goal_ok = cons_ok = both = 0
+    errors = []
+    for r in rows:
+        parsed = parser.parse(r["text"])
+        want_goal = r.get("goal") if r["kind"] == "task" else None
+        got_goal = parsed.goal["place"] if parsed.goal else None
+        want_labels = sorted(c["label"] for c in r.get("constraints", []) if c.get("label"))
+        got_labels = sorted(c.label for c in parsed.constraints if c.label)
+        g, c = got_goal == want_goal, got_labels == want_labels
+        goal_ok, cons_ok, both = goal_ok + g, cons_ok + c, both + (g and c)
+        if not (g and c) and len(errors) < 25:
+            errors.append({"text": r["text"], "want": [want_goal, want_labels], "got": [got_goal, got_labels]})
+    n = len(rows)
+    return {"instructions": n, "goal_acc": goal_ok / n, "constraint_acc": cons_ok / n, "both_acc": both / n,
+            "errors": errors, "places": len(places)}
+
+
+def _train_rows() -> list[dict]:
+    return [json.loads(line) for line in open(Args.data) if '"split": "train"' in line]
+
+
+def plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for r in results:
+        a.semilogy(range(1, len(r["loss"]) + 1), r["loss"], label=r["kind"])
+        b.plot(range(1, len(r["test_acc"]) + 1), r["test_acc"], label=r["kind"])
+    a.set(xlabel="epoch", ylabel="training loss (cross-entropy)", title="Training loss")
+    b.set(xlabel="epoch", ylabel="test phrase accuracy", title="Held-out accuracy")
+    a.legend(), b.legend(), a.grid(alpha=0.3), b.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def report(args: Args, results, e2e, n_train, n_test, seconds) -> str:
+    lines = ["# Phrase classifier: training report", "",
+             f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads, seed {args.seed}, {args.epochs} epochs, "
+             f"Adam lr {args.lr}, batch {args.batch_size}, embedding {args.embed_dim}, hidden {args.hidden}, "
+             f"dropout {args.dropout}).", "",
+             f"Training phrases: {n_train} (train split, annotated + our splitter's); test phrases: {n_test} "
+             "(annotated phrases of the held-out test split, never trained on).", "",
+             "| network | test accuracy | final training loss | paper accuracy | paper loss |", "|---|---|---|---|---|"]
+    paper = {"lstm": ("82%", "~0.15"), "bilstm": ("88%", "~0.05"), "att-bilstm": ("96%", "~0.006")}
+    for r in results:
+        lines.append(f"| {r['kind']} | {r['final_acc']:.1%} | {r['loss'][-1]:.4f} | {paper[r['kind']][0]} | {paper[r['kind']][1]} |")
+    lines += ["", "![loss curves](loss_curves.png)", ""]
+    for r in results:
+        lines += [f"Confusion matrix, {r['kind']} (rows: truth, columns: prediction):", "",
+                  "| | " + " | ".join(model.LABELS) + " |", "|---|---|---|---|"]
+        for lab, row in zip(model.LABELS, r["confusion"]):
+            lines.append(f"| {lab} | " + " | ".join(str(v) for v in row) + " |")
+        lines.append("")
+    lines += ["## Whole instructions (test split)", "",
+              f"Parsed with the Att-Bi-LSTM, grounded against one map of all {e2e['places']} places named in the data:", "",
+              f"- goal place right (or correctly no goal): {e2e['goal_acc']:.1%} of {e2e['instructions']}",
+              f"- constraint labels right (as a set): {e2e['constraint_acc']:.1%}",
+              f"- both right: {e2e['both_acc']:.1%}", "",
+              "The grounding lexicons (place_synonyms.json, coco_synonyms.json) were written with the data, so these "
+              "figures are optimistic for instructions written by others; the phrase accuracy is not affected.", "",
+              "Some errors:", ""]
+    lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    args = parse_args()
+    torch.set_num_threads(args.threads)
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    t0 = time.time()
+    train, test, test_rows = load_phrases(args.data)
+    print(f"{len(train)} training phrases, {len(test)} test phrases", flush=True)
+    embedder = Embedder()
+    embedder.encode(sorted({w for p, _ in train + test for w in words(p)}))  # every word vector once
+    results, nets = [], {}
+    for kind in args.kinds.split(","):
+        net, r = train_one(kind, args, train, test, embedder)
+        results.append(r)
+        nets[kind] = net
+        print(f"{kind}: test accuracy {r['final_acc']:.3f}", flush=True)
+    out = Path(args.out)
+    best = nets["att-bilstm"]
+    e2e = end_to_end(test_rows, model.Classifier(best, embedder), embedder)
+    print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
+    model.save(best, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in results})
+    plot(results, out / "loss_curves.png")
+    (out / "REPORT.md").write_text(report(args, results, e2e, len(train), len(test), time.time() - t0))
+    print(f"wrote {out / 'phrase_classifier.pt'}, {out / 'REPORT.md'}, {out / 'loss_curves.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""The nlp service: instruction text -> phrases -> goal / constraint / uninformative -> a grounded Task."""

@@ -1,0 +1,64 @@
+"""The nlp service: instructions in (text or msgpack), Task revisions and Status replies out, and a
+queryable snhi/<robot>/nlp/parse that answers the full parse of a text without changing the task."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import uuid
+
+from services.nlp.embed import shared_embedder
+from services.nlp.parser import Parser, TaskBook, load_places
+from shared import keys, messages
+from shared.runtime import Node, add_zenoh_args, config_from_args
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_args(parser)
+    parser.add_argument("--map", default="campus",
+                        help="semantic map: a world name (campus, lab) or a places JSON file (default campus)")
+
+
+def run(args: argparse.Namespace) -> int:
+    places = load_places(args.map)
+    parser = Parser(places, shared_embedder())
+    parser.parse("go to the " + places[0]["name"])  # warm up: the first call loads kernels
+    book = TaskBook()
+    node = Node("nlp", args.robot, config_from_args(args), log_level=args.log_level)
+    task_pub, status_pub = node.publisher(keys.TASK), node.publisher(keys.STATUS)
+
+    def reply(state: messages.State, reason: str, instruction_id: str = "") -> None:
+        status_pub.put(messages.Status(node="nlp", state=state, reason=reason, instruction_id=instruction_id))
+
+    def on_instruction(payload: bytes) -> None:
+        try:
+            ins = messages.decode_instruction(payload)
+        except messages.DecodeError as e:
+            node.counters.inc("instruction.malformed")
+            reply(messages.State.FAILED, f"malformed instruction dropped: {e}")
+            return
+        ins.id = ins.id or uuid.uuid4().hex[:12]
+        reply(messages.State.PARSING, f"parsing {ins.text[:80]!r}", ins.id)
+        parse = parser.parse(ins.text)
+        task, status = book.apply(parse, ins)
+        if task is not None:
+            task_pub.put(task)
+        status_pub.put(status)
+        node.log.info("instruction", text=ins.text[:200], kind=parse.kind, reason=status.reason,
+                      task=task.task_id if task else None, revision=task.revision if task else None)
+
+    def on_parse_query(payload: bytes | None) -> messages.ParseResult:
+        if not payload:
+            raise ValueError("send the instruction text (or an Instruction record) as the query payload")
+        text = messages.decode_instruction(payload).text
+        return messages.ParseResult(text=text, result_json=json.dumps(parser.parse(text).to_json()))
+
+    node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b)  # decoded in the handler, to reply
+    node.queryable(keys.service(args.robot, "nlp/parse"), on_parse_query)
+    reply(messages.State.IDLE, f"ready: {len(places)} places")
+    node.log.info("ready", places=len(places))
+    try:
+        node.spin()
+    finally:
+        node.close()
+    return 0

@@ -1,0 +1,98 @@
+"""Splitting an instruction into phrases at commas and conjunctions, as the paper does.
+
+    "go to the thrift shop to buy some water and watch out the table in the shop and you know,
+     keep away from the people"
+    -> ["go to the thrift shop to buy some water", "watch out the table in the shop", "you know",
+        "keep away from the people"]
+
+Two refinements. "and" (or a comma) that joins two objects of one verb does not split, so "watch
+out the table and chairs" stays one constraint with two objects. The piece after such an "and" is a
+bare noun phrase (no verb, no filler). And unpunctuated speech ("go to the toilet stay away from the
+sink") splits before an imperative that cannot belong to the clause before it.
+"""
+
+from __future__ import annotations
+
+import re
+
+from services.nlp.text import CONJUNCTIONS, PUNCTUATION
+
+_TOKEN = re.compile(r"[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
+_CONJ = [c.split() for c in sorted(CONJUNCTIONS, key=lambda c: -len(c.split()))]
+
+# Words that start a new clause rather than continue a list of objects.
+_CLAUSE_STARTERS = {
+    "go", "head", "walk", "move", "drive", "get", "come", "take", "bring", "make", "navigate", "proceed",
+    "find", "return", "run", "roll", "travel", "keep", "stay", "avoid", "watch", "mind", "be", "don't",
+    "do", "dont", "never", "give", "steer", "look", "try", "please", "you", "i", "we", "it", "that's",
+    "thanks", "thank", "okay", "ok", "well", "um", "uh", "like", "robot", "hey", "now", "just", "then",
+    "stop", "cancel", "avoiding", "keeping", "staying", "watching", "minding", "not", "no", "if",
+    "when", "once", "after", "before", "let's", "lets", "can", "could", "would", "will", "need",
+    "want", "i'd", "i'm", "head", "careful", "pass", "turn", "follow", "use", "wait", "slow",
+}
+
+
+def _tokens(text: str) -> list[tuple[str, int, int]]:
+    return [(m.group(0), m.start(), m.end()) for m in _TOKEN.finditer(text)]
+
+
+def _is_object_continuation(piece: list[str]) -> bool:
+    """A piece like "chairs" or "the red bikes": no verb or filler at its start, and short."""
+    return 0 < len(piece) <= 4 and piece[0] not in _CLAUSE_STARTERS
+
+
+# Imperatives that begin a new clause in unpunctuated speech ("go to the toilet stay away from the
+# sink"), unless the word before them belongs to the same clause ("can you go", "please keep").
+_IMPERATIVES = {
+    "avoid", "stay", "keep", "watch", "mind", "don't", "dont", "never", "steer", "give", "go", "head",
+    "walk", "take", "move", "drive", "navigate", "proceed", "ignore", "leave", "roll", "be",
+}
+_SAME_CLAUSE_BEFORE = {
+    "to", "and", "or", "please", "pls", "plz", "kindly", "you", "you'd", "you'll", "i", "i'd", "we", "robot",
+    "just", "now", "then", "also", "can", "could", "would", "will", "must", "should", "need", "gonna",
+    "wanna", "let's", "lets", "me", "us", "don't", "dont", "not", "never", "always", "first", "quickly",
+    "carefully", "slowly", "go", "come", "so", "hey", "buddy", "and", "um", "uh", "okay", "ok", "well",
+    "alright", "now", "do", "did", "try", "it", "that", "there", "here", "away", "clear", "far", "safe",
+}
+
+
+def _split_run_on(sep: str, piece: list[int], lower: list[str]) -> list[tuple[str, list[int]]]:
+    out = [(sep, [])]
+    for j in piece:
+        if lower[j] in _IMPERATIVES and len(out[-1][1]) >= 2 and lower[out[-1][1][-1]] not in _SAME_CLAUSE_BEFORE:
+            out.append(("", []))  # no separator was spoken
+        out[-1][1].append(j)
+    return out
+
+
+def split_phrases(text: str) -> list[str]:
+    """The phrases of `text`, each a substring of it, in order; separators are dropped."""
+    toks = _tokens(text)
+    lower = [t[0].lower().replace("’", "'") for t in toks]
+    pieces: list[tuple[str, list[int]]] = [("", [])]  # (separator before it, token indices)
+    i = 0
+    while i < len(toks):
+        if lower[i] in PUNCTUATION or not lower[i][0].isalnum():
+            sep, i = lower[i], i + 1
+        else:
+            match = next((c for c in _CONJ if lower[i:i + len(c)] == c), None)
+            if match is None:
+                pieces[-1][1].append(i)
+                i += 1
+                continue
+            sep, i = " ".join(match), i + len(match)
+        if pieces[-1][1]:
+            pieces.append((sep, []))
+        else:  # ", and": one separator
+            pieces[-1] = (f"{pieces[-1][0]} {sep}".strip(), [])
+    pieces = [(sep, p[1:] if lower[p[0]] == "so" else p) for sep, p in pieces if p]  # "so, go" / "so go"
+    pieces = [(sep, p) for sep, p in pieces if p]
+    pieces = [q for sep, p in pieces for q in _split_run_on(sep, p, lower)]
+    # Re-join lists of objects: "the table and chairs", "dogs, cats and bikes".
+    merged: list[list[int]] = []
+    for sep, piece in pieces:
+        if sep in ("and", ",", ", and") and merged and _is_object_continuation([lower[j] for j in piece]):
+            merged[-1] = merged[-1] + piece
+        else:
+            merged.append(piece)
+    return [text[toks[p[0]][1]:toks[p[-1]][2]] for p in merged]

@@ -1,0 +1,55 @@
+"""Parse + ground latency of the nlp service on the CPU, and how it grows with instruction length
+(the paper's Fig. of time against sentence count). Baseline in the same run: splitting + the
+classifier alone, without grounding."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from services.nlp.embed import shared_embedder
+from services.nlp.parser import Parser, load_places
+from services.nlp.split import split_phrases
+
+FOUR = "go to the thrift shop to buy some water and watch out the table in the shop and you know, keep away from the people"
+CLAUSES = ["go to the cafe", "keep away from the people", "you know", "watch out for the bikes", "mind the tables",
+           "please", "stay clear of the dogs", "don't bump into the benches"]
+
+
+def timed(fn, n: int) -> np.ndarray:
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return np.array(out) * 1e3
+
+
+def run(quick: bool = False) -> dict:
+    torch.set_num_threads(2)
+    parser = Parser(load_places("campus"), shared_embedder())
+    n = 30 if quick else 200
+    for _ in range(10):
+        parser.parse(FOUR)  # warm-up: kernels, caches
+    full = timed(lambda: parser.parse(FOUR), n)
+    base = timed(lambda: parser.classify(split_phrases(FOUR)), n)
+    rows = [{"metric": "parse + ground, 4-phrase instruction, p50 / p99 ms",
+             "value": f"{np.percentile(full, 50):.2f} / {np.percentile(full, 99):.2f}",
+             "baseline": f"split + classify only {np.percentile(base, 50):.2f} / {np.percentile(base, 99):.2f}",
+             "target": "p50 < 10 ms", "ok": bool(np.percentile(full, 50) < 10)}]
+    fresh = iter(range(10**6))
+    cold = timed(lambda: parser.parse(f"go to the cafe number {next(fresh)} and keep away from the people"), max(20, n // 4))
+    rows.append({"metric": "parse + ground with a never-seen goal phrase (embedding computed), p50 / p99 ms",
+                 "value": f"{np.percentile(cold, 50):.2f} / {np.percentile(cold, 99):.2f}", "baseline": "",
+                 "target": "", "ok": None})
+    for k in (1, 2, 4, 8):
+        text = ", and ".join(CLAUSES[:k])
+        t = timed(lambda: parser.parse(text), max(10, n // 4))
+        rows.append({"metric": f"{k} phrase(s), p50 ms", "value": f"{np.percentile(t, 50):.2f}", "baseline": "",
+                     "target": "", "ok": None})
+    return {"title": "NLP: parse + ground on the CPU (2 threads)", "rows": rows,
+            "notes": "Repeated instructions hit the embedding cache for words and goal spans: this is the steady "
+                     "state of a service that hears similar sentences; a never-seen goal phrase adds one MiniLM "
+                     "encode (~5-8 ms)."}

@@ -1,0 +1,197 @@
+"""The nlp half of the paper: splitting, the classifier, grounding, task revisions, the service."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+import uuid
+
+import pytest
+import torch
+
+from services.nlp import model
+from services.nlp.embed import shared_embedder
+from services.nlp.parser import MAX_CHARS, Parser, TaskBook, load_places
+from services.nlp.split import split_phrases
+from shared import keys, messages
+from tests.conftest import ROOT, output, snhi_cmd, stop, wait_until
+
+PAPER_TABLE = [  # the paper's Table of sample instructions: (instruction, goal, constraint labels)
+    ("go to the restaurant and you know, keep away from people.", "restaurant", ["person"]),
+    ("move to the laboratory and watch out the table and chairs.", "laboratory", ["chair", "dining table"]),
+    ("robot, go to the lift", "lift", []),
+    ("don't collide with people and walk to the information desk", "information desk", ["person"]),
+    ("robot, go to the school and stay away from children", "school", ["person"]),
+    ("go to the thrift shop to buy some water and watch out the table in the shop and you know, keep away "
+     "from the people", "thrift shop", ["dining table", "person"]),
+]
+PAPER_PLACES = [{"name": n, "xy": [float(i), 0.0]} for i, n in
+                enumerate(["restaurant", "laboratory", "lift", "information desk", "school", "thrift shop", "cafe"])]
+
+
+@pytest.fixture(scope="module")
+def parser():
+    return Parser(PAPER_PLACES, shared_embedder())
+
+
+@pytest.fixture(scope="module")
+def lab_parser():
+    return Parser(load_places("lab"), shared_embedder())
+
+
+def test_split_the_papers_long_example_into_four_phrases():
+    assert split_phrases(PAPER_TABLE[5][0]) == [
+        "go to the thrift shop to buy some water", "watch out the table in the shop", "you know",
+        "keep away from the people"]
+
+
+@pytest.mark.parametrize("text, phrases", [
+    ("move to the laboratory and watch out the table and chairs.", ["move to the laboratory", "watch out the table and chairs"]),
+    ("avoid the dogs, cats and bikes then go to the cafe", ["avoid the dogs, cats and bikes", "go to the cafe"]),
+    ("go to the toilet stay away from the sink", ["go to the toilet", "stay away from the sink"]),
+    ("so, go to the lab, and then, keep clear of the desks", ["go to the lab", "keep clear of the desks"]),
+    ("can you go to the kitchen", ["can you go to the kitchen"]),
+    ("", []),
+])
+def test_split_cases(text, phrases):
+    assert split_phrases(text) == phrases
+
+
+@pytest.mark.parametrize("text, goal, labels", PAPER_TABLE, ids=[t[0][:30] for t in PAPER_TABLE])
+def test_paper_table_comes_out_as_printed(parser, text, goal, labels):
+    p = parser.parse(text)
+    assert p.kind == "task"
+    assert p.goal["place"] == goal
+    assert sorted(c.label for c in p.constraints) == labels
+
+
+@pytest.mark.parametrize("kind", model.KINDS)
+def test_network_shapes_and_attention_sums_to_one(kind):
+    net = model.PhraseClassifier(model.ClassifierConfig(kind=kind)).eval()
+    x, lengths = torch.randn(4, 7, 384), torch.tensor([7, 3, 1, 5])
+    with torch.no_grad():
+        logits, alpha = net(x, lengths)
+    assert logits.shape == (4, 3)
+    if kind == "att-bilstm":
+        assert alpha.shape == (4, 7)
+        torch.testing.assert_close(alpha.sum(1), torch.ones(4))
+        assert float(alpha[1, 3:].abs().sum()) == 0.0  # padding gets no attention
+    else:
+        assert alpha is None
+
+
+def test_committed_weights_load_and_classify(parser):
+    out = parser.classify(["go to the kitchen", "keep away from the dogs", "you know", "thanks a lot"])
+    assert [p.label for p in out] == ["goal", "constraint", "uninformative", "uninformative"]
+    assert all(abs(sum(p.probs.values()) - 1) < 1e-5 for p in out)
+
+
+@pytest.mark.parametrize("said, place", [
+    ("go to the canteen", "restaurant"), ("take me to the elevator", "lift"), ("head to the front desk", "information desk"),
+    ("go to the lab", "laboratory"), ("find the bathroom", "toilet"), ("make your way to the staircase", "stairs"),
+])
+def test_goal_synonyms_ground_to_lab_places(lab_parser, said, place):
+    assert lab_parser.parse(said).goal["place"] == place
+
+
+@pytest.mark.parametrize("words, label", [
+    ("people", "person"), ("children", "person"), ("kids", "person"), ("pedestrians", "person"),
+    ("the desk", "dining table"), ("the red desks", "dining table"), ("bikes", "bicycle"), ("the sofa", "couch"),
+])
+def test_constraint_objects_ground_to_coco_labels(parser, words, label):
+    p = parser.parse(f"go to the cafe and keep away from {words}")
+    assert [c.label for c in p.constraints] == [label]
+
+
+def test_similarity_fallback_for_words_outside_the_lexicon(parser):
+    grounded = parser.grounder.ground_objects(["the motorbikes", "zxqv"])
+    assert grounded[0].label == "motorcycle"
+    assert grounded[1].label is None
+
+
+def test_far_words_and_spoken_distances_set_the_radius(parser):
+    near, far, metres = (parser.parse(f"go to the cafe and {c}").constraints[0].radius for c in (
+        "avoid the dogs", "stay well clear of the dogs", "keep 2 metres from the dogs"))
+    assert near < far and metres == 2.0
+
+
+def test_unknown_goal_is_refused_with_the_known_places(parser):
+    p = parser.parse("go to the moon")
+    assert p.kind == "none" and p.goal is None
+    assert "unknown goal" in p.reason and "restaurant" in p.reason and "thrift shop" in p.reason
+    task, status = TaskBook().apply(p, messages.Instruction(text="go to the moon"))
+    assert task is None and status.state == messages.State.FAILED
+
+
+@pytest.mark.parametrize("text, reason", [
+    ("", "empty"), ("   ", "empty"), ("go to the cafe " * 60, "too long"), ("asdf qwer zxcv", "English"),
+    ("hello there, thanks", "no goal or constraint"),
+])
+def test_bad_input_gets_a_reason_and_no_task(parser, text, reason):
+    p = parser.parse(text)
+    assert p.kind == "none" and reason in p.reason
+    assert len("go to the cafe " * 60) > MAX_CHARS
+
+
+def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
+    book = TaskBook()
+    ins = lambda t: messages.Instruction(text=t, id=uuid.uuid4().hex[:6])  # noqa: E731
+    t1, s1 = book.apply(parser.parse("go to the cafe"), ins("go to the cafe"))
+    assert t1.revision == 1 and t1.goal_place == "cafe" and s1.state == messages.State.PLANNING
+    t2, _ = book.apply(parser.parse("and stay away from the dogs"), ins("and stay away from the dogs"))
+    assert t2.task_id == t1.task_id and t2.revision == 2 and [c.label for c in t2.constraints] == ["dog"]
+    t3, _ = book.apply(parser.parse("also avoid the bikes"), ins("also avoid the bikes"))
+    assert [c.label for c in t3.constraints] == ["dog", "bicycle"] and [c.id for c in t3.constraints] == [0, 1]
+    t4, s4 = book.apply(parser.parse("stop"), ins("stop"))
+    assert not t4.active and t4.revision == 4 and s4.state == messages.State.IDLE
+    none, s5 = book.apply(parser.parse("and avoid the cats"), ins("and avoid the cats"))
+    assert none is None and "no task is running" in s5.reason
+
+
+def test_parse_cli_prints_the_evaluation_interface(tmp_path):
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps({"name": "paper", "places": PAPER_PLACES}))
+    out = subprocess.run(snhi_cmd("parse", "--map", str(path), "--jsonl"), input="go to the cafe and avoid people\ngo to mars\n",
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    first, second = (json.loads(line) for line in out.stdout.splitlines())
+    assert set(first) == {"phrases", "goal", "constraints"}
+    assert first["goal"]["place"] == "cafe" and set(first["goal"]) == {"place", "xy", "score"}
+    assert first["constraints"] == [{"phrase": "avoid people", "object": "people", "label": "person",
+                                     "relation": "avoid", "radius": 0.8}]
+    assert {"text", "label", "p"} == set(first["phrases"][0])
+    assert second["goal"] is None
+    cls = subprocess.run(snhi_cmd("classify"), input="keep away from people\n", cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    row = json.loads(cls.stdout)
+    assert row["label"] == "constraint" and set(row["p"]) == {"goal", "constraint", "uninformative"}
+
+
+def test_the_service_over_zenoh(router):
+    nlp = router.spawn("nlp", "--map", "lab")
+    try:
+        with router.node("tester") as node:
+            tasks, statuses = [], []
+            node.subscribe(keys.TASK, tasks.append)
+            node.subscribe(keys.STATUS, statuses.append)
+            assert wait_until(lambda: (node.spin_once(0.05), any(s.reason.startswith("ready") for s in statuses))[1],
+                              90.0), output(nlp)
+            pub = node.publisher(keys.INSTRUCTION)
+            pub.put(messages.Instruction(text="go to the canteen and keep away from people", id="i1"))
+            assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
+            assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"
+            assert [c.label for c in tasks[0].constraints] == ["person"]
+            pub.put(b"go to the moon")  # plain text, as `zenoh put` sends it
+            pub.put(b"\x81\xa2_t\xa3Bad")  # malformed msgpack
+            assert wait_until(lambda: (node.spin_once(0.05),
+                                       sum(s.state == messages.State.FAILED for s in statuses) >= 2)[1], 30.0)
+            reasons = [s.reason for s in statuses if s.state == messages.State.FAILED]
+            assert any("unknown goal 'moon'" in r and "restaurant" in r for r in reasons)
+            assert any("malformed" in r for r in reasons)
+            assert len(tasks) == 1  # neither moved the robot
+            replies = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go to the lift", timeout=10))
+            result = json.loads(messages.decode(replies[0].ok.payload.to_bytes(), messages.ParseResult).result_json)
+            assert result["goal"]["place"] == "lift"
+            assert len(tasks) == 1  # a query does not change the task
+    finally:
+        stop(nlp)
