@@ -50,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         if not pub.wait_for_subscribers(min(3.0, args.timeout)):
             print(f"warning: nothing subscribes to {pub.key}: is the nlp node running? (see `snhi status`)",
                   file=sys.stderr)
+        time.sleep(0.3)  # our own task/status subscriptions reach the repliers too (declarations travel)
         pub.put(ins)
         print(f"said: {args.text!r} (instruction {ins.id})", flush=True)
         if args.no_wait:
