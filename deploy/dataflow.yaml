@@ -31,3 +31,11 @@ nodes:
   - id: nlp
     host: gpu
     cmd: snhi nlp --map campus
+
+  - id: sim
+    host: robot            # stands in for the Turtlebot driver, on the same keys
+    cmd: snhi sim --world campus
+
+  - id: onboard
+    host: robot
+    cmd: snhi onboard --world campus --record {logdir}/onboard.mcap

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from shared import keys, mcaplog, messages
 from tests.conftest import ROOT, free_port, output, snhi_cmd, spawn_logged, stop, wait_until
@@ -62,14 +63,22 @@ def test_say_without_anyone_listening_times_out_with_a_reason(router):
     assert "nothing subscribes to snhi/tb1/instruction" in out.stderr and "no final reply" in out.stderr
 
 
-def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
-    """`snhi up` on a copy of the dataflow whose zenoh configs use a free port, in its own folder."""
+def _small_dataflow(tmp_path) -> int:
+    """A copy of deploy/ in tmp_path whose zenoh configs use a free port, with the router and the
+    recorder only (the real dataflow's heavier nodes have tests of their own)."""
     port = free_port()
     (tmp_path / "deploy/zenoh").mkdir(parents=True)
     for name in ("local-router.json5", "local-peer.json5"):
         text = (ROOT / "deploy/zenoh" / name).read_text().replace(":7447", f":{port}")
         (tmp_path / "deploy/zenoh" / name).write_text(text)
-    shutil.copy(ROOT / "deploy/dataflow.yaml", tmp_path / "deploy/dataflow.yaml")
+    flow = yaml.safe_load((ROOT / "deploy/dataflow.yaml").read_text())
+    flow["nodes"] = [n for n in flow["nodes"] if n["id"] in ("router", "recorder")]
+    (tmp_path / "deploy/dataflow.yaml").write_text(yaml.safe_dump(flow))
+    return port
+
+
+def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
+    port = _small_dataflow(tmp_path)
     up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
     try:
         assert wait_until(lambda: "running" in output(up), 30.0), output(up)
@@ -89,11 +98,7 @@ def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
 
 
 def test_up_stops_everything_on_ctrl_c(tmp_path):
-    port = free_port()
-    (tmp_path / "deploy/zenoh").mkdir(parents=True)
-    for name in ("local-router.json5", "local-peer.json5"):
-        (tmp_path / "deploy/zenoh" / name).write_text((ROOT / "deploy/zenoh" / name).read_text().replace(":7447", f":{port}"))
-    shutil.copy(ROOT / "deploy/dataflow.yaml", tmp_path / "deploy/dataflow.yaml")
+    _small_dataflow(tmp_path)
     up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
     assert wait_until(lambda: "running" in output(up), 30.0), output(up)
     pids = json.loads((tmp_path / "run/up.json").read_text())["children"].values()
@@ -101,6 +106,19 @@ def test_up_stops_everything_on_ctrl_c(tmp_path):
     assert up.wait(30) == 0
     for pid in pids:
         assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+
+
+@pytest.mark.parametrize("profile", ["local", "two-host"])
+def test_the_shipped_dataflow_is_valid(profile):
+    from services.cli import COMMANDS
+    from services.launcher.dataflow import load_dataflow
+
+    flow = load_dataflow(ROOT / "deploy/dataflow.yaml", profile)
+    assert {"router", "recorder", "nlp", "sim", "onboard"} <= {n.id for n in flow.nodes}
+    for n in flow.nodes:
+        assert n.cmd[0] == "snhi" and n.cmd[1] in COMMANDS, n
+        assert (ROOT / n.zenoh).is_file()
+    assert {n.host for n in flow.nodes} == {"robot", "gpu"}
 
 
 def test_info_prints_channels(tmp_path):

@@ -124,6 +124,13 @@ def test_unknown_goal_is_refused_with_the_known_places(parser):
     assert task is None and status.state == messages.State.FAILED
 
 
+def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_parser):
+    campus = Parser(load_places("campus"), shared_embedder())
+    p = campus.parse("go to the kitchen")  # the lab has a kitchen, the campus does not
+    assert p.goal is None and "unknown goal 'kitchen'" in p.reason and "cafe" in p.reason
+    assert lab_parser.parse("go to the kitchen").goal["place"] == "kitchen"
+
+
 @pytest.mark.parametrize("text, reason", [
     ("", "empty"), ("   ", "empty"), ("go to the cafe " * 60, "too long"), ("asdf qwer zxcv", "English"),
     ("hello there, thanks", "no goal or constraint"),

@@ -162,6 +162,32 @@ def end_to_end(rows: list[dict], classifier: model.Classifier, embedder: Embedde
             "errors": errors, "places": len(places)}
 
 
+def goal_grounding_check(rows: list[dict], embedder: Embedder) -> dict:
+    """How the goal threshold behaves, on the annotated goal phrases of each split: with the
+    embeddings alone (lexicons off), how often the right place is accepted / a wrong one is; and
+    with everything on, how often a goal whose place is missing from the map is refused."""
+    from services.nlp import ground
+
+    places = sorted({r["goal"] for r in rows if r.get("goal")})
+    out = {}
+    for split in ("train", "test"):
+        goal_rows = [r for r in rows if r["split"] == split and r.get("goal") and any(lab == "goal" for _, lab in r["phrases"])]
+        bare = ground.Grounder(embedder, [{"name": p, "xy": [0.0, 0.0]} for p in places], use_lexicons=False)
+        right = wrong = 0
+        for r in goal_rows:
+            m = bare.ground_goal(next(p for p, lab in r["phrases"] if lab == "goal"))
+            right, wrong = right + (m.place == r["goal"]), wrong + (m.place not in (None, r["goal"]))
+        refused = 0
+        sample = goal_rows[:150]
+        for r in sample:
+            g = ground.Grounder(embedder, [{"name": p, "xy": [0.0, 0.0]} for p in places if p != r["goal"]])
+            refused += g.ground_goal(next(p for p, lab in r["phrases"] if lab == "goal")).place is None
+        out[split] = {"n": len(goal_rows), "embedding_right": right / len(goal_rows),
+                      "embedding_wrong": wrong / len(goal_rows), "absent_refused": refused / len(sample)}
+    out["threshold"] = ground.GOAL_THRESHOLD
+    return out
+
+
 def _train_rows() -> list[dict]:
     return [json.loads(line) for line in open(Args.data) if '"split": "train"' in line]
 
@@ -183,7 +209,7 @@ def plot(results: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def report(args: Args, results, e2e, n_train, n_test, seconds) -> str:
+def report(args: Args, results, e2e, goals, n_train, n_test, seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
              f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads, seed {args.seed}, {args.epochs} epochs, "
              f"Adam lr {args.lr}, batch {args.batch_size}, embedding {args.embed_dim}, hidden {args.hidden}, "
@@ -208,7 +234,14 @@ def report(args: Args, results, e2e, n_train, n_test, seconds) -> str:
               f"- both right: {e2e['both_acc']:.1%}", "",
               "The grounding lexicons (place_synonyms.json, coco_synonyms.json) were written with the data, so these "
               "figures are optimistic for instructions written by others; the phrase accuracy is not affected.", "",
-              "Some errors:", ""]
+              f"## Goal threshold (cosine {goals['threshold']})", "",
+              "| split | goal phrases | embeddings alone: right place | embeddings alone: wrong place | "
+              "place missing from the map: refused |", "|---|---|---|---|---|"]
+    for split in ("train", "test"):
+        g = goals[split]
+        lines.append(f"| {split} | {g['n']} | {g['embedding_right']:.1%} | {g['embedding_wrong']:.1%} | {g['absent_refused']:.1%} |")
+    lines += ["", "With the lexicons on, a place named by one of its listed synonyms is matched verbatim; a word that "
+              "names a listed place missing from the map is refused outright.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
     return "\n".join(lines) + "\n"
 
@@ -233,9 +266,10 @@ def main() -> None:
     best = nets["att-bilstm"]
     e2e = end_to_end(test_rows, model.Classifier(best, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
+    goals = goal_grounding_check([json.loads(line) for line in open(args.data)], embedder)
     model.save(best, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in results})
     plot(results, out / "loss_curves.png")
-    (out / "REPORT.md").write_text(report(args, results, e2e, len(train), len(test), time.time() - t0))
+    (out / "REPORT.md").write_text(report(args, results, e2e, goals, len(train), len(test), time.time() - t0))
     print(f"wrote {out / 'phrase_classifier.pt'}, {out / 'REPORT.md'}, {out / 'loss_curves.png'}")
 
 

@@ -38,9 +38,14 @@ def run(args: argparse.Namespace) -> int:
                 task_ids.add(task.task_id)
                 print(describe(task), flush=True)
 
+        last_said: dict[str, str] = {}  # per node: heartbeats repeat their status, print changes only
+
         def on_status(st: messages.Status) -> None:
             if st.instruction_id == ins.id or st.task_id in task_ids:
-                print(describe(st), flush=True)
+                line = describe(st)
+                if last_said.get(st.node) != line:
+                    last_said[st.node] = line
+                    print(line, flush=True)
                 if st.final and (st.task_id in task_ids or not st.task_id):
                     done["final"] = st
 

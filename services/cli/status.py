@@ -78,9 +78,12 @@ def run(args: argparse.Namespace) -> int:
         if state:
             line += f"  {state['state']}" + (f" ({state['reason']})" if state["reason"] else "")
         print(line)
-        counters = e.get("counters", {})
-        for stream in sorted({c.rsplit('.', 1)[0] for c in counters if not c.startswith("stats/")}):
-            parts = [f"{k.rsplit('.', 1)[1]} {v}" for k, v in sorted(counters.items()) if k.rsplit('.', 1)[0] == stream]
+        streams: dict[str, list[str]] = {}
+        for name_, value in sorted(e.get("counters", {}).items()):
+            stream, _, what = name_.rpartition(".")
+            if not stream.startswith("stats/"):
+                streams.setdefault(stream or what, []).append(f"{what} {value}" if stream else str(value))
+        for stream, parts in streams.items():
             rate = e.get("rates", {}).get(stream)
             print(f"    {stream:<22} " + ", ".join(parts) + (f", {rate:g} Hz" if rate else ""))
     return 0

@@ -28,7 +28,7 @@ from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
 
-GOAL_THRESHOLD = 0.55  # cosine; calibrated on the train split (models/nlp/REPORT.md)
+GOAL_THRESHOLD = 0.6  # cosine, set on the train split with the lexicons off (models/nlp/REPORT.md)
 LABEL_THRESHOLD = 0.45  # cosine for a label found by similarity only
 LABEL_MARGIN = 0.04  # ... and its lead over the best other label
 DEFAULT_RADIUS = 0.8  # a, metres
@@ -111,6 +111,11 @@ class Grounder:
                 if not group.startswith("_"):
                     for name, forms in table.items():
                         synonyms.setdefault(name.lower(), []).extend(forms)
+        here = {p["name"].lower() for p in places}
+        # Words that name a place this map does not have ("kitchen" on a campus): refused outright,
+        # rather than grounded to the nearest-sounding place that is here.
+        self.absent_forms = sorted({f.lower() for name, forms in synonyms.items() if name not in here
+                                    for f in [name, *forms]}, key=len, reverse=True)
         self.places = []
         for p in places:
             forms = [p["name"], *p.get("aliases", []), *synonyms.get(p["name"].lower(), [])]
@@ -155,6 +160,9 @@ class Grounder:
             _, i = max(verbatim)
             p = self.places[i]
             return GoalMatch(p.name, p.xy, 1.0, p.name)
+        absent = next((f for f in self.absent_forms if f" {f} " in low), None)
+        if absent is not None:
+            return GoalMatch(None, None, 0.0, absent)
         cands = self.goal_candidates(phrase)
         sims = self.embedder.encode(cands) @ self._form_vecs.T  # (cands, forms)
         per_place = np.full(len(self.places), -1.0)

@@ -1,0 +1,1 @@
+"""The onboard navigator: costmap layers, RRT + A* planning, controllers and a safety supervisor."""

@@ -1,0 +1,165 @@
+"""Controllers (waypoint + last three scans + velocity -> (v, w)) and the safety supervisor.
+
+`Controller.command(scans, goal, velocity)`:
+  scans     (3, beams) float ranges, oldest first (beam 0 at angle_min, counter-clockwise)
+  goal      (x, y) of the next A* waypoint in the robot frame (x forward, y left), metres
+  velocity  (v, w) now
+The default is `PursuitController`, a small heading controller that slows for what the laser sees
+ahead. `PolicyController` runs the RL policy (shared.policy, numpy only) when its weights exist.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+POLICY_PATH = Path(__file__).resolve().parents[2] / "models" / "policy" / "policy.npz"
+
+
+@dataclass
+class LaserGeometry:
+    angle_min: float = -math.pi / 2
+    angle_increment: float = math.pi / 511
+    range_max: float = 6.0
+
+    def angles(self, beams: int) -> np.ndarray:
+        return self.angle_min + self.angle_increment * np.arange(beams)
+
+
+class Controller(Protocol):
+    def command(self, scans: np.ndarray, goal: tuple[float, float],
+                velocity: tuple[float, float]) -> tuple[float, float]: ...
+
+
+@dataclass
+class PursuitConfig:
+    v_max: float = 0.5
+    w_max: float = 1.5
+    k_heading: float = 2.0  # w = k·heading error
+    turn_in_place: float = 1.0  # rad: beyond this heading error, rotate without driving
+    slow_radius: float = 0.5  # m: slow down when the waypoint is this close
+    clear_gain: float = 0.8  # v <= gain·(clearance ahead - stop distance)
+    stop_distance: float = 0.35  # m from the laser (the base centre)
+    corridor: float = 0.22  # m: half-width of the swept corridor checked ahead (robot radius + margin)
+
+
+class PursuitController:
+    """Turn towards the waypoint, drive when facing it, and never faster than the free space in
+    the robot's swept corridor allows (the laser sees what the costmap may not yet know)."""
+
+    def __init__(self, config: PursuitConfig = PursuitConfig(), laser: LaserGeometry = LaserGeometry()):
+        self.config, self.laser = config, laser
+
+    def command(self, scans, goal, velocity):
+        cfg = self.config
+        gx, gy = goal
+        dist = math.hypot(gx, gy)
+        if dist < 1e-3:
+            return 0.0, 0.0
+        heading = math.atan2(gy, gx)
+        w = float(np.clip(cfg.k_heading * heading, -cfg.w_max, cfg.w_max))
+        if abs(heading) > cfg.turn_in_place:
+            return 0.0, w
+        v = cfg.v_max * math.cos(heading) * min(1.0, dist / cfg.slow_radius)
+        ahead = corridor_clearance(np.asarray(scans)[-1], self.laser, cfg.corridor)
+        v = min(v, max(0.0, cfg.clear_gain * (ahead - cfg.stop_distance)))
+        return float(max(v, 0.0)), w
+
+
+def corridor_clearance(ranges: np.ndarray, laser: LaserGeometry, half_width: float) -> float:
+    """Distance ahead to the nearest laser return inside the corridor |y| <= half_width, x > 0."""
+    r = np.asarray(ranges, np.float64)
+    a = laser.angles(len(r))
+    x, y = r * np.cos(a), r * np.sin(a)
+    hit = (x > 0) & (np.abs(y) <= half_width) & (r < laser.range_max - 1e-3)
+    return float(x[hit].min()) if hit.any() else laser.range_max
+
+
+class PolicyController:
+    """The RL collision-avoidance policy (Long et al.) as a Controller; numpy inference only."""
+
+    def __init__(self, path: str | Path = POLICY_PATH):
+        from shared.policy import Policy  # lazy: the policy module may not exist on every checkout
+
+        self.policy = Policy.load(str(path))
+
+    def command(self, scans, goal, velocity):
+        # The policy's own layout (from its npz): normalised 3-scan stack, polar goal, scaled velocity.
+        layout = self.policy.layout
+        scan = layout.normalise_scan(np.asarray(scans, np.float32)[-layout.frames:])[None]
+        polar = (math.hypot(*goal), math.atan2(goal[1], goal[0]))
+        v, w = self.policy.predict({"scan": scan, "other": layout.other(polar, velocity)})
+        return float(v), float(w)
+
+
+def make_controller(kind: str = "pursuit") -> Controller:
+    """'pursuit', 'policy', or 'auto' (the policy when its weights exist, else pursuit)."""
+    if kind == "policy" or (kind == "auto" and POLICY_PATH.exists()):
+        return PolicyController()
+    if kind in ("pursuit", "auto"):
+        return PursuitController()
+    raise ValueError(f"controller {kind!r}: use pursuit, policy or auto")
+
+
+# -- the safety supervisor ---------------------------------------------------------------------
+
+
+@dataclass
+class SupervisorConfig:
+    stop_distance: float = 0.30  # m: a return this close in the front sector stops forward motion
+    front_half_angle: float = math.radians(40)
+    scan_timeout: float = 0.5  # s
+    odom_timeout: float = 0.5  # s
+    constraints_slow_after: float = 3.0  # s without a constraints message while the task has some
+    constraints_stop_after: float = 6.0
+    slow_factor: float = 0.4
+
+
+@dataclass
+class Verdict:
+    scale: float  # multiply v by this (0: no forward motion)
+    allow_turn: bool  # w passes (turning in place cannot hit anything: the base is round)
+    reason: str = ""  # a stable phrase (no numbers), so a Status only changes when the reason does
+
+    @property
+    def ok(self) -> bool:
+        return self.scale >= 1.0
+
+
+class SafetySupervisor:
+    """The last word before cmd_vel: stop on stale inputs, no task, an obstacle in front, or
+    constraints that have gone stale while the task has constraints."""
+
+    def __init__(self, config: SupervisorConfig = SupervisorConfig(), laser: LaserGeometry = LaserGeometry()):
+        self.config, self.laser = config, laser
+
+    def check(self, now: float, *, task_active: bool, scan: np.ndarray | None, scan_stamp: float | None,
+              odom_stamp: float | None, has_constraints: bool, constraints_stamp: float | None) -> Verdict:
+        cfg = self.config
+        if not task_active:
+            return Verdict(0.0, False, "no active task")
+        if scan is None or scan_stamp is None or now - scan_stamp > cfg.scan_timeout:
+            return Verdict(0.0, False, "scan stale" if scan_stamp is not None else "no scan yet")
+        if odom_stamp is None or now - odom_stamp > cfg.odom_timeout:
+            return Verdict(0.0, False, "odometry stale" if odom_stamp is not None else "no odometry yet")
+        if has_constraints:
+            age = math.inf if constraints_stamp is None else now - constraints_stamp
+            if age > cfg.constraints_stop_after:
+                return Verdict(0.0, True, "constraints stale: stopped")
+            if age > cfg.constraints_slow_after:
+                return Verdict(cfg.slow_factor, True, "constraints stale: slowing")
+        r = np.asarray(scan, np.float64)
+        a = self.laser.angles(len(r))
+        front = np.abs(a) <= cfg.front_half_angle
+        near = float(r[front].min()) if front.any() else math.inf
+        if near < cfg.stop_distance:
+            return Verdict(0.0, True, "obstacle in front")
+        return Verdict(1.0, True, "")
+
+    @staticmethod
+    def apply(verdict: Verdict, v: float, w: float) -> tuple[float, float]:
+        return v * min(1.0, verdict.scale), (w if verdict.allow_turn else 0.0)

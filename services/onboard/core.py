@@ -1,0 +1,303 @@
+"""The navigator as one pure function: `step(state, inputs) -> (state, outputs)`.
+
+No zenoh and no clock: `inputs.now` is the time. A message input only updates the state; a tick
+(`inputs.tick`, 10 Hz from the node) runs one control cycle:
+
+  costmap (static + constraint discs + laser + inflation) around the robot
+  -> global RRT plan when needed (new task revision, strayed, blocked by a constraint)
+  -> intermediate goal `lookahead` m along the global path -> A* on the costmap
+  -> next A* waypoint in the robot frame -> controller -> safety supervisor -> cmd_vel
+
+Given the same inputs in the same order the outputs are the same (OMPL is seeded per plan), which
+is what the replay test checks.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.onboard import planning
+from services.onboard.control import (Controller, LaserGeometry, SafetySupervisor, SupervisorConfig,
+                                      make_controller)
+from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap
+from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
+from shared import messages as m
+from shared.world import OccupancyMap
+
+NODE = "onboard"
+
+
+@dataclass
+class NavConfig:
+    costmap: CostmapConfig = field(default_factory=CostmapConfig)
+    planner: GlobalPlannerConfig = field(default_factory=GlobalPlannerConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    controller: str = "pursuit"  # pursuit | policy | auto
+    lookahead: float = 2.5  # m along the global path: the A* goal
+    waypoint_distance: float = 0.6  # m along the A* path: the controller's goal
+    astar_weight: float = 3.0  # how much inflation cost A* pays (0: shortest path)
+    astar_downsample: int = 2  # A* runs on 0.1 m cells (max-pooled): fast enough in Python
+    arrive_tolerance: float = 0.3  # m
+    stray_distance: float = 1.0  # m from the global path: re-plan
+    replan_interval: float = 2.0  # s: at most one re-plan (stray / blocked) this often
+    progress_distance: float = 0.25  # m of remaining path that counts as progress
+    blocked_after: float = 20.0  # s without progress: blocked
+    blocked_retry: float = 5.0  # s: then plan again
+
+
+@dataclass
+class Inputs:
+    now: float
+    task: m.Task | None = None
+    constraints: m.GroundedObjects | None = None
+    scan: m.LaserScan | None = None
+    odom: m.Odometry | None = None
+    tick: bool = False
+
+
+@dataclass
+class Outputs:
+    cmd: m.VelocityCommand | None = None
+    global_path: m.Path | None = None
+    local_path: m.Path | None = None
+    status: m.Status | None = None
+    costmap: Grid | None = None  # the full-resolution local costmap of this cycle (the node downsamples)
+    timing: dict[str, float] = field(default_factory=dict)  # seconds per stage of this cycle
+
+
+@dataclass
+class State:
+    config: NavConfig
+    costmap: LayeredCostmap
+    planner: GlobalPlanner
+    controller: Controller
+    supervisor: SafetySupervisor
+    task: m.Task | None = None
+    mode: m.State = m.State.IDLE
+    reason: str = "no task"
+    plan_for: tuple | None = None  # (task_id, revision) of the current plan
+    path: np.ndarray | None = None  # (N, 2) dense global path
+    goal: tuple[float, float] | None = None  # the goal used (snapped out of an obstacle)
+    path_index: int = 0
+    need_plan: bool = False
+    last_plan: float = -math.inf
+    scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))
+    scan_stamp: float | None = None
+    last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
+    odom: m.Odometry | None = None
+    discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
+    constraints_stamp: float | None = None
+    best_remaining: float = math.inf
+    progress_time: float = 0.0
+    blocked_since: float = 0.0
+    sent_status: tuple | None = None
+    cycles: int = 0
+    plans: collections.Counter = field(default_factory=collections.Counter)  # why each plan was made
+
+
+def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
+               controller: Controller | None = None) -> State:
+    config = config or NavConfig()
+    return State(config, LayeredCostmap(config.costmap, occupancy), GlobalPlanner(occupancy, config.planner),
+                 controller or make_controller(config.controller), SafetySupervisor(config.supervisor))
+
+
+# -- inputs ------------------------------------------------------------------------------------
+
+
+def _on_task(s: State, task: m.Task) -> None:
+    s.task = task
+    if not task.active:
+        s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
+        return
+    if s.plan_for != (task.task_id, task.revision):
+        s.mode, s.reason, s.need_plan = m.State.PLANNING, "new task revision", True
+        s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
+
+
+def _on_constraints(s: State, msg: m.GroundedObjects) -> None:
+    if s.task is not None and msg.task_id and msg.task_id != s.task.task_id:
+        return  # perception still answering an older task
+    s.constraints_stamp = msg.frame_stamp
+    for i, o in enumerate(msg.objects):
+        key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
+        s.discs[key] = Disc(o.x, o.y, o.radius, msg.frame_stamp, o.vx, o.vy, o.label, key)
+
+
+def _on_scan(s: State, scan: m.LaserScan) -> None:
+    s.scans.append(np.asarray(scan.ranges, np.float32))
+    s.scan_stamp = scan.stamp
+    laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
+    s.supervisor.laser = laser
+    if hasattr(s.controller, "laser"):
+        s.controller.laser = laser
+    s.last_scan = scan
+
+
+# -- the control cycle ---------------------------------------------------------------------------
+
+
+def _status(s: State, now: float) -> m.Status | None:
+    key = (s.mode, s.reason, s.task.task_id if s.task else "")
+    if key == s.sent_status:
+        return None
+    s.sent_status = key
+    return m.Status(node=NODE, state=s.mode, reason=s.reason, task_id=key[2],
+                    instruction_id=s.task.instruction_id if s.task else "", stamp=now)
+
+
+def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
+    discs = s.costmap.layer("constraints").active() if s.costmap.layer("constraints") else []
+    goal = tuple(s.task.goal_xy[:2])
+    result = s.planner.plan(pose[:2], goal, discs)
+    if result.path is None and discs:  # e.g. the goal lies in a constraint zone: the local plan copes
+        result = s.planner.plan(pose[:2], goal)
+    s.last_plan, s.need_plan = now, False
+    s.plans[why] += 1
+    s.plan_for = (s.task.task_id, s.task.revision)
+    if result.path is None:
+        refused = result.goal is None
+        s.path = None
+        s.mode = m.State.FAILED if refused else m.State.BLOCKED
+        s.reason, s.blocked_since = result.reason, now
+        return
+    s.path, s.goal, s.path_index = result.path, result.goal, 0
+    s.mode, s.reason = m.State.NAVIGATING, ""
+    s.best_remaining, s.progress_time = math.inf, now
+    out.global_path = m.Path(poses=result.path.astype(np.float32), kind="global", stamp=now)
+    out.timing["plan"] = result.seconds
+
+
+def _path_blocked(s: State, discs) -> bool:
+    """A constraint disc (grown by the planner's clearance) covers the path ahead."""
+    if not discs or s.path is None:
+        return False
+    ahead = s.path[s.path_index:]
+    clearance = s.config.planner.clearance
+    for x, y, a in discs:
+        if (np.hypot(ahead[:, 0] - x, ahead[:, 1] - y) < a + clearance * 0.5).any():
+            # A goal inside a disc cannot be planned around: do not re-plan forever for it.
+            return math.hypot(s.goal[0] - x, s.goal[1] - y) > a + clearance
+    return False
+
+
+def _local_goal(s: State, grid: Grid, pose) -> np.ndarray:
+    """The global path's pose `lookahead` m ahead, pulled back until it lies inside the window."""
+    j = planning.point_ahead(s.path, s.path_index, s.config.lookahead)
+    half = grid.shape[0] * grid.resolution / 2 - 2 * grid.resolution
+    while j > s.path_index and (abs(s.path[j, 0] - pose[0]) > half or abs(s.path[j, 1] - pose[1]) > half):
+        j -= 1
+    return s.path[j]
+
+
+def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
+    cfg = s.config
+    if s.task is None or not s.task.active or s.mode in (m.State.IDLE, m.State.ARRIVED, m.State.FAILED):
+        return 0.0, 0.0
+    if s.odom is None:
+        s.reason = "waiting for odometry"
+        return 0.0, 0.0
+    pose = (s.odom.x, s.odom.y, s.odom.yaw)
+    t0 = time.perf_counter()
+    layer = s.costmap.layer("constraints")
+    if layer is not None:
+        layer.set(list(s.discs.values()), now)
+        # forget what the layer has expired, so the state does not grow without bound
+        s.discs = {k: d for k, d in s.discs.items() if now - d.stamp <= cfg.costmap.constraint_timeout}
+    obstacles = s.costmap.layer("obstacles")
+    scan = s.last_scan
+    if obstacles is not None and scan is not None:
+        obstacles.set_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_max)
+    grid = s.costmap.update(pose)
+    out.costmap = grid
+    out.timing["costmap"] = time.perf_counter() - t0
+    discs = layer.active() if layer is not None else []
+
+    if s.mode == m.State.BLOCKED:
+        if now - s.blocked_since < cfg.blocked_retry:
+            return 0.0, 0.0
+        s.need_plan = True
+    if s.need_plan or s.path is None:
+        _plan(s, now, pose, out, "retry" if s.mode == m.State.BLOCKED else "new task")
+        if s.path is None:
+            return 0.0, 0.0
+
+    if math.hypot(pose[0] - s.goal[0], pose[1] - s.goal[1]) <= cfg.arrive_tolerance:
+        s.mode, s.reason = m.State.ARRIVED, f"within {cfg.arrive_tolerance} m of the goal"
+        return 0.0, 0.0
+
+    s.path_index = planning.project(s.path, pose[:2], s.path_index, window=int(3.0 / cfg.planner.spacing))
+    off = math.hypot(*(s.path[s.path_index] - pose[:2]))
+    if now - s.last_plan >= cfg.replan_interval and (off > cfg.stray_distance or _path_blocked(s, discs)):
+        _plan(s, now, pose, out, "strayed" if off > cfg.stray_distance else "blocked")
+        if s.path is None:
+            return 0.0, 0.0
+
+    # Local plan: A* from the robot's cell to the intermediate goal's cell.
+    t1 = time.perf_counter()
+    target = _local_goal(s, grid, pose)
+    local, reached = planning.local_plan(grid, pose[:2], target, weight=cfg.astar_weight,
+                                         downsample=cfg.astar_downsample)
+    out.local_path = m.Path(poses=local.astype(np.float32), kind="local", stamp=now)
+    out.timing["astar"] = time.perf_counter() - t1
+
+    # The controller's goal: the A* pose waypoint_distance ahead, in the robot frame.
+    t2 = time.perf_counter()
+    k = planning.point_ahead(local, 0, cfg.waypoint_distance)
+    dx, dy = local[k] - pose[:2]
+    c, sn = math.cos(pose[2]), math.sin(pose[2])
+    goal_robot = (c * dx + sn * dy, -sn * dx + c * dy)
+    scans = np.stack(list(s.scans)) if s.scans else np.zeros((1, 512), np.float32)
+    while len(scans) < 3:  # the first cycles repeat the oldest scan
+        scans = np.vstack([scans[:1], scans])
+    if len(local) < 2:
+        v, w = 0.0, 0.0  # boxed in: nowhere cheaper to go
+    else:
+        v, w = s.controller.command(scans, goal_robot, (s.odom.v, s.odom.w))
+    out.timing["control"] = time.perf_counter() - t2
+
+    # Progress along the global path; none for too long is "blocked".
+    remaining = planning.remaining_length(s.path, s.path_index) + off
+    if remaining < s.best_remaining - cfg.progress_distance:
+        s.best_remaining, s.progress_time = remaining, now
+    if now - s.progress_time > cfg.blocked_after:
+        s.mode, s.blocked_since = m.State.BLOCKED, now
+        s.reason = f"no progress for {cfg.blocked_after:.0f} s" + (f" ({s.reason})" if s.reason else "")
+        return 0.0, 0.0
+    s.reason = "" if reached else "local goal unreachable"
+    return v, w
+
+
+def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
+    out = Outputs()
+    if inputs.task is not None:
+        _on_task(s, inputs.task)
+    if inputs.constraints is not None:
+        _on_constraints(s, inputs.constraints)
+    if inputs.scan is not None:
+        _on_scan(s, inputs.scan)
+    if inputs.odom is not None:
+        s.odom = inputs.odom
+    if inputs.tick:
+        now = inputs.now
+        s.cycles += 1
+        v, w = _cycle(s, now, out)
+        has_constraints = bool(s.task and s.task.constraints)
+        verdict = s.supervisor.check(
+            now, task_active=bool(s.task and s.task.active and s.mode == m.State.NAVIGATING),
+            scan=s.scans[-1] if s.scans else None, scan_stamp=s.scan_stamp,
+            odom_stamp=s.odom.stamp if s.odom else None,
+            has_constraints=has_constraints, constraints_stamp=s.constraints_stamp)
+        v, w = SafetySupervisor.apply(verdict, v, w)
+        if s.mode == m.State.NAVIGATING and verdict.reason and not s.reason:
+            s.reason = verdict.reason
+        out.cmd = m.VelocityCommand(v=float(v), w=float(w), stamp=now)
+        out.status = _status(s, now)
+    elif inputs.task is not None:
+        out.status = _status(s, inputs.now)  # answer a task (or a cancel) at once
+    return s, out

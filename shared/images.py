@@ -1,0 +1,93 @@
+"""RGB-D frames on the wire: colour as JPEG, depth as 16-bit PNG, both through OpenCV.
+
+    frame = encode_rgbd(rgbd, frame_id=7, stamp=time.time())     # the simulator (or a driver)
+    color, depth = decode_rgbd(frame)                             # perception
+
+`encode_rgbd` takes anything shaped like `services.sim.RGBD`: `color` (H, W, 3) uint8 **RGB**,
+`depth` (H, W) float metres with 0 = no return, `intrinsics` (fx, fy, cx, cy), `camera_to_base`
+(4, 4) and `robot_pose` (x, y, yaw). OpenCV's codecs speak BGR, so the channels are swapped here in
+both directions; callers only ever see RGB.
+
+Depth is stored as uint16 in units of `depth_scale` metres (1 mm by default: 0..65.535 m). Values
+are rounded to the nearest unit, so a round trip is exact to half a unit; 0, negative and
+non-finite depths become 0 (no return), and depths beyond the range saturate at 65535 units.
+This module needs only numpy and cv2, so every service can import it.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from shared import messages
+
+JPEG_QUALITY = 90
+PNG_COMPRESSION = 1  # zlib level: 1 is ~as small as 9 on rendered depth and several times faster
+DEPTH_SCALE = 0.001  # metres per depth unit
+
+
+def encode_color(color_rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
+    """(H, W, 3) uint8 RGB -> JPEG bytes."""
+    color_rgb = np.asarray(color_rgb)
+    if color_rgb.ndim != 3 or color_rgb.shape[2] != 3 or color_rgb.dtype != np.uint8:
+        raise ValueError(f"colour must be (H, W, 3) uint8, got {color_rgb.shape} {color_rgb.dtype}")
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(color_rgb[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def encode_depth(depth_m: np.ndarray, depth_scale: float = DEPTH_SCALE) -> bytes:
+    """(H, W) float metres (0 = no return) -> 16-bit PNG bytes in units of `depth_scale`."""
+    depth_m = np.asarray(depth_m, np.float64)
+    if depth_m.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got {depth_m.shape}")
+    units = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m / depth_scale, 0.0)
+    units = np.clip(np.rint(units), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", units, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def decode_color(jpeg: bytes) -> np.ndarray:
+    """JPEG bytes -> (H, W, 3) uint8 RGB. Raises ValueError on bytes that are not an image."""
+    bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR) if len(jpeg) else None
+    if bgr is None:
+        raise ValueError("colour image does not decode")
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+def decode_depth(png: bytes, depth_scale: float = DEPTH_SCALE) -> np.ndarray:
+    """16-bit PNG bytes -> (H, W) float32 metres (0 = no return). Raises ValueError if not one."""
+    units = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED) if len(png) else None
+    if units is None or units.ndim != 2 or units.dtype != np.uint16:
+        raise ValueError("depth image does not decode to a single-channel 16-bit image")
+    return units.astype(np.float32) * np.float32(depth_scale)
+
+
+def encode_rgbd(rgbd, frame_id: int, stamp: float, *, quality: int = JPEG_QUALITY,
+                depth_scale: float = DEPTH_SCALE) -> messages.RGBDFrame:
+    """A simulator RGBD (or anything with the same fields) -> the RGBDFrame wire record."""
+    h, w = rgbd.color.shape[:2]
+    if rgbd.depth.shape != (h, w):
+        raise ValueError(f"depth {rgbd.depth.shape} does not match colour {(h, w)}")
+    fx, fy, cx, cy = (float(v) for v in rgbd.intrinsics)
+    return messages.RGBDFrame(
+        frame_id=int(frame_id), width=int(w), height=int(h), fx=fx, fy=fy, cx=cx, cy=cy,
+        color_jpeg=encode_color(rgbd.color, quality), depth_png=encode_depth(rgbd.depth, depth_scale),
+        camera_to_base=np.asarray(rgbd.camera_to_base, np.float64).reshape(4, 4),
+        base_pose=[float(v) for v in rgbd.robot_pose], depth_scale=float(depth_scale), stamp=float(stamp))
+
+
+def decode_rgbd(frame: messages.RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
+    """An RGBDFrame -> (colour (H, W, 3) uint8 RGB, depth (H, W) float32 metres, 0 = no return).
+
+    Raises ValueError when an image does not decode or its size is not the frame's width x height.
+    """
+    color = decode_color(frame.color_jpeg)
+    depth = decode_depth(frame.depth_png, frame.depth_scale)
+    want = (frame.height, frame.width)
+    if color.shape[:2] != want or depth.shape != want:
+        raise ValueError(f"images are {color.shape[:2]} / {depth.shape}, the frame says {want}")
+    return color, depth

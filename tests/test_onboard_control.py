@@ -1,0 +1,85 @@
+"""The safety supervisor's stops, one per reason, and the controllers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.onboard.control import (POLICY_PATH, PursuitController, SafetySupervisor, SupervisorConfig,
+                                      make_controller)
+
+CLEAR = np.full(512, 6.0, np.float32)
+
+
+def check(sup, now=10.0, **over):
+    kw = dict(task_active=True, scan=CLEAR, scan_stamp=now, odom_stamp=now, has_constraints=False,
+              constraints_stamp=None)
+    kw.update(over)
+    return sup.check(now, **kw)
+
+
+def test_supervisor_lets_a_healthy_robot_drive():
+    v = check(SafetySupervisor())
+    assert v.ok and SafetySupervisor.apply(v, 0.5, 0.3) == (0.5, 0.3)
+
+
+@pytest.mark.parametrize("over, reason, turn", [
+    (dict(task_active=False), "no active task", False),
+    (dict(scan_stamp=9.0), "scan stale", False),
+    (dict(scan=None, scan_stamp=None), "no scan yet", False),
+    (dict(odom_stamp=9.0), "odometry stale", False),
+    (dict(odom_stamp=None), "no odometry yet", False),
+    (dict(has_constraints=True, constraints_stamp=None), "constraints stale: stopped", True),
+    (dict(has_constraints=True, constraints_stamp=2.0), "constraints stale: stopped", True),
+])
+def test_supervisor_stops(over, reason, turn):
+    v = check(SafetySupervisor(), **over)
+    assert v.scale == 0.0 and v.reason == reason and v.allow_turn == turn
+    assert SafetySupervisor.apply(v, 0.5, 0.3) == (0.0, 0.3 if turn else 0.0)
+
+
+def test_supervisor_slows_first_when_constraints_go_stale():
+    sup = SafetySupervisor(SupervisorConfig(constraints_slow_after=3.0, constraints_stop_after=6.0,
+                                            slow_factor=0.4))
+    assert check(sup, has_constraints=True, constraints_stamp=8.0).ok  # 2 s old: fine
+    v = check(sup, has_constraints=True, constraints_stamp=6.0)  # 4 s old
+    assert v.reason == "constraints stale: slowing" and SafetySupervisor.apply(v, 0.5, 0.1) == (0.2, 0.1)
+    assert check(sup, has_constraints=False, constraints_stamp=None).ok  # no constraints: no need
+
+
+def test_supervisor_stops_for_an_obstacle_in_front_only():
+    scan = CLEAR.copy()
+    scan[256] = 0.2  # straight ahead
+    v = check(SafetySupervisor(), scan=scan)
+    assert v.reason == "obstacle in front" and SafetySupervisor.apply(v, 0.5, 0.4) == (0.0, 0.4)
+    side = CLEAR.copy()
+    side[0] = 0.2  # to the right (-90°): no reason to stop
+    assert check(SafetySupervisor(), scan=side).ok
+
+
+def test_pursuit_turns_towards_the_goal_and_slows_for_obstacles():
+    c = PursuitController()
+    scans = np.stack([CLEAR] * 3)
+    v, w = c.command(scans, (2.0, 0.0), (0.0, 0.0))
+    assert v == pytest.approx(c.config.v_max) and w == 0.0
+    v, w = c.command(scans, (0.0, 1.0), (0.0, 0.0))  # goal to the left: turn in place
+    assert v == 0.0 and w > 0
+    v, w = c.command(scans, (0.0, -1.0), (0.0, 0.0))
+    assert v == 0.0 and w < 0
+    blocked = scans.copy()
+    blocked[-1, 250:262] = 0.4  # something 0.4 m ahead
+    v, _ = c.command(blocked, (2.0, 0.0), (0.3, 0.0))
+    assert v < 0.1
+
+
+def test_make_controller():
+    assert isinstance(make_controller("pursuit"), PursuitController)
+    with pytest.raises(ValueError):
+        make_controller("teleop")
+
+
+@pytest.mark.skipif(not POLICY_PATH.exists(), reason="models/policy/policy.npz not trained yet")
+def test_policy_controller_gives_bounded_commands():
+    c = make_controller("policy")
+    v, w = c.command(np.stack([CLEAR] * 3), (2.0, 0.5), (0.0, 0.0))
+    assert math.isfinite(v) and math.isfinite(w)

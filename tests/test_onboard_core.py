@@ -1,0 +1,163 @@
+"""core.step driving the simulator, and the task life cycle (idle, arrived, blocked, failed)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.onboard import core
+from services.sim.simulation import SimConfig, Simulation
+from shared import messages as m
+from shared.world import load_world
+
+
+@pytest.fixture(scope="module")
+def campus():
+    return load_world("campus")
+
+
+def task(goal, constraints=(), active=True, revision=1):
+    return m.Task(task_id="t1", revision=revision, goal_place="place", goal_xy=list(goal),
+                  constraints=list(constraints), active=active, stamp=0.0)
+
+
+def sensor_inputs(sim, t):
+    lz = sim.laser
+    x, y, yaw = sim.robot_pose
+    v, w = sim.robot_velocity
+    scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
+                       ranges=sim.scan(), stamp=t)
+    return core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t))
+
+
+def drive(world, goal, steps, config=None, seed=0):
+    """Run core.step at 10 Hz against the simulator (dt 0.05, two sim steps a cycle)."""
+    sim = Simulation(world, seed, SimConfig(camera_enabled=False))
+    st = core.make_state(world.static_occupancy, config)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal)))
+    statuses, locals_ = [], []
+    for _ in range(steps):
+        t = sim.time
+        st, _ = core.step(st, sensor_inputs(sim, t))
+        st, out = core.step(st, core.Inputs(now=t, tick=True))
+        statuses += [out.status] if out.status else []
+        locals_ += [out.local_path] if out.local_path else []
+        if st.mode in (m.State.ARRIVED, m.State.FAILED, m.State.BLOCKED):
+            break
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    return sim, st, statuses, locals_
+
+
+def test_core_drives_the_simulator_to_a_nearby_place(campus):
+    goal = campus.semantic["fountain"].xy
+    sim, st, statuses, _ = drive(campus, goal, steps=400)
+    assert st.mode == m.State.ARRIVED, statuses[-1]
+    assert statuses[-1].state == m.State.ARRIVED and statuses[-1].task_id == "t1"
+    assert math.dist(sim.robot_pose[:2], goal) <= 0.3 + 0.05
+    assert sim.collisions == 0
+
+
+def test_no_task_means_no_motion(campus):
+    st = core.make_state(campus.static_occupancy)
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st, _ = core.step(st, sensor_inputs(sim, 0.0))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    assert (out.cmd.v, out.cmd.w) == (0.0, 0.0) and st.mode == m.State.IDLE
+
+
+def test_cancelled_task_stops_the_robot(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy)))
+    for k in range(10):
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert out.cmd.v > 0 or abs(out.cmd.w) > 0
+    st, out = core.step(st, core.Inputs(now=1.0, task=task((0, 0), active=False, revision=2)))
+    assert out.status.state == m.State.IDLE and out.status.reason == "task cancelled"
+    st, _ = core.step(st, sensor_inputs(sim, 1.05))
+    st, out = core.step(st, core.Inputs(now=1.05, tick=True))
+    assert (out.cmd.v, out.cmd.w) == (0.0, 0.0)
+
+
+def test_stale_scan_stops_the_robot(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy)))
+    st, _ = core.step(st, sensor_inputs(sim, 0.0))
+    st, out = core.step(st, core.Inputs(now=2.0, tick=True))  # nothing new for 2 s
+    assert (out.cmd.v, out.cmd.w) == (0.0, 0.0) and st.reason == "scan stale"
+
+
+def test_goal_inside_an_obstacle_is_refused(campus):
+    car = next(o for o in campus.objects if o.label == "car")
+    sim, st, statuses, _ = drive(campus, car.pose[:2], steps=5)
+    assert st.mode == m.State.FAILED and "inside an obstacle" in statuses[-1].reason
+
+
+def test_missing_constraints_stop_then_block(campus):
+    cfg = core.NavConfig(blocked_after=3.0)
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, cfg)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [person])))
+    reasons = []
+    for k in range(50):
+        t = k * 0.1
+        st, _ = core.step(st, sensor_inputs(sim, t))
+        st, out = core.step(st, core.Inputs(now=t, tick=True))
+        assert out.cmd.v == 0.0  # perception never answered: no driving blind
+        reasons += [out.status.reason] if out.status else []
+    assert "constraints stale: stopped" in reasons[0]
+    assert st.mode == m.State.BLOCKED and "no progress" in st.reason
+
+
+def test_local_plan_goes_around_a_constraint_disc(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    person = m.Constraint(id=0, phrase="keep away from the person", object="person", label="person", radius=0.6)
+    goal = (27.5, 13.8)  # straight ahead of the start: (24.0, 13.8), yaw 0
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [person])))
+    obj = m.GroundedObject(constraint_id=0, label="person", x=25.6, y=13.8, radius=0.6, confidence=0.9)
+    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0,
+                                                                                  objects=[obj])))
+    st, _ = core.step(st, sensor_inputs(sim, 0.0))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    assert out.global_path is not None and out.local_path is not None
+    for path in (out.global_path.poses, out.local_path.poses):
+        assert np.hypot(path[:, 0] - 25.6, path[:, 1] - 13.8).min() > 0.6
+    # and the costmap has the disc as lethal
+    rc = out.costmap.world_to_cell((25.6, 13.8))
+    assert out.costmap.data[rc[0], rc[1]] == 254
+
+
+def test_replans_when_a_constraint_blocks_the_path_or_the_robot_strays(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0))
+    person = m.Constraint(id=0, phrase="avoid people", object="people", label="person", radius=0.6)
+    goal = (30.0, 13.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [person])))
+    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0)))
+    st, _ = core.step(st, sensor_inputs(sim, 0.0))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    first = out.global_path.poses
+    assert np.abs(first[:, 1] - 13.8).max() < 0.3  # nothing in the way: straight
+    # a person steps onto the route: the next cycle after the re-plan interval goes around
+    obj = m.GroundedObject(constraint_id=0, label="person", x=27.0, y=13.8, radius=0.6, confidence=0.9, track_id=1)
+    st, _ = core.step(st, core.Inputs(now=1.5, constraints=m.GroundedObjects(task_id="t1", frame_stamp=1.5,
+                                                                                  objects=[obj])))
+    st, _ = core.step(st, sensor_inputs(sim, 1.5))
+    st, out = core.step(st, core.Inputs(now=1.5, tick=True))
+    assert out.global_path is not None and st.plans["blocked"] == 1
+    assert np.hypot(out.global_path.poses[:, 0] - 27.0, out.global_path.poses[:, 1] - 13.8).min() > 0.6
+    # the robot is carried 1.5 m off the path: re-planned from where it is
+    sim.set_robot_pose((25.0, 12.0, 0.0))
+    st, _ = core.step(st, core.Inputs(now=3.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=3.0,
+                                                                                  objects=[obj])))
+    st, _ = core.step(st, sensor_inputs(sim, 3.0))
+    st, out = core.step(st, core.Inputs(now=3.0, tick=True))
+    assert out.global_path is not None and st.plans["strayed"] == 1
+    assert np.allclose(out.global_path.poses[0], (25.0, 12.0))

@@ -1,0 +1,147 @@
+"""RRT on the shipped maps, goal snapping and refusal, determinism; A* against brute-force Dijkstra."""
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+
+from services.onboard.planning import (GlobalPlanner, GlobalPlannerConfig, astar, free_cells, local_plan,
+                                       path_cost, step_costs)
+from services.onboard.costmap import Grid
+from shared.world import load_world
+
+
+@pytest.fixture(scope="module", params=["campus", "lab"])
+def world(request):
+    return load_world(request.param)
+
+
+def collision_free(world, path, clearance):
+    """Every point every 1 cm along the path keeps `clearance` from the static map."""
+    omap = world.static_occupancy
+    pts = [a + (b - a) * t for a, b in zip(path[:-1], path[1:])
+           for t in np.linspace(0, 1, max(2, int(np.hypot(*(b - a)) / 0.01)))]
+    return bool(omap.is_free(np.array(pts), clearance).all())
+
+
+def test_rrt_paths_are_collision_free(world):
+    planner = GlobalPlanner(world.static_occupancy)
+    start = world.robot_start[:2]
+    for place in world.places[::2]:  # several places, every other one
+        result = planner.plan(start, place.xy)
+        assert result.path is not None, (place.name, result.reason)
+        assert np.allclose(result.path[0], start) and np.allclose(result.path[-1], result.goal)
+        assert math.dist(result.goal, place.xy) < 1e-9
+        # the start itself may be closer to a wall than the clearance; the rest keeps it (less a
+        # little: OMPL checks motions at half a cell)
+        assert collision_free(world, result.path[1:], 0.25 - 0.05), place.name
+
+
+def test_rrtstar_is_selectable_and_no_longer_than_a_straight_line_bound():
+    w = load_world("campus")
+    planner = GlobalPlanner(w.static_occupancy, GlobalPlannerConfig(planner="rrtstar", time_limit=0.3))
+    r = planner.plan(w.robot_start[:2], w.semantic["fountain"].xy)
+    assert r.path is not None and collision_free(w, r.path[1:], 0.2)
+    with pytest.raises(ValueError):
+        GlobalPlanner(w.static_occupancy, GlobalPlannerConfig(planner="prm"))
+
+
+def test_goal_in_an_obstacle_is_moved_or_refused():
+    w = load_world("campus")
+    omap = w.static_occupancy
+    planner = GlobalPlanner(omap, GlobalPlannerConfig(goal_snap_limit=1.0))
+    obj = next(o for o in w.objects if o.label == "car")  # a car: ~2 m long, so its centre is deep inside
+    deep = planner.plan(w.robot_start[:2], obj.pose[:2])
+    assert deep.path is None and "inside an obstacle" in deep.reason
+    table = next(o for o in w.objects if o.label == "bench")
+    near = planner.plan(w.robot_start[:2], table.pose[:2])
+    assert near.path is not None and 0 < math.dist(near.goal, table.pose[:2]) <= 1.0
+    assert free_cells(omap, 0.25)[tuple(omap.world_to_cell(near.goal))]
+
+
+def test_same_inputs_give_the_same_plan():
+    w = load_world("lab")
+    a = GlobalPlanner(w.static_occupancy).plan(w.robot_start[:2], w.semantic["kitchen"].xy).path
+    b = GlobalPlanner(w.static_occupancy).plan(w.robot_start[:2], w.semantic["kitchen"].xy).path
+    assert np.array_equal(a, b)
+
+
+def test_constraint_discs_push_the_plan_around():
+    w = load_world("campus")
+    planner = GlobalPlanner(w.static_occupancy)
+    start, goal = (24.0, 13.8), (27.5, 13.8)
+    disc = (25.75, 13.8, 0.6)
+    r = planner.plan(start, goal, [disc])
+    assert r.path is not None
+    assert np.hypot(r.path[:, 0] - disc[0], r.path[:, 1] - disc[1]).min() >= disc[2] + 0.2
+
+
+# -- A* ----------------------------------------------------------------------------------------
+
+def dijkstra(cost, start, goal, weight):
+    """Brute force: plain Dijkstra over all cells with the same step costs."""
+    mult = step_costs(cost, weight)
+    h, w = cost.shape
+    dist = {start: 0.0}
+    heap = [(0.0, start)]
+    done = set()
+    while heap:
+        d, (r, c) = heapq.heappop(heap)
+        if (r, c) in done:
+            continue
+        done.add((r, c))
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                nr, nc = r + dr, c + dc
+                if (dr or dc) and 0 <= nr < h and 0 <= nc < w and np.isfinite(mult[nr, nc]):
+                    nd = d + (math.sqrt(2) if dr and dc else 1.0) * mult[nr, nc]
+                    if nd < dist.get((nr, nc), math.inf):
+                        dist[(nr, nc)] = nd
+                        heapq.heappush(heap, (nd, (nr, nc)))
+    return dist.get(goal, math.inf)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_astar_is_optimal_on_random_grids(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(6, 16))
+    cost = rng.integers(0, 253, (n, n)).astype(np.uint8)
+    cost[rng.random((n, n)) < 0.25] = 254
+    start, goal = (0, 0), (n - 1, n - 1)
+    cost[start] = cost[goal] = 0
+    best = dijkstra(cost, start, goal, 3.0)
+    path, reached = astar(cost, start, goal, 3.0)
+    if best == math.inf:
+        assert not reached
+        return
+    assert reached and tuple(path[0]) == start and tuple(path[-1]) == goal
+    steps = np.abs(np.diff(path, axis=0))
+    assert steps.max() <= 1 and (steps.sum(axis=1) > 0).all()  # 8-connected moves
+    assert (cost[path[:, 0], path[:, 1]] < 253).all()  # never through lethal or inscribed cells
+    assert path_cost(cost, path, 3.0) == pytest.approx(best, rel=1e-9)
+
+
+def test_astar_pays_for_inflation():
+    cost = np.zeros((9, 15), np.uint8)
+    cost[4, 3:12] = 200  # an expensive band straight across the direct line
+    cost[4, 7] = 0
+    path, _ = astar(cost, (4, 0), (4, 14), weight=3.0)
+    assert (cost[path[:, 0], path[:, 1]] == 0).all()  # goes around the band, not along it
+    path0, _ = astar(cost, (4, 0), (4, 14), weight=0.0)
+    assert len(path0) == 15  # with no weight: the straight line
+
+
+def test_unreachable_goal_gives_the_closest_reachable_cell():
+    cost = np.zeros((10, 10), np.uint8)
+    cost[:, 5] = 254
+    path, reached = astar(cost, (5, 0), (5, 9))
+    assert not reached and tuple(path[-1]) == (5, 4)
+
+
+def test_local_plan_moves_a_goal_out_of_a_lethal_cell():
+    data = np.zeros((80, 80), np.uint8)
+    data[38:44, 58:64] = 254  # an obstacle on the goal
+    grid = Grid(data, (0.0, 0.0), 0.05)
+    xy, reached = local_plan(grid, (1.0, 2.0), (3.05, 2.05))
+    assert reached and 0.05 < math.dist(xy[-1], (3.05, 2.05)) < 0.3
