@@ -1,0 +1,54 @@
+"""The whole local dataflow on loopback: simulator, nlp and onboard as real processes. An instruction
+goes in as text; the robot must reach the place without a collision, and must not move on one it
+did not understand."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from shared import keys, messages
+from shared.world import load_world
+from tests.conftest import output, stop, wait_until
+
+
+@pytest.fixture
+def dataflow(router, tmp_path):
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0"),
+             router.spawn("nlp", "--map", "campus"),
+             router.spawn("onboard", "--world", "campus", "--record", str(tmp_path / "onboard.mcap"))]
+    yield procs
+    for p in reversed(procs):
+        stop(p)
+
+
+def test_an_instruction_drives_the_robot_to_the_place(router, dataflow):
+    sim, nlp, onboard = dataflow
+    with router.node("e2e") as node:
+        statuses, truth, odom = [], [], []
+        node.subscribe(keys.STATUS, statuses.append)
+        node.subscribe(keys.SIM_TRUTH, truth.append, latest=True)
+        node.subscribe(keys.ODOM, odom.append, latest=True)
+        spin = lambda: node.spin_once(0.05)  # noqa: E731
+        assert wait_until(lambda: (spin(), any(s.node == "nlp" and s.reason.startswith("ready") for s in statuses))[1],
+                          120.0), output(nlp)
+        assert wait_until(lambda: (spin(), bool(odom))[1], 30.0), output(sim)
+        pub = node.publisher(keys.INSTRUCTION)
+        assert pub.wait_for_subscribers(10.0)
+        time.sleep(0.5)
+
+        start = odom[-1]
+        pub.put(b"go to the moon")  # not a place of the campus: refused, and the robot stays put
+        assert wait_until(lambda: (spin(), any(s.state == messages.State.FAILED for s in statuses))[1], 30.0)
+        time.sleep(2.0)
+        spin()
+        assert math.hypot(odom[-1].x - start.x, odom[-1].y - start.y) < 0.05
+
+        pub.put(b"robot, please go to the fountain")
+        arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
+        assert wait_until(lambda: (spin(), arrived())[1], 120.0), output(onboard)
+        fountain = load_world("campus").semantic["fountain"].xy
+        assert math.hypot(odom[-1].x - fountain[0], odom[-1].y - fountain[1]) < 0.5
+        assert truth and truth[-1].collisions == 0
