@@ -63,14 +63,36 @@ def bench_vec_env(scenario: str, steps: int = 200, **kw) -> float:
     return steps * 16 / (time.perf_counter() - t0)
 
 
-def run() -> dict:
-    return {
-        "sim_steps_per_s_20_people_with_laser": round(bench_sim_steps(), 1),
-        "rgbd_fps_320x240": round(bench_rgbd(), 1),
-        "vec_env_robot_steps_per_s_16_robots_random": round(bench_vec_env("random"), 1),
-        "vec_env_robot_steps_per_s_16_robots_campus": round(bench_vec_env("campus"), 1),
-        "vec_env_robot_steps_per_s_16_robots_circle_crossing_10": round(bench_vec_env("circle_crossing", people=10), 1),
-    }
+def bench_sim_steps_no_laser(seconds: float = 2.0) -> float:
+    """The same loop without the scan: what the laser costs."""
+    from services.sim import SimConfig, Simulation
+    sim = Simulation(_campus_20(), seed=0, config=SimConfig(camera_enabled=False))
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        sim.step(0.4, 0.2 * np.sin(n * 0.01))
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def run(quick: bool = False) -> dict:
+    seconds, frames, steps = (1.0, 15, 50) if quick else (3.0, 60, 200)
+    with_laser, without = bench_sim_steps(seconds), bench_sim_steps_no_laser(seconds / 2)
+    fps = bench_rgbd(frames)
+    realtime = 1 / 0.05  # the simulator's default dt
+    rows = [
+        {"metric": "sim steps/s, campus, 20 people, a 512-beam scan each step", "value": f"{with_laser:,.0f}",
+         "baseline": f"{with_laser / realtime:.0f}x real time; without the scan {without:,.0f}/s",
+         "target": ">= 1,000", "ok": with_laser >= 1000},
+        {"metric": "RGB-D frames/s, 320x240, colour + depth + instance masks", "value": f"{fps:.1f}",
+         "baseline": f"{fps / 5:.1f}x the 5 Hz the dataflow publishes", "target": ">= 30", "ok": fps >= 30},
+    ]
+    for scenario, kw in (("random", {}), ("campus", {}), ("circle_crossing", {"people": 10})):
+        rate = bench_vec_env(scenario, steps, **kw)
+        rows.append({"metric": f"RL env robot-steps/s, 16 robots, {scenario}", "value": f"{rate:,.0f}",
+                     "baseline": "", "target": "", "ok": None})
+    return {"title": "Simulator: physics + laser, camera, RL environment (CPU, software GL)", "rows": rows,
+            "notes": "Rendering is MuJoCo 4 on EGL with llvmpipe (no GPU); shadows and anti-aliasing are off "
+                     "(18 fps with MuJoCo's defaults, measured when the renderer was written)."}
 
 
 if __name__ == "__main__":

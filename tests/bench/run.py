@@ -21,7 +21,9 @@ RESULTS_MD = HERE / "RESULTS.md"
 
 
 def machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.platform()}"
+    load = os.getloadavg()[0]  # other work on the machine while it ran: read the figures in its light
+    return (f"{platform.machine()}, {os.cpu_count()} CPUs, load average {load:.1f} at the start, "
+            f"Python {platform.python_version()}, {platform.platform()}")
 
 
 def render(results: dict) -> str:
@@ -55,9 +57,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.names or available:
         print(f"bench {name} ...", flush=True)
         module = importlib.import_module(f"tests.bench.bench_{name}")
-        t = time.time()
+        t, where = time.time(), machine()
         r = module.run(quick=args.quick)
-        r.update(date=time.strftime("%Y-%m-%d %H:%M"), machine=machine(), seconds=time.time() - t)
+        r.update(date=time.strftime("%Y-%m-%d %H:%M"), machine=where, seconds=time.time() - t)
         for row in r["rows"]:
             print(f"  {row['metric']}: {row['value']}  {row.get('baseline', '')}", flush=True)
         results[name] = r
