@@ -67,7 +67,7 @@ _RELATIONS = [
 ]
 _OBJECT_STOP = {"in", "on", "at", "near", "by", "with", "over", "under", "behind", "next", "beside", "inside",
                 "outside", "along", "when", "while", "as", "because", "if", "who", "which", "that's", "please",
-                "and", "or", "to", "you", "ok", "okay", "thanks", "like", "from", "there", "here", "too", "too."}
+                "to", "you", "ok", "okay", "thanks", "like", "from", "there", "here", "too"}
 _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange pink purple big small large little tiny
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
@@ -193,7 +193,7 @@ class Grounder:
     def lexicon_objects(self, toks: list[str]) -> list[tuple[str, str]]:
         """(object words, label) for every lexicon noun in the phrase, longest match first, with the
         determiners and adjectives said before it: "give the big dogs a wide berth" -> the big dogs."""
-        found, i = [], len(toks) - 1
+        found = []
         taken = [False] * len(toks)
         for n in (3, 2, 1):
             for i in range(len(toks) - n + 1):
@@ -275,7 +275,7 @@ class Grounder:
                 pending.append((len(out) - 1, " ".join(w for w in toks if w not in _SIZE_COLOUR) or obj))
         if pending:
             sims = self.embedder.encode([p for _, p in pending]) @ self._label_vecs.T
-            for (k, text), row in zip(pending, sims):
+            for (k, _text), row in zip(pending, sims):
                 best_per_label: dict[str, float] = {}
                 for (lab, _), s in zip(self._label_forms, row):
                     best_per_label[lab] = max(best_per_label.get(lab, -1.0), float(s))

@@ -28,7 +28,7 @@ _CLAUSE_STARTERS = {
     "thanks", "thank", "okay", "ok", "well", "um", "uh", "like", "robot", "hey", "now", "just", "then",
     "stop", "cancel", "avoiding", "keeping", "staying", "watching", "minding", "not", "no", "if",
     "when", "once", "after", "before", "let's", "lets", "can", "could", "would", "will", "need",
-    "want", "i'd", "i'm", "head", "careful", "pass", "turn", "follow", "use", "wait", "slow",
+    "want", "i'd", "i'm", "careful", "pass", "turn", "follow", "use", "wait", "slow",
 }
 
 
@@ -51,8 +51,8 @@ _SAME_CLAUSE_BEFORE = {
     "to", "and", "or", "please", "pls", "plz", "kindly", "you", "you'd", "you'll", "i", "i'd", "we", "robot",
     "just", "now", "then", "also", "can", "could", "would", "will", "must", "should", "need", "gonna",
     "wanna", "let's", "lets", "me", "us", "don't", "dont", "not", "never", "always", "first", "quickly",
-    "carefully", "slowly", "go", "come", "so", "hey", "buddy", "and", "um", "uh", "okay", "ok", "well",
-    "alright", "now", "do", "did", "try", "it", "that", "there", "here", "away", "clear", "far", "safe",
+    "carefully", "slowly", "go", "come", "so", "hey", "buddy", "um", "uh", "okay", "ok", "well",
+    "alright", "do", "did", "try", "it", "that", "there", "here", "away", "clear", "far", "safe",
 }
 
 
