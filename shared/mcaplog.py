@@ -56,7 +56,9 @@ class LogWriter:
         """Append one sample; times in seconds (default: now, and the record's stamp)."""
         log_time = time.time() if log_time is None else log_time
         if publish_time is None:
-            publish_time = messages.peek(payload)[1] or log_time
+            publish_time = messages.peek(payload)[1]
+        if publish_time is None or not 0 <= publish_time < 1.8e10:  # a nanosecond count must fit 64 bits
+            publish_time = log_time
         cid = self._channel(key)
         self._sequence[cid] += 1
         self._writer.add_message(cid, log_time=int(log_time * 1e9), data=bytes(payload),

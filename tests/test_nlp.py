@@ -155,6 +155,31 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+@pytest.mark.parametrize("text", ["stop", "stop moving", "please stop here", "emergency stop", "hold on, don't move",
+                                  "never mind", "cancel that", "stop, go to the moon", "halt!"])
+def test_every_way_of_saying_stop_stops(parser, text):
+    assert parser.parse(text).kind == "stop"
+
+
+def test_a_place_named_stop_is_a_goal_not_a_stop():
+    campus = Parser(load_places("campus"), shared_embedder())
+    assert campus.parse("go to the bus stop").goal["place"] == "bus stop"
+    assert campus.parse("stop, go to the bus stop instead").kind == "task"
+
+
+def test_stop_cancels_even_when_the_service_knows_no_task(parser):
+    """After an nlp restart the robot may still be driving: "stop" must still send a cancel."""
+    task, status = TaskBook().apply(parser.parse("stop"), messages.Instruction(text="stop"))
+    assert task is not None and not task.active and status.state == messages.State.IDLE
+
+
+def test_an_unknown_goal_leaves_the_running_task_alone_and_says_so(parser):
+    book = TaskBook()
+    book.apply(parser.parse("go to the cafe"), messages.Instruction(text="go to the cafe"))
+    task, status = book.apply(parser.parse("go to the moon"), messages.Instruction(text="go to the moon"))
+    assert task is None and "the current task goes on" in status.reason and book.task.active
+
+
 def test_parse_cli_prints_the_evaluation_interface(tmp_path):
     path = tmp_path / "map.json"
     path.write_text(json.dumps({"name": "paper", "places": PAPER_PLACES}))

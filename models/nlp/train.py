@@ -138,12 +138,12 @@ def train_one(kind: str, args: Args, train, test, embedder) -> tuple[model.Phras
     return net, {"kind": kind, "loss": losses, "test_acc": accs, "final_acc": acc, "confusion": confusion.tolist()}
 
 
-def end_to_end(rows: list[dict], classifier: model.Classifier, embedder: Embedder) -> dict:
+def end_to_end(rows: list[dict], all_rows: list[dict], classifier: model.Classifier, embedder: Embedder) -> dict:
     """Goal place and constraint labels of whole test instructions, grounded against one map that
     holds every place named in the data (46 places: harder than either world alone)."""
     from services.nlp.parser import Parser
 
-    places = sorted({r["goal"] for r in rows + _train_rows() if r.get("goal")})
+    places = sorted({r["goal"] for r in all_rows if r.get("goal")})
     parser = Parser([{"name": p, "xy": [0.0, 0.0]} for p in places], embedder, classifier=classifier)
     goal_ok = cons_ok = both = 0
     errors = []
@@ -188,10 +188,6 @@ def goal_grounding_check(rows: list[dict], embedder: Embedder) -> dict:
     return out
 
 
-def _train_rows() -> list[dict]:
-    return [json.loads(line) for line in open(Args.data) if '"split": "train"' in line]
-
-
 def plot(results: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -215,7 +211,8 @@ def report(args: Args, results, e2e, goals, n_train, n_test, seconds) -> str:
              f"Adam lr {args.lr}, batch {args.batch_size}, embedding {args.embed_dim}, hidden {args.hidden}, "
              f"dropout {args.dropout}).", "",
              f"Training phrases: {n_train} (train split, annotated + our splitter's); test phrases: {n_test} "
-             "(annotated phrases of the held-out test split, never trained on).", "",
+             "(annotated phrases of the held-out test split, whose instructions are never trained on; short "
+             "phrases such as \"go to the library\" also occur, word for word, in train).", "",
              "| network | test accuracy | final training loss | paper accuracy | paper loss |", "|---|---|---|---|---|"]
     paper = {"lstm": ("82%", "~0.15"), "bilstm": ("88%", "~0.05"), "att-bilstm": ("96%", "~0.006")}
     for r in results:
@@ -264,9 +261,10 @@ def main() -> None:
         print(f"{kind}: test accuracy {r['final_acc']:.3f}", flush=True)
     out = Path(args.out)
     best = nets["att-bilstm"]
-    e2e = end_to_end(test_rows, model.Classifier(best, embedder), embedder)
+    all_rows = [json.loads(line) for line in open(args.data)]
+    e2e = end_to_end(test_rows, all_rows, model.Classifier(best, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
-    goals = goal_grounding_check([json.loads(line) for line in open(args.data)], embedder)
+    goals = goal_grounding_check(all_rows, embedder)
     model.save(best, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in results})
     plot(results, out / "loss_curves.png")
     (out / "REPORT.md").write_text(report(args, results, e2e, goals, len(train), len(test), time.time() - t0))

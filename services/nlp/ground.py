@@ -121,6 +121,8 @@ class Grounder:
             forms = [p["name"], *p.get("aliases", []), *synonyms.get(p["name"].lower(), [])]
             self.places.append(Place(p["name"], tuple(p["xy"]), list(dict.fromkeys(f.lower() for f in forms))))
         self._forms = [(i, f) for i, p in enumerate(self.places) for f in p.forms]
+        # Every way of naming a place, here or not, longest first: "bus stop" is not a "stop".
+        self.place_forms = sorted({f for _, f in self._forms} | set(self.absent_forms), key=len, reverse=True)
         self._form_vecs = embedder.encode([f for _, f in self._forms]) if self._forms else np.zeros((0, 384))
         labels = _load_json("coco_synonyms.json") if use_lexicons else {}
         self.lexicon = {}  # word or phrase -> label

@@ -21,18 +21,18 @@ from shared import messages
 MAX_CHARS = 500  # longer input is refused, not truncated: a cut instruction could change its meaning
 WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "nlp" / "phrase_classifier.pt"
 
-_STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "quit", "enough", "nevermind", "never", "mind", "forget",
-               "it", "that", "wait", "hold", "on", "please", "robot", "now", "right", "ok", "okay", "the", "task",
-               "everything", "thats", "that's", "all", "just", "oh", "no", "hey", "actually", "there", "sorry",
-               "stay", "put", "still", "don't", "dont", "move", "go", "anywhere", "we're", "done", "call", "off"}
-_STOP_TRIGGERS = {"stop", "cancel", "halt", "abort", "freeze", "nevermind", "enough", "forget"}
+_STOP_TRIGGERS = {"stop", "cancel", "halt", "abort", "freeze"}
+_STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move")
 
 
-def is_stop(phrase: str) -> bool:
-    """'stop', 'cancel that', 'never mind', 'hold on, don't move': an instruction to end the task."""
-    w = words(phrase)
-    mind = "never" in w and "mind" in w
-    return bool(w) and (mind or bool(_STOP_TRIGGERS & set(w))) and set(w) <= _STOP_WORDS
+def is_stop(phrase: str, place_forms: list[str] = ()) -> bool:
+    """'stop', 'cancel that', 'never mind', 'emergency stop', 'hold on, don't move': end the task.
+    A stop word anywhere counts ("stop moving", "please stop here"): stopping is the safe reading;
+    only a place's own name does not ("go to the bus stop")."""
+    low = " " + " ".join(words(phrase)) + " "
+    for form in place_forms:
+        low = low.replace(f" {form} ", " ")
+    return bool(_STOP_TRIGGERS & set(low.split())) or any(f" {p} " in low for p in _STOP_PHRASES)
 
 
 @dataclass
@@ -103,10 +103,10 @@ class Parser:
                          known_places=known)
         phrase_texts = split_phrases(text)
         phrases = self.classify(phrase_texts)
-        stop = any(is_stop(p.text) for p in phrases)
+        stop = False
         for p in phrases:
-            if is_stop(p.text):
-                p.label = "uninformative"  # a stop word is neither a goal nor a constraint
+            if is_stop(p.text, self.grounder.place_forms):
+                stop, p.label = True, "uninformative"  # a stop word is neither a goal nor a constraint
         goals = [p for p in phrases if p.label == "goal"]
         goal, unknown = None, None
         if goals:
@@ -124,12 +124,12 @@ class Parser:
             radius = self.grounder.radius(p.text)
             for om in matches:
                 constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))
-        if unknown is not None:
-            kind, reason = "none", f"unknown goal {unknown!r}: known places are {', '.join(known)}"
-        elif goal is not None:
+        if goal is not None:  # "stop, go to the kitchen instead" is a new task
             kind, reason = "task", ""
-        elif stop:
+        elif stop:  # before an unknown goal: "stop, go to the moon" must still stop
             kind, reason = "stop", ""
+        elif unknown is not None:
+            kind, reason = "none", f"unknown goal {unknown!r}: known places are {', '.join(known)}"
         elif constraints:
             kind, reason = "followup", ""
         else:
@@ -170,8 +170,10 @@ class TaskBook:
         dropped = [c.object for c in parse.constraints if not c.label]
         note = f"; ignored {', '.join(repr(d) for d in dropped)}: not an object the camera can recognise" if dropped else ""
         if parse.kind == "stop":
-            if self.task is None or not self.task.active:
-                return None, status(messages.State.IDLE, "stopped (no task was running)")
+            if self.task is None:  # we may have restarted while the robot drives: cancel whatever runs
+                cancel = messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False,
+                                       instruction=parse.text, instruction_id=instruction.id)
+                return cancel, status(messages.State.IDLE, "stopped")
             self.task = _revise(self.task, active=False, instruction=instruction)
             return self.task, status(messages.State.IDLE, "task cancelled", self.task.task_id)
         if parse.kind == "task":
@@ -188,7 +190,9 @@ class TaskBook:
             self.task = _revise(self.task, instruction=instruction,
                                 constraints=self.task.constraints + _constraints(grounded, len(self.task.constraints)))
             return self.task, status(messages.State.PLANNING, f"added {len(grounded)} constraint(s){note}", self.task.task_id)
-        return None, status(messages.State.FAILED, parse.reason)
+        running = self.task is not None and self.task.active
+        return None, status(messages.State.FAILED, parse.reason + ("; the current task goes on" if running else ""),
+                            self.task.task_id if running else "")
 
 
 def _constraints(results: list[ConstraintResult], first_id: int) -> list[messages.Constraint]:

@@ -153,6 +153,7 @@ class SafetySupervisor:
             if age > cfg.constraints_slow_after:
                 return Verdict(cfg.slow_factor, True, "constraints stale: slowing")
         r = np.asarray(scan, np.float64)
+        r = np.where(np.isnan(r), 0.0, r)  # an invalid return may hide anything: treat it as too close
         a = self.laser.angles(len(r))
         front = np.abs(a) <= cfg.front_half_angle
         near = float(r[front].min()) if front.any() else math.inf
@@ -162,4 +163,6 @@ class SafetySupervisor:
 
     @staticmethod
     def apply(verdict: Verdict, v: float, w: float) -> tuple[float, float]:
+        if not (math.isfinite(v) and math.isfinite(w)):
+            return 0.0, 0.0  # a controller fault never reaches the base
         return v * min(1.0, verdict.scale), (w if verdict.allow_turn else 0.0)

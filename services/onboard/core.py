@@ -110,7 +110,18 @@ def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
 # -- inputs ------------------------------------------------------------------------------------
 
 
+def _finite(*values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
 def _on_task(s: State, task: m.Task) -> None:
+    if task.active and (len(task.goal_xy) != 2 or not _finite(*task.goal_xy)):
+        s.mode, s.reason = m.State.FAILED, f"task {task.task_id} has no usable goal {task.goal_xy!r}"
+        s.task, s.path, s.plan_for = None, None, None
+        return
+    if s.task is None or task.task_id != s.task.task_id:
+        # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
+        s.discs, s.constraints_stamp = {}, None
     s.task = task
     if not task.active:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
@@ -120,18 +131,23 @@ def _on_task(s: State, task: m.Task) -> None:
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
 
 
-def _on_constraints(s: State, msg: m.GroundedObjects) -> None:
+def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> None:
     if s.task is not None and msg.task_id and msg.task_id != s.task.task_id:
         return  # perception still answering an older task
-    s.constraints_stamp = msg.frame_stamp
+    if msg.frame != "map":
+        return  # the planner works in the map frame only
+    s.constraints_stamp = min(msg.frame_stamp, now)  # a stamp from the future counts as now
     for i, o in enumerate(msg.objects):
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
         s.discs[key] = Disc(o.x, o.y, o.radius, msg.frame_stamp, o.vx, o.vy, o.label, key)
 
 
-def _on_scan(s: State, scan: m.LaserScan) -> None:
-    s.scans.append(np.asarray(scan.ranges, np.float32))
-    s.scan_stamp = scan.stamp
+def _on_scan(s: State, scan: m.LaserScan, now: float) -> None:
+    ranges = np.asarray(scan.ranges, np.float32)
+    if ranges.ndim != 1 or (s.scans and len(s.scans[-1]) != len(ranges)):
+        s.scans.clear()  # a different laser layout: do not stack it with the old one
+    s.scans.append(ranges)
+    s.scan_stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     s.supervisor.laser = laser
     if hasattr(s.controller, "laser"):
@@ -180,9 +196,10 @@ def _path_blocked(s: State, discs) -> bool:
     ahead = s.path[s.path_index:]
     clearance = s.config.planner.clearance
     for x, y, a in discs:
-        if (np.hypot(ahead[:, 0] - x, ahead[:, 1] - y) < a + clearance * 0.5).any():
-            # A goal inside a disc cannot be planned around: do not re-plan forever for it.
-            return math.hypot(s.goal[0] - x, s.goal[1] - y) > a + clearance
+        hit = (np.hypot(ahead[:, 0] - x, ahead[:, 1] - y) < a + clearance * 0.5).any()
+        # A goal inside a disc cannot be planned around: do not re-plan forever for that one.
+        if hit and math.hypot(s.goal[0] - x, s.goal[1] - y) > a + clearance:
+            return True
     return False
 
 
@@ -201,6 +218,9 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
         return 0.0, 0.0
     if s.odom is None:
         s.reason = "waiting for odometry"
+        return 0.0, 0.0
+    if s.odom.frame != "map":
+        s.reason = f"odometry is in {s.odom.frame!r}: a map-frame pose (localisation) is needed"
         return 0.0, 0.0
     pose = (s.odom.x, s.odom.y, s.odom.yaw)
     t0 = time.perf_counter()
@@ -278,11 +298,13 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     if inputs.task is not None:
         _on_task(s, inputs.task)
     if inputs.constraints is not None:
-        _on_constraints(s, inputs.constraints)
+        _on_constraints(s, inputs.constraints, inputs.now)
     if inputs.scan is not None:
-        _on_scan(s, inputs.scan)
-    if inputs.odom is not None:
-        s.odom = inputs.odom
+        _on_scan(s, inputs.scan, inputs.now)
+    if inputs.odom is not None and _finite(inputs.odom.x, inputs.odom.y, inputs.odom.yaw, inputs.odom.stamp):
+        odom = inputs.odom
+        odom.stamp = min(odom.stamp, inputs.now)
+        s.odom = odom
     if inputs.tick:
         now = inputs.now
         s.cycles += 1

@@ -274,6 +274,9 @@ class LayeredCostmap:
         self.config = config
         n = int(round(config.size_m / config.resolution))
         self.grid = Grid(np.zeros((n, n), np.uint8), (0.0, 0.0), config.resolution)
+        if occupancy is not None and not math.isclose(occupancy.resolution, config.resolution):
+            raise ValueError(f"the costmap's resolution ({config.resolution} m) must equal the map's "
+                             f"({occupancy.resolution} m)")
         self.map = occupancy
         available = {
             "static": lambda: StaticLayer(occupancy, config.size_m / 2) if occupancy is not None else None,

@@ -63,7 +63,11 @@ class Onboard:
 
     def _record(self, key: str, payload: bytes, t: float) -> None:
         if self.writer is not None:
-            self.writer.write(key, payload, log_time=t)
+            try:
+                self.writer.write(key, payload, log_time=t)
+            except Exception as e:  # a log problem must never stop navigation
+                self.node.counters.inc("record.errors")
+                self.node.warn_limited("record", "could not record a sample", key=key, error=str(e))
 
     def send(self, topic: keys.Topic, msg, t: float) -> None:
         payload = messages.encode(msg)
@@ -80,13 +84,17 @@ class Onboard:
             self.node.warn_limited(topic.suffix, "dropped malformed sample", key=key, error=str(e))
             return
         now = time.time()
-        self._record(key, payload, now)
         self.state, out = core.step(self.state, core.Inputs(now=now, **{INPUTS[topic]: msg}))
+        self._record(key, payload, now)
         self.publish(out, now)
 
     def tick(self) -> None:
         now = time.time()
-        self.state, out = core.step(self.state, core.Inputs(now=now, tick=True))
+        try:
+            self.state, out = core.step(self.state, core.Inputs(now=now, tick=True))
+        except Exception:
+            self.send(keys.CMD_VEL, messages.VelocityCommand(v=0.0, w=0.0, stamp=now), now)  # fail stopped
+            raise  # counted and logged by the node
         self.publish(out, now)
         if out.costmap is not None:
             self.last_grid = out.costmap

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.onboard.costmap import INSCRIBED, MAX_NON_OBSTACLE
+from services.onboard.costmap import INSCRIBED, LETHAL, MAX_NON_OBSTACLE
 from shared.world import OccupancyMap
 
 
@@ -197,7 +197,8 @@ def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weigh
         # connected blocked blob around the start becomes passable, at a high price.
         blocked = (cost >= INSCRIBED).astype(np.uint8)
         _, labels = cv2.connectedComponents(blocked, connectivity=8)
-        blob = (labels == labels[start]).ravel()
+        blob = ((labels == labels[start]) & (cost < LETHAL)).ravel()  # never through a wall
+        blob[start[0] * w + start[1]] = True
         mult = mult.copy()
         mult[blob] = 50.0
     sr, sc = start
