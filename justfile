@@ -27,6 +27,18 @@ bench *ARGS:
 train-nlp *ARGS:
     python -m models.nlp.train {{ARGS}}
 
+# train the PPO collision-avoidance policy (resumable: add --resume); writes models/policy/
+train-policy *ARGS:
+    python -m models.policy.train_ppo {{ARGS}}
+
+# evaluate the policy against the ORCA and go-straight baselines (CrowdNav-style metrics)
+eval-policy *ARGS:
+    snhi eval-policy {{ARGS}}
+
+# train the light Mask R-CNN on rendered scenes (resumable: add --resume); writes models/perception/
+train-perception *ARGS:
+    python -m models.perception.train {{ARGS}}
+
 # parse an instruction against a world's (or a JSON file's) places, e.g. just parse lab "go to the canteen"
 parse MAP TEXT:
     snhi parse --map {{MAP}} "{{TEXT}}"

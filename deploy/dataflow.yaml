@@ -32,6 +32,10 @@ nodes:
     host: gpu
     cmd: snhi nlp --map campus
 
+  - id: perception
+    host: gpu
+    cmd: snhi perception   # the light Mask R-CNN on the CPU; --model resnet50 on a real GPU host
+
   - id: sim
     host: robot            # stands in for the Turtlebot driver, on the same keys
     cmd: snhi sim --world campus

@@ -20,6 +20,8 @@ COMMANDS = {
     "nlp": ("services.nlp.node", "the nlp service: instruction -> grounded Task"),
     "parse": ("services.nlp.cli:parse", "parse an instruction against a semantic map (prints JSON)"),
     "classify": ("services.nlp.cli:classify", "classify phrases from stdin (prints JSON lines)"),
+    "perception": ("services.perception.node", "the perception service: Mask R-CNN + depth -> grounded constraints"),
+    "eval-policy": ("services.policy_eval.eval", "fixed-seed evaluation of the RL policy against two baselines"),
     "onboard": ("services.onboard.node", "the onboard navigator: costmap, RRT + A*, controller, safety; records to MCAP"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
     "status": ("services.cli.status", "which nodes are alive, their counters, the robot's state"),

@@ -1,0 +1,506 @@
+"""PPO collision-avoidance policy (Long et al. 2018), one readable CleanRL-style recipe.
+
+    python -m models.policy.train_ppo                 # train from scratch (`just train-policy`)
+    python -m models.policy.train_ppo --resume        # continue from the latest checkpoint in runs/policy
+    nice -n 10 python -m models.policy.train_ppo ...  # what to use on a shared machine
+
+Why CleanRL style and not stable-baselines3: the things this task needs are all outside SB3's
+defaults - frame stacking that survives per-robot auto-resets, a shared actor/critic trunk with a
+state-independent log-std and sigmoid/tanh-squashed means, a two-stage curriculum that swaps the
+environment mid-run, and checkpoints that carry the curves and the reward normaliser so `--resume`
+continues the same curves. Written out here it is one file, one dependency (torch) and no wrappers.
+
+Network (Long et al. 2018): three stacked 512-beam scans -> Conv1d(3, 32, 5, stride 2) ->
+Conv1d(32, 32, 3, stride 2) -> FC 256, concat [goal distance, goal angle, v, w] -> FC 128 ->
+v mean = v_max * sigmoid, w mean = w_max * tanh, log-std a free parameter; the critic is a linear
+head on the same 128 features (DESIGN.md: sharing the trunk helped in a short budget; --no-shared-trunk
+gives the critic a trunk of its own). Parameter sharing: every robot of every scene is one env index
+of the batch. Reward: Long et al. (services.sim.vec_env.long2018_reward), scaled by a running std
+of the discounted return. Stage 1: random scenes (boxes and cylinders, 4 robots each); stage 2: a mix
+of circle crossing with 5 and 10 people (half of them blind to the robot, CrowdNav's protocol),
+robots on a circle, random scenes, campus and lab.
+
+Each checkpoint (every --checkpoint-every seconds, under runs/policy/) also rewrites the exported
+numpy policy models/policy/policy.npz (see shared/policy.py) and models/policy/curves.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch import nn  # noqa: E402
+
+from services.sim.vec_env import VecEnv, VecEnvConfig  # noqa: E402
+from shared.policy import ObservationBuilder, ObsLayout, Policy  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Args:
+    seed: int = 0
+    total_steps: int = 50_000_000  # environment steps (robot-steps); stop with Ctrl-C, resume later
+    stage1_steps: int = 1_500_000  # stage 1 (random static scenes) until here, then stage 2
+    stage1: str = "random:32"  # scenario[:robots], comma-separated; circle_crossingN = N people
+    stage2: str = ("random:8,circle_crossing5:4,circle_crossing10:4,circle_crossing5-blind:4,circle_crossing10-blind:4,"
+                   "robots_circle:8,campus:4,lab:4")
+    max_episode_steps: int = 400  # 40 s at 10 Hz
+    # PPO
+    n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
+    epochs: int = 3
+    minibatch: int = 1024
+    lr: float = 3e-4  # DESIGN.md: Long's 5e-5 barely moves in a short budget
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float = 0.03  # stop an update's epochs early past this
+    log_std_init: tuple = (-1.2, -0.8)  # std = exp(.) * (v_max, w_max): 0.21 m/s, 0.81 rad/s
+    shared_trunk: bool = True
+    norm_reward: bool = True
+    # bookkeeping
+    threads: int = 1
+    run_dir: str = "runs/policy"
+    export: str = "models/policy/policy.npz"
+    curves: str = "models/policy/curves.png"
+    checkpoint_every: float = 300.0  # seconds
+    keep_checkpoints: int = 5
+    log_every: int = 1  # updates
+    resume: bool = False
+
+
+# -- network ------------------------------------------------------------------------------------
+class Trunk(nn.Module):
+    def __init__(self, beams: int = 512, frames: int = 3, n_other: int = 4):
+        super().__init__()
+        self.conv1 = nn.Conv1d(frames, 32, 5, stride=2)
+        self.conv2 = nn.Conv1d(32, 32, 3, stride=2)
+        L = ((beams - 5) // 2 + 1 - 3) // 2 + 1
+        self.fc1 = nn.Linear(32 * L, 256)
+        self.fc2 = nn.Linear(256 + n_other, 128)
+
+    def forward(self, scan, other):
+        x = torch.relu(self.conv1(scan))
+        x = torch.relu(self.conv2(x))
+        x = torch.relu(self.fc1(x.flatten(1)))
+        return torch.relu(self.fc2(torch.cat([x, other], 1)))
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, layout: ObsLayout, shared_trunk: bool = True, log_std_init=(-1.2, -0.8)):
+        super().__init__()
+        self.layout = layout
+        self.trunk = Trunk(layout.beams, layout.frames)
+        self.mu = nn.Linear(128, 2)
+        self.log_std = nn.Parameter(torch.tensor(log_std_init, dtype=torch.float32))
+        self.critic = None if shared_trunk else Trunk(layout.beams, layout.frames)
+        self.value = nn.Linear(128, 1)
+        nn.init.orthogonal_(self.mu.weight, 0.01)
+        nn.init.zeros_(self.mu.bias)
+        nn.init.orthogonal_(self.value.weight, 1.0)
+        self.register_buffer("scale", torch.tensor([layout.v_max, layout.w_max], dtype=torch.float32))
+
+    def mean(self, h):
+        m = self.mu(h)
+        return torch.stack([torch.sigmoid(m[:, 0]), torch.tanh(m[:, 1])], 1) * self.scale
+
+    def forward(self, scan, other):
+        """(action mean (B, 2), std (2,), value (B,))."""
+        h = self.trunk(scan, other)
+        hv = h if self.critic is None else self.critic(scan, other)
+        return self.mean(h), torch.exp(self.log_std) * self.scale, self.value(hv).squeeze(1)
+
+    def act_mean(self, scan, other):
+        return self.mean(self.trunk(scan, other))
+
+
+def export_policy(model: ActorCritic, path, meta: dict | None = None) -> Policy:
+    """The actor as a numpy Policy (shared/policy.py), saved to path."""
+    t = model.trunk
+    params = {
+        "conv1.weight": t.conv1.weight, "conv1.bias": t.conv1.bias,
+        "conv2.weight": t.conv2.weight, "conv2.bias": t.conv2.bias,
+        "fc1.weight": t.fc1.weight, "fc1.bias": t.fc1.bias,
+        "fc2.weight": t.fc2.weight, "fc2.bias": t.fc2.bias,
+        "mu.weight": model.mu.weight, "mu.bias": model.mu.bias, "log_std": model.log_std,
+    }
+    pol = Policy({k: v.detach().cpu().numpy() for k, v in params.items()}, model.layout, meta or {})
+    if path is not None:
+        pol.save(path)
+    return pol
+
+
+# -- environments -------------------------------------------------------------------------------
+def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
+    """'random:8,circle_crossing10-blind:4' -> [(scenario, robots, people, blind)]; -blind: people ignore the robot."""
+    out = []
+    for part in spec.split(","):
+        name, _, n = part.strip().partition(":")
+        blind = name.endswith("-blind")
+        name = name.removesuffix("-blind")
+        people = 5
+        if name.startswith("circle_crossing") and name != "circle_crossing":
+            people = int(name[len("circle_crossing"):])
+            name = "circle_crossing"
+        out.append((name, int(n or 16), people, blind))
+    return out
+
+
+def make_blind(env: VecEnv) -> None:
+    """People stop seeing the robots (CrowdNav's protocol): the crowd moves in its robot-free ORCA
+    simulator. Lasts until env.reset() (which builds new scenes); the crowd's own resets keep it."""
+    for s in env.scenes:
+        c = s.crowd
+        if c.n:
+            c.reacts[:] = False
+            c._sim_blind = c._new_sim(with_robots=False)
+
+
+class MixEnv:
+    """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
+
+    def __init__(self, spec: str, seed: int, max_steps: int):
+        self.envs, self.labels, self.blind = [], [], []
+        for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
+            env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps))
+            self.envs.append(env)
+            self.blind.append(blind)
+            label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
+            self.labels += [label] * n
+        self.seed = seed
+        self.num_envs = len(self.labels)
+        self.cfg = self.envs[0].config
+
+    def reset(self):
+        obs = [e.reset(seed=self.seed * 1000 + k) for k, e in enumerate(self.envs)]
+        for e, blind in zip(self.envs, self.blind):
+            if blind:
+                make_blind(e)
+        return {key: np.concatenate([o[key] for o in obs]) for key in obs[0]}
+
+    def step(self, actions):
+        out, i0 = [], 0
+        for e in self.envs:
+            out.append(e.step(actions[i0:i0 + e.num_envs]))
+            i0 += e.num_envs
+        obs = {key: np.concatenate([o[0][key] for o in out]) for key in out[0][0]}
+        cat = lambda j: np.concatenate([o[j] for o in out])  # noqa: E731
+        infos = [inf for o in out for inf in o[4]]
+        return obs, cat(1), cat(2), cat(3), infos
+
+
+class RunningStd:
+    """Std of the discounted return (SB3 VecNormalize's reward scaling)."""
+
+    def __init__(self):
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def update(self, x: np.ndarray):
+        bm, bv, bc = float(x.mean()), float(x.var()), x.size
+        d = bm - self.mean
+        tot = self.count + bc
+        self.mean += d * bc / tot
+        self.var = (self.var * self.count + bv * bc + d * d * self.count * bc / tot) / tot
+        self.count = tot
+
+    def state(self):
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+
+# -- checkpoints and curves ---------------------------------------------------------------------
+def latest_checkpoint(run_dir) -> Path | None:
+    cks = sorted(Path(run_dir).glob("ckpt_*.pt"))
+    return cks[-1] if cks else None
+
+
+def plot_curves(history: list[dict], path, stage1_steps: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not history:
+        return
+    s = np.array([h["step"] for h in history]) / 1e6
+    fig, ax = plt.subplots(1, 4, figsize=(20, 4))
+    for key, lab in (("success", "success"), ("collision", "collision"), ("timeout", "timeout")):
+        ax[0].plot(s, [h[key] for h in history], label=lab)
+    ax[0].set_ylim(0, 1)
+    ax[0].set_title("training episodes (last 400, stochastic actions)")
+    ax[0].legend()
+    labels = sorted({k for h in history for k in h.get("by_scenario", {})})
+    for lab in labels:
+        pts = [(x, h["by_scenario"][lab]) for x, h in zip(s, history) if lab in h.get("by_scenario", {})]
+        ax[1].plot(*zip(*pts), label=lab, lw=1)
+    ax[1].set_ylim(0, 1)
+    ax[1].set_title("success per scenario (last 200 of each)")
+    ax[1].legend(fontsize=7)
+    ax[2].plot(s, [h["return"] for h in history])
+    ax[2].set_title("mean episode return (Long et al. reward)")
+    ax[3].plot(s, [h["steps_per_s"] for h in history])
+    ax[3].set_title("environment steps / s (shared 2-core machine)")
+    for a in ax:
+        a.set_xlabel("environment steps (millions)")
+        if s[-1] * 1e6 > stage1_steps:
+            a.axvline(stage1_steps / 1e6, color="k", ls=":", lw=1)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
+def save_checkpoint(args, model, opt, state, tag=None) -> Path:
+    run_dir = Path(args.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / f"ckpt_{state['step']:010d}.pt"
+    tmp = path.with_suffix(".tmp")
+    torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "state": state,
+                "args": dataclasses.asdict(args), "layout": dataclasses.asdict(model.layout)}, tmp)
+    tmp.replace(path)
+    for old in sorted(run_dir.glob("ckpt_*.pt"))[:-args.keep_checkpoints]:
+        old.unlink()
+    meta = {"step": state["step"], "train_seconds": state["seconds"], "stage": state["stage"],
+            "checkpoint": str(path), "recipe": "models/policy/train_ppo.py"}
+    if args.export:
+        export_policy(model, args.export, meta)
+    if args.curves:
+        plot_curves(state["history"], args.curves, args.stage1_steps)
+    with open(run_dir / "history.json", "w") as f:
+        json.dump(state["history"], f)
+    return path
+
+
+# -- training -----------------------------------------------------------------------------------
+def train(args: Args, log=print) -> dict:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    layout = ObsLayout()
+    model = ActorCritic(layout, args.shared_trunk, tuple(args.log_std_init))
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr, eps=1e-5)
+    state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 1, "ret_rms": RunningStd().state()}
+    if args.resume:
+        ck = latest_checkpoint(args.run_dir)
+        if ck is None:
+            log(f"--resume: no checkpoint in {args.run_dir}, starting fresh")
+        else:
+            blob = torch.load(ck, weights_only=False)
+            model.load_state_dict(blob["model"])
+            opt.load_state_dict(blob["opt"])
+            state = blob["state"]
+            log(f"resumed from {ck} at step {state['step']:,} ({state['seconds'] / 60:.1f} min trained)")
+    ret_rms = RunningStd()
+    ret_rms.mean, ret_rms.var, ret_rms.count = (state["ret_rms"][k] for k in ("mean", "var", "count"))
+
+    def make_env(stage):
+        spec = args.stage1 if stage == 1 else args.stage2
+        env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps)
+        o = env.reset()
+        b = ObservationBuilder(env.num_envs, layout)
+        return env, b, b.reset(o["scan"], o["goal"], o["vel"])
+
+    try:
+        _loop(args, model, opt, state, ret_rms, make_env, log, rng)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep what was learnt since the last checkpoint
+        if state["update"] > 0:
+            state["ret_rms"] = ret_rms.state()
+            log(f"interrupted: checkpoint {save_checkpoint(args, model, opt, state)}; continue with --resume")
+        raise
+    path = save_checkpoint(args, model, opt, state)
+    log(f"done: {state['step']:,} steps in {state['seconds'] / 60:.1f} min; checkpoint {path}")
+    return {"state": state, "checkpoint": path, "model": model}
+
+
+def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
+    layout = model.layout
+    stage = 1 if state["step"] < args.stage1_steps else 2
+    env, builder, obs = make_env(stage)
+    N, T = env.num_envs, args.n_steps
+    log(f"stage {stage}: {N} robots ({args.stage1 if stage == 1 else args.stage2}), batch {N * T}")
+    recent = deque(maxlen=400)
+    by_label: dict[str, deque] = {}
+    disc_ret = np.zeros(N)
+    t_start, t_ck, seconds0 = time.time(), time.time(), state["seconds"]
+    t_log, step_log = time.time(), state["step"]
+    env_time = learn_time = 0.0
+    restarted = state["update"] > 0
+
+    while state["step"] < args.total_steps:
+        if stage == 1 and state["step"] >= args.stage1_steps:
+            stage = state["stage"] = 2
+            env, builder, obs = make_env(stage)
+            N = env.num_envs
+            disc_ret = np.zeros(N)
+            recent.clear()
+            by_label.clear()
+            restarted = True
+            log(f"stage 2 at step {state['step']:,}: {N} robots ({args.stage2}), batch {N * T}")
+        state["stage"] = stage
+        b_scan = np.zeros((T, N, layout.frames, layout.beams), np.float32)
+        b_other = np.zeros((T, N, 4), np.float32)
+        b_act = np.zeros((T, N, 2), np.float32)
+        b_logp = np.zeros((T, N), np.float32)
+        b_val = np.zeros((T + 1, N), np.float32)
+        b_rew = np.zeros((T, N), np.float32)
+        b_done = np.zeros((T, N), np.float32)
+        t0 = time.time()
+        for t in range(T):
+            with torch.no_grad():
+                sc, ot = torch.from_numpy(obs["scan"]), torch.from_numpy(obs["other"])
+                mean, std, val = model(sc, ot)
+                act = mean + std * torch.randn_like(mean)
+                logp = torch.distributions.Normal(mean, std).log_prob(act).sum(1)
+            b_scan[t], b_other[t] = obs["scan"], obs["other"]
+            b_act[t], b_logp[t], b_val[t] = act.numpy(), logp.numpy(), val.numpy()
+            a = act.numpy().astype(np.float64)
+            o, rew, term, trunc, infos = env.step(a)
+            done = term | trunc
+            rew = rew.astype(np.float64)
+            if args.norm_reward:
+                disc_ret = disc_ret * args.gamma + rew
+                ret_rms.update(disc_ret)
+                rew = np.clip(rew / np.sqrt(ret_rms.var + 1e-8), -10, 10)
+                disc_ret[done] = 0.0
+            tr = np.nonzero(trunc & ~term)[0]
+            if len(tr):  # bootstrap truncated episodes from their terminal observation
+                term_o = {k: np.stack([infos[i]["terminal_observation"][k] for i in tr]) for k in ("scan", "goal", "vel")}
+                tb = ObservationBuilder(len(tr), layout)
+                tb.stack[:] = builder.stack[tr]
+                tobs = tb.step(term_o["scan"], term_o["goal"], term_o["vel"])
+                with torch.no_grad():
+                    _, _, tv = model(torch.from_numpy(tobs["scan"]), torch.from_numpy(tobs["other"]))
+                rew[tr] += args.gamma * tv.numpy()
+            b_rew[t], b_done[t] = rew, done
+            obs = builder.step(o["scan"], o["goal"], o["vel"], done)
+            for i in np.nonzero(done)[0]:
+                inf = infos[i]
+                res = (float(inf["is_success"]), float(inf["collided"]), float(inf["TimeLimit.truncated"]),
+                       inf["episode"]["r"], inf["episode"]["l"])
+                recent.append(res)
+                by_label.setdefault(env.labels[i], deque(maxlen=200)).append(res)
+        with torch.no_grad():
+            b_val[T] = model(torch.from_numpy(obs["scan"]), torch.from_numpy(obs["other"]))[2].numpy()
+        # GAE
+        adv = np.zeros((T, N), np.float32)
+        last = np.zeros(N, np.float32)
+        for t in reversed(range(T)):
+            nonterm = 1.0 - b_done[t]
+            delta = b_rew[t] + args.gamma * b_val[t + 1] * nonterm - b_val[t]
+            last = delta + args.gamma * args.gae_lambda * nonterm * last
+            adv[t] = last
+        ret = adv + b_val[:T]
+        t1 = time.time()
+        env_time += t1 - t0
+        # PPO update
+        B = T * N
+        f_scan = torch.from_numpy(b_scan.reshape(B, layout.frames, layout.beams))
+        f_other = torch.from_numpy(b_other.reshape(B, 4))
+        f_act, f_logp = torch.from_numpy(b_act.reshape(B, 2)), torch.from_numpy(b_logp.reshape(B))
+        f_adv, f_ret = torch.from_numpy(adv.reshape(B)), torch.from_numpy(ret.reshape(B))
+        stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "n": 0}
+        stop = False
+        for _ in range(args.epochs):
+            perm = torch.from_numpy(rng.permutation(B))
+            for s0 in range(0, B, args.minibatch):
+                mb = perm[s0:s0 + args.minibatch]
+                mean, std, val = model(f_scan[mb], f_other[mb])
+                dist = torch.distributions.Normal(mean, std)
+                logp = dist.log_prob(f_act[mb]).sum(1)
+                ratio = torch.exp(logp - f_logp[mb])
+                a = f_adv[mb]
+                a = (a - a.mean()) / (a.std() + 1e-8)
+                pg = torch.max(-a * ratio, -a * ratio.clamp(1 - args.clip, 1 + args.clip)).mean()
+                vf = 0.5 * ((val - f_ret[mb]) ** 2).mean()
+                ent = dist.entropy().sum(1).mean()
+                loss = pg + args.vf_coef * vf - args.ent_coef * ent
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    kl = float(((ratio - 1) - torch.log(ratio)).mean())
+                    stats["pg"] += float(pg)
+                    stats["vf"] += float(vf)
+                    stats["kl"] += kl
+                    stats["clipfrac"] += float(((ratio - 1).abs() > args.clip).float().mean())
+                    stats["n"] += 1
+                if args.target_kl and kl > 1.5 * args.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        learn_time += time.time() - t1
+        state["step"] += B
+        state["update"] += 1
+        now = time.time()
+        state["seconds"] = seconds0 + now - t_start
+        state["ret_rms"] = ret_rms.state()
+        # after a resume or the stage switch the statistics restart: skip the first, noisy points
+        if recent and (len(recent) >= 100 or not restarted) and state["update"] % args.log_every == 0:
+            r = np.array(recent)
+            sps = (state["step"] - step_log) / max(now - t_log, 1e-9)
+            t_log, step_log = now, state["step"]
+            n = max(stats["n"], 1)
+            h = {"step": state["step"], "minutes": state["seconds"] / 60, "stage": stage,
+                 "success": float(r[:, 0].mean()), "collision": float(r[:, 1].mean()),
+                 "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
+                 "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
+                 "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
+                 "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
+                 "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
+            state["history"].append(h)
+            per = " ".join(f"{k}={v:.2f}" for k, v in h["by_scenario"].items())
+            log(f"[{h['minutes']:6.1f} min] step {state['step']:>10,} stage {stage} | success {h['success']:.2f} "
+                f"coll {h['collision']:.2f} timeout {h['timeout']:.2f} return {h['return']:6.2f} | {sps:5.0f} steps/s "
+                f"(env {h['env_frac']:.0%}) kl {h['kl']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
+        if now - t_ck >= args.checkpoint_every:
+            path = save_checkpoint(args, model, opt, state)
+            log(f"checkpoint {path} (+ {args.export}, {args.curves})")
+            t_ck = now
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(prog="python -m models.policy.train_ppo", description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
+        elif f.name == "log_std_init":
+            p.add_argument(flag, type=float, nargs=2, default=f.default)
+        else:
+            typ = {"int": int, "float": float, "str": str}.get(f.type if isinstance(f.type, str) else f.type.__name__, str)
+            p.add_argument(flag, type=typ, default=f.default)
+    return Args(**vars(p.parse_args(argv)))
+
+
+def main(argv=None) -> int:
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # kill PID: save a checkpoint, then stop
+    args = parse_args(argv)
+    try:
+        train(args, log=lambda s: print(s, flush=True))
+    except KeyboardInterrupt:
+        print("interrupted: resume with --resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

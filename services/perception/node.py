@@ -1,0 +1,181 @@
+"""The perception service: RGB-D frames + the active Task -> constraint objects in the map.
+
+    snhi perception [--model light|resnet50] [--weights PATH] [--score 0.5] [--threads 2]
+
+In:  rgbd (RGBDFrame, latest=True: always the newest frame; older ones are dropped and counted,
+     never queued), task (Task).
+Out: constraints (GroundedObjects: the detections that ground the active task's constraints, in the
+     map frame, with track ids and velocities), detections (GroundedObjects: every other detection,
+     constraint_id -1, radius 0, for display).
+
+With no task, an inactive task or a task without constraints, nothing is published on constraints
+(the planner keeps no constraint discs); with a constrained task, every processed frame publishes
+one GroundedObjects, possibly with an empty list ("none seen in this frame").
+
+Bad input never stops the node; each is counted and logged (at most once a second per kind):
+`rgbd.corrupt` (an image that does not decode), `rgbd.size_mismatch` (colour/depth not the frame's
+size), `rgbd.bad_intrinsics` (fx or fy <= 0 or not finite), `rgbd.bad_pose` (camera_to_base or
+base_pose malformed), `task.empty` (a task with no constraints). Counters also hold
+`frames.processed`, `latency_ms.total` (decode to publish), `age_ms.total` (frame stamp to publish),
+`detections.total`, `detections.no_depth`, and the stats rates include `processed` (frames/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from shared import keys, messages
+from shared.images import decode_rgbd
+from shared.runtime import Node, add_zenoh_args, config_from_args
+
+from .grounding import ground
+from .localize import localize
+from .tracking import Tracker
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_args(parser)
+    parser.add_argument("--model", default="light", choices=["light", "resnet50"],
+                        help="light: the project's MobileNetV3 Mask R-CNN (default); resnet50: the paper's, "
+                             "needs models/perception/maskrcnn_resnet50_fpn_coco.pth")
+    parser.add_argument("--weights", help="weights file (default: the model's file under models/perception/)")
+    parser.add_argument("--score", type=float, default=0.5, help="detection score threshold (default 0.5)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    parser.add_argument("--max-range", type=float, default=8.0, help="ignore detections farther than this (m)")
+    parser.add_argument("--gate", type=float, default=1.0, help="tracking association gate (m)")
+    parser.add_argument("--track-timeout", type=float, default=2.0, help="drop a track unseen this long (s)")
+    parser.add_argument("--embed-fallback", action="store_true",
+                        help="ground constraints whose label is not a COCO label by embedding similarity")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
+
+
+class Perception:
+    """The service's logic on a Node: handlers for task and rgbd; testable without zenoh traffic."""
+
+    def __init__(self, node: Node, segmenter, tracker: Tracker | None = None, *, max_range: float = 8.0,
+                 similarity=None):
+        self.node, self.seg = node, segmenter
+        self.tracker = tracker or Tracker()
+        self.max_range, self.similarity = max_range, similarity
+        self.task: messages.Task | None = None
+        self.pub_constraints = node.publisher(keys.CONSTRAINTS)
+        self.pub_detections = node.publisher(keys.DETECTIONS)
+        self._lat: list[float] = []
+        node.subscribe(keys.TASK, self.on_task)
+        node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
+        node.every(10.0, self.report)
+
+    def drop(self, what: str, **fields) -> None:
+        self.node.counters.inc(what)
+        self.node.warn_limited(what, "dropped frame", reason=what, **fields)
+
+    def on_task(self, task: messages.Task) -> None:
+        if not task.active:
+            self.task = None
+            self.node.log.info("task cancelled", task_id=task.task_id)
+            return
+        if not task.constraints:
+            self.node.counters.inc("task.empty")
+            self.node.log.info("task without constraints: publishing none", task_id=task.task_id)
+        self.task = task
+        self.node.log.info("task", task_id=task.task_id, revision=task.revision,
+                           constraints=[(c.id, c.label, c.radius) for c in task.constraints])
+
+    def on_rgbd(self, frame: messages.RGBDFrame) -> None:
+        t0 = time.time()
+        if not (np.isfinite([frame.fx, frame.fy, frame.cx, frame.cy]).all() and frame.fx > 0 and frame.fy > 0):
+            return self.drop("rgbd.bad_intrinsics", fx=frame.fx, fy=frame.fy)
+        cam = np.asarray(frame.camera_to_base, np.float64)
+        if cam.size != 16 or len(frame.base_pose) < 3 or not np.isfinite(cam).all() \
+                or not np.isfinite(np.asarray(frame.base_pose[:3], float)).all():
+            return self.drop("rgbd.bad_pose")
+        cam = cam.reshape(4, 4)
+        try:
+            color, depth = decode_rgbd(frame)
+        except ValueError as e:
+            kind = "rgbd.size_mismatch" if "the frame says" in str(e) else "rgbd.corrupt"
+            return self.drop(kind, error=str(e))
+        intr = (frame.fx, frame.fy, frame.cx, frame.cy)
+        dets = self.seg.detect(color)
+        self.node.counters.inc("detections.total", len(dets))
+        located = []
+        for d in dets:
+            loc = localize(d.mask, depth, intr, cam, frame.base_pose, d.label)
+            if loc is None or loc.range > self.max_range:
+                self.node.counters.inc("detections.no_depth" if loc is None else "detections.too_far")
+                continue
+            located.append((d, loc))
+        tracks = self.tracker.update(frame.stamp, [(d.label, l.x, l.y, l.size) for d, l in located])
+        items = [(d, l, tr) for (d, l), tr in zip(located, tracks)]
+        task = self.task
+        constraints = task.constraints if task is not None else []
+        matched, unmatched = ground(constraints, items, self.similarity, label_of=lambda it: it[0].label)
+
+        def obj(cid, radius, it):
+            d, loc, tr = it
+            return messages.GroundedObject(constraint_id=int(cid), label=d.label, x=float(tr.x), y=float(tr.y),
+                                           radius=float(radius), confidence=float(d.score), track_id=tr.track_id,
+                                           vx=float(tr.vx), vy=float(tr.vy), size=float(tr.size))
+
+        task_id = task.task_id if task is not None else ""
+        if constraints:
+            self.pub_constraints.put(messages.GroundedObjects(
+                task_id=task_id, frame_stamp=frame.stamp, objects=[obj(c.id, c.radius, it) for c, it in matched]))
+        self.pub_detections.put(messages.GroundedObjects(
+            task_id=task_id, frame_stamp=frame.stamp, objects=[obj(-1, 0.0, it) for it in unmatched]))
+        t1 = time.time()
+        self.node.counters.inc("frames.processed")
+        self.node.counters.arrived("processed", t1)
+        self.node.counters.inc("latency_ms.total", int(round((t1 - t0) * 1000)))
+        self.node.counters.inc("age_ms.total", int(round(max(0.0, t1 - frame.stamp) * 1000)))
+        self._lat.append(t1 - t0)
+
+    def report(self) -> None:
+        if not self._lat:
+            return
+        lat = np.array(self._lat) * 1000
+        self._lat = []
+        _, rates = self.node.counters.snapshot()
+        self.node.log.info("perception", fps=rates.get("processed", 0.0), frames=len(lat),
+                           latency_ms_median=round(float(np.median(lat)), 1),
+                           latency_ms_p90=round(float(np.percentile(lat, 90)), 1),
+                           dropped=self.node.counters.get("rgbd.dropped"))
+
+
+def run(args: argparse.Namespace) -> int:
+    from .segmenter import WeightsError, load_segmenter
+
+    try:
+        seg = load_segmenter(args.model, args.weights, score_threshold=args.score, threads=args.threads)
+    except WeightsError as e:
+        print(f"snhi perception: {e}", file=sys.stderr)
+        return 2
+    similarity = None
+    if args.embed_fallback:
+        from services.nlp.embed import shared_embedder
+
+        similarity = shared_embedder().similarity
+    node = Node("perception", args.robot, config_from_args(args), log_level=args.log_level)
+    try:
+        Perception(node, seg, Tracker(gate=args.gate, timeout=args.track_timeout), max_range=args.max_range,
+                   similarity=similarity)
+        node.log.info("ready", model=seg.name, iteration=seg.meta.get("iteration"))
+        node.spin(args.duration)
+    finally:
+        node.close()
+    return 0
+
+
+def main(argv=None) -> int:
+    """Run without the snhi CLI: `python -m services.perception.node ...`."""
+    parser = argparse.ArgumentParser(prog="perception", description=__doc__.split("\n")[0])
+    add_args(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

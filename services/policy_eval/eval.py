@@ -1,0 +1,344 @@
+"""`snhi eval-policy`: fixed-seed episodes of the RL policy and two baselines, CrowdNav-style metrics.
+
+    snhi eval-policy                                  # models/policy/policy.npz, 100 episodes a scenario
+    snhi eval-policy --episodes 500 --markdown models/policy/eval.md --json eval.json
+    snhi eval-policy --policy runs/policy/ckpt_0001234567.pt   # a training checkpoint (needs torch)
+
+Controllers, all run on the same scenarios and seeds:
+- `policy`: the exported network (shared/policy.py, numpy), deterministic mean action;
+- `orca`: the robot follows its goal with ORCA (pyrvo) and sees every person's and robot's true
+  position and velocity (privileged, as CrowdNav's ORCA baseline), the holonomic ORCA velocity
+  turned into (v, w) for the differential drive;
+- `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
+  the front +-60 deg is under --stop-distance.
+
+Metrics per scenario: success / collision / timeout rates, mean time to goal and path length (over
+successes), the minimum distance between the robot's and a person's edge (mean over episodes of the
+per-episode minimum), and the fraction of time closer than 0.2 m (edge to edge, i.e. 0.2 m + radii
+centre to centre) to a person. Episodes are counted per robot: each robot slot runs exactly
+ceil(episodes / robots) episodes, so short episodes are not over-represented.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from services.sim.robot import wrap  # noqa: E402
+from services.sim.vec_env import VecEnv, VecEnvConfig  # noqa: E402
+from shared.policy import ObservationBuilder, Policy  # noqa: E402
+
+def make_blind(env: VecEnv) -> None:
+    """People stop seeing the robots: the crowd moves in its robot-free ORCA simulator (until env.reset())."""
+    for s in env.scenes:
+        c = s.crowd
+        if c.n:
+            c.reacts[:] = False
+            c._sim_blind = c._new_sim(with_robots=False)
+
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_POLICY = ROOT / "models" / "policy" / "policy.npz"
+DISCOMFORT = 0.2  # metres edge to edge
+
+# name -> (VecEnvConfig kwargs, has pedestrians)
+SCENARIOS = {
+    "circle_crossing5": (dict(scenario="circle_crossing", people=5, num_robots=10), True),
+    "circle_crossing10": (dict(scenario="circle_crossing", people=10, num_robots=10), True),
+    "campus": (dict(scenario="campus", num_robots=8), True),
+    "lab": (dict(scenario="lab", num_robots=8), True),
+    "robots_circle": (dict(scenario="robots_circle", num_robots=12), False),
+    "random": (dict(scenario="random", num_robots=16), False),  # stage 1's static scenes (not in the default list)
+}
+DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
+CONTROLLERS = ("policy", "orca", "stop")
+
+
+# -- controllers --------------------------------------------------------------------------------
+class PolicyController:
+    name = "policy"
+
+    def __init__(self, policy: Policy):
+        self.policy = policy
+
+    def reset(self, env: VecEnv, obs: dict):
+        self.builder = ObservationBuilder(env.num_envs, self.policy.layout)
+        self.x = self.builder.reset(obs["scan"], obs["goal"], obs["vel"])
+
+    def act(self, env: VecEnv, obs: dict) -> np.ndarray:
+        return self.policy.predict_batch(self.x)
+
+    def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
+        self.x = self.builder.step(obs["scan"], obs["goal"], obs["vel"], done)
+
+
+class StopController:
+    """Straight at the goal; stop while something is within `stop_distance` in front."""
+
+    name = "stop"
+
+    def __init__(self, stop_distance: float = 0.5, half_fov: float = math.radians(60)):
+        self.stop_distance, self.half_fov = stop_distance, half_fov
+
+    def reset(self, env, obs):
+        lc = env.config.laser
+        ang = np.linspace(-np.pi / 2, np.pi / 2, env.beams)
+        self.front = np.abs(ang) <= self.half_fov
+        del lc
+
+    def act(self, env, obs):
+        rc = env.config.robot
+        ang = obs["goal"][:, 1].astype(np.float64)
+        w = np.clip(2.0 * ang, -rc.w_max, rc.w_max)
+        v = rc.v_max * np.clip(np.cos(ang), 0, 1) ** 4 * np.clip(obs["goal"][:, 0] / 0.5, 0.3, 1.0)
+        blocked = obs["scan"][:, self.front].min(1) < self.stop_distance
+        return np.stack([np.where(blocked, 0.0, v), w], 1)
+
+    def observe(self, env, obs, done):
+        pass
+
+
+class OrcaController:
+    """Goal-following ORCA with ground-truth people and robots (privileged information)."""
+
+    name = "orca"
+
+    def __init__(self, time_horizon: float = 3.0, margin: float = 0.05, jitter: float = 0.05, seed: int = 0):
+        self.time_horizon, self.margin, self.jitter = time_horizon, margin, jitter
+        self.rng = np.random.default_rng(seed)  # perturbs preferred velocities: breaks symmetric deadlocks
+
+    def reset(self, env, obs):
+        import pyrvo
+
+        self.sims = []
+        for scene in env.scenes:
+            sim = pyrvo.RVOSimulator()
+            sim.set_time_step(env.config.dt)
+            for poly in scene.crowd._obstacles:
+                sim.add_obstacle(poly)
+            sim.process_obstacles()
+            r = env.config.robot.radius + self.margin
+            for _ in range(scene.n_robots):
+                sim.add_agent((0.0, 0.0), 5.0, 10, self.time_horizon, 1.0, r, env.config.robot.v_max, (0.0, 0.0))
+            for p in scene.people():
+                sim.add_agent((float(p[0]), float(p[1])), 5.0, 10, self.time_horizon, 1.0, float(p[4]) + 0.02, 2.0,
+                              (0.0, 0.0))
+            self.sims.append(sim)
+
+    def act(self, env, obs):
+        rc = env.config.robot
+        out = np.zeros((env.num_envs, 2))
+        i0 = 0
+        for scene, sim in zip(env.scenes, self.sims):
+            n = scene.n_robots
+            goal = env.goal[i0:i0 + n]
+            vw = scene.robot_world_velocity()
+            for k in range(n):
+                x, y = float(scene.pose[k, 0]), float(scene.pose[k, 1])
+                sim.set_agent_position(k, (x, y))
+                sim.set_agent_velocity(k, (float(vw[k, 0]), float(vw[k, 1])))
+                d = goal[k] - scene.pose[k, :2]
+                dist = float(np.hypot(*d))
+                speed = rc.v_max * min(1.0, dist / 0.5)
+                pv = d / max(dist, 1e-9) * speed + self.rng.normal(0.0, self.jitter, 2)
+                sim.set_agent_pref_velocity(k, (float(pv[0]), float(pv[1])))
+            for j, p in enumerate(scene.people()):
+                sim.set_agent_position(n + j, (float(p[0]), float(p[1])))
+                sim.set_agent_velocity(n + j, (float(p[2]), float(p[3])))
+                sim.set_agent_pref_velocity(n + j, (float(p[2]), float(p[3])))
+            sim.do_step()
+            for k in range(n):
+                vx, vy = sim.get_agent_velocity(k).to_tuple()
+                sp = math.hypot(vx, vy)
+                yaw = scene.pose[k, 2]
+                err = float(wrap(math.atan2(vy, vx) - yaw)) if sp > 1e-3 else 0.0
+                out[i0 + k] = (sp * max(math.cos(err), 0.0), np.clip(3.0 * err, -rc.w_max, rc.w_max))
+            i0 += n
+        return out
+
+    def observe(self, env, obs, done):
+        pass
+
+
+# -- episodes -----------------------------------------------------------------------------------
+def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps: int | None = None,
+             invisible: bool = False) -> dict:
+    """invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it)."""
+    kw, has_people = SCENARIOS[scenario]
+    cfg = VecEnvConfig(**kw, max_steps=max_steps or 400)
+    env = VecEnv(cfg)
+    obs = env.reset(seed=seed)
+    if invisible:  # every person then moves in the crowd's robot-free ORCA simulator (rebuilt on crowd resets)
+        make_blind(env)
+    controller.reset(env, obs)
+    N = env.num_envs
+    quota = math.ceil(episodes / N)
+    count = np.zeros(N, np.int64)
+    path = np.zeros(N)
+    min_person = np.full(N, np.inf)
+    close_steps = np.zeros(N)
+    rows = []
+    prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
+    rr = cfg.robot.radius
+    t0 = time.time()
+    step_cap = quota * cfg.max_steps + 10
+    for _ in range(step_cap):
+        if (count >= quota).all():
+            break
+        # person distances in the current state
+        i0 = 0
+        for s in env.scenes:
+            n = s.n_robots
+            ppl = s.people()
+            if len(ppl):
+                d = np.linalg.norm(s.pose[:, None, :2] - ppl[None, :, :2], axis=-1) - ppl[None, :, 4] - rr
+                dm = d.min(1)
+                min_person[i0:i0 + n] = np.minimum(min_person[i0:i0 + n], dm)
+                close_steps[i0:i0 + n] += dm < DISCOMFORT
+            i0 += n
+        act = controller.act(env, obs)
+        obs, _, term, trunc, infos = env.step(act)
+        xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
+        done = term | trunc
+        path += np.where(done, 0.0, np.linalg.norm(xy - prev_xy, axis=1))
+        for i in np.nonzero(done)[0]:
+            if count[i] < quota:
+                inf = infos[i]
+                steps = inf["episode"]["l"]
+                rows.append({"success": inf["is_success"], "collision": inf["collided"],
+                             "timeout": inf["TimeLimit.truncated"], "time": steps * cfg.dt, "path": path[i],
+                             "min_person": float(min_person[i]) if has_people else float("nan"),
+                             "close_frac": float(close_steps[i] / steps) if has_people else float("nan")})
+            count[i] += 1
+            path[i], min_person[i], close_steps[i] = 0.0, np.inf, 0
+        controller.observe(env, obs, done)
+        prev_xy = xy
+    rows = rows[:episodes] if len(rows) > episodes else rows
+    return summarise(rows, time.time() - t0)
+
+
+def summarise(rows: list[dict], seconds: float) -> dict:
+    n = len(rows)
+    ok = [r for r in rows if r["success"]]
+    f = lambda key, rs: float(np.nanmean([r[key] for r in rs])) if rs and not all(np.isnan(r[key]) for r in rs) else float("nan")  # noqa: E731
+    return {"episodes": n, "success": sum(r["success"] for r in rows) / max(n, 1),
+            "collision": sum(r["collision"] for r in rows) / max(n, 1),
+            "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
+            "time_to_goal": f("time", ok), "path_length": f("path", ok),
+            "min_person_dist": f("min_person", rows), "close_frac": f("close_frac", rows), "seconds": seconds}
+
+
+def fmt(x, pct=False, digits=2):
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "–"
+    return f"{100 * x:.1f}%" if pct else f"{x:.{digits}f}"
+
+
+def markdown(results: dict, episodes: int) -> str:
+    lines = ["| scenario | controller | episodes | success | collision | timeout | time to goal (s) | path (m) | "
+             "min dist to person (m) | time < 0.2 m of a person |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for sc, per in results.items():
+        for ctrl, r in per.items():
+            lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} | {fmt(r['collision'], True)} | "
+                         f"{fmt(r['timeout'], True)} | {fmt(r['time_to_goal'])} | {fmt(r['path_length'])} | "
+                         f"{fmt(r['min_person_dist'])} | {fmt(r['close_frac'], True)} |")
+    return "\n".join(lines)
+
+
+def load_policy(path) -> Policy:
+    path = Path(path)
+    if path.suffix == ".pt":  # a training checkpoint: rebuild the network and export it (needs torch)
+        import torch
+
+        from models.policy.train_ppo import ActorCritic, export_policy
+        from shared.policy import ObsLayout
+
+        blob = torch.load(path, weights_only=False, map_location="cpu")
+        m = ActorCritic(ObsLayout(**blob["layout"]), blob["args"].get("shared_trunk", True))
+        m.load_state_dict(blob["model"])
+        st = blob["state"]
+        return export_policy(m, None, {"step": st["step"], "train_seconds": st["seconds"], "stage": st["stage"],
+                                       "checkpoint": str(path)})
+    return Policy.load(path)
+
+
+def make_controller(name: str, args) -> object:
+    if name == "policy":
+        return PolicyController(load_policy(args.policy))
+    if name == "orca":
+        return OrcaController()
+    if name == "stop":
+        return StopController(args.stop_distance)
+    raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS}")
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", default=str(DEFAULT_POLICY), help="policy .npz (or a training checkpoint .pt)")
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and controller")
+    parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help=f"comma-separated: {', '.join(SCENARIOS)}")
+    parser.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated: policy, orca, stop")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
+    parser.add_argument("--world-max-steps", type=int, default=900,
+                        help="episode limit in campus and lab (goals there are 5-40 m apart)")
+    parser.add_argument("--invisible", action="store_true",
+                        help="people do not see the robot (CrowdNav protocol); by default they avoid it")
+    parser.add_argument("--stop-distance", type=float, default=0.5, help="stop baseline: front laser threshold (m)")
+    parser.add_argument("--json", help="write the results here as JSON")
+    parser.add_argument("--markdown", help="write the table here as Markdown")
+
+
+def run(args) -> int:
+    import sys
+
+    results: dict[str, dict] = {}
+    scen = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    for s in scen:
+        if s not in SCENARIOS:
+            print(f"unknown scenario {s!r}; have {', '.join(SCENARIOS)}", file=sys.stderr)
+            return 2
+    ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    meta = {}
+    if "policy" in ctrls:
+        pol = load_policy(args.policy)
+        meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
+        print(f"policy {args.policy}: {meta}", flush=True)
+    for s in scen:
+        results[s] = {}
+        ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
+        for c in ctrls:
+            r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible)
+            results[s][c] = r
+            print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
+                  f"collision {fmt(r['collision'], True):>6s} timeout {fmt(r['timeout'], True):>6s} "
+                  f"time {fmt(r['time_to_goal'])} s path {fmt(r['path_length'])} m "
+                  f"min-person {fmt(r['min_person_dist'])} m close {fmt(r['close_frac'], True)} ({r['seconds']:.0f} s)",
+                  flush=True)
+    table = markdown(results, args.episodes)
+    print()
+    print(table)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"policy": str(args.policy), "meta": meta, "seed": args.seed,
+                                               "invisible": args.invisible, "episodes": args.episodes,
+                                               "results": results}, indent=1))
+    if args.markdown:
+        Path(args.markdown).write_text(table + "\n")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="snhi eval-policy", description=__doc__.split("\n\n")[0])
+    add_args(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

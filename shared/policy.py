@@ -1,0 +1,174 @@
+"""Onboard inference of the PPO collision-avoidance policy (Long et al. 2018) in numpy only.
+
+    from shared.policy import Policy, ObservationBuilder
+    policy = Policy.load("models/policy/policy.npz")
+    builder = ObservationBuilder(n=1, layout=policy.layout)   # one per robot stream
+    x = builder.reset(scan, goal, vel)        # first observation of an episode (fills the 3-scan stack)
+    x = builder.step(scan, goal, vel)         # every later control step (10 Hz)
+    v, w = policy.predict(x)                  # deterministic mean action, (v, w) for one robot
+    V = policy.predict_batch(x)               # (N, 2) for N robots
+
+Observation layout (stored in the npz, so a retrained model with another layout still loads):
+- `scan` (N, 3, 512): the last three 512-beam scans, oldest first, each clipped to [0, range_max]
+  and normalised as scan / range_max - 0.5 (so [-0.5, 0.5]);
+- `other` (N, 4): goal distance / goal_scale (clipped to goal_clip), goal angle / pi (robot frame,
+  polar, as the VecEnv gives it), v / v_max, w / w_max.
+
+No torch here: this file runs on the robot. Set OPENBLAS_NUM_THREADS=1 before numpy is imported
+for the lowest per-step latency (one small batch gains nothing from threads).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+FORMAT = "snhi-policy-v1"
+
+
+@dataclass
+class ObsLayout:
+    beams: int = 512
+    frames: int = 3
+    range_max: float = 6.0
+    goal_scale: float = 5.0
+    goal_clip: float = 3.0  # normalised distance is clipped here (15 m)
+    v_max: float = 0.7
+    w_max: float = 1.8
+
+    def normalise_scan(self, scan) -> np.ndarray:
+        s = np.asarray(scan, np.float32)
+        s = np.nan_to_num(s, nan=self.range_max, posinf=self.range_max, neginf=0.0)
+        return np.clip(s, 0.0, self.range_max) / np.float32(self.range_max) - np.float32(0.5)
+
+    def other(self, goal, vel) -> np.ndarray:
+        g = np.asarray(goal, np.float32).reshape(-1, 2)
+        v = np.asarray(vel, np.float32).reshape(-1, 2)
+        return np.stack([np.minimum(g[:, 0] / np.float32(self.goal_scale), np.float32(self.goal_clip)),
+                         g[:, 1] / np.float32(np.pi),
+                         v[:, 0] / np.float32(self.v_max), v[:, 1] / np.float32(self.w_max)], 1).astype(np.float32)
+
+
+def goal_in_robot_frame(pose, goal_xy) -> np.ndarray:
+    """(N, 2) polar (distance, angle) of map-frame goals seen from map-frame poses (x, y, yaw)."""
+    p = np.asarray(pose, np.float64).reshape(-1, 3)
+    g = np.asarray(goal_xy, np.float64).reshape(-1, 2)
+    d = g - p[:, :2]
+    ang = (np.arctan2(d[:, 1], d[:, 0]) - p[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.stack([np.hypot(d[:, 0], d[:, 1]), ang], 1).astype(np.float32)
+
+
+class ObservationBuilder:
+    """Keeps the last `frames` normalised scans for N robots and builds the network input."""
+
+    def __init__(self, n: int = 1, layout: ObsLayout | None = None):
+        self.layout = layout or ObsLayout()
+        self.n = n
+        self.stack = np.zeros((n, self.layout.frames, self.layout.beams), np.float32)
+
+    def _obs(self, goal, vel) -> dict:
+        return {"scan": self.stack.copy(), "other": self.layout.other(goal, vel)}
+
+    def reset(self, scan, goal, vel, idx=None) -> dict:
+        """Start episodes: the stack of the robots `idx` (all if None) is filled with this scan."""
+        s = self.layout.normalise_scan(scan).reshape(-1, self.layout.beams)
+        if idx is None:
+            self.stack[:] = s[:, None, :]
+        else:
+            idx = np.asarray(idx)
+            self.stack[idx] = s[idx][:, None, :]
+        return self._obs(goal, vel)
+
+    def push(self, scan) -> None:
+        s = self.layout.normalise_scan(scan).reshape(-1, self.layout.beams)
+        self.stack[:, :-1] = self.stack[:, 1:]
+        self.stack[:, -1] = s
+
+    def step(self, scan, goal, vel, done=None) -> dict:
+        """Next control step; robots flagged in `done` (bool (N,)) start a new episode with this scan."""
+        self.push(scan)
+        if done is not None and np.any(done):
+            s = self.layout.normalise_scan(scan).reshape(-1, self.layout.beams)
+            d = np.asarray(done, bool)
+            self.stack[d] = s[d][:, None, :]
+        return self._obs(goal, vel)
+
+    def peek(self, scan, goal, vel) -> dict:
+        """The observation `step` would give, without changing the stack (terminal observations)."""
+        s = self.layout.normalise_scan(scan).reshape(-1, self.layout.beams)
+        st = np.concatenate([self.stack[:, 1:], s[:, None]], 1)
+        return {"scan": st, "other": self.layout.other(goal, vel)}
+
+
+class Policy:
+    """The actor of the Long et al. network, numpy forward pass, deterministic mean action."""
+
+    def __init__(self, params: dict[str, np.ndarray], layout: ObsLayout, meta: dict | None = None):
+        self.p = {k: np.ascontiguousarray(v, np.float32) for k, v in params.items()}
+        self.layout = layout
+        self.meta = meta or {}
+        # pre-transposed weights (the matmuls then run on contiguous arrays)
+        p = self.p
+        self._c1 = (np.ascontiguousarray(p["conv1.weight"].reshape(p["conv1.weight"].shape[0], -1).T), p["conv1.bias"],
+                    p["conv1.weight"].shape)
+        self._c2 = (np.ascontiguousarray(p["conv2.weight"].reshape(p["conv2.weight"].shape[0], -1).T), p["conv2.bias"],
+                    p["conv2.weight"].shape)
+        n_fc = p["fc1.weight"].shape[0]
+        c2 = p["conv2.weight"].shape[0]
+        # torch flattens (B, C, L) channel-major; our activations are (B, L, C): permute fc1's columns once
+        w = p["fc1.weight"].reshape(n_fc, c2, -1).transpose(0, 2, 1).reshape(n_fc, -1)
+        self._fc1 = (np.ascontiguousarray(w.T), p["fc1.bias"])
+        self._fc2 = (np.ascontiguousarray(p["fc2.weight"].T), p["fc2.bias"])
+        self._mu = (np.ascontiguousarray(p["mu.weight"].T), p["mu.bias"])
+        self.scale = np.array([layout.v_max, layout.w_max], np.float32)
+
+    # -- io ---------------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path) -> "Policy":
+        with np.load(Path(path), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.get("format") != FORMAT:
+                raise ValueError(f"{path}: not a {FORMAT} file")
+            params = {k[len("w/"):]: z[k] for k in z.files if k.startswith("w/")}
+        return cls(params, ObsLayout(**meta["layout"]), meta)
+
+    def save(self, path) -> None:
+        meta = dict(self.meta, format=FORMAT, layout=asdict(self.layout),
+                    layers={k: list(v.shape) for k, v in self.p.items()})
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(str(path) + ".tmp.npz")
+        np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **{f"w/{k}": v for k, v in self.p.items()})
+        tmp.replace(path)
+
+    # -- forward ----------------------------------------------------------------------------------
+    def mean(self, scan: np.ndarray, other: np.ndarray) -> np.ndarray:
+        """(B, 2) mean [v, w]; scan (B, frames, beams) normalised, other (B, 4)."""
+        # channel-last convs as im2col matmuls: windows (B, L_out, C_in, K) against (C_in*K, C_out)
+        x = np.asarray(scan, np.float32).transpose(0, 2, 1)  # (B, L, C)
+        w, b, (co, ci, k) = self._c1
+        win = sliding_window_view(x, k, axis=1)[:, ::2]
+        x = np.maximum(win.reshape(win.shape[0], win.shape[1], ci * k) @ w + b, 0)
+        w, b, (co, ci, k) = self._c2
+        win = sliding_window_view(x, k, axis=1)[:, ::2]
+        x = np.maximum(win.reshape(win.shape[0], win.shape[1], ci * k) @ w + b, 0)
+        x = np.maximum(x.reshape(x.shape[0], -1) @ self._fc1[0] + self._fc1[1], 0)
+        x = np.concatenate([x, np.asarray(other, np.float32)], 1)
+        x = np.maximum(x @ self._fc2[0] + self._fc2[1], 0)
+        m = x @ self._mu[0] + self._mu[1]
+        v = 1.0 / (1.0 + np.exp(-m[:, 0]))
+        return (np.stack([v, np.tanh(m[:, 1])], 1) * self.scale).astype(np.float32)
+
+    def predict_batch(self, obs: dict) -> np.ndarray:
+        return self.mean(obs["scan"], obs["other"])
+
+    def predict(self, obs: dict) -> tuple[float, float]:
+        """One robot's (v, w) in m/s and rad/s (the first row of a batch)."""
+        scan, other = np.asarray(obs["scan"], np.float32), np.asarray(obs["other"], np.float32)
+        if scan.ndim == 2:
+            scan = scan[None]
+        a = self.mean(scan[:1], other.reshape(-1, other.shape[-1])[:1])[0]
+        return float(a[0]), float(a[1])

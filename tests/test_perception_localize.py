@@ -1,0 +1,103 @@
+"""Localisation: the transform chain on hand-made poses, robust depth, and people in the simulator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.perception.localize import (backproject, camera_to_map, localize, localize_box_mean, pose_matrix,
+                                          robust_depth, transform)
+from services.perception.testing import person_views
+
+INTR = (277.0, 277.0, 159.5, 119.5)
+
+
+def optical_to_base(mount=(0.12, 0.0, 0.45), pitch=0.0):
+    c, s = math.cos(pitch), math.sin(pitch)
+    T = np.eye(4)
+    T[:3, 0] = (0, -1, 0)
+    T[:3, 1] = (-s, 0, -c)
+    T[:3, 2] = (c, 0, -s)
+    T[:3, 3] = mount
+    return T
+
+
+def test_pose_matrix_rotates_and_translates():
+    T = pose_matrix(1.0, 2.0, math.pi / 2)
+    np.testing.assert_allclose(transform(T, np.array([1.0, 0, 0])), [1.0, 3.0, 0], atol=1e-12)
+    np.testing.assert_allclose(transform(T, np.array([0, 1.0, 0])), [0.0, 2.0, 0], atol=1e-12)
+
+
+def test_camera_to_map_chain_on_hand_made_poses():
+    cam = optical_to_base()
+    # the optical axis, 2 m ahead: base (2.12, 0, 0.45); robot at (2, 3) facing +y -> map (2, 5.12)
+    T = camera_to_map(cam, [2.0, 3.0, math.pi / 2])
+    np.testing.assert_allclose(transform(T, np.array([0, 0, 2.0])), [2.0, 5.12, 0.45], atol=1e-9)
+    # optical x (image right) is base -y: with the robot facing +y that is map +x
+    np.testing.assert_allclose(transform(T, np.array([0.5, 0, 2.0])), [2.5, 5.12, 0.45], atol=1e-9)
+    # optical y (image down) is base -z
+    np.testing.assert_allclose(transform(T, np.array([0, 0.3, 2.0])), [2.0, 5.12, 0.15], atol=1e-9)
+    # a pixel 100 px right of centre at 3 m: x = 100 * 3 / fx
+    p = backproject(159.5 + 100, 119.5, 3.0, INTR)
+    np.testing.assert_allclose(p, [100 * 3 / 277.0, 0, 3.0])
+    # a pitched camera (looking down 30 deg) sees the floor point on its axis at distance h / sin
+    cam = optical_to_base(pitch=math.radians(30))
+    T = camera_to_map(cam, [0, 0, 0])
+    q = transform(T, np.array([0, 0, 0.45 / math.sin(math.radians(30))]))
+    np.testing.assert_allclose(q, [0.12 + 0.45 / math.tan(math.radians(30)), 0, 0], atol=1e-9)
+
+
+def test_localize_synthetic_box_with_holes_and_background_edges():
+    H, W = 240, 320
+    depth = np.full((H, W), 6.0, np.float32)  # background wall
+    mask = np.zeros((H, W), bool)
+    mask[60:200, 140:180] = True
+    depth[62:198, 142:178] = 2.0  # the object; the mask's border falls on the wall behind
+    rng = np.random.default_rng(0)
+    holes = rng.random((H, W)) < 0.2
+    depth[holes] = 0.0  # no returns
+    z, used = robust_depth(mask, depth)
+    assert z == pytest.approx(2.0)
+    loc = localize(mask, depth, INTR, optical_to_base(), [0, 0, 0], "box", surface_offset=0.0)
+    u = (140 + 179) / 2
+    assert loc.range == pytest.approx(2.0)
+    assert loc.x == pytest.approx(0.12 + 2.0, abs=1e-6)
+    assert loc.y == pytest.approx(-(u - 159.5) * 2.0 / 277.0, abs=0.02)
+    assert loc.size == pytest.approx(40 * 2.0 / 277.0, rel=0.15)
+    # the box-mean baseline is pulled back by the wall pixels
+    base = localize_box_mean([140, 60, 180, 200], depth, INTR, optical_to_base(), [0, 0, 0])
+    assert base.range > 2.05
+
+
+def test_localize_rejects_empty_depth_and_bad_intrinsics():
+    mask = np.zeros((240, 320), bool)
+    mask[10:50, 10:50] = True
+    assert localize(mask, np.zeros((240, 320), np.float32), INTR, optical_to_base(), [0, 0, 0]) is None
+    with pytest.raises(ValueError):
+        localize(mask, np.ones((240, 320), np.float32), (0, 0, 159.5, 119.5), optical_to_base(), [0, 0, 0])
+
+
+@pytest.fixture(scope="module")
+def campus():
+    from services.sim import SimConfig, Simulation
+
+    sim = Simulation("campus", seed=3, config=SimConfig())
+    yield sim
+    sim.close()
+
+
+def test_people_in_the_simulator_come_out_within_15cm(campus):
+    views = person_views(campus, 12, np.random.default_rng(1), dist=(1.5, 4.5), min_area=600, clear_only=True)
+    assert len(views) >= 8
+    errs = []
+    for frame, mask, truth, _ in views:
+        loc = localize(mask, frame.depth, frame.intrinsics, frame.camera_to_base, frame.robot_pose, "person")
+        assert loc is not None
+        errs.append(math.hypot(loc.x - truth[0], loc.y - truth[1]))
+        assert 0.15 < loc.size < 1.0  # a person's width
+    errs = np.array(errs)
+    assert np.median(errs) < 0.12, errs
+    assert (errs < 0.15).mean() >= 0.8, errs
+    assert errs.max() < 0.3, errs

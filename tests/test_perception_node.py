@@ -1,0 +1,178 @@
+"""The perception service over zenoh: a Task and simulator frames in, GroundedObjects out; bad input
+is counted and dropped. The in-process tests use the simulator's masks (TruthSegmenter) so they do
+not depend on the trained model; the subprocess test runs `snhi perception` with the light model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from services.perception.node import Perception
+from services.perception.segmenter import LIGHT_WEIGHTS
+from services.perception.testing import TruthSegmenter, person_views
+from services.perception.tracking import Tracker
+from shared import keys, messages
+from shared.images import decode_rgbd, encode_rgbd
+from tests.conftest import output, spawn_logged, stop, wait_until
+
+
+@pytest.fixture(scope="module")
+def views():
+    from services.sim import SimConfig, Simulation
+
+    sim = Simulation("campus", seed=5, config=SimConfig())
+    v = person_views(sim, 3, np.random.default_rng(2), dist=(2.0, 3.5), min_area=1500, clear_only=True)
+    sim.close()
+    assert len(v) == 3
+    return v
+
+
+def task(constraints=True, task_id="t1"):
+    cs = [messages.Constraint(id=0, phrase="keep away from the people", object="the people", label="person",
+                              radius=1.0)] if constraints else []
+    return messages.Task(task_id=task_id, revision=0, goal_place="cafe", goal_xy=[31.1, 26.0], constraints=cs)
+
+
+def frames_of(views, seg=None, t0=None):
+    t0 = time.time() if t0 is None else t0
+    out = []
+    for k, (f, mask, truth, i) in enumerate(views):
+        msg = encode_rgbd(f, frame_id=k, stamp=t0 + 0.2 * k)
+        if seg is not None:
+            seg.register(decode_rgbd(msg)[0], f.instances, f.instance_labels)
+        out.append((msg, truth))
+    return out
+
+
+class Collector:
+    def __init__(self):
+        self.items = []
+
+    def __call__(self, msg):
+        self.items.append(msg)
+
+
+def spin_until(nodes, pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not pred():
+        for n in nodes:
+            n.spin_once(0.02)
+    return pred()
+
+
+def test_service_grounds_the_person_over_zenoh(router, views):
+    seg = TruthSegmenter()
+    frames = frames_of(views, seg)
+    with router.node("perception") as pnode, router.node("driver") as drv:
+        perception = Perception(pnode, seg, Tracker())
+        got, shown = Collector(), Collector()
+        drv.subscribe(keys.CONSTRAINTS, got)
+        drv.subscribe(keys.DETECTIONS, shown)
+        pub_task, pub_rgbd = drv.publisher(keys.TASK), drv.publisher(keys.RGBD)
+        assert pub_task.wait_for_subscribers(5) and pub_rgbd.wait_for_subscribers(5)
+        # no task yet: detections for display, nothing on constraints
+        pub_rgbd.put(frames[0][0])
+        assert spin_until([pnode, drv], lambda: len(shown.items) >= 1)
+        assert got.items == []
+        pub_task.put(task())
+        assert spin_until([pnode, drv], lambda: perception.task is not None)
+        for msg, _ in frames:
+            pub_rgbd.put(msg)
+            assert spin_until([pnode, drv], lambda n=len(got.items): len(got.items) > n)
+        assert len(got.items) == 3
+        for g, (msg, truth) in zip(got.items, frames):
+            assert g.task_id == "t1" and g.frame_stamp == pytest.approx(msg.stamp)
+            people = [o for o in g.objects if o.label == "person"]
+            assert people and all(o.constraint_id == 0 and o.radius == 1.0 for o in people)
+            best = min(math.hypot(o.x - truth[0], o.y - truth[1]) for o in people)
+            assert best < 0.2
+            assert all(o.size > 0.1 and o.track_id > 0 and o.confidence > 0.5 for o in people)
+        assert all(o.label != "person" for s in shown.items[1:] for o in s.objects)
+        assert pnode.counters.get("frames.processed") == 4
+        assert pnode.counters.get("latency_ms.total") >= 0
+
+
+def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
+    seg = TruthSegmenter()
+    (good, _), = frames_of(views[:1], seg)
+    with router.node("perception") as pnode:
+        p = Perception(pnode, seg, Tracker())
+        sent = pnode.counters
+        p.on_rgbd(dataclasses.replace(good, color_jpeg=b"\xff\xd8 not a jpeg"))
+        p.on_rgbd(dataclasses.replace(good, depth_png=b""))
+        p.on_rgbd(dataclasses.replace(good, width=good.width // 2))  # sizes do not match the frame
+        p.on_rgbd(dataclasses.replace(good, fx=0.0))
+        p.on_rgbd(dataclasses.replace(good, fy=float("nan")))
+        p.on_rgbd(dataclasses.replace(good, base_pose=[1.0]))
+        p.on_rgbd(dataclasses.replace(good, camera_to_base=np.eye(3)))
+        assert sent.get("rgbd.corrupt") == 2
+        assert sent.get("rgbd.size_mismatch") == 1
+        assert sent.get("rgbd.bad_intrinsics") == 2
+        assert sent.get("rgbd.bad_pose") == 2
+        assert sent.get("frames.processed") == 0
+        # an empty task: counted, and nothing goes out on constraints
+        p.on_task(task(constraints=False))
+        assert sent.get("task.empty") == 1
+        p.on_rgbd(good)
+        assert sent.get("frames.processed") == 1
+        assert sent.get("constraints.sent") == 0 and sent.get("detections.sent") == 1
+        p.on_task(task())
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.2))
+        assert sent.get("constraints.sent") == 1
+        p.on_task(dataclasses.replace(task(), active=False))  # "stop": back to publishing nothing
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.4))
+        assert sent.get("constraints.sent") == 1
+
+
+def test_latest_only_drops_stale_frames(router, views):
+    seg = TruthSegmenter()
+    frames = frames_of(views, seg)
+    with router.node("perception") as pnode, router.node("driver") as drv:
+        p = Perception(pnode, seg, Tracker())
+        pub = drv.publisher(keys.RGBD)
+        assert pub.wait_for_subscribers(5)
+        for k in range(6):  # a burst while the loop is busy: only the newest survives
+            pub.put(dataclasses.replace(frames[k % 3][0], frame_id=k))
+        # zenoh may itself drop a sample of a burst (congestion control "drop"): count what arrived
+        wait_until(lambda: pnode.counters.get("rgbd.received") == 6, 10)
+        received = pnode.counters.get("rgbd.received")
+        assert received >= 3, pnode.counters.snapshot()
+        pnode.spin_once(0.1)
+        assert pnode.counters.get("frames.processed") == 1
+        assert pnode.counters.get("rgbd.dropped") == received - 1
+        assert p.tracker.tracks
+
+
+@pytest.mark.skipif(not LIGHT_WEIGHTS.exists(), reason="no trained light model yet")
+def test_snhi_perception_process_with_the_light_model(router, views):
+    from services.cli import COMMANDS
+
+    if "perception" in COMMANDS:
+        proc = router.spawn("perception", "--threads", "1")
+    else:  # not registered in the snhi CLI yet: the module runs on its own
+        proc = spawn_logged([sys.executable, "-m", "services.perception.node", "--threads", "1", *router.args()])
+    try:
+        frames = frames_of(views)
+        with router.node("driver") as drv:
+            got = Collector()
+            drv.subscribe(keys.CONSTRAINTS, got)
+            pub_task, pub_rgbd = drv.publisher(keys.TASK), drv.publisher(keys.RGBD)
+            assert pub_task.wait_for_subscribers(60), output(proc)
+            pub_task.put(task(task_id="proc"))
+            end = time.monotonic() + 60
+            k = 0
+            while time.monotonic() < end and not any(o.label == "person" for g in got.items for o in g.objects):
+                msg, _ = frames[k % 3]
+                pub_rgbd.put(dataclasses.replace(msg, stamp=time.time()))
+                k += 1
+                spin_until([drv], lambda n=len(got.items): len(got.items) > n, 3.0)
+            people = [(o, g) for g in got.items for o in g.objects if o.label == "person"]
+            assert people, f"no person grounded in {len(got.items)} messages\n{output(proc)[-2000:]}"
+            assert all(g.task_id == "proc" for g in got.items)
+    finally:
+        stop(proc)

@@ -1,0 +1,65 @@
+"""Tracking: a walking person keeps one id and the right velocity; a person who left is forgotten."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.perception.tracking import Tracker
+
+
+def test_walking_person_keeps_its_id_and_gets_its_velocity():
+    rng = np.random.default_rng(0)
+    tr = Tracker(gate=1.0, timeout=2.0)
+    v = np.array([0.8, -0.6])  # 1 m/s
+    ids, vel = [], []
+    for k in range(40):
+        t = 100.0 + 0.2 * k  # 5 Hz
+        walker = np.array([1.0, 2.0]) + v * (t - 100.0) + rng.normal(0, 0.04, 2)
+        other = np.array([4.0, 0.0]) - v * (t - 100.0) + rng.normal(0, 0.04, 2)  # walking the other way
+        chair = np.array([3.0, 3.0]) + rng.normal(0, 0.02, 2)
+        meas = [("person", *walker, 0.4), ("chair", *chair, 0.5), ("person", *other, 0.4)]
+        if k == 20:
+            meas = meas[1:]  # the walker is missed once (occluded)
+        out = tr.update(t, meas)
+        by = {m: o for m, o in zip([m[0] + str(i) for i, m in enumerate(meas)], out)}
+        if k != 20:
+            ids.append((out[0].track_id, out[1].track_id, out[2].track_id))
+            if k >= 10:
+                vel.append((out[0].vx, out[0].vy, out[2].vx, out[2].vy, out[1].speed))
+        del by
+    assert len(set(ids)) == 1, "ids changed"
+    assert len(set(ids[0])) == 3
+    vel = np.array(vel)
+    np.testing.assert_allclose(vel[:, :2].mean(0), v, atol=0.08)
+    np.testing.assert_allclose(vel[:, 2:4].mean(0), -v, atol=0.08)
+    assert np.abs(vel[:, :2] - v).max() < 0.35
+    assert vel[:, 4].max() < 0.3  # the chair stands still
+    assert len(tr.tracks) == 3
+
+
+def test_tracks_are_dropped_after_the_timeout_and_a_returning_person_gets_a_new_id():
+    tr = Tracker(gate=1.0, timeout=2.0)
+    a = tr.update(0.0, [("person", 0.0, 0.0, 0.4)])[0]
+    b = tr.update(0.2, [("person", 0.2, 0.0, 0.4)])[0]
+    assert a.track_id == b.track_id and abs(b.vx - 1.0) < 1e-6
+    tr.update(1.0, [])
+    assert len(tr.tracks) == 1
+    tr.update(2.5, [])  # unseen for 2.3 s > timeout
+    assert tr.tracks == []
+    c = tr.update(2.7, [("person", 0.3, 0.0, 0.4)])[0]
+    assert c.track_id != a.track_id
+
+
+def test_gate_separates_a_far_measurement_and_labels_never_mix():
+    tr = Tracker(gate=1.0, timeout=2.0)
+    p = tr.update(0.0, [("person", 0.0, 0.0, 0.4)])[0]
+    out = tr.update(0.2, [("person", 3.0, 0.0, 0.4), ("chair", 0.05, 0.0, 0.4)])
+    assert out[0].track_id != p.track_id  # 3 m in 0.2 s: a different person
+    assert out[1].track_id != p.track_id  # a chair never continues a person
+
+
+def test_time_going_backwards_resets():
+    tr = Tracker()
+    tr.update(100.0, [("person", 0.0, 0.0, 0.4)])
+    tr.update(10.0, [("person", 0.0, 0.0, 0.4)])
+    assert len(tr.tracks) == 1

@@ -1,0 +1,186 @@
+"""The RL collision-avoidance policy: observations, reward, numpy/torch equivalence, a tiny training
+run, the committed policy file, and the evaluation's controllers (fast: a few seconds each)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.sim.vec_env import VecEnv, VecEnvConfig, long2018_reward
+from shared.policy import ObservationBuilder, ObsLayout, Policy, goal_in_robot_frame
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = ROOT / "models" / "policy" / "policy.npz"
+
+
+def test_scan_normalisation():
+    lay = ObsLayout()
+    s = lay.normalise_scan([0.0, 3.0, 6.0, 9.0, np.inf, np.nan, -1.0])
+    np.testing.assert_allclose(s, [-0.5, 0.0, 0.5, 0.5, 0.5, 0.5, -0.5])
+    assert s.dtype == np.float32
+
+
+def test_goal_and_velocity_features():
+    lay = ObsLayout()
+    o = lay.other([[10.0, math.pi / 2], [100.0, -math.pi]], [[0.7, -1.8], [0.35, 0.9]])
+    np.testing.assert_allclose(o, [[2.0, 0.5, 1.0, -1.0], [lay.goal_clip, -1.0, 0.5, 0.5]], rtol=1e-6)
+
+
+def test_goal_frame():
+    # robot at (1, 1) facing +y: a goal 2 m ahead is at angle 0, one 1 m to its left (-x) at +pi/2
+    g = goal_in_robot_frame([[1, 1, math.pi / 2], [1, 1, math.pi / 2]], [[1, 3], [0, 1]])
+    np.testing.assert_allclose(g, [[2.0, 0.0], [1.0, math.pi / 2]], atol=1e-6)
+    env = VecEnv(VecEnvConfig(scenario="random", num_robots=4))
+    obs = env.reset(seed=3)
+    np.testing.assert_allclose(obs["goal"], goal_in_robot_frame(env._poses(), env.goal), atol=1e-5)
+
+
+def test_frame_stacking():
+    b = ObservationBuilder(2)
+    scans = [np.full((2, 512), v, np.float32) for v in (0.0, 1.5, 3.0, 6.0)]
+    goal, vel = np.zeros((2, 2)), np.zeros((2, 2))
+    x = b.reset(scans[0], goal, vel)
+    assert x["scan"].shape == (2, 3, 512) and x["other"].shape == (2, 4)
+    assert (x["scan"] == -0.5).all()  # the first scan fills the whole stack
+    x = b.step(scans[1], goal, vel)
+    np.testing.assert_allclose(x["scan"][:, :, 0], [[-0.5, -0.5, -0.25]] * 2)
+    x = b.step(scans[2], goal, vel)
+    np.testing.assert_allclose(x["scan"][:, :, 0], [[-0.5, -0.25, 0.0]] * 2)  # oldest first
+    peek = b.peek(scans[3], goal, vel)
+    np.testing.assert_allclose(peek["scan"][:, :, 0], [[-0.25, 0.0, 0.5]] * 2)
+    x = b.step(scans[3], goal, vel, done=np.array([False, True]))  # robot 1 starts a new episode
+    np.testing.assert_allclose(x["scan"][:, :, 0], [[-0.25, 0.0, 0.5], [0.5, 0.5, 0.5]])
+    x["scan"][:] = 9  # a returned observation is a copy
+    assert (b.stack <= 0.5).all()
+
+
+def test_reward_terms():
+    prev, dist = np.array([2.0, 2.0, 2.0, 2.0]), np.array([1.9, 2.1, 0.2, 1.9])
+    arrived = np.array([False, False, True, False])
+    collided = np.array([False, False, False, True])
+    r = long2018_reward(prev, dist, arrived, collided, np.array([0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_allclose(r, [0.25, -0.25, 15.0, -15.0])
+    r = long2018_reward(prev[:2], dist[:2], arrived[:2], collided[:2], np.array([0.7, 1.0]))
+    np.testing.assert_allclose(r, [0.25, -0.25 - 0.1])  # the rotation penalty only above 0.7 rad/s
+
+
+def _torch_model(seed=0):
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import ActorCritic
+
+    torch.manual_seed(seed)
+    m = ActorCritic(ObsLayout())
+    with torch.no_grad():  # larger than the initial weights so that both heads move off their centre
+        for p in m.parameters():
+            if p.dim() > 1:
+                p.normal_(0, 0.05)
+    return m
+
+
+def _inputs(n=6, seed=1):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-0.5, 0.5, (n, 3, 512)).astype(np.float32), rng.normal(0, 1, (n, 4)).astype(np.float32)
+
+
+def test_numpy_matches_torch(tmp_path):
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import export_policy
+
+    m = _torch_model()
+    export_policy(m, tmp_path / "p.npz", {"note": "test"})
+    pol = Policy.load(tmp_path / "p.npz")
+    scan, other = _inputs()
+    with torch.no_grad():
+        ref = m.act_mean(torch.from_numpy(scan), torch.from_numpy(other)).numpy()
+    got = pol.mean(scan, other)
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    assert np.ptp(got[:, 0]) > 1e-3 and np.ptp(got[:, 1]) > 1e-3  # the check is not vacuous
+    v, w = pol.predict({"scan": scan[0], "other": other[0]})  # one robot, unbatched
+    assert abs(v - ref[0, 0]) < 1e-5 and abs(w - ref[0, 1]) < 1e-5
+    assert pol.meta["note"] == "test" and pol.meta["layers"]["fc1.weight"] == [256, 32 * 126]
+
+
+def test_policy_module_needs_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; import shared.policy, services.policy_eval.eval; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=60)
+
+
+def test_short_training_run(tmp_path):
+    pytest.importorskip("torch")
+    from models.policy.train_ppo import Args, latest_checkpoint, train
+
+    args = Args(stage1="random:4", stage2="circle_crossing5-blind:2,random:2", total_steps=256, stage1_steps=128,
+                n_steps=32, epochs=2, minibatch=64, run_dir=str(tmp_path / "run"), export=str(tmp_path / "p.npz"),
+                curves=str(tmp_path / "c.png"), max_episode_steps=20)
+    out = train(args, log=lambda s: None)
+    assert out["state"]["step"] == 256 and out["state"]["stage"] == 2
+    pol = Policy.load(tmp_path / "p.npz")
+    assert pol.meta["step"] == 256
+    assert (tmp_path / "c.png").stat().st_size > 0
+    scan, other = _inputs(3)
+    a = pol.mean(scan, other)
+    assert np.isfinite(a).all() and (a[:, 0] >= 0).all() and (a[:, 0] <= 0.7).all() and (np.abs(a[:, 1]) <= 1.8).all()
+    # resume continues from the checkpoint
+    ck = latest_checkpoint(args.run_dir)
+    args.resume, args.total_steps = True, 384
+    out = train(args, log=lambda s: None)
+    assert out["state"]["step"] == 384 and latest_checkpoint(args.run_dir) != ck
+    assert out["state"]["update"] >= 3
+
+
+def test_committed_policy_loads():
+    if not COMMITTED.exists():
+        pytest.skip("models/policy/policy.npz not exported yet")
+    pol = Policy.load(COMMITTED)
+    assert pol.layout.beams == 512 and pol.layout.frames == 3
+    assert pol.p["conv1.weight"].shape == (32, 3, 5) and pol.p["fc2.weight"].shape == (128, 260)
+    env = VecEnv(VecEnvConfig(scenario="random", num_robots=4))
+    obs = env.reset(seed=0)
+    b = ObservationBuilder(4, pol.layout)
+    x = b.reset(obs["scan"], obs["goal"], obs["vel"])
+    for _ in range(3):
+        a = pol.predict_batch(x)
+        assert a.shape == (4, 2) and np.isfinite(a).all()
+        obs, *_ , infos = env.step(a)
+        x = b.step(obs["scan"], obs["goal"], obs["vel"])
+    v, w = pol.predict({k: x[k][:1] for k in x})
+    assert 0.0 <= v <= 0.7 and abs(w) <= 1.8
+
+
+@pytest.mark.parametrize("name", ["stop", "orca", "policy"])
+def test_eval_controllers_run(name, tmp_path):
+    from services.policy_eval import eval as ev
+
+    if name == "policy":
+        torch = pytest.importorskip("torch")  # noqa: F841
+        from models.policy.train_ppo import export_policy
+
+        path = tmp_path / "p.npz"
+        export_policy(_torch_model(), path)
+        ctrl = ev.PolicyController(Policy.load(path))
+    else:
+        ctrl = ev.OrcaController() if name == "orca" else ev.StopController()
+    r = ev.evaluate(ctrl, "circle_crossing5", episodes=3, seed=0, max_steps=60)
+    assert r["episodes"] >= 3 - 0 and abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
+    assert math.isnan(r["min_person_dist"]) or r["min_person_dist"] > -1.0
+    assert 0.0 <= r["close_frac"] <= 1.0
+
+
+def test_eval_cli_markdown(tmp_path):
+    from services.policy_eval import eval as ev
+
+    import argparse
+
+    p = argparse.ArgumentParser()
+    ev.add_args(p)
+    args = p.parse_args(["--controllers", "stop", "--scenarios", "circle_crossing5", "--episodes", "2",
+                         "--max-steps", "40", "--markdown", str(tmp_path / "t.md"), "--json", str(tmp_path / "t.json")])
+    assert ev.run(args) == 0
+    assert "| circle_crossing5 | stop |" in (tmp_path / "t.md").read_text()
