@@ -52,3 +52,32 @@ def test_an_instruction_drives_the_robot_to_the_place(router, dataflow):
         fountain = load_world("campus").semantic["fountain"].xy
         assert math.hypot(odom[-1].x - fountain[0], odom[-1].y - fountain[1]) < 0.5
         assert truth and truth[-1].collisions == 0
+
+
+def test_a_constraint_waits_for_perception_then_arrives(router, tmp_path):
+    """ "keep away from people": onboard will not drive until perception grounds the constraint,
+    then reaches the place with the people it sees in its costmap."""
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "3"),
+             router.spawn("nlp", "--map", "campus"),
+             router.spawn("perception"),
+             router.spawn("onboard", "--world", "campus", "--no-record")]
+    try:
+        with router.node("e2e") as node:
+            statuses, constraints, truth = [], [], []
+            node.subscribe(keys.STATUS, statuses.append)
+            node.subscribe(keys.CONSTRAINTS, constraints.append)
+            node.subscribe(keys.SIM_TRUTH, truth.append, latest=True)
+            spin = lambda: node.spin_once(0.05)  # noqa: E731
+            assert wait_until(lambda: (spin(), any(s.node == "nlp" and s.reason.startswith("ready")
+                                                   for s in statuses))[1], 120.0), output(procs[1])
+            pub = node.publisher(keys.INSTRUCTION)
+            assert pub.wait_for_subscribers(10.0)
+            time.sleep(0.5)
+            pub.put(b"go to the fountain and keep away from people")
+            arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
+            assert wait_until(lambda: (spin(), arrived())[1], 180.0), output(procs[2]) + output(procs[3])
+            assert constraints, "perception never answered the task"
+            assert truth and truth[-1].collisions == 0
+    finally:
+        for p in reversed(procs):
+            stop(p)
