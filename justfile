@@ -29,7 +29,7 @@ train-nlp *ARGS:
 
 # train the PPO collision-avoidance policy (resumable: add --resume); writes models/policy/
 train-policy *ARGS:
-    python -m models.policy.train_ppo {{ARGS}}
+    nice -n 10 python -m models.policy.train_ppo {{ARGS}}
 
 # evaluate the policy against the ORCA and go-straight baselines (CrowdNav-style metrics)
 eval-policy *ARGS:
@@ -37,7 +37,7 @@ eval-policy *ARGS:
 
 # train the light Mask R-CNN on rendered scenes (resumable: add --resume); writes models/perception/
 train-perception *ARGS:
-    python -m models.perception.train {{ARGS}}
+    nice -n 10 python -m models.perception.train {{ARGS}}
 
 # parse an instruction against a world's (or a JSON file's) places, e.g. just parse lab "go to the canteen"
 parse MAP TEXT:

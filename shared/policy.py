@@ -128,7 +128,7 @@ class Policy:
 
     # -- io ---------------------------------------------------------------------------------------
     @classmethod
-    def load(cls, path) -> "Policy":
+    def load(cls, path) -> Policy:
         with np.load(Path(path), allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             if meta.get("format") != FORMAT:
@@ -149,10 +149,10 @@ class Policy:
         """(B, 2) mean [v, w]; scan (B, frames, beams) normalised, other (B, 4)."""
         # channel-last convs as im2col matmuls: windows (B, L_out, C_in, K) against (C_in*K, C_out)
         x = np.asarray(scan, np.float32).transpose(0, 2, 1)  # (B, L, C)
-        w, b, (co, ci, k) = self._c1
+        w, b, (_, ci, k) = self._c1
         win = sliding_window_view(x, k, axis=1)[:, ::2]
         x = np.maximum(win.reshape(win.shape[0], win.shape[1], ci * k) @ w + b, 0)
-        w, b, (co, ci, k) = self._c2
+        w, b, (_, ci, k) = self._c2
         win = sliding_window_view(x, k, axis=1)[:, ::2]
         x = np.maximum(win.reshape(win.shape[0], win.shape[1], ci * k) @ w + b, 0)
         x = np.maximum(x.reshape(x.shape[0], -1) @ self._fc1[0] + self._fc1[1], 0)

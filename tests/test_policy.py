@@ -148,7 +148,7 @@ def test_committed_policy_loads():
     for _ in range(3):
         a = pol.predict_batch(x)
         assert a.shape == (4, 2) and np.isfinite(a).all()
-        obs, *_ , infos = env.step(a)
+        obs, *_ = env.step(a)
         x = b.step(obs["scan"], obs["goal"], obs["vel"])
     v, w = pol.predict({k: x[k][:1] for k in x})
     assert 0.0 <= v <= 0.7 and abs(w) <= 1.8
@@ -174,9 +174,9 @@ def test_eval_controllers_run(name, tmp_path):
 
 
 def test_eval_cli_markdown(tmp_path):
-    from services.policy_eval import eval as ev
-
     import argparse
+
+    from services.policy_eval import eval as ev
 
     p = argparse.ArgumentParser()
     ev.add_args(p)

@@ -17,7 +17,7 @@ head on the same 128 features (DESIGN.md: sharing the trunk helped in a short bu
 gives the critic a trunk of its own). Parameter sharing: every robot of every scene is one env index
 of the batch. Reward: Long et al. (services.sim.vec_env.long2018_reward), scaled by a running std
 of the discounted return. Stage 1: random scenes (boxes and cylinders, 4 robots each); stage 2: a mix
-of circle crossing with 5 and 10 people (half of them blind to the robot, CrowdNav's protocol),
+of circle crossing with 5 and 10 people (most of them blind to the robot, CrowdNav's protocol),
 robots on a circle, random scenes, campus and lab.
 
 Each checkpoint (every --checkpoint-every seconds, under runs/policy/) also rewrites the exported
@@ -33,18 +33,18 @@ import os
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from torch import nn  # noqa: E402
+import numpy as np
+import torch
+from torch import nn
 
-from services.sim.vec_env import VecEnv, VecEnvConfig  # noqa: E402
-from shared.policy import ObservationBuilder, ObsLayout, Policy  # noqa: E402
+from services.sim.vec_env import VecEnv, VecEnvConfig
+from shared.policy import ObservationBuilder, ObsLayout, Policy
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -53,9 +53,11 @@ ROOT = Path(__file__).resolve().parents[2]
 class Args:
     seed: int = 0
     total_steps: int = 50_000_000  # environment steps (robot-steps); stop with Ctrl-C, resume later
-    stage1_steps: int = 1_500_000  # stage 1 (random static scenes) until here, then stage 2
+    stage1_steps: int = 1_000_000  # stage 1 (random static scenes) until here, then stage 2
     stage1: str = "random:32"  # scenario[:robots], comma-separated; circle_crossingN = N people
-    stage2: str = ("random:8,circle_crossing5:4,circle_crossing10:4,circle_crossing5-blind:4,circle_crossing10-blind:4,"
+    # stage 2 mix; until 2.5 M steps the run used random:8, circle_crossing5/10:4 each, -blind 4 each,
+    # robots_circle:8, campus:4, lab:4; it then moved weight to the scenes it was failing (blind crowds)
+    stage2: str = ("random:4,circle_crossing5:2,circle_crossing10:2,circle_crossing5-blind:8,circle_crossing10-blind:8,"
                    "robots_circle:8,campus:4,lab:4")
     max_episode_steps: int = 400  # 40 s at 10 Hz
     # PPO
@@ -199,7 +201,7 @@ class MixEnv:
             out.append(e.step(actions[i0:i0 + e.num_envs]))
             i0 += e.num_envs
         obs = {key: np.concatenate([o[0][key] for o in out]) for key in out[0][0]}
-        cat = lambda j: np.concatenate([o[j] for o in out])  # noqa: E731
+        cat = lambda j: np.concatenate([o[j] for o in out])
         infos = [inf for o in out for inf in o[4]]
         return obs, cat(1), cat(2), cat(3), infos
 

@@ -30,11 +30,12 @@ from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from services.sim.robot import wrap  # noqa: E402
-from services.sim.vec_env import VecEnv, VecEnvConfig  # noqa: E402
-from shared.policy import ObservationBuilder, Policy  # noqa: E402
+from services.sim.robot import wrap
+from services.sim.vec_env import VecEnv, VecEnvConfig
+from shared.policy import ObservationBuilder, Policy
+
 
 def make_blind(env: VecEnv) -> None:
     """People stop seeing the robots: the crowd moves in its robot-free ORCA simulator (until env.reset())."""
@@ -51,12 +52,12 @@ DISCOMFORT = 0.2  # metres edge to edge
 
 # name -> (VecEnvConfig kwargs, has pedestrians)
 SCENARIOS = {
-    "circle_crossing5": (dict(scenario="circle_crossing", people=5, num_robots=10), True),
-    "circle_crossing10": (dict(scenario="circle_crossing", people=10, num_robots=10), True),
-    "campus": (dict(scenario="campus", num_robots=8), True),
-    "lab": (dict(scenario="lab", num_robots=8), True),
-    "robots_circle": (dict(scenario="robots_circle", num_robots=12), False),
-    "random": (dict(scenario="random", num_robots=16), False),  # stage 1's static scenes (not in the default list)
+    "circle_crossing5": ({"scenario": "circle_crossing", "people": 5, "num_robots": 10}, True),
+    "circle_crossing10": ({"scenario": "circle_crossing", "people": 10, "num_robots": 10}, True),
+    "campus": ({"scenario": "campus", "num_robots": 8}, True),
+    "lab": ({"scenario": "lab", "num_robots": 8}, True),
+    "robots_circle": ({"scenario": "robots_circle", "num_robots": 12}, False),
+    "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "orca", "stop")
@@ -228,7 +229,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
 def summarise(rows: list[dict], seconds: float) -> dict:
     n = len(rows)
     ok = [r for r in rows if r["success"]]
-    f = lambda key, rs: float(np.nanmean([r[key] for r in rs])) if rs and not all(np.isnan(r[key]) for r in rs) else float("nan")  # noqa: E731
+    f = lambda key, rs: float(np.nanmean([r[key] for r in rs])) if rs and not all(np.isnan(r[key]) for r in rs) else float("nan")
     return {"episodes": n, "success": sum(r["success"] for r in rows) / max(n, 1),
             "collision": sum(r["collision"] for r in rows) / max(n, 1),
             "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
@@ -243,8 +244,9 @@ def fmt(x, pct=False, digits=2):
 
 
 def markdown(results: dict, episodes: int) -> str:
-    lines = ["| scenario | controller | episodes | success | collision | timeout | time to goal (s) | path (m) | "
-             "min dist to person (m) | time < 0.2 m of a person |", "|---|---|---|---|---|---|---|---|---|---|"]
+    header = ("| scenario | controller | episodes | success | collision | timeout | time to goal (s) | path (m) | "
+              "min dist to person (m) | time < 0.2 m of a person |")
+    lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     for sc, per in results.items():
         for ctrl, r in per.items():
             lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} | {fmt(r['collision'], True)} | "
