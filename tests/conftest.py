@@ -14,7 +14,14 @@ from pathlib import Path
 
 import pytest
 
-from shared.runtime import Node, make_config
+# torchvision's detection models must be imported before MuJoCo opens a GL context in this process
+# (the other order segfaults): load them first, once, whatever order the tests run in.
+try:
+    import torchvision.models.detection  # noqa: F401
+except ImportError:  # a robot-only install without torch: the perception tests skip themselves
+    pass
+
+from shared.runtime import Node, make_config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
