@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from services.perception.segmenter import LightConfig, build_light_model, save_light_weights
+from services.sim.export_dataset import rle_decode  # after torchvision (see tests/conftest.py)
 from shared.coco import CATEGORIES, label_id
 
 HERE = Path(__file__).resolve().parent
@@ -82,15 +83,6 @@ def log(*a):
 
 # --------------------------------------------------------------------------------------------
 # data
-
-
-def rle_decode(rle: dict) -> np.ndarray:
-    h, w = rle["size"]
-    vals = np.zeros(len(rle["counts"]), bool)
-    vals[1::2] = True
-    flat = np.repeat(vals, rle["counts"])
-    flat = np.concatenate([flat, np.zeros(h * w - flat.size, bool)])
-    return flat.reshape((h, w), order="F")
 
 
 class CocoSet:
