@@ -335,6 +335,15 @@ def main(argv=None) -> int:
         model.load_state_dict(ck["model"]); opt.load_state_dict(ck["opt"])
         it, seconds, history = ck["it"], ck["seconds"], ck["history"]
         log(f"resumed at iteration {it} ({seconds / 3600:.2f} h)")
+    elif a.resume and (Path(a.out) / "light_maskrcnn.pt").exists():
+        # A new machine has no runs/ (checkpoints are not in git): carry on from the committed
+        # weights, with a fresh optimiser, at their iteration of the schedule.
+        from services.perception.segmenter import load_light_weights
+
+        committed, meta = load_light_weights(Path(a.out) / "light_maskrcnn.pt")
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in committed.state_dict().items()})
+        it, seconds = int(meta.get("iteration", 0)), float(meta.get("hours", 0.0)) * 3600
+        log(f"--resume: no checkpoint; warm start from the committed weights at iteration {it}")
     elif a.resume:
         log("--resume: no checkpoint yet, starting fresh")
 

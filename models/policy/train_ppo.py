@@ -225,9 +225,14 @@ class RunningStd:
 
 
 # -- checkpoints and curves ---------------------------------------------------------------------
+COMMITTED_CHECKPOINT = Path(__file__).parent / "checkpoint.pt"  # the last session's, so training spans sessions
+
+
 def latest_checkpoint(run_dir) -> Path | None:
     cks = sorted(Path(run_dir).glob("ckpt_*.pt"))
-    return cks[-1] if cks else None
+    if cks:
+        return cks[-1]
+    return COMMITTED_CHECKPOINT if COMMITTED_CHECKPOINT.exists() else None
 
 
 def plot_curves(history: list[dict], path, stage1_steps: int) -> None:
