@@ -155,7 +155,7 @@ def test_snhi_perception_process_with_the_light_model(router, views):
     if "perception" in COMMANDS:
         proc = router.spawn("perception", "--threads", "1")
     else:  # not registered in the snhi CLI yet: the module runs on its own
-        proc = spawn_logged([sys.executable, "-m", "services.perception.node", "--threads", "1", *router.args()])
+        proc = spawn_logged([sys.executable, "-m", "services.perception", "--threads", "1", *router.args()])
     try:
         frames = frames_of(views)
         with router.node("driver") as drv:

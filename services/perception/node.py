@@ -168,14 +168,3 @@ def run(args: argparse.Namespace) -> int:
     finally:
         node.close()
     return 0
-
-
-def main(argv=None) -> int:
-    """Run without the snhi CLI: `python -m services.perception.node ...`."""
-    parser = argparse.ArgumentParser(prog="perception", description=__doc__.split("\n")[0])
-    add_args(parser)
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

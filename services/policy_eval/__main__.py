@@ -1,3 +1,3 @@
-from .eval import main
+from services.cli import run_command
 
-raise SystemExit(main())
+raise SystemExit(run_command("eval-policy"))

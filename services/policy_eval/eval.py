@@ -334,13 +334,3 @@ def run(args) -> int:
     if args.markdown:
         Path(args.markdown).write_text(table + "\n")
     return 0
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="snhi eval-policy", description=__doc__.split("\n\n")[0])
-    add_args(p)
-    return run(p.parse_args(argv))
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
