@@ -55,11 +55,15 @@ class Args:
     total_steps: int = 50_000_000  # environment steps (robot-steps); stop with Ctrl-C, resume later
     stage1_steps: int = 1_000_000  # stage 1 (random static scenes) until here, then stage 2
     stage1: str = "random:32"  # scenario[:robots], comma-separated; circle_crossingN = N people
-    # stage 2 mix; until 2.5 M steps the run used random:8, circle_crossing5/10:4 each, -blind 4 each,
-    # robots_circle:8, campus:4, lab:4; it then moved weight to the scenes it was failing (blind crowds)
-    stage2: str = ("random:4,circle_crossing5:2,circle_crossing10:2,circle_crossing5-blind:8,circle_crossing10-blind:8,"
-                   "robots_circle:8,campus:4,lab:4")
+    # stage 2 mix. Until 2.5 M steps: random:8, circle_crossing5/10:4 each, -blind 4 each, robots_circle:8,
+    # campus:4, lab:4; to 4.0 M: blind crowds 8 each, campus and lab 4 each; since then (campus and lab
+    # guided along routes, as on the robot) the mix below
+    stage2: str = ("random:4,circle_crossing5:2,circle_crossing10:2,circle_crossing5-blind:6,circle_crossing10-blind:6,"
+                   "robots_circle:8,campus:6,lab:6")
     max_episode_steps: int = 400  # 40 s at 10 Hz
+    # campus/lab: steer at a carrot this far down the shortest path, as the onboard planners feed the
+    # policy (from 3.6 M steps on; before, the robots there were shown their far goals directly)
+    route_lookahead: float = 2.5
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -163,25 +167,15 @@ def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
     return out
 
 
-def make_blind(env: VecEnv) -> None:
-    """People stop seeing the robots (CrowdNav's protocol): the crowd moves in its robot-free ORCA
-    simulator. Lasts until env.reset() (which builds new scenes); the crowd's own resets keep it."""
-    for s in env.scenes:
-        c = s.crowd
-        if c.n:
-            c.reacts[:] = False
-            c._sim_blind = c._new_sim(with_robots=False)
-
-
 class MixEnv:
     """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
 
-    def __init__(self, spec: str, seed: int, max_steps: int):
-        self.envs, self.labels, self.blind = [], [], []
+    def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None):
+        self.envs, self.labels = [], []
         for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
-            env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps))
+            env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps,
+                                      people_see_robot=not blind, route_lookahead=route_lookahead))
             self.envs.append(env)
-            self.blind.append(blind)
             label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
             self.labels += [label] * n
         self.seed = seed
@@ -190,9 +184,6 @@ class MixEnv:
 
     def reset(self):
         obs = [e.reset(seed=self.seed * 1000 + k) for k, e in enumerate(self.envs)]
-        for e, blind in zip(self.envs, self.blind):
-            if blind:
-                make_blind(e)
         return {key: np.concatenate([o[key] for o in obs]) for key in obs[0]}
 
     def step(self, actions):
@@ -317,7 +308,7 @@ def train(args: Args, log=print) -> dict:
 
     def make_env(stage):
         spec = args.stage1 if stage == 1 else args.stage2
-        env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps)
+        env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead)
         o = env.reset()
         b = ObservationBuilder(env.num_envs, layout)
         return env, b, b.reset(o["scan"], o["goal"], o["vel"])

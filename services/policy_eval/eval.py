@@ -12,8 +12,13 @@ Controllers, all run on the same scenarios and seeds:
 - `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
   the front +-60 deg is under --stop-distance.
 
-Metrics per scenario: success / collision / timeout rates, mean time to goal and path length (over
-successes), the minimum distance between the robot's and a person's edge (mean over episodes of the
+In campus and lab every controller steers at a carrot 2.5 m down the shortest path to its goal
+(`--route-lookahead`), as the onboard planners feed the policy; `--route-lookahead 0` aims it
+straight at goals that may lie behind walls.
+
+Metrics per scenario: success / collision / timeout rates (and, in brackets, the collisions with a
+person who came from outside the laser's 180 deg view, i.e. from behind), mean time to goal and
+path length (over successes), the minimum distance between the robot's and a person's edge (mean over episodes of the
 per-episode minimum), and the fraction of time closer than 0.2 m (edge to edge, i.e. 0.2 m + radii
 centre to centre) to a person. Episodes are counted per robot: each robot slot runs exactly
 ceil(episodes / robots) episodes, so short episodes are not over-represented.
@@ -37,18 +42,10 @@ from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
 
 
-def make_blind(env: VecEnv) -> None:
-    """People stop seeing the robots: the crowd moves in its robot-free ORCA simulator (until env.reset())."""
-    for s in env.scenes:
-        c = s.crowd
-        if c.n:
-            c.reacts[:] = False
-            c._sim_blind = c._new_sim(with_robots=False)
-
-
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_POLICY = ROOT / "models" / "policy" / "policy.npz"
 DISCOMFORT = 0.2  # metres edge to edge
+ROUTE_LOOKAHEAD = 2.5  # m, as the onboard navigator's look-ahead on its global path
 
 # name -> (VecEnvConfig kwargs, has pedestrians)
 SCENARIOS = {
@@ -140,7 +137,7 @@ class OrcaController:
         i0 = 0
         for scene, sim in zip(env.scenes, self.sims):
             n = scene.n_robots
-            goal = env.goal[i0:i0 + n]
+            goal = env.target[i0:i0 + n]  # the goal, or the carrot on the route in the worlds
             vw = scene.robot_world_velocity()
             for k in range(n):
                 x, y = float(scene.pose[k, 0]), float(scene.pose[k, 1])
@@ -171,14 +168,15 @@ class OrcaController:
 
 # -- episodes -----------------------------------------------------------------------------------
 def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps: int | None = None,
-             invisible: bool = False) -> dict:
-    """invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it)."""
+             invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD) -> dict:
+    """invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it).
+    route_lookahead: in campus and lab every controller steers at a carrot this far down the shortest
+    path to its goal, as the robot's planners feed it (None: straight at the goal)."""
     kw, has_people = SCENARIOS[scenario]
-    cfg = VecEnvConfig(**kw, max_steps=max_steps or 400)
+    cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
+                       route_lookahead=route_lookahead or None)
     env = VecEnv(cfg)
     obs = env.reset(seed=seed)
-    if invisible:  # every person then moves in the crowd's robot-free ORCA simulator (rebuilt on crowd resets)
-        make_blind(env)
     controller.reset(env, obs)
     N = env.num_envs
     quota = math.ceil(episodes / N)
@@ -188,6 +186,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     close_steps = np.zeros(N)
     rows = []
     prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
+    hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
     rr = cfg.robot.radius
     t0 = time.time()
     step_cap = quota * cfg.max_steps + 10
@@ -195,6 +194,8 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
         if (count >= quota).all():
             break
         # person distances in the current state
+        poses = np.concatenate([s.pose for s in env.scenes])
+        people = [s.people().copy() for s in env.scenes]
         i0 = 0
         for s in env.scenes:
             n = s.n_robots
@@ -207,6 +208,11 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
             i0 += n
         act = controller.act(env, obs)
         obs, _, term, trunc, infos = env.step(act)
+        for e in env.events:
+            if e["what"] == "person":
+                i, (px, py) = e["robot"], people[e["scene"]][int(e["id"].split("/")[1]), :2]
+                bearing = wrap(math.atan2(py - poses[i, 1], px - poses[i, 0]) - poses[i, 2])
+                hit_unseen[i] |= abs(bearing) > cfg.laser.fov / 2
         xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
         done = term | trunc
         path += np.where(done, 0.0, np.linalg.norm(xy - prev_xy, axis=1))
@@ -217,9 +223,10 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
                 rows.append({"success": inf["is_success"], "collision": inf["collided"],
                              "timeout": inf["TimeLimit.truncated"], "time": steps * cfg.dt, "path": path[i],
                              "min_person": float(min_person[i]) if has_people else float("nan"),
-                             "close_frac": float(close_steps[i] / steps) if has_people else float("nan")})
+                             "close_frac": float(close_steps[i] / steps) if has_people else float("nan"),
+                             "hit_unseen": bool(hit_unseen[i] and inf["collided"])})
             count[i] += 1
-            path[i], min_person[i], close_steps[i] = 0.0, np.inf, 0
+            path[i], min_person[i], close_steps[i], hit_unseen[i] = 0.0, np.inf, 0, False
         controller.observe(env, obs, done)
         prev_xy = xy
     rows = rows[:episodes] if len(rows) > episodes else rows
@@ -233,6 +240,8 @@ def summarise(rows: list[dict], seconds: float) -> dict:
     return {"episodes": n, "success": sum(r["success"] for r in rows) / max(n, 1),
             "collision": sum(r["collision"] for r in rows) / max(n, 1),
             "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
+            # collisions with a person who came from outside the laser's field of view (behind the robot)
+            "collision_unseen": sum(r["hit_unseen"] for r in rows) / max(n, 1),
             "time_to_goal": f("time", ok), "path_length": f("path", ok),
             "min_person_dist": f("min_person", rows), "close_frac": f("close_frac", rows), "seconds": seconds}
 
@@ -244,12 +253,13 @@ def fmt(x, pct=False, digits=2):
 
 
 def markdown(results: dict, episodes: int) -> str:
-    header = ("| scenario | controller | episodes | success | collision | timeout | time to goal (s) | path (m) | "
-              "min dist to person (m) | time < 0.2 m of a person |")
+    header = ("| scenario | controller | episodes | success | collision (from behind) | timeout | time to goal (s) | "
+              "path (m) | min dist to person (m) | time < 0.2 m of a person |")
     lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     for sc, per in results.items():
         for ctrl, r in per.items():
-            lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} | {fmt(r['collision'], True)} | "
+            lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} | "
+                         f"{fmt(r['collision'], True)} ({fmt(r['collision_unseen'], True)}) | "
                          f"{fmt(r['timeout'], True)} | {fmt(r['time_to_goal'])} | {fmt(r['path_length'])} | "
                          f"{fmt(r['min_person_dist'])} | {fmt(r['close_frac'], True)} |")
     return "\n".join(lines)
@@ -291,6 +301,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
     parser.add_argument("--world-max-steps", type=int, default=900,
                         help="episode limit in campus and lab (goals there are 5-40 m apart)")
+    parser.add_argument("--route-lookahead", type=float, default=ROUTE_LOOKAHEAD,
+                        help="campus and lab: steer at a carrot this far down the shortest path (0: at the goal)")
     parser.add_argument("--invisible", action="store_true",
                         help="people do not see the robot (CrowdNav protocol); by default they avoid it")
     parser.add_argument("--stop-distance", type=float, default=0.5, help="stop baseline: front laser threshold (m)")
@@ -317,7 +329,8 @@ def run(args) -> int:
         results[s] = {}
         ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
         for c in ctrls:
-            r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible)
+            r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible,
+                         args.route_lookahead)
             results[s][c] = r
             print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
                   f"collision {fmt(r['collision'], True):>6s} timeout {fmt(r['timeout'], True):>6s} "
@@ -329,7 +342,8 @@ def run(args) -> int:
     print(table)
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": str(args.policy), "meta": meta, "seed": args.seed,
-                                               "invisible": args.invisible, "episodes": args.episodes,
+                                               "invisible": args.invisible,
+                                               "route_lookahead": args.route_lookahead, "episodes": args.episodes,
                                                "results": results}, indent=1))
     if args.markdown:
         Path(args.markdown).write_text(table + "\n")

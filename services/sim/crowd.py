@@ -139,6 +139,12 @@ class Crowd:
         # A second simulator for people who do not see the robot (only built when needed).
         self._sim_blind = self._new_sim(with_robots=False) if (~self.reacts).any() else None
 
+    def ignore_robots(self) -> None:
+        """Everybody stops seeing the robots from now on (CrowdNav's protocol), across resets."""
+        if self.n and self.reacts.any():
+            self.reacts[:] = False
+            self._sim_blind = self._new_sim(with_robots=False)
+
     def step(self, robots: np.ndarray | None = None):
         """Advance dt. robots: (R, 4) x, y, vx, vy of the robot agents that reacting people avoid."""
         if self.n == 0:

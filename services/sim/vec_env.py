@@ -29,6 +29,7 @@ from .crowd import CrowdConfig
 from .geometry import StaticGeometry
 from .laser import LaserConfig
 from .robot import RobotConfig, wrap
+from .routes import RouteMap
 from .scene import Scene
 
 
@@ -48,6 +49,10 @@ class VecEnvConfig:
     dt: float = 0.1  # Long et al. control at 10 Hz
     max_steps: int = 400  # truncation
     goal_tolerance: float = 0.3
+    people_see_robot: bool = True  # False: CrowdNav's protocol, people walk as if no robot were there
+    # campus/lab: the robot is shown a carrot this far down the shortest path to its goal rather than
+    # the goal itself, as the planners feed the policy on the robot (None: the goal, however far)
+    route_lookahead: float | None = None
     obstacles: int = 6  # random scenario
     arena: float = 10.0  # random scenario side, metres
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -62,6 +67,20 @@ def _open_grid(width: float, height: float, res: float = 0.05, origin=(0.0, 0.0)
     return OccupancyMap(np.zeros(shape, bool), np.zeros(shape, bool), res, (origin[0], origin[1], 0.0))
 
 
+_ROUTE_MAPS: dict[str, RouteMap] = {}
+
+
+def _route_map(name: str, world) -> RouteMap:
+    """One route map per world and process, so scenes share its cache of distance fields."""
+    if name not in _ROUTE_MAPS:
+        occ = world.static_occupancy
+        _ROUTE_MAPS[name] = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=ROUTE_CLEARANCE)
+    return _ROUTE_MAPS[name]
+
+
+ROUTE_CLEARANCE = 0.28  # m from static obstacles for a route cell: the robot's radius + 0.1
+
+
 class _SceneSpec:
     """One scene's geometry, crowd groups and how to pick robot starts and goals."""
 
@@ -69,6 +88,7 @@ class _SceneSpec:
         self.cfg, self.n_robots = cfg, n_robots
         sc, r = cfg.scenario, cfg.robot.radius
         self.circle = None
+        self.routes: RouteMap | None = None
         if sc == "random":
             a = cfg.arena
             objs = []
@@ -110,6 +130,8 @@ class _SceneSpec:
             self.groups = world.pedestrians
             free = world.reachable_mask(r + 0.15)
             self.free_cells = world.map.cell_to_world(np.argwhere(free))
+            if cfg.route_lookahead:
+                self.routes = _route_map(sc, world)
         else:
             raise ValueError(f"unknown scenario {sc!r}")
 
@@ -168,6 +190,7 @@ class VecEnv:
         self.specs, self.scenes = [], []
         n = cfg.num_robots
         self.goal = np.zeros((n, 2))
+        self.routes: list = [None] * n  # per robot: its goal's RouteField when the scene guides it
         self.steps = np.zeros(n, np.int64)
         self.returns = np.zeros(n)
         for n_r in self._layout:
@@ -178,12 +201,29 @@ class VecEnv:
             for k in range(n_r):
                 poses[k], goals[k] = spec.sample_pose_goal(self._rng, poses[:k], np.zeros((0, 2)), slot=k)
             scene.reset(self._rng, poses)
+            if not cfg.people_see_robot:
+                scene.crowd.ignore_robots()
             self.specs.append(spec)
             self.scenes.append(scene)
             base = sum(len(s.pose) for s in self.scenes[:-1])
-            self.goal[base:base + n_r] = goals
+            for k in range(n_r):
+                self._set_goal(base + k, spec, goals[k])
+        self.target = self._targets()
         self.dist = self._goal_polar()[:, 0]
         return self._obs()
+
+    def _set_goal(self, i: int, spec: _SceneSpec, goal) -> None:
+        self.goal[i] = goal
+        self.routes[i] = spec.routes.field(goal) if spec.routes is not None else None
+
+    def _targets(self) -> np.ndarray:
+        """What each robot is steered at: its goal, or the carrot on its route."""
+        target = self.goal.copy()
+        poses = self._poses()
+        for i, route in enumerate(self.routes):
+            if route is not None:
+                target[i] = route.carrot(poses[i, :2], self.config.route_lookahead)
+        return target
 
     def _poses(self) -> np.ndarray:
         return np.concatenate([s.pose for s in self.scenes])
@@ -192,8 +232,9 @@ class VecEnv:
         return np.concatenate([s.vel for s in self.scenes])
 
     def _goal_polar(self) -> np.ndarray:
+        """(distance, bearing) of each robot's target in its own frame."""
         p = self._poses()
-        d = self.goal - p[:, :2]
+        d = self.target - p[:, :2]
         return np.stack([np.hypot(d[:, 0], d[:, 1]), wrap(np.arctan2(d[:, 1], d[:, 0]) - p[:, 2])], 1)
 
     def _obs(self) -> dict:
@@ -206,19 +247,23 @@ class VecEnv:
         cfg = self.config
         actions = np.asarray(actions, np.float64).reshape(self.num_envs, 2)
         collided = np.zeros(self.num_envs, bool)
+        self.events = []  # this step's collision events, "robot" = index in the batch, "scene" = scene index
         i0 = 0
         for s, scene in enumerate(self.scenes):
             n = len(scene.pose)
             for e in scene.step(actions[i0:i0 + n]):
                 collided[i0 + e["robot"]] = True
+                self.events.append({**e, "robot": i0 + e["robot"], "scene": s, "in_scene": e["robot"]})
             i0 += n
         self.steps += 1
-        polar = self._goal_polar()
-        dist = polar[:, 0]
-        arrived = (dist < cfg.goal_tolerance) & ~collided
+        xy = self._poses()[:, :2]
+        arrived = (np.hypot(*(self.goal - xy).T) < cfg.goal_tolerance) & ~collided
+        # progress towards the target the action was chosen for (the carrot moves on afterwards)
+        dist = np.hypot(*(self.target - xy).T)
         reward = np.asarray(cfg.reward_fn(self.dist, dist, arrived, collided, self._vels()[:, 1]), np.float64)
         self.returns += reward
-        self.dist = dist
+        self.target = self._targets()
+        self.dist = self._goal_polar()[:, 0]
         terminated = arrived | collided
         truncated = (self.steps >= cfg.max_steps) & ~terminated
         obs = self._obs()
@@ -255,12 +300,11 @@ class VecEnv:
                 others = np.delete(scene.pose, k, axis=0)
                 pose, goal = spec.sample_pose_goal(self._rng, others, scene.people())
                 scene.set_robot(k, pose)
-            self.goal[i] = goal
+            self._set_goal(i, spec, goal)
             self.steps[i] = 0
             self.returns[i] = 0.0
-        p = self._goal_polar()
-        for i in idx:
-            self.dist[i] = p[i, 0]
+        self.target = self._targets()
+        self.dist = self._goal_polar()[:, 0]
 
     def close(self):
         self.scenes = []

@@ -1,0 +1,136 @@
+"""Route guidance for the world scenarios: a carrot on the shortest path to a far goal.
+
+On the robot the RL policy never sees the final goal of a long trip; it gets the next waypoint of
+the planners (issue 7). The world scenarios of the VecEnv and of `snhi eval-policy` do the same with
+a cheaper planner: a geodesic distance field to the goal on a coarse grid of the static map, and a
+carrot a look-ahead distance down that field from the robot. Every controller gets the same carrot.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+# 8-connected moves (drow, dcol) and their lengths in cells
+_MOVES = [(dr, dc, float(np.hypot(dr, dc))) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+
+
+class RouteMap:
+    """Coarse free-space grid of a static map; `field(goal)` is cached per goal cell."""
+
+    def __init__(self, clearance_m: np.ndarray, resolution: float, origin: tuple[float, float],
+                 clearance: float, cell: float = 0.2, cache: int = 64):
+        """clearance_m: metres from each fine cell centre to the nearest static obstacle (H, W)."""
+        k = max(1, round(cell / resolution))
+        h, w = clearance_m.shape[0] // k, clearance_m.shape[1] // k
+        # a coarse cell is free when the fine cell at its centre keeps `clearance` from every obstacle
+        centre = clearance_m[k // 2::k, k // 2::k][:h, :w]
+        self.free = centre >= clearance
+        self.cell = k * resolution
+        self.origin = np.asarray(origin[:2], np.float64)
+        self._cache: OrderedDict[tuple[int, int], "RouteField"] = OrderedDict()
+        self._cache_size = cache
+
+    def to_cell(self, xy) -> np.ndarray:
+        rc = np.floor((np.asarray(xy, np.float64)[..., ::-1] - self.origin[::-1]) / self.cell).astype(np.int64)
+        return np.clip(rc, 0, np.array(self.free.shape) - 1)
+
+    def to_xy(self, rc) -> np.ndarray:
+        return self.origin + (np.asarray(rc, np.float64)[..., ::-1] + 0.5) * self.cell
+
+    def nearest_free(self, rc) -> tuple[int, int]:
+        if self.free[rc[0], rc[1]]:
+            return int(rc[0]), int(rc[1])
+        cells = np.argwhere(self.free)
+        j = np.argmin(((cells - np.asarray(rc)) ** 2).sum(1))
+        return int(cells[j, 0]), int(cells[j, 1])
+
+    def field(self, goal_xy) -> "RouteField":
+        key = self.nearest_free(self.to_cell(goal_xy))
+        f = self._cache.pop(key, None) or RouteField(self, key, np.asarray(goal_xy, np.float64))
+        self._cache[key] = f
+        while len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return f
+
+
+class RouteField:
+    """Path lengths (metres) from every free coarse cell to one goal, and each cell's next cell."""
+
+    def __init__(self, route_map: RouteMap, goal_cell: tuple[int, int], goal_xy: np.ndarray):
+        self.map, self.goal_xy = route_map, goal_xy
+        free = route_map.free
+        h, w = free.shape
+        dist = np.full((h, w), np.inf)
+        dist[goal_cell] = 0.0
+        # Bellman-Ford relaxation, all cells at once; converges in about (longest path in cells) sweeps
+        while True:
+            pad = np.pad(dist, 1, constant_values=np.inf)
+            best = dist.copy()
+            for dr, dc, step in _MOVES:
+                np.minimum(best, pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] + step, out=best)
+            best[~free] = np.inf
+            if np.array_equal(best, dist):
+                break
+            dist = best
+        self.dist = dist * route_map.cell
+        # each cell's neighbour with the shortest remaining path (itself at the goal or off the map)
+        pad = np.pad(self.dist, 1, constant_values=np.inf)
+        nbr = np.stack([pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] for dr, dc, _ in _MOVES])
+        steps = np.array([step for _, _, step in _MOVES])[:, None, None] * route_map.cell
+        j = np.argmin(nbr + steps, 0)  # the first move of a shortest path
+        moves = np.array([(dr, dc) for dr, dc, _ in _MOVES])
+        stay = ~(np.take_along_axis(nbr, j[None], 0)[0] < self.dist)
+        rows, cols = np.indices((h, w))
+        self.next_r = np.where(stay, rows, rows + moves[j, 0])
+        self.next_c = np.where(stay, cols, cols + moves[j, 1])
+
+    def _entry(self, xy, reach: int = 3):
+        """xy's cell, or the best free cell within `reach` cells (a robot brushing a wall sits on a
+        cell the coarse grid calls blocked)."""
+        r, c = self.map.to_cell(xy)
+        if np.isfinite(self.dist[r, c]):
+            return int(r), int(c)
+        r0, c0 = max(r - reach, 0), max(c - reach, 0)
+        win = self.dist[r0:r + reach + 1, c0:c + reach + 1]
+        if not np.isfinite(win).any():
+            return None, None
+        i, j = np.unravel_index(np.argmin(win), win.shape)
+        return int(r0 + i), int(c0 + j)
+
+    def remaining(self, xy) -> float:
+        """Path length from xy to the goal (inf where the goal cannot be reached)."""
+        r, c = self._entry(xy)
+        return float(self.dist[r, c]) if r is not None else float("inf")
+
+    def carrot(self, xy, lookahead: float) -> np.ndarray:
+        """The farthest point of the path within `lookahead` metres of xy that xy can see in a straight
+        line over the free grid (the goal itself once it is that close and in sight)."""
+        xy = np.asarray(xy, np.float64)
+        r, c = self._entry(xy)
+        if r is None:  # nowhere near the free grid: aim at the goal
+            return self.goal_xy.copy()
+        cells = [(r, c)]
+        for _ in range(int(2 * lookahead / self.map.cell) + 2):
+            nr, nc = self.next_r[r, c], self.next_c[r, c]
+            if (nr, nc) == (r, c) or np.hypot(*(self.map.to_xy((nr, nc)) - xy)) > lookahead:
+                break
+            r, c = int(nr), int(nc)
+            cells.append((r, c))
+        points = self.map.to_xy(np.array(cells))
+        if self.dist[r, c] <= 1.5 * self.map.cell:  # the path ends here: aim at the goal itself
+            points[-1] = self.goal_xy
+        seen = self._visible(xy, points)
+        seen[:min(2, len(seen))] = True  # the next cell is always a step along the path, even round a corner
+        return points[np.nonzero(seen)[0][-1]]
+
+    def _visible(self, xy, points: np.ndarray) -> np.ndarray:
+        """Which points a straight segment from xy reaches over free cells (samples every half cell)."""
+        n = int(np.ceil(np.hypot(*(points - xy).T).max() / (0.5 * self.map.cell))) + 2
+        t = np.linspace(0.0, 1.0, n)[None, :, None]
+        samples = xy + t * (points[:, None, :] - xy)
+        rc = self.map.to_cell(samples)
+        ok = self.map.free[rc[..., 0], rc[..., 1]]
+        ok[:, 0] = True  # the robot's own cell may be one the coarse grid calls blocked
+        return ok.all(1)
