@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from services.onboard.control import (POLICY_PATH, PursuitController, SafetySupervisor, SupervisorConfig,
-                                      make_controller)
+from services.onboard.control import (POLICY_PATH, LaserGeometry, PursuitController, SafetySupervisor,
+                                      SupervisorConfig, draw_discs, make_controller)
 
 CLEAR = np.full(512, 6.0, np.float32)
 
@@ -83,3 +83,21 @@ def test_policy_controller_gives_bounded_commands():
     c = make_controller("policy")
     v, w = c.command(np.stack([CLEAR] * 3), (2.0, 0.5), (0.0, 0.0))
     assert math.isfinite(v) and math.isfinite(w)
+
+
+def test_constraint_discs_drawn_into_the_scan():
+    laser = LaserGeometry()  # 512 beams over 180 deg, beam 255/256 straight ahead
+    ranges = np.full(512, 6.0, np.float32)
+    pose = (1.0, 2.0, math.pi / 2)  # facing +y
+    out = draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)])  # a zone 2 m ahead, a = 0.5
+    ahead = np.argmin(np.abs(laser.angles(512)))
+    assert out[ahead] == pytest.approx(1.5, abs=0.01)
+    assert out[0] == 6.0 and out[-1] == 6.0  # the beams to the sides miss it
+    # half-width seen from 2 m: asin(0.5 / 2) either side of straight ahead
+    hit = np.nonzero(out < 6.0)[0]
+    assert laser.angles(512)[hit].max() == pytest.approx(math.asin(0.25), abs=laser.angle_increment)
+    assert np.array_equal(draw_discs(ranges, pose, laser, [(1.0, 2.3, 0.5)]), ranges)  # the robot is inside it
+    assert np.array_equal(draw_discs(ranges, pose, laser, [(1.0, 0.0, 0.5)]), ranges)  # behind the robot
+    near = ranges.copy()
+    near[ahead] = 0.7  # a real return nearer than the zone stays
+    assert draw_discs(near, pose, laser, [(1.0, 4.0, 0.5)])[ahead] == pytest.approx(0.7)

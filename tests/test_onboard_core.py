@@ -161,3 +161,55 @@ def test_replans_when_a_constraint_blocks_the_path_or_the_robot_strays(campus):
     st, out = core.step(st, core.Inputs(now=3.0, tick=True))
     assert out.global_path is not None and st.plans["strayed"] == 1
     assert np.allclose(out.global_path.poses[0], (25.0, 12.0))
+
+
+def _constraint_cycle(st, sim, t, objects):
+    st, _ = core.step(st, core.Inputs(now=t, constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
+                                                                             objects=objects)))
+    st, _ = core.step(st, sensor_inputs(sim, t))
+    return core.step(st, core.Inputs(now=t, tick=True))
+
+
+def test_walking_people_shape_the_local_plan_not_the_global_one(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0))
+    person = m.Constraint(id=0, phrase="avoid people", object="people", label="person", radius=0.6)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), [person])))
+    st, out = _constraint_cycle(st, sim, 0.0, [])
+    walker = m.GroundedObject(constraint_id=0, label="person", x=27.0, y=13.8, radius=0.6, confidence=0.9,
+                              track_id=1, vx=0.0, vy=1.0)  # crossing the route
+    st, out = _constraint_cycle(st, sim, 1.5, [walker])
+    assert st.plans["blocked"] == 0 and out.global_path is None  # no re-plan for someone passing by
+    assert np.hypot(out.local_path.poses[:, 0] - 27.0, out.local_path.poses[:, 1] - 13.8).min() > 0.6
+
+
+def test_replanning_again_and_again_is_not_progress(campus):
+    """A robot that never moves while the plan keeps changing must still end up 'blocked'."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0, blocked_after=6.0))
+    thing = m.Constraint(id=0, phrase="avoid the chairs", object="chairs", label="chair", radius=0.6)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), [thing])))
+    st, out = _constraint_cycle(st, sim, 0.0, [])
+    modes = []
+    for k in range(1, 100):  # the odometry never changes: the robot is stuck
+        t = 0.1 * k
+        ahead = st.path[min(len(st.path) - 1, st.path_index + 15)] if st.path is not None else (27.0, 13.8)
+        chair = m.GroundedObject(constraint_id=0, label="chair", x=float(ahead[0]), y=float(ahead[1]), radius=0.6,
+                                 confidence=0.9, track_id=k)  # a new chair on whatever the path is now
+        st, out = _constraint_cycle(st, sim, t, [chair])
+        modes.append(st.mode)
+    assert st.plans["blocked"] >= 3
+    assert m.State.BLOCKED in modes
+
+
+def test_a_robot_inside_a_constraint_zone_drives_out(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))  # start (24.0, 13.8), yaw 0
+    st = core.make_state(campus.static_occupancy)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), [person])))
+    # someone stands 0.5 m to the robot's left: the robot is inside the zone
+    near = m.GroundedObject(constraint_id=0, label="person", x=24.0, y=14.3, radius=0.8, confidence=0.9, track_id=1)
+    st, out = _constraint_cycle(st, sim, 0.0, [near])
+    local = out.local_path.poses
+    assert len(local) >= 3 and st.reason != "local goal unreachable"
+    assert np.hypot(local[-1, 0] - 24.0, local[-1, 1] - 14.3) > 0.8  # the plan leaves the zone

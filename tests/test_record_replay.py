@@ -35,9 +35,17 @@ def _record(router, path, *extra):
 def _publish(node, traffic, pause=0.0):
     pubs = {}
     for key, payload in traffic:
-        pubs.setdefault(key, node.publisher(key)).put(payload)
+        if key not in pubs:
+            pubs[key] = node.publisher(key)
+            assert pubs[key].wait_for_subscribers(10.0), f"nobody subscribes to {key}"
+        pubs[key].put(payload)
         if pause:
             time.sleep(pause)
+
+
+def _recorded(path, n: int, timeout: float = 10.0) -> None:
+    """Wait until the recorder has flushed n messages to disk (it flushes a chunk every second)."""
+    wait_until(lambda: sum(1 for _ in mcaplog.read_raw(path)) >= n, timeout)
 
 
 def test_record_then_replay_gives_identical_payloads_in_order(router, tmp_path):
@@ -47,7 +55,7 @@ def test_record_then_replay_gives_identical_payloads_in_order(router, tmp_path):
     with router.node("source") as src:
         time.sleep(0.3)
         _publish(src, traffic, pause=0.002)
-        time.sleep(0.5)  # the last samples arrive
+        _recorded(first, len(traffic))
     assert stop(rec) == 0
     recorded = [(s.key, s.payload) for s in mcaplog.read_raw(first)]
     assert recorded == traffic
@@ -56,7 +64,7 @@ def test_record_then_replay_gives_identical_payloads_in_order(router, tmp_path):
     replay = subprocess.run(snhi_cmd("replay", str(first), "--fast", "--wait", "0.5", *router.args()),
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert replay.returncode == 0, replay.stderr
-    time.sleep(0.5)
+    _recorded(second, len(traffic))
     stop(rec2)
     assert [(s.key, s.payload) for s in mcaplog.read_raw(second)] == traffic
 

@@ -1,63 +1,448 @@
-"""Which controller should drive? Run the whole navigator (`core.step`) against the simulator, with
-people, from each world's start to several places, once per controller, and print a table.
+"""The whole-navigator evaluation: `core.step` driving the simulator, with and without constraints.
 
-    python -m services.onboard.compare [--controllers policy pursuit] [--max-seconds 75]
+Like Hu et al.'s evaluation of planning with and without constraints (path length and time against
+the number of constraints), but over many runs: the real navigator (`core.step`, 10 Hz control,
+20 Hz simulation, people walking) goes from each world's robot start to the places in ROUTES, for
+every seed (the seed changes the people), every controller and every constraint setting.
+
+A constraint setting is `none` or COCO labels joined by `+` (`person`, `person+chair`). Each label
+becomes one `m.Constraint` of the Task (radius a = `--radius`), and an **oracle perception stand-in**
+grounds it: at 5 Hz, starting at once (the supervisor stops a constrained task that has had no
+constraints message), it sends `m.GroundedObjects` in the map frame, exactly as the perception
+service would, with every object of a constrained label within 5 m of the robot, within ±60° of its
+heading (the camera's view) and with a line of sight on the static map: people from the
+simulator's ground truth (track id = their index), static objects from the world file (track id =
+1000 + their index). Perception accuracy is measured separately, in the perception bench; this
+measures what the navigator makes of correct groundings. With `none` the task has no constraints
+and nothing is sent.
+
+Per (controller, setting), over routes x seeds, and again per world:
+  arrived % (within the navigator's arrive tolerance before `--max-seconds`); collisions (count, %
+  of runs with any, [how many began while the robot drove forwards]); % of runs that stalled (the
+  navigator's BLOCKED state: no progress for 20 s); global plans per run; mean time and path length
+  (integrated robot motion) over arrived runs; the closest edge-to-edge approach to any person
+  (robot radius from SimConfig): mean of the per-run minima (worst run); and, for every label set
+  of the constrained settings (in every row, so the unconstrained runs show what the constraint
+  changes): the % of time the robot centre is inside a zone (a disc of radius a around the centre
+  of a ground-truth object of those labels: a "violation"; time-weighted over runs) and the mean
+  over runs of the closest approach of the robot centre to such an object's centre.
+A second table compares time and path length per setting on the same cases only (the (world, place,
+seed) triples that arrived under every setting), which is the paper's comparison.
+
+    python -m services.onboard.compare                                   # both worlds, 3 seeds, ~5 min
+    python -m services.onboard.compare --seeds 1 --controllers pursuit --worlds lab --places laboratory
+    python -m services.onboard.compare --constraints none person 'person+chair' --radius 1.0
+    python -m services.onboard.compare --json eval.json --markdown eval.md
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import math
+import sys
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+
+import numpy as np
 
 from services.onboard import core
+from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
-from shared.world import load_world
+from shared.coco import LABELS
+from shared.world import OccupancyMap, World, load_world
 
 ROUTES = {"campus": ["fountain", "cafe", "table area", "library", "playground", "bus stop"],
           "lab": ["laboratory", "restaurant", "lift", "hall"]}
 
+SIM_STEPS_PER_TICK = 2  # 10 Hz control on the 20 Hz simulation
+PERCEPTION_PERIOD = 0.2  # s: the stand-in's 5 Hz
+VIEW_RANGE = 5.0  # m
+VIEW_HALF_ANGLE = math.radians(60)
+STATIC_TRACK_BASE = 1000  # static objects' track ids: 1000 + their index in world.objects
+MOVING = 0.05  # m/s: a collision that begins while the robot drives faster is (also) the robot's doing
 
-def run_once(world, place: str, controller: str, max_seconds: float, seed: int = 0) -> dict:
-    sim = Simulation(world, seed, SimConfig(camera_enabled=False))
-    st = core.make_state(world.static_occupancy, core.NavConfig(controller=controller))
-    goal = world.semantic[place].xy
-    st, _ = core.step(st, core.Inputs(now=0.0, task=m.Task(task_id="cmp", revision=1, goal_place=place,
-                                                              goal_xy=list(goal), stamp=0.0)))
+
+# -- constraint settings and tasks --------------------------------------------------------------
+
+
+def parse_setting(setting: str) -> tuple[str, ...]:
+    """'none' -> (); 'person+chair' -> ('person', 'chair'). Labels must be COCO labels."""
+    if setting.strip().lower() == "none":
+        return ()
+    labels = tuple(s.strip() for s in setting.split("+"))
+    bad = [s for s in labels if s not in LABELS]
+    if bad:
+        raise ValueError(f"constraint setting {setting!r}: {bad} not COCO labels (see shared/coco.py)")
+    return labels
+
+
+def make_task(place: str, goal_xy, labels: tuple[str, ...], radius: float) -> m.Task:
+    constraints = [m.Constraint(id=i, phrase=f"keep away from the {label}", object=label, label=label,
+                                radius=radius) for i, label in enumerate(labels)]
+    return m.Task(task_id="eval", revision=1, goal_place=place, goal_xy=[float(v) for v in goal_xy],
+                  constraints=constraints, instruction=f"go to the {place}", stamp=0.0)
+
+
+# -- the oracle perception stand-in --------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Thing:
+    """Something a constraint label may refer to, as ground truth at one instant."""
+
+    label: str
+    track_id: int
+    x: float
+    y: float
+    vx: float = 0.0
+    vy: float = 0.0
+    extent: float = 0.0  # its own radius (bounding circle): the part of the view line it fills
+
+
+def in_view(pose, xy, max_range: float = VIEW_RANGE, half_angle: float = VIEW_HALF_ANGLE) -> np.ndarray:
+    """(N,) bool: which points (N, 2) lie within max_range of the pose and ±half_angle of its heading."""
+    d = np.asarray(xy, np.float64).reshape(-1, 2) - pose[:2]
+    bearing = np.arctan2(d[:, 1], d[:, 0]) - pose[2]
+    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+    return (np.hypot(d[:, 0], d[:, 1]) <= max_range) & (np.abs(bearing) <= half_angle)
+
+
+def line_of_sight(occupancy: OccupancyMap, a, b, skip_end: float = 0.0) -> bool:
+    """No blocked cell of the static map on the segment a -> b, leaving out its last `skip_end`
+    metres (the target's own footprint)."""
+    a, b = np.asarray(a, np.float64)[:2], np.asarray(b, np.float64)[:2]
+    length = float(np.hypot(*(b - a)))
+    if length <= skip_end:
+        return True
+    s = np.linspace(0.0, length - skip_end, int((length - skip_end) / (occupancy.resolution / 2)) + 2)
+    pts = a + (b - a) / length * s[:, None]
+    if not occupancy.in_bounds(pts).all():
+        return False
+    rc = occupancy.world_to_cell(pts)
+    return not occupancy.blocked[rc[:, 0], rc[:, 1]].any()
+
+
+def static_things(world: World, labels) -> list[Thing]:
+    return [Thing(o.label, STATIC_TRACK_BASE + i, o.pose[0], o.pose[1],
+                  extent=o.size[0] if o.shape == "cylinder" else math.hypot(o.size[0], o.size[1]) / 2)
+            for i, o in enumerate(world.objects) if o.label in labels]
+
+
+def people_things(people: np.ndarray) -> list[Thing]:
+    return [Thing("person", i, *map(float, p[:4]), extent=float(p[4])) for i, p in enumerate(people)]
+
+
+def visible(things: list[Thing], pose, occupancy: OccupancyMap) -> list[Thing]:
+    """The things the camera would see from `pose`: in view and not hidden by the static map."""
+    if not things:
+        return []
+    ok = in_view(pose, [(t.x, t.y) for t in things])
+    return [t for t, k in zip(things, ok) if k and line_of_sight(occupancy, pose, (t.x, t.y), t.extent)]
+
+
+class OraclePerception:
+    """Sends what a perfect perception service would: every 0.2 s, beginning with the first call."""
+
+    def __init__(self, world: World, task: m.Task, period: float = PERCEPTION_PERIOD):
+        self.world, self.task, self.period = world, task, period
+        self.ids = {c.label: c.id for c in task.constraints}
+        self.radius = {c.label: c.radius for c in task.constraints}
+        self.statics = static_things(world, self.ids)
+        self.next_time: float | None = None
+
+    def poll(self, now: float, pose, people: np.ndarray) -> m.GroundedObjects | None:
+        """A GroundedObjects when one is due at `now` (the first call always), else None."""
+        if not self.ids or (self.next_time is not None and now < self.next_time - self.period / 4):
+            return None  # (the slack absorbs the float drift of a clock summed from 0.05 s steps)
+        self.next_time = (now if self.next_time is None else max(now, self.next_time)) + self.period
+        things = self.statics + (people_things(people) if "person" in self.ids else [])
+        seen = visible(things, pose, self.world.static_occupancy)
+        objects = [m.GroundedObject(constraint_id=self.ids[t.label], label=t.label, x=t.x, y=t.y,
+                                    radius=self.radius[t.label], confidence=1.0, track_id=t.track_id,
+                                    vx=t.vx, vy=t.vy, size=2 * t.extent) for t in seen]
+        return m.GroundedObjects(task_id=self.task.task_id, frame_stamp=now, objects=objects, stamp=now)
+
+
+# -- what one run measures -----------------------------------------------------------------------
+
+
+class Trace:
+    """Accumulates one run's metrics, one sample per simulation step."""
+
+    def __init__(self, world: World, zones: dict[str, tuple[str, ...]], radius: float, robot_radius: float):
+        self.radius, self.robot_radius = radius, robot_radius
+        self.zones = zones  # name -> labels, e.g. {"person": ("person",)}
+        self.statics = {name: np.array([(t.x, t.y) for t in static_things(world, labels)]).reshape(-1, 2)
+                        for name, labels in zones.items()}
+        self.last = None
+        self.path_length = 0.0
+        self.samples = 0
+        self.person_clearance = math.inf
+        self.inside = dict.fromkeys(zones, 0)
+        self.closest = dict.fromkeys(zones, math.inf)
+
+    def sample(self, pose, people: np.ndarray) -> None:
+        xy = np.asarray(pose[:2], np.float64)
+        if self.last is not None:
+            self.path_length += float(np.hypot(*(xy - self.last)))
+        self.last = xy
+        self.samples += 1
+        people = np.asarray(people, np.float64).reshape(-1, 5)
+        d_people = np.hypot(*(people[:, :2] - xy).T)
+        if len(people):
+            edge = float((d_people - people[:, 4]).min()) - self.robot_radius
+            self.person_clearance = min(self.person_clearance, edge)
+        for name, labels in self.zones.items():
+            d = np.hypot(*(self.statics[name] - xy).T)
+            if "person" in labels:
+                d = np.concatenate([d, d_people])
+            nearest = float(d.min()) if len(d) else math.inf
+            self.closest[name] = min(self.closest[name], nearest)
+            self.inside[name] += nearest < self.radius
+
+    def result(self) -> dict:
+        n = max(self.samples, 1)
+        return {"path_length": self.path_length, "person_clearance": _finite_or_none(self.person_clearance),
+                "zones": {name: {"inside": self.inside[name] / n, "closest": _finite_or_none(self.closest[name])}
+                          for name in self.zones}}
+
+
+def _finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+# -- one run ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Episode:
+    world: str
+    place: str
+    seed: int
+    controller: str
+    setting: str = "none"
+
+
+def make_controller(kind: str, policy: PolicyController | None):
+    if kind == "policy":
+        return policy or PolicyController()
+    if kind == "pursuit":
+        return PursuitController()
+    raise ValueError(f"controller {kind!r}: use pursuit or policy")
+
+
+def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
+                zones: dict[str, tuple[str, ...]] | None = None, policy: PolicyController | None = None) -> dict:
+    """Drive the navigator from the world's start to `ep.place`; returns the run's record."""
+    sim = Simulation(world, ep.seed, SimConfig(camera_enabled=False))
+    labels = parse_setting(ep.setting)
+    zones = zones if zones is not None else ({ep.setting: labels} if labels else {})
+    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller),
+                         controller=make_controller(ep.controller, policy))
+    goal = world.semantic[ep.place].xy
+    task = make_task(ep.place, goal, labels, radius)
+    eye = OraclePerception(world, task)
+    trace = Trace(world, zones, radius, sim.config.robot.radius)
+    trace.sample(sim.robot_pose, sim.people())
     lz = sim.laser
-    while sim.time < max_seconds and st.mode not in (m.State.ARRIVED, m.State.FAILED):
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task))
+    modes = defaultdict(float)  # seconds spent in each navigator mode
+    sent = [0, 0]  # constraints messages, objects in them
+    moving_hits = 0  # collisions that began while the robot drove (not a person walking into it standing)
+    while sim.time < max_seconds - 1e-9 and st.mode not in (m.State.ARRIVED, m.State.FAILED):
         t, (x, y, yaw), (v, w) = sim.time, sim.robot_pose, sim.robot_velocity
         scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
                            ranges=sim.scan(), stamp=t)
-        st, _ = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t)))
+        grounded = eye.poll(t, sim.robot_pose, sim.people())
+        if grounded is not None:
+            sent[0], sent[1] = sent[0] + 1, sent[1] + len(grounded.objects)
+        sensed = core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
+                             constraints=grounded)
+        st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))
-        for _ in range(2):  # 10 Hz control, 20 Hz simulation
-            sim.step(out.cmd.v, out.cmd.w)
-    return {"arrived": st.mode == m.State.ARRIVED, "time": sim.time, "collisions": sim.collisions,
-            "left": math.dist(sim.robot_pose[:2], goal)}
+        modes[st.mode.value] += SIM_STEPS_PER_TICK * sim.config.dt
+        for _ in range(SIM_STEPS_PER_TICK):
+            driving = abs(sim.robot_velocity[0]) > MOVING  # before the step: a hit stops the robot
+            hits = sim.step(out.cmd.v, out.cmd.w)
+            moving_hits += len(hits) if driving else 0
+            trace.sample(sim.robot_pose, sim.people())
+    kinds = defaultdict(int)
+    for e in sim.events:
+        kinds[e["what"]] += 1
+    return {**asdict(ep), "arrived": st.mode == m.State.ARRIVED, "final": st.mode.value, "reason": st.reason,
+            "time": round(sim.time, 6), "collisions": sim.collisions, "collisions_by_kind": dict(kinds),
+            "collisions_moving": moving_hits,
+            "left": math.dist(sim.robot_pose[:2], goal), "seconds_in": {k: round(v, 6) for k, v in modes.items()},
+            "plans": dict(st.plans), "grounded": {"messages": sent[0], "objects": sent[1]}, **trace.result()}
+
+
+# -- aggregation and tables ----------------------------------------------------------------------
+
+
+def _mean(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def summarise(runs: list[dict], zones) -> dict:
+    arrived = [r for r in runs if r["arrived"]]
+    row = {"runs": len(runs), "arrived_pct": 100.0 * len(arrived) / len(runs),
+           "collisions": sum(r["collisions"] for r in runs),
+           "collisions_moving": sum(r["collisions_moving"] for r in runs),
+           "collided_pct": 100.0 * sum(r["collisions"] > 0 for r in runs) / len(runs),
+           "mean_time": _mean(r["time"] for r in arrived), "mean_path": _mean(r["path_length"] for r in arrived),
+           "mean_person_clearance": _mean(r["person_clearance"] for r in runs),
+           "min_person_clearance": min((r["person_clearance"] for r in runs if r["person_clearance"] is not None),
+                                       default=None),
+           "stalled_pct": 100.0 * sum(r["seconds_in"].get("blocked", 0) > 0 for r in runs) / len(runs),
+           "mean_plans": _mean(sum(r["plans"].values()) for r in runs)}
+    weights = [r["time"] for r in runs]  # the zone time fraction, weighted by each run's length
+    for name in zones:
+        inside = [r["zones"][name]["inside"] for r in runs]
+        row[f"inside_pct[{name}]"] = 100.0 * float(np.average(inside, weights=weights)) if sum(weights) else None
+        row[f"closest[{name}]"] = _mean(r["zones"][name]["closest"] for r in runs)
+    return row
+
+
+def aggregate(runs: list[dict], keys: tuple[str, ...], zones) -> list[dict]:
+    groups: dict[tuple, list[dict]] = {}
+    for r in runs:
+        groups.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return [{**dict(zip(keys, k)), **summarise(g, zones)} for k, g in groups.items()]
+
+
+def paired_cost(runs: list[dict], settings) -> list[dict]:
+    """The paper's comparison: per controller, mean time and path length per setting over the
+    (world, place, seed) cases that arrived under every setting, so each setting drives the same cases."""
+    rows = []
+    for controller in dict.fromkeys(r["controller"] for r in runs):
+        cases: dict[tuple, dict[str, dict]] = {}
+        for r in runs:
+            if r["controller"] == controller:
+                cases.setdefault((r["world"], r["place"], r["seed"]), {})[r["setting"]] = r
+        both = [c for c in cases.values() if all(s in c and c[s]["arrived"] for s in settings)]
+        row = {"controller": controller, "cases": len(both), "of": len(cases)}
+        for s in settings:
+            row[f"time[{s}]"] = _mean(c[s]["time"] for c in both)
+            row[f"path[{s}]"] = _mean(c[s]["path_length"] for c in both)
+        rows.append(row)
+    return rows
+
+
+def paired_table(rows: list[dict], settings) -> str:
+    head = ["controller", "cases arrived under every setting", *(f"time s: {s}" for s in settings),
+            *(f"path m: {s}" for s in settings)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["controller"], f"{r['cases']} of {r['of']}", *(_fmt(r[f"time[{s}]"]) for s in settings),
+                 *(_fmt(r[f"path[{s}]"], 2) for s in settings)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _fmt(v, digits: int = 1) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
+    head = [*keys, "runs", "arrived %", "collisions (runs %) [robot moving]", "stalled runs %", "plans / run",
+            "time s", "path m", "person clearance m: mean (min)"]
+    for name in zones:
+        head += [f"in {name} zone % time", f"closest to {name} m"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        collisions = f"{r['collisions']} ({_fmt(r['collided_pct'], 0)}) [{r['collisions_moving']}]"
+        clearance = f"{_fmt(r['mean_person_clearance'], 2)} ({_fmt(r['min_person_clearance'], 2)})"
+        cells = [*(str(r[k]) for k in keys), str(r["runs"]), _fmt(r["arrived_pct"], 0), collisions,
+                 _fmt(r["stalled_pct"], 0), _fmt(r["mean_plans"]), _fmt(r["mean_time"]), _fmt(r["mean_path"]),
+                 clearance]
+        for name in zones:
+            cells += [_fmt(r[f"inside_pct[{name}]"], 2), _fmt(r[f"closest[{name}]"], 2)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# -- the whole evaluation ------------------------------------------------------------------------
+
+
+def policy_snapshot(controllers) -> PolicyController | None:
+    """Load the policy once, so every run evaluates the same weights while training rewrites the file."""
+    return PolicyController(POLICY_PATH) if "policy" in controllers else None
+
+
+def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
+             radius: float = 0.8, policy: PolicyController | None = None, log=None) -> dict:
+    zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
+    worlds = {name: load_world(name) for name in routes}
+    runs = []
+    for name, places in routes.items():
+        for place, seed, controller, setting in itertools.product(places, seeds, controllers, settings):
+            t0 = time.perf_counter()
+            ep = Episode(name, place, seed, controller, setting)
+            r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy)
+            runs.append(r)
+            if log:
+                print(f"{name}/{place} seed {seed} {controller} {setting}: {r['final']} {r['time']:.1f} s, "
+                      f"{r['collisions']} coll. ({time.perf_counter() - t0:.1f} s wall)", file=log, flush=True)
+    return {"settings": list(settings), "zones": zones, "runs": runs,
+            "summary": aggregate(runs, ("controller", "setting"), zones),
+            "paired": paired_cost(runs, settings),
+            "by_world": aggregate(runs, ("world", "controller", "setting"), zones)}
+
+
+def report(result: dict, header: str) -> str:
+    zones = result["zones"]
+    return "\n\n".join([
+        header, markdown_table(result["summary"], ("controller", "setting"), zones),
+        "Time and path length on the same cases (those that arrived under every setting):",
+        paired_table(result["paired"], result["settings"]),
+        "Per world:", markdown_table(result["by_world"], ("world", "controller", "setting"), zones)])
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controllers", nargs="+", default=["policy", "pursuit"])
-    p.add_argument("--max-seconds", type=float, default=75.0)
+    p.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (the seed changes the people)")
+    p.add_argument("--controllers", nargs="+", default=["policy", "pursuit"], choices=["policy", "pursuit"])
+    p.add_argument("--constraints", nargs="+", default=["none,person"],
+                   help="settings, comma-separated or as separate words: none, a COCO label, labels joined by +")
+    p.add_argument("--radius", type=float, default=0.8, help="each constraint's a (m)")
+    p.add_argument("--max-seconds", type=float, default=90.0, help="episode limit (simulated seconds)")
+    p.add_argument("--worlds", nargs="+", default=list(ROUTES), choices=list(ROUTES))
+    p.add_argument("--places", nargs="+", help="only these places of ROUTES")
+    p.add_argument("--json", help="write every run and both tables here")
+    p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
-    totals = {c: [0, 0.0, 0] for c in args.controllers}
-    print("| world | place | " + " | ".join(args.controllers) + " |")
-    print("|---|---|" + "---|" * len(args.controllers))
-    for name, places in ROUTES.items():
-        world = load_world(name)
-        for place in places:
-            cells = []
-            for c in args.controllers:
-                r = run_once(world, place, c, args.max_seconds)
-                totals[c][0] += r["arrived"]
-                totals[c][1] += r["time"] if r["arrived"] else 0.0
-                totals[c][2] += r["collisions"]
-                cells.append(f"{'arrived' if r['arrived'] else 'not there'} {r['time']:.1f} s, {r['collisions']} coll.")
-            print(f"| {name} | {place} | " + " | ".join(cells) + " |", flush=True)
-    n = sum(len(v) for v in ROUTES.values())
-    print("\n" + "; ".join(f"{c}: {a}/{n} arrived, {t:.0f} s in all, {k} collisions" for c, (a, t, k) in totals.items()))
+    settings = [s.strip() for arg in args.constraints for s in arg.split(",") if s.strip()]
+    try:
+        for s in settings:
+            parse_setting(s)
+    except ValueError as e:
+        p.error(str(e))
+    routes = {w: [pl for pl in ROUTES[w] if not args.places or pl in args.places] for w in args.worlds}
+    routes = {w: pls for w, pls in routes.items() if pls}
+    if not routes:
+        p.error("no route left: --places names none of ROUTES' places in --worlds")
+    policy = policy_snapshot(args.controllers)
+    policy_step = policy.policy.meta.get("step") if policy else None
+    t0 = time.perf_counter()
+    result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
+                      radius=args.radius, policy=policy, log=sys.stderr)
+    header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
+              f"{len(args.controllers)} controllers x {len(settings)} constraint settings; a = {args.radius} m, "
+              f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
+              + f"; {time.perf_counter() - t0:.0f} s wall")
+    text = report(result, header)
+    print(text)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(text + "\n")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"args": vars(args), "policy_step": policy_step, **result}, f, indent=1)
     return 0
 
 

@@ -31,6 +31,8 @@ class LaserGeometry:
 
 
 class Controller(Protocol):
+    waypoint_distance: float  # m along the A* path to the waypoint it is given
+
     def command(self, scans: np.ndarray, goal: tuple[float, float],
                 velocity: tuple[float, float]) -> tuple[float, float]: ...
 
@@ -45,6 +47,7 @@ class PursuitConfig:
     clear_gain: float = 0.8  # v <= gain·(clearance ahead - stop distance)
     stop_distance: float = 0.35  # m from the laser (the base centre)
     corridor: float = 0.22  # m: half-width of the swept corridor checked ahead (robot radius + margin)
+    waypoint_distance: float = 0.6  # m along the A* path: close, so that it tracks the path's bends
 
 
 class PursuitController:
@@ -53,6 +56,7 @@ class PursuitController:
 
     def __init__(self, config: PursuitConfig = PursuitConfig(), laser: LaserGeometry = LaserGeometry()):
         self.config, self.laser = config, laser
+        self.waypoint_distance = config.waypoint_distance
 
     def command(self, scans, goal, velocity):
         cfg = self.config
@@ -70,6 +74,25 @@ class PursuitController:
         return float(max(v, 0.0)), w
 
 
+def draw_discs(ranges: np.ndarray, pose, laser: LaserGeometry, discs) -> np.ndarray:
+    """The scan with every constraint disc (x, y, a) in the map frame drawn in as a solid obstacle,
+    so that a controller that only avoids what its laser sees also keeps out of the zones. A disc
+    the robot is already inside is left out (every beam would end at once)."""
+    r = np.asarray(ranges, np.float32)
+    d = np.asarray(discs, np.float64).reshape(-1, 3)
+    if not len(d):
+        return r
+    ox, oy = d[:, 0] - pose[0], d[:, 1] - pose[1]
+    d = d[ox ** 2 + oy ** 2 > d[:, 2] ** 2]
+    ox, oy = d[:, 0:1] - pose[0], d[:, 1:2] - pose[1]
+    a = pose[2] + laser.angles(len(r))[None, :]
+    along = ox * np.cos(a) + oy * np.sin(a)  # (discs, beams): the ray parameter nearest each centre
+    disc = along ** 2 - (ox ** 2 + oy ** 2 - d[:, 2:3] ** 2)
+    hit = (disc >= 0) & (along > 0)
+    t = np.where(hit, along - np.sqrt(np.maximum(disc, 0.0)), np.inf).min(0) if len(d) else np.inf
+    return np.minimum(r, t).astype(np.float32)
+
+
 def corridor_clearance(ranges: np.ndarray, laser: LaserGeometry, half_width: float) -> float:
     """Distance ahead to the nearest laser return inside the corridor |y| <= half_width, x > 0."""
     r = np.asarray(ranges, np.float64)
@@ -81,6 +104,11 @@ def corridor_clearance(ranges: np.ndarray, laser: LaserGeometry, half_width: flo
 
 class PolicyController:
     """The RL collision-avoidance policy (Long et al.) as a Controller; numpy inference only."""
+
+    zones_in_scan = True  # it sees constraint zones only as obstacles drawn into its scans
+    # Trained on goals 3-30 m away and, in the worlds, on carrots 2.5 m down a route: a waypoint at
+    # 0.6 m reads to it as "almost there" and it dawdles; at 1.2 m it still follows the A* bends.
+    waypoint_distance = 1.2
 
     def __init__(self, path: str | Path = POLICY_PATH):
         from shared.policy import Policy  # lazy: the policy module may not exist on every checkout

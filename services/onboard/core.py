@@ -23,7 +23,7 @@ import numpy as np
 
 from services.onboard import planning
 from services.onboard.control import (Controller, LaserGeometry, SafetySupervisor, SupervisorConfig,
-                                      make_controller)
+                                      draw_discs, make_controller)
 from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap
 from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
 from shared import messages as m
@@ -39,7 +39,7 @@ class NavConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     controller: str = "pursuit"  # pursuit | policy | auto
     lookahead: float = 2.5  # m along the global path: the A* goal
-    waypoint_distance: float = 0.6  # m along the A* path: the controller's goal
+    waypoint_distance: float | None = None  # m along the A* path: the controller's goal (None: its own)
     astar_weight: float = 3.0  # how much inflation cost A* pays (0: shortest path)
     astar_downsample: int = 2  # A* runs on 0.1 m cells (max-pooled): fast enough in Python
     arrive_tolerance: float = 0.3  # m
@@ -48,6 +48,7 @@ class NavConfig:
     progress_distance: float = 0.25  # m of remaining path that counts as progress
     blocked_after: float = 20.0  # s without progress: blocked
     blocked_retry: float = 5.0  # s: then plan again
+    global_disc_speed: float = 0.3  # m/s: constraint objects slower than this shape the global plan
 
 
 @dataclass
@@ -86,13 +87,13 @@ class State:
     path_index: int = 0
     need_plan: bool = False
     last_plan: float = -math.inf
-    scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))
+    scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))  # as the controller sees them
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     constraints_stamp: float | None = None
-    best_remaining: float = math.inf
+    best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     progress_time: float = 0.0
     blocked_since: float = 0.0
     sent_status: tuple | None = None
@@ -146,9 +147,15 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> None:
     ranges = np.asarray(scan.ranges, np.float32)
     if ranges.ndim != 1 or (s.scans and len(s.scans[-1]) != len(ranges)):
         s.scans.clear()  # a different laser layout: do not stack it with the old one
+    laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
+    layer = s.costmap.layer("constraints")
+    if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None and ranges.ndim == 1:
+        # Each scan shows the zones where they were when it was taken, so the stack of three
+        # still shows how they move.
+        layer.set(list(s.discs.values()), now)
+        ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active())
     s.scans.append(ranges)
     s.scan_stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
-    laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     s.supervisor.laser = laser
     if hasattr(s.controller, "laser"):
         s.controller.laser = laser
@@ -167,8 +174,16 @@ def _status(s: State, now: float) -> m.Status | None:
                     instruction_id=s.task.instruction_id if s.task else "", stamp=now)
 
 
+def _global_discs(s: State) -> list[tuple[float, float, float]]:
+    """The constraint discs the global plan avoids: objects that stay put. Walking people are left
+    to the local plan; planning the whole route round where someone is now sends the robot on
+    detours that the next person undoes (a person in a doorway closes it for a moment only)."""
+    layer = s.costmap.layer("constraints")
+    return layer.active(max_speed=s.config.global_disc_speed) if layer is not None else []
+
+
 def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
-    discs = s.costmap.layer("constraints").active() if s.costmap.layer("constraints") else []
+    discs = _global_discs(s)
     goal = tuple(s.task.goal_xy[:2])
     result = s.planner.plan(pose[:2], goal, discs)
     if result.path is None and discs:  # e.g. the goal lies in a constraint zone: the local plan copes
@@ -184,7 +199,11 @@ def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
         return
     s.path, s.goal, s.path_index = result.path, result.goal, 0
     s.mode, s.reason = m.State.NAVIGATING, ""
-    s.best_remaining, s.progress_time = math.inf, now
+    # Progress is measured along the new path from the next cycle on. Only a new task or a retry
+    # after "blocked" restarts the clock: re-planning again and again is not progress.
+    s.best_remaining = None
+    if why in ("new task", "retry"):
+        s.progress_time = now
     out.global_path = m.Path(poses=result.path.astype(np.float32), kind="global", stamp=now)
     out.timing["plan"] = result.seconds
 
@@ -236,7 +255,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     grid = s.costmap.update(pose)
     out.costmap = grid
     out.timing["costmap"] = time.perf_counter() - t0
-    discs = layer.active() if layer is not None else []
+    discs = _global_discs(s)
 
     if s.mode == m.State.BLOCKED:
         if now - s.blocked_since < cfg.blocked_retry:
@@ -268,7 +287,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
 
     # The controller's goal: the A* pose waypoint_distance ahead, in the robot frame.
     t2 = time.perf_counter()
-    k = planning.point_ahead(local, 0, cfg.waypoint_distance)
+    k = planning.point_ahead(local, 0, cfg.waypoint_distance or s.controller.waypoint_distance)
     dx, dy = local[k] - pose[:2]
     c, sn = math.cos(pose[2]), math.sin(pose[2])
     goal_robot = (c * dx + sn * dy, -sn * dx + c * dy)
@@ -283,7 +302,9 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
 
     # Progress along the global path; none for too long is "blocked".
     remaining = planning.remaining_length(s.path, s.path_index) + off
-    if remaining < s.best_remaining - cfg.progress_distance:
+    if s.best_remaining is None:
+        s.best_remaining = remaining
+    elif remaining < s.best_remaining - cfg.progress_distance:
         s.best_remaining, s.progress_time = remaining, now
     if now - s.progress_time > cfg.blocked_after:
         s.mode, s.blocked_since = m.State.BLOCKED, now
@@ -312,7 +333,7 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         has_constraints = bool(s.task and s.task.constraints)
         verdict = s.supervisor.check(
             now, task_active=bool(s.task and s.task.active and s.mode == m.State.NAVIGATING),
-            scan=s.scans[-1] if s.scans else None, scan_stamp=s.scan_stamp,
+            scan=np.asarray(s.last_scan.ranges, np.float32) if s.last_scan else None, scan_stamp=s.scan_stamp,
             odom_stamp=s.odom.stamp if s.odom else None,
             has_constraints=has_constraints, constraints_stamp=s.constraints_stamp)
         v, w = SafetySupervisor.apply(verdict, v, w)

@@ -57,6 +57,9 @@ class Grid:
 
     def __init__(self, data: np.ndarray, origin: tuple[float, float], resolution: float):
         self.data, self.origin, self.resolution = data, origin, resolution
+        # lethal only because a constraint zone covers it (no wall, no laser return): a robot that
+        # finds itself inside a zone (a person walked up to it) may drive out through such cells
+        self.zone = np.zeros(data.shape, bool)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -170,12 +173,13 @@ class ConstraintLayer(Layer):
         self.now = now
         self.discs = discs
 
-    def active(self) -> list[tuple[float, float, float]]:
-        """(x, y, a) of the live discs at `now`, moved along their velocity (people walk)."""
+    def active(self, max_speed: float | None = None) -> list[tuple[float, float, float]]:
+        """(x, y, a) of the live discs at `now`, moved along their velocity (people walk); with
+        max_speed, only the objects moving slower than that."""
         out = []
         for d in self.discs:
             age = self.now - d.stamp
-            if age > self.timeout:
+            if age > self.timeout or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed):
                 continue
             dt = min(max(age, 0.0), self.extrapolate_s)
             out.append((d.x + d.vx * dt, d.y + d.vy * dt, d.radius))
@@ -194,7 +198,9 @@ class ConstraintLayer(Layer):
                 continue
             xs, ys = master.cell_centres(sub)
             inside = (xs - x) ** 2 + (ys - y) ** 2 <= a * a
-            master.data[sub[0]:sub[1], sub[2]:sub[3]][inside] = LETHAL
+            view = master.data[sub[0]:sub[1], sub[2]:sub[3]]
+            master.zone[sub[0]:sub[1], sub[2]:sub[3]] |= inside & (view != LETHAL)
+            view[inside] = LETHAL
 
 
 class ObstacleLayer(Layer):
@@ -226,6 +232,7 @@ class ObstacleLayer(Layer):
         r0, r1, c0, c1 = win
         ok = (rc[:, 0] >= r0) & (rc[:, 0] < r1) & (rc[:, 1] >= c0) & (rc[:, 1] < c1)
         master.data[rc[ok, 0], rc[ok, 1]] = LETHAL
+        master.zone[rc[ok, 0], rc[ok, 1]] = False  # a laser return is a real obstacle, zone or not
 
 
 def inflation_cost(distance_m: np.ndarray, inscribed_radius: float, inflation_radius: float,
@@ -311,6 +318,7 @@ class LayeredCostmap:
             bounds = new
         # The window moved, so every cell is stale: reset all, paint only where layers asked.
         self.grid.data[:] = FREE
+        self.grid.zone[:] = False
         win = self.grid.window_of(bounds)
         if win[0] < win[1] and win[2] < win[3]:
             for layer in self.layers:

@@ -181,14 +181,16 @@ def step_costs(cost: np.ndarray, weight: float) -> np.ndarray:
 
 
 def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weight: float = 3.0,
-          escape: bool = True) -> tuple[np.ndarray | None, bool]:
+          escape: bool = True, hard: np.ndarray | None = None) -> tuple[np.ndarray | None, bool]:
     """8-connected A* over a costmap. Moving into a cell costs its length (1 or √2 cells) times
     1 + weight·cost/252, so inflation is a soft cost; cells at 253 or more are impassable.
 
     Returns (path as (N, 2) [row, col] from start to goal, reached). If the goal cannot be reached
     the path ends at the expanded cell closest to it (reached=False), so the robot still moves the
     right way. With `escape`, a start inside the inscribed/lethal zone may leave it: those cells
-    cost 50× instead of infinity for as long as the search has not yet left them.
+    cost 50× instead of infinity for as long as the search has not yet left them. `hard` marks the
+    cells it may never cross even then (default: every lethal cell; pass walls and laser returns so
+    that the robot can also leave a lethal constraint zone).
     """
     h, w = cost.shape
     mult = step_costs(cost, weight).ravel()
@@ -197,7 +199,8 @@ def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weigh
         # connected blocked blob around the start becomes passable, at a high price.
         blocked = (cost >= INSCRIBED).astype(np.uint8)
         _, labels = cv2.connectedComponents(blocked, connectivity=8)
-        blob = ((labels == labels[start]) & (cost < LETHAL)).ravel()  # never through a wall
+        never = cost >= LETHAL if hard is None else hard
+        blob = ((labels == labels[start]) & ~never).ravel()  # never through a wall
         blob[start[0] * w + start[1]] = True
         mult = mult.copy()
         mult[blob] = 50.0
@@ -303,6 +306,8 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
     r0 = max(0, int((ys[0] - oy) / res) // downsample * downsample)
     c1, r1 = min(w, int((xs[1] - ox) / res) + 1), min(h, int((ys[1] - oy) / res) + 1)
     cost = pool_max(grid.data[r0:r1, c0:c1], downsample)
+    data = grid.data[r0:r1, c0:c1]
+    hard = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample)  # walls and laser returns
     cres = res * downsample
     ch, cw = cost.shape
 
@@ -316,7 +321,7 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
         if len(rows):
             k = int(np.argmin((rows - goal[0]) ** 2 + (cols - goal[1]) ** 2))
             goal = (int(rows[k]), int(cols[k]))
-    cells, reached = astar(cost, start, goal, weight)
+    cells, reached = astar(cost, start, goal, weight, hard=hard)
     xy = np.stack([ox + c0 * res + (cells[:, 1] + 0.5) * cres, oy + r0 * res + (cells[:, 0] + 0.5) * cres], axis=-1)
     xy[0] = start_xy[:2]
     return xy, reached

@@ -1,0 +1,148 @@
+"""The whole-navigator evaluation (services/onboard/compare.py): its oracle perception stand-in, its
+metrics on hand-made cases, and short real runs of core.step in the simulator (~15 s in all)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from services.onboard import compare
+from shared import messages as m
+from shared.world import OccupancyMap, load_world
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return load_world("lab")
+
+
+def test_settings_parse_to_coco_labels():
+    assert compare.parse_setting("none") == ()
+    assert compare.parse_setting("person") == ("person",)
+    assert compare.parse_setting("person+dining table") == ("person", "dining table")
+    with pytest.raises(ValueError, match="COCO"):
+        compare.parse_setting("persons")
+    task = compare.make_task("hall", (6.0, 12.0), ("person", "chair"), 0.7)
+    assert [(c.id, c.label, c.radius) for c in task.constraints] == [(0, "person", 0.7), (1, "chair", 0.7)]
+    assert compare.make_task("hall", (6.0, 12.0), (), 0.8).constraints == []
+
+
+def test_view_filter_is_5_m_and_60_degrees_either_side_of_the_heading():
+    pts = [(3, 0), (2, 3), (2, -3), (1, 2), (0, 3), (5.1, 0), (-3, 0), (4.9, 0)]
+    #       ahead  56°     -56°     63°     90°     too far  behind   at range
+    assert compare.in_view((0.0, 0.0, 0.0), pts).tolist() == [True, True, True, False, False, False, False, True]
+    # the heading wraps: facing -x, a point just off the -x axis is ahead
+    assert compare.in_view((1.0, 1.0, math.pi), [(-2.0, 1.1), (4.0, 1.0)]).tolist() == [True, False]
+
+
+def test_line_of_sight_stops_at_walls_but_not_at_the_target_itself():
+    occupied = np.zeros((20, 40), bool)
+    occupied[:, 20] = True  # a wall at x = 2.0 .. 2.1 (0.1 m cells)
+    grid = OccupancyMap(occupied, np.zeros_like(occupied), 0.1, (0.0, 0.0, 0.0))
+    assert compare.line_of_sight(grid, (0.5, 1.0), (1.8, 1.0))
+    assert not compare.line_of_sight(grid, (0.5, 1.0), (3.5, 1.0))
+    assert compare.line_of_sight(grid, (0.5, 1.0), (2.05, 1.0), skip_end=0.2)  # the wall is the target
+    assert not compare.line_of_sight(grid, (0.5, 1.0), (5.0, 1.0))  # leaves the map
+
+
+def test_oracle_reports_only_the_people_in_view_and_sends_at_once(lab):
+    task = compare.make_task("laboratory", lab.semantic["laboratory"].xy, ("person",), 0.8)
+    eye = compare.OraclePerception(lab, task)
+    pose = (12.0, 12.0, math.pi / 2)  # in the corridor, facing its north wall
+    people = np.array([[12.0, 13.0, 0.1, 0.0, 0.25],   # 0: 1 m ahead
+                       [12.0, 15.0, 0.0, 0.0, 0.25],   # 1: 3 m ahead, behind the wall (y 13.5)
+                       [12.0, 10.8, 0.0, 0.0, 0.25],   # 2: behind the robot
+                       [14.5, 13.2, 0.0, 0.0, 0.25],   # 3: 60°+ to the right
+                       [12.8, 13.2, 0.0, -0.2, 0.25]])  # 4: ahead, slightly right
+    msg = eye.poll(0.0, pose, people)
+    assert isinstance(msg, m.GroundedObjects) and msg.frame == "map" and msg.task_id == task.task_id
+    assert msg.frame_stamp == 0.0
+    assert [o.track_id for o in msg.objects] == [0, 4]
+    o = msg.objects[1]
+    assert (o.constraint_id, o.label, o.x, o.y, o.radius, o.confidence, o.vx, o.vy) == \
+        (0, "person", 12.8, 13.2, 0.8, 1.0, 0.0, -0.2)
+    assert eye.poll(0.1, pose, people) is None  # 5 Hz
+    later = eye.poll(0.2, pose, people[2:3])
+    assert later is not None and later.objects == [] and later.frame_stamp == 0.2  # empty, still sent
+    # without constraints nothing is ever sent
+    quiet = compare.OraclePerception(lab, compare.make_task("hall", (6.0, 12.0), (), 0.8))
+    assert quiet.poll(0.0, pose, people) is None
+
+
+def test_oracle_grounds_static_objects_by_label(lab):
+    task = compare.make_task("hall", (6.0, 12.0), ("chair",), 0.8)
+    eye = compare.OraclePerception(lab, task)
+    chair = next(i for i, o in enumerate(lab.objects) if o.id == "chair_1")  # at (5.0, 4.2)
+    seen = eye.poll(0.0, (5.0, 2.5, math.pi / 2), np.zeros((0, 5))).objects
+    assert [(o.label, o.track_id) for o in seen] == [("chair", compare.STATIC_TRACK_BASE + chair)]
+    assert eye.poll(0.2, (5.0, 2.5, -math.pi / 2), np.zeros((0, 5))).objects == []  # looking away
+
+
+def test_zone_time_and_closest_approach_on_a_hand_made_trajectory(lab):
+    trace = compare.Trace(lab, {"person": ("person",), "chair": ("chair",)}, radius=0.8, robot_radius=0.18)
+    person = np.array([[2.0, 0.5, 0.0, 0.0, 0.25]])
+    xs = np.round(np.arange(0.0, 4.0001, 0.1), 6)  # 41 samples along y = 0
+    for x in xs:
+        trace.sample((x, 0.0, 0.0), person)
+    r = trace.result()
+    inside = np.sum(np.hypot(xs - 2.0, 0.5) < 0.8)  # |x - 2| < 0.62: x = 1.4 .. 2.6
+    assert inside == 13
+    assert r["zones"]["person"]["inside"] == pytest.approx(13 / 41)
+    assert r["zones"]["person"]["closest"] == pytest.approx(0.5)
+    assert r["person_clearance"] == pytest.approx(0.5 - 0.25 - 0.18)
+    assert r["path_length"] == pytest.approx(4.0)
+    assert r["zones"]["chair"]["inside"] == 0.0  # the only chair is at (5.0, 4.2)
+    trace.sample((5.0, 3.5, 0.0), np.zeros((0, 5)))  # 0.7 m from the chair's centre, no people
+    r = trace.result()
+    assert r["zones"]["chair"]["inside"] == pytest.approx(1 / 42)
+    assert r["zones"]["chair"]["closest"] == pytest.approx(0.7)
+    assert r["person_clearance"] == pytest.approx(0.07)
+
+
+def test_a_constrained_run_in_lab_is_well_formed(lab):
+    ep = compare.Episode("lab", "restaurant", 0, "pursuit", "person")
+    r = compare.run_episode(lab, ep, max_seconds=20.0)
+    assert {"arrived", "time", "collisions", "path_length", "person_clearance", "zones", "grounded"} <= set(r)
+    assert 0.0 < r["time"] <= 20.0 + 1e-6
+    assert isinstance(r["collisions"], int) and 0 <= r["collisions_moving"] <= r["collisions"]
+    assert 0.0 < r["path_length"] <= 0.5 * r["time"] + 0.05  # v_max 0.5 m/s
+    assert 0.0 <= r["zones"]["person"]["inside"] <= 1.0 and r["zones"]["person"]["closest"] > 0.0
+    assert sum(r["seconds_in"].values()) == pytest.approx(r["time"], abs=0.11)
+    # the stand-in talked from the first cycle on, 5 Hz: the supervisor never saw stale constraints
+    assert r["grounded"]["messages"] == pytest.approx(r["time"] / 0.2, abs=1.5)
+    assert r["grounded"]["objects"] > 0
+    assert r["seconds_in"].get("navigating", 0.0) > 0.9 * r["time"]
+
+
+def test_same_seed_same_run(lab):
+    ep = compare.Episode("lab", "restaurant", 1, "pursuit", "person")
+    assert compare.run_episode(lab, ep, max_seconds=12.0) == compare.run_episode(lab, ep, max_seconds=12.0)
+
+
+def test_cli_writes_tables_and_json(tmp_path, capsys):
+    js, md = tmp_path / "eval.json", tmp_path / "eval.md"
+    assert compare.main(["--seeds", "1", "--controllers", "pursuit", "--worlds", "lab", "--places", "hall",
+                         "--max-seconds", "10", "--json", str(js), "--markdown", str(md)]) == 0
+    out = json.loads(js.read_text())
+    assert [(r["controller"], r["setting"]) for r in out["runs"]] == [("pursuit", "none"), ("pursuit", "person")]
+    rows = {r["setting"]: r for r in out["summary"]}
+    assert rows["none"]["runs"] == 1 and 0 <= rows["person"]["arrived_pct"] <= 100
+    assert "inside_pct[person]" in rows["none"]  # the unconstrained runs are measured against the zone too
+    text = md.read_text()
+    assert "| pursuit | person |" in text and "| lab | pursuit | none |" in text
+    assert text.strip() in capsys.readouterr().out
+
+
+def test_the_paired_table_compares_settings_on_the_same_cases_only():
+    def run(place, setting, arrived, t):
+        return {"world": "lab", "place": place, "seed": 0, "controller": "pursuit", "setting": setting,
+                "arrived": arrived, "time": t, "path_length": t / 2}
+
+    runs = [run("a", "none", True, 10.0), run("a", "person", True, 14.0),
+            run("b", "none", True, 20.0), run("b", "person", False, 90.0)]  # b left out: not both arrived
+    (row,) = compare.paired_cost(runs, ["none", "person"])
+    assert (row["cases"], row["of"]) == (1, 2)
+    assert (row["time[none]"], row["time[person]"], row["path[person]"]) == (10.0, 14.0, 7.0)
