@@ -35,6 +35,10 @@ train-policy *ARGS:
 eval-policy *ARGS:
     snhi eval-policy {{ARGS}}
 
+# the whole navigator in the simulator, with and without constraints (docs/system_eval.md)
+eval-nav *ARGS:
+    python -m services.onboard.compare {{ARGS}}
+
 # train the light Mask R-CNN on rendered scenes (resumable: add --resume); writes models/perception/
 train-perception *ARGS:
     nice -n 10 python -m models.perception.train {{ARGS}}
