@@ -31,6 +31,7 @@ import json
 import math
 import os
 import time
+from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -187,6 +188,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     rows = []
     prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
     hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
+    hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
     rr = cfg.robot.radius
     t0 = time.time()
     step_cap = quota * cfg.max_steps + 10
@@ -209,6 +211,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
         act = controller.act(env, obs)
         obs, _, term, trunc, infos = env.step(act)
         for e in env.events:
+            hit_what[e["robot"]] = hit_what[e["robot"]] or e["what"]
             if e["what"] == "person":
                 i, (px, py) = e["robot"], people[e["scene"]][int(e["id"].split("/")[1]), :2]
                 bearing = wrap(math.atan2(py - poses[i, 1], px - poses[i, 0]) - poses[i, 2])
@@ -224,9 +227,10 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
                              "timeout": inf["TimeLimit.truncated"], "time": steps * cfg.dt, "path": path[i],
                              "min_person": float(min_person[i]) if has_people else float("nan"),
                              "close_frac": float(close_steps[i] / steps) if has_people else float("nan"),
-                             "hit_unseen": bool(hit_unseen[i] and inf["collided"])})
+                             "hit_unseen": bool(hit_unseen[i] and inf["collided"]),
+                             "hit_what": hit_what[i] if inf["collided"] else ""})
             count[i] += 1
-            path[i], min_person[i], close_steps[i], hit_unseen[i] = 0.0, np.inf, 0, False
+            path[i], min_person[i], close_steps[i], hit_unseen[i], hit_what[i] = 0.0, np.inf, 0, False, ""
         controller.observe(env, obs, done)
         prev_xy = xy
     rows = rows[:episodes] if len(rows) > episodes else rows
@@ -242,6 +246,7 @@ def summarise(rows: list[dict], seconds: float) -> dict:
             "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
             # collisions with a person who came from outside the laser's field of view (behind the robot)
             "collision_unseen": sum(r["hit_unseen"] for r in rows) / max(n, 1),
+            "collisions_with": dict(Counter(r["hit_what"] for r in rows if r["hit_what"])),
             "time_to_goal": f("time", ok), "path_length": f("path", ok),
             "min_person_dist": f("min_person", rows), "close_frac": f("close_frac", rows), "seconds": seconds}
 
@@ -333,7 +338,7 @@ def run(args) -> int:
                          args.route_lookahead)
             results[s][c] = r
             print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
-                  f"collision {fmt(r['collision'], True):>6s} timeout {fmt(r['timeout'], True):>6s} "
+                  f"collision {fmt(r['collision'], True):>6s} {r['collisions_with']} timeout {fmt(r['timeout'], True):>6s} "
                   f"time {fmt(r['time_to_goal'])} s path {fmt(r['path_length'])} m "
                   f"min-person {fmt(r['min_person_dist'])} m close {fmt(r['close_frac'], True)} ({r['seconds']:.0f} s)",
                   flush=True)
