@@ -87,10 +87,10 @@ def python_rrt(free: np.ndarray, omap, start, goal, rng, step=0.5, max_iter=2000
     return None
 
 
-def cycle_setup(n_objects: int = 10):
+def cycle_setup(n_objects: int = 10, controller: str = "pursuit"):
     world = load_world("campus")
     sim = Simulation(world, 0, SimConfig(camera_enabled=False))
-    st = core.make_state(world.static_occupancy)
+    st = core.make_state(world.static_occupancy, core.NavConfig(controller=controller))
     person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.5)
     goal = world.semantic["cafe"].xy
     st, _ = core.step(st, core.Inputs(now=0.0, task=m.Task(task_id="b", revision=1, goal_place="cafe",
@@ -98,12 +98,13 @@ def cycle_setup(n_objects: int = 10):
     return world, sim, st, person
 
 
-def run(quick: bool = False) -> dict:
-    rows = []
-    world, sim, st, person = cycle_setup()
+def drive_cycles(controller: str, steps: int):
+    """Drive the sim with 10 constraint objects round the robot; per cycle: the wall time of both
+    core.step calls (inputs, including the zones drawn into the policy's scans, then the tick), and
+    the costmap and A* parts of it."""
+    world, sim, st, person = cycle_setup(controller=controller)
     lz = sim.laser
     cycles, costmap_t, astar_t = [], [], []
-    steps = 60 if quick else 300
     for k in range(steps):
         t = sim.time
         x, y, yaw = sim.robot_pose
@@ -114,27 +115,41 @@ def run(quick: bool = False) -> dict:
                 for i, (dx, dy) in enumerate(OFFSETS)]
         scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
                            ranges=sim.scan(), stamp=t)
+        t0 = time.perf_counter()
         st, _ = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
                                           constraints=m.GroundedObjects(task_id="b", frame_stamp=t, objects=objs)))
         st, out = core.step(st, core.Inputs(now=t, tick=True))
+        took = time.perf_counter() - t0
         if k > 0 and "plan" not in out.timing:  # the control cycle alone (a re-plan is reported below)
-            cycles.append(sum(out.timing.values()))
+            cycles.append(took)
             costmap_t.append(out.timing["costmap"])
             astar_t.append(out.timing.get("astar", 0.0))
         if st.mode != m.State.NAVIGATING:
             break
         sim.step(out.cmd.v, out.cmd.w)
         sim.step(out.cmd.v, out.cmd.w)
+    return world, sim, st, cycles, costmap_t, astar_t
+
+
+def run(quick: bool = False) -> dict:
+    rows = []
+    steps = 60 if quick else 300
+    *_, policy_cycles, _, _ = drive_cycles("policy", steps)
+    world, sim, st, cycles, costmap_t, astar_t = drive_cycles("pursuit", steps)
     pose = sim.robot_pose
     t0 = time.perf_counter()
     naive = naive_costmap(st, pose)
     naive_s = time.perf_counter() - t0
     agree = float((naive == st.costmap.grid.data).mean())
     p50, p99 = pct(cycles, 50), pct(cycles, 99)
-    rows.append({"metric": f"control cycle with 10 constraint objects (costmap + A* + controller), p50 / p99 ms "
+    rows.append({"metric": f"control cycle with 10 constraint objects (costmap + A* + pursuit), p50 / p99 ms "
                            f"({len(cycles)} cycles)", "value": f"{p50:.1f} / {p99:.1f}",
                  "baseline": f"naive per-cell costmap alone: {naive_s * 1e3:.0f} ms ({naive_s / (p50 / 1e3):.0f}× "
                              f"the whole cycle's p50)", "target": "p99 < 20 ms", "ok": p99 < 20.0})
+    rows.append({"metric": f"the same with the RL policy as controller, p50 / p99 ms ({len(policy_cycles)} cycles)",
+                 "value": f"{pct(policy_cycles, 50):.1f} / {pct(policy_cycles, 99):.1f}",
+                 "baseline": f"{pct(policy_cycles, 50) / p50:.2f}× the pursuit cycle", "target": "p99 < 20 ms",
+                 "ok": pct(policy_cycles, 99) < 20.0})
     rows.append({"metric": "  of which costmap update p50 / p99 ms", "value": f"{pct(costmap_t, 50):.2f} / "
                            f"{pct(costmap_t, 99):.2f}", "baseline": f"{naive_s / (pct(costmap_t, 50) / 1e3):.0f}× faster "
                            f"than per-cell; cells equal: {agree:.4f}", "target": "", "ok": None})

@@ -15,6 +15,9 @@ import sys
 import time
 from pathlib import Path
 
+# as on the robot (services/onboard/__init__.py): one BLAS thread, set before numpy is imported
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 HERE = Path(__file__).parent
 RESULTS_JSON = HERE / "results.json"
 RESULTS_MD = HERE / "RESULTS.md"
