@@ -55,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
 
     node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b)  # decoded in the handler, to reply
     node.queryable(keys.service(args.robot, "nlp/parse"), on_parse_query)
+    # A put right after the session opens is lost until the router has told it of the subscribers
+    # (seen in CI: a listener that subscribed first never got "ready"); give them a moment.
+    status_pub.wait_for_subscribers(3.0)
     reply(messages.State.IDLE, f"ready: {len(places)} places")
     node.log.info("ready", places=len(places))
     try:
