@@ -12,7 +12,8 @@ running) and its infos[i] carries `terminal_observation`, `episode` {r, l}, `is_
 
 Scenarios: "random" (10x10 m, random boxes and cylinders), "circle_crossing" (one robot, 5 or 10
 people crossing a 4 m circle, CrowdNav style), "robots_circle" (all robots of a scene on one circle,
-swapping sides, Long et al.), "campus" and "lab" (the shipped worlds with their crowds, random goals).
+swapping sides, Long et al.), "campus" and "lab" (the shipped worlds with their crowds, random goals;
+with `route_lookahead` the robots there are shown a carrot on the shortest path, see routes.py).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def _open_grid(width: float, height: float, res: float = 0.05, origin=(0.0, 0.0)
     return OccupancyMap(np.zeros(shape, bool), np.zeros(shape, bool), res, (origin[0], origin[1], 0.0))
 
 
+ROUTE_CLEARANCE = 0.28  # m from static obstacles for a route cell: the robot's radius + 0.1
 _ROUTE_MAPS: dict[str, RouteMap] = {}
 
 
@@ -76,9 +78,6 @@ def _route_map(name: str, world) -> RouteMap:
         occ = world.static_occupancy
         _ROUTE_MAPS[name] = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=ROUTE_CLEARANCE)
     return _ROUTE_MAPS[name]
-
-
-ROUTE_CLEARANCE = 0.28  # m from static obstacles for a route cell: the robot's radius + 0.1
 
 
 class _SceneSpec:
