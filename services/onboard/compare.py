@@ -50,6 +50,7 @@ import numpy as np
 
 from services.onboard import core
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
+from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
@@ -106,8 +107,7 @@ class Thing:
 def in_view(pose, xy, max_range: float = VIEW_RANGE, half_angle: float = VIEW_HALF_ANGLE) -> np.ndarray:
     """(N,) bool: which points (N, 2) lie within max_range of the pose and ±half_angle of its heading."""
     d = np.asarray(xy, np.float64).reshape(-1, 2) - pose[:2]
-    bearing = np.arctan2(d[:, 1], d[:, 0]) - pose[2]
-    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+    bearing = wrap(np.arctan2(d[:, 1], d[:, 0]) - pose[2])
     return (np.hypot(d[:, 0], d[:, 1]) <= max_range) & (np.abs(bearing) <= half_angle)
 
 
