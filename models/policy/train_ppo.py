@@ -69,6 +69,10 @@ class Args:
     epochs: int = 3
     minibatch: int = 1024
     lr: float = 3e-4  # DESIGN.md: Long's 5e-5 barely moves in a short budget
+    # linear decay from lr at --anneal-from steps to lr_final at --total-steps (lr_final = lr: constant);
+    # the run behind the committed policy: constant to 9.52 M, then 3e-4 -> 3e-5 to 16 M
+    lr_final: float = 3e-4
+    anneal_from: int = 0
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
@@ -284,6 +288,12 @@ def save_checkpoint(args, model, opt, state, tag=None) -> Path:
     return path
 
 
+def learning_rate(args: Args, step: int) -> float:
+    span = args.total_steps - args.anneal_from
+    f = min(max((step - args.anneal_from) / span, 0.0), 1.0) if span > 0 else 0.0
+    return args.lr + f * (args.lr_final - args.lr)
+
+
 # -- training -----------------------------------------------------------------------------------
 def train(args: Args, log=print) -> dict:
     torch.set_num_threads(args.threads)
@@ -350,6 +360,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
             restarted = True
             log(f"stage 2 at step {state['step']:,}: {N} robots ({args.stage2}), batch {N * T}")
         state["stage"] = stage
+        for g in opt.param_groups:  # the schedule, not the checkpoint's optimiser, sets the rate
+            g["lr"] = learning_rate(args, state["step"])
         b_scan = np.zeros((T, N, layout.frames, layout.beams), np.float32)
         b_other = np.zeros((T, N, 4), np.float32)
         b_act = np.zeros((T, N, 2), np.float32)
@@ -459,14 +471,14 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                  "success": float(r[:, 0].mean()), "collision": float(r[:, 1].mean()),
                  "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
-                 "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
+                 "lr": opt.param_groups[0]["lr"], "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
                  "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
             state["history"].append(h)
             per = " ".join(f"{k}={v:.2f}" for k, v in h["by_scenario"].items())
             log(f"[{h['minutes']:6.1f} min] step {state['step']:>10,} stage {stage} | success {h['success']:.2f} "
                 f"coll {h['collision']:.2f} timeout {h['timeout']:.2f} return {h['return']:6.2f} | {sps:5.0f} steps/s "
-                f"(env {h['env_frac']:.0%}) kl {h['kl']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
+                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
         if now - t_ck >= args.checkpoint_every:
             path = save_checkpoint(args, model, opt, state)
             log(f"checkpoint {path} (+ {args.export}, {args.curves})")
