@@ -139,7 +139,7 @@ def test_learning_rate_schedule():
     pytest.importorskip("torch")
     from models.policy.train_ppo import Args, learning_rate
 
-    assert learning_rate(Args(lr=3e-4), 5_000_000) == 3e-4  # lr_final = lr: constant
+    assert learning_rate(Args(lr=3e-4, lr_final=3e-4), 12_000_000) == 3e-4  # lr_final = lr: constant
     a = Args(lr=3e-4, lr_final=3e-5, anneal_from=1_000_000, total_steps=3_000_000)
     assert learning_rate(a, 0) == 3e-4 and learning_rate(a, 1_000_000) == 3e-4
     assert learning_rate(a, 2_000_000) == pytest.approx(1.65e-4)
