@@ -11,7 +11,9 @@ comes from the field annotation.
 
 `decode` raises `DecodeError`, and only `DecodeError`, for anything it cannot turn into a valid
 record: random bytes, msgpack of the wrong shape, an unknown type, a schema version this code does
-not speak, a missing or mistyped field. Services count and drop such samples; they never crash.
+not speak, a missing or mistyped field. An array's dtype and shape are checked by its consumer (a
+scan's ranges, an image's pixels), which drops and counts what it cannot use in the same way.
+Services count and drop such samples; they never crash.
 """
 
 from __future__ import annotations

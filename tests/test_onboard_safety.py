@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 from services.onboard import core, planning
-from services.onboard.control import SafetySupervisor
+from services.onboard.control import LaserGeometry, SafetySupervisor
+from services.onboard.costmap import LETHAL, CostmapConfig, Disc, LayeredCostmap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
-from shared.world import load_world
+from shared.world import OccupancyMap, load_world
 from tests.test_onboard_core import sensor_inputs, task
 
 
@@ -94,3 +95,105 @@ def test_astar_escape_never_crosses_a_wall():
     path, reached = planning.astar(cost, (10, 9), (10, 15))
     assert not reached
     assert path is None or all(cost[r, c] < 254 for r, c in path)
+
+
+def test_escaping_a_zone_never_squeezes_through_a_gap_narrower_than_the_robot():
+    occupied = np.zeros((120, 120), bool)  # 6 x 6 m at 0.05 m
+    occupied[:, 60:62] = True  # a wall along x = 3 m ...
+    occupied[58:62, 60:62] = False  # ... with a 0.2 m slit at y = 3 m (the robot is 0.36 m wide)
+    omap = OccupancyMap(occupied, np.zeros_like(occupied), 0.05, (0.0, 0.0, 0.0))
+    cm = LayeredCostmap(CostmapConfig(), omap)
+    cm.layer("constraints").set([Disc(2.3, 1.6, 0.8, stamp=0.0)], now=0.0)  # a zone round the robot, up to the wall
+    grid = cm.update((2.2, 1.5, 0.0))
+    assert grid.zone.any()
+    xy, reached = planning.local_plan(grid, (2.2, 1.5), (4.0, 3.0))
+    assert not reached  # the only way is the slit
+    assert (xy[:, 0] < 3.0).all()
+    # with a slit the robot fits through, the escape reaches the goal
+    occupied[50:70, 60:62] = False
+    cm = LayeredCostmap(CostmapConfig(), OccupancyMap(occupied, np.zeros_like(occupied), 0.05, (0.0, 0.0, 0.0)))
+    cm.layer("constraints").set([Disc(2.3, 1.6, 0.8, stamp=0.0)], now=0.0)
+    xy, reached = planning.local_plan(cm.update((2.2, 1.5, 0.0)), (2.2, 1.5), (4.0, 3.0))
+    assert reached
+
+
+def _constrained(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
+    st = core.make_state(campus.static_occupancy)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy, [person])))
+    return sim, st
+
+
+def test_unusable_constraint_objects_are_dropped_and_said_why(campus):
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+    obj = lambda **kw: m.GroundedObject(**{**dict(constraint_id=0, label="person", x=x + 2, y=y, radius=0.8,
+                                                  confidence=0.9, track_id=len(kw)), **kw})
+    bad = [obj(x=float("inf")), obj(vx=float("nan"), track_id=5), obj(radius=0.0, track_id=6)]
+    msg = m.GroundedObjects(task_id="t1", frame_stamp=0.0, objects=[*bad, obj(track_id=7)])
+    st, out = core.step(st, core.Inputs(now=0.0, constraints=msg))
+    assert out.rejected == ["constraints: 3 object(s) without a finite position, velocity and radius > 0"]
+    assert [k[1] for k in st.discs] == [7]
+    st, out = _cycle(st, sim, 0.1)  # the cycle runs, and the walls are still in the costmap
+    assert st.mode == m.State.NAVIGATING and (out.costmap.data == LETHAL).sum() > 100
+
+
+def test_constraints_with_a_non_finite_stamp_are_dropped(campus):
+    sim, st = _constrained(campus)
+    st, out = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=float("nan"))))
+    assert out.rejected and st.constraints_stamp is None
+    for k in range(70):  # no usable word from perception for 7 s: stopped
+        st, out = _cycle(st, sim, 0.1 * k)
+    assert out.cmd.v == 0.0 and "constraints stale" in st.reason
+
+
+def test_a_constraint_stamped_in_the_future_still_expires(campus):
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+    o = m.GroundedObject(constraint_id=0, label="person", x=x + 2, y=y, radius=0.8, confidence=0.9, track_id=1)
+    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=100.0, objects=[o])))
+    assert list(st.discs.values())[0].stamp == 0.0
+    st, _ = _cycle(st, sim, 3.5)
+    assert not st.discs
+
+
+@pytest.mark.parametrize("bad", [dict(ranges=np.zeros(0, np.float32)), dict(ranges=np.zeros((3, 4), np.float32)),
+                                 dict(ranges=np.array(["a"] * 512)), dict(angle_increment=float("nan")),
+                                 dict(angle_increment=0.0), dict(stamp=float("nan")), dict(range_max=-1.0)])
+def test_unusable_scans_are_dropped(campus, bad):
+    sim, st = _constrained(campus)
+    good = sensor_inputs(sim, 0.0)
+    st, _ = core.step(st, good)
+    scan = m.LaserScan(**{**{k: getattr(good.scan, k) for k in ("angle_min", "angle_increment", "range_max",
+                                                                 "ranges", "stamp")}, **bad})
+    st, out = core.step(st, core.Inputs(now=0.05, scan=scan))
+    assert out.rejected and out.rejected[0].startswith("scan:") and st.last_scan is good.scan
+
+
+def test_no_beam_ahead_means_stop():
+    assert _check(SafetySupervisor(), scan=np.zeros(0)).scale == 0.0
+    sup = SafetySupervisor()
+    sup.laser = LaserGeometry(float("nan"), 0.006, 6.0)
+    verdict = _check(sup, scan=np.full(512, 5.0))
+    assert verdict.scale == 0.0 and verdict.reason == "no laser beam ahead"
+
+
+def test_odometry_with_a_non_finite_velocity_is_dropped(campus):
+    st = core.make_state(campus.static_occupancy)
+    x, y, yaw = campus.robot_start
+    st, out = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=x, y=y, yaw=yaw, v=float("nan"), stamp=0.0)))
+    assert out.rejected and st.odom is None
+
+
+def test_a_start_with_no_free_cell_nearby_is_blocked_not_failed():
+    occupied = np.ones((100, 100), bool)
+    occupied[:, 70:] = False  # free only on the right: the robot (localised at x = 1 m) is deep in "walls"
+    omap = OccupancyMap(occupied, np.zeros_like(occupied), 0.05, (0.0, 0.0, 0.0))
+    result = planning.GlobalPlanner(omap).plan((1.0, 2.5), (4.2, 2.5))
+    assert result.path is None and "start" in result.reason and result.goal is not None
+    st = core.make_state(omap)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((4.2, 2.5))))
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=1.0, y=2.5, yaw=0.0, stamp=0.0)))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    assert st.mode == m.State.BLOCKED and out.cmd.v == 0.0  # retried after blocked_retry, not given up

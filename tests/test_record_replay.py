@@ -61,7 +61,7 @@ def test_record_then_replay_gives_identical_payloads_in_order(router, tmp_path):
     assert recorded == traffic
 
     rec2 = _record(router, second)
-    replay = subprocess.run(snhi_cmd("replay", str(first), "--fast", "--wait", "0.5", *router.args()),
+    replay = subprocess.run(snhi_cmd("replay", str(first), "--fast", "--wait", "5", *router.args()),
                             cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert replay.returncode == 0, replay.stderr
     _recorded(second, len(traffic))
@@ -85,7 +85,7 @@ def test_replay_keeps_recorded_timing_and_filters_keys(router, tmp_path):
     with router.node("listener", robot="tb9") as node:
         got = []
         node.subscribe(keys.all_keys("tb9"), lambda item: got.append(item))
-        proc = router.spawn("replay", str(path), "--rate", "2", "--keys", "*/odom", "--to-robot", "tb9", "--wait", "0.5")
+        proc = router.spawn("replay", str(path), "--rate", "2", "--keys", "*/odom", "--to-robot", "tb9", "--wait", "5")
         assert wait_until(lambda: (node.spin_once(0.02), len(got) == 5)[1], 30.0), output(proc)
         assert proc.wait(20) == 0
     assert {k for k, _, _ in got} == {"snhi/tb9/odom"}

@@ -18,7 +18,7 @@ and nothing is sent.
 
 Per (controller, setting), over routes x seeds, and again per world:
   arrived % (within the navigator's arrive tolerance before `--max-seconds`); collisions (count, %
-  of runs with any, [how many began while the robot drove forwards]); % of runs that stalled (the
+  of runs with any, [how many began while the robot was moving]); % of runs that stalled (the
   navigator's BLOCKED state: no progress for 20 s); global plans per run; mean time and path length
   (integrated robot motion) over arrived runs; the closest edge-to-edge approach to any person
   (robot radius from SimConfig): mean of the per-run minima (worst run); and, for every label set

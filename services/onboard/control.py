@@ -184,7 +184,9 @@ class SafetySupervisor:
         r = np.where(np.isnan(r), 0.0, r)  # an invalid return may hide anything: treat it as too close
         a = self.laser.angles(len(r))
         front = np.abs(a) <= cfg.front_half_angle
-        near = float(r[front].min()) if front.any() else math.inf
+        if not front.any():  # no beam looks ahead (an empty scan, a broken geometry): nothing says it is clear
+            return Verdict(0.0, True, "no laser beam ahead")
+        near = float(r[front].min())
         if near < cfg.stop_distance:
             return Verdict(0.0, True, "obstacle in front")
         return Verdict(1.0, True, "")

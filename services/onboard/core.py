@@ -69,6 +69,7 @@ class Outputs:
     status: m.Status | None = None
     costmap: Grid | None = None  # the full-resolution local costmap of this cycle (the node downsamples)
     timing: dict[str, float] = field(default_factory=dict)  # seconds per stage of this cycle
+    rejected: list[str] = field(default_factory=list)  # why (part of) an input was dropped: the node counts it
 
 
 @dataclass
@@ -132,24 +133,53 @@ def _on_task(s: State, task: m.Task) -> None:
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
 
 
-def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> None:
+def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
+    """Returns why (part of) the message was dropped, if it was."""
     if s.task is not None and msg.task_id and msg.task_id != s.task.task_id:
-        return  # perception still answering an older task
+        return None  # perception still answering an older task
     if msg.frame != "map":
-        return  # the planner works in the map frame only
-    s.constraints_stamp = min(msg.frame_stamp, now)  # a stamp from the future counts as now
+        return None  # the planner works in the map frame only
+    if not _finite(msg.frame_stamp):
+        return "constraints: frame_stamp is not a finite number"
+    stamp = min(msg.frame_stamp, now)  # a stamp from the future counts as now (or it would never expire)
+    s.constraints_stamp = stamp
+    bad = 0
     for i, o in enumerate(msg.objects):
+        if not (_finite(o.x, o.y, o.vx, o.vy, o.radius) and o.radius > 0):
+            bad += 1  # one inf would stretch the costmap window to nothing, one nan breaks the plan
+            continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
-        s.discs[key] = Disc(o.x, o.y, o.radius, msg.frame_stamp, o.vx, o.vy, o.label, key)
+        s.discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
+    _forget_old_discs(s, now)
+    return f"constraints: {bad} object(s) without a finite position, velocity and radius > 0" if bad else None
 
 
-def _on_scan(s: State, scan: m.LaserScan, now: float) -> None:
+def _forget_old_discs(s: State, now: float) -> None:
+    """Drop what the constraint layer has expired, so the state does not grow without bound."""
+    s.discs = {k: d for k, d in s.discs.items() if now - d.stamp <= s.config.costmap.constraint_timeout}
+
+
+def _scan_problem(scan: m.LaserScan) -> str | None:
+    ranges = np.asarray(scan.ranges)
+    if ranges.ndim != 1 or not len(ranges) or ranges.dtype.kind not in "fiu":
+        return "scan: ranges must be a non-empty 1-D array of numbers"
+    if not (_finite(scan.angle_min, scan.angle_increment, scan.range_max, scan.stamp)
+            and scan.angle_increment != 0 and scan.range_max > 0):
+        return "scan: its geometry (angles, range_max, stamp) is not usable"
+    return None
+
+
+def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
+    """Returns why the scan was dropped, if it was."""
+    problem = _scan_problem(scan)
+    if problem:
+        return problem
     ranges = np.asarray(scan.ranges, np.float32)
-    if ranges.ndim != 1 or (s.scans and len(s.scans[-1]) != len(ranges)):
+    if s.scans and len(s.scans[-1]) != len(ranges):
         s.scans.clear()  # a different laser layout: do not stack it with the old one
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     layer = s.costmap.layer("constraints")
-    if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None and ranges.ndim == 1:
+    if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
         layer.set(list(s.discs.values()), now)
@@ -160,6 +190,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> None:
     if hasattr(s.controller, "laser"):
         s.controller.laser = laser
     s.last_scan = scan
+    return None
 
 
 # -- the control cycle ---------------------------------------------------------------------------
@@ -246,8 +277,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     layer = s.costmap.layer("constraints")
     if layer is not None:
         layer.set(list(s.discs.values()), now)
-        # forget what the layer has expired, so the state does not grow without bound
-        s.discs = {k: d for k, d in s.discs.items() if now - d.stamp <= cfg.costmap.constraint_timeout}
+        _forget_old_discs(s, now)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
     if obstacles is not None and scan is not None:
@@ -281,7 +311,8 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     t1 = time.perf_counter()
     target = _local_goal(s, grid, pose)
     local, reached = planning.local_plan(grid, pose[:2], target, weight=cfg.astar_weight,
-                                         downsample=cfg.astar_downsample)
+                                         downsample=cfg.astar_downsample,
+                                         inscribed_radius=cfg.costmap.inscribed_radius)
     out.local_path = m.Path(poses=local.astype(np.float32), kind="local", stamp=now)
     out.timing["astar"] = time.perf_counter() - t1
 
@@ -319,13 +350,17 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     if inputs.task is not None:
         _on_task(s, inputs.task)
     if inputs.constraints is not None:
-        _on_constraints(s, inputs.constraints, inputs.now)
+        out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
     if inputs.scan is not None:
-        _on_scan(s, inputs.scan, inputs.now)
-    if inputs.odom is not None and _finite(inputs.odom.x, inputs.odom.y, inputs.odom.yaw, inputs.odom.stamp):
+        out.rejected.append(_on_scan(s, inputs.scan, inputs.now))
+    if inputs.odom is not None:
         odom = inputs.odom
-        odom.stamp = min(odom.stamp, inputs.now)
-        s.odom = odom
+        if _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
+            odom.stamp = min(odom.stamp, inputs.now)
+            s.odom = odom
+        else:
+            out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
+    out.rejected = [r for r in out.rejected if r]
     if inputs.tick:
         now = inputs.now
         s.cycles += 1

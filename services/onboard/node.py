@@ -84,8 +84,11 @@ class Onboard:
             self.node.warn_limited(topic.suffix, "dropped malformed sample", key=key, error=str(e))
             return
         now = time.time()
+        self._record(key, payload, now)  # before the step: replay must see an input even if it fails
         self.state, out = core.step(self.state, core.Inputs(now=now, **{INPUTS[topic]: msg}))
-        self._record(key, payload, now)
+        for reason in out.rejected:
+            self.node.counters.inc(f"{topic.suffix}.rejected")
+            self.node.warn_limited(f"{topic.suffix}.rejected", "dropped an unusable sample", key=key, error=reason)
         self.publish(out, now)
 
     def tick(self) -> None:

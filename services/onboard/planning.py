@@ -116,7 +116,8 @@ class GlobalPlanner:
         # The robot may stand closer to a wall than the clearance: start from the nearest free cell.
         start_ok = nearest_free(free, m, start, cfg.goal_snap_limit)
         if start_ok is None:
-            return PlanResult(None, f"start ({start[0]:.2f}, {start[1]:.2f}) has no free cell nearby")
+            # the goal is fine: a caller may try again once the robot (or its localisation) has moved
+            return PlanResult(None, f"start ({start[0]:.2f}, {start[1]:.2f}) has no free cell nearby", goal=goal_ok)
 
         ou.RNG.setSeed(cfg.seed + self.plans)  # deterministic given the inputs and the plan count
         self.plans += 1
@@ -294,10 +295,13 @@ def pool_max(cost: np.ndarray, factor: int) -> np.ndarray:
 
 
 def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int = 2,
-               pad: float = 1.0) -> tuple[np.ndarray, bool]:
+               pad: float = 1.0, inscribed_radius: float = 0.18) -> tuple[np.ndarray, bool]:
     """A* on the part of the costmap that spans start and goal (padded), max-pooled by `downsample`:
     the search stays small enough for a 10 Hz cycle in Python. A goal in a lethal or inscribed cell
-    moves to the nearest cheaper cell first. Returns ((N, 2) metres from start, reached)."""
+    moves to the nearest cheaper cell first. A robot that starts inside a constraint zone may drive
+    out through it, but never through a wall or laser return nor, away from where it stands,
+    closer to one than `inscribed_radius` (its body would not fit).
+    Returns ((N, 2) metres from start, reached)."""
     res, (ox, oy) = grid.resolution, grid.origin
     h, w = grid.shape
     xs = (min(start_xy[0], goal_xy[0]) - pad, max(start_xy[0], goal_xy[0]) + pad)
@@ -307,7 +311,6 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
     c1, r1 = min(w, int((xs[1] - ox) / res) + 1), min(h, int((ys[1] - oy) / res) + 1)
     cost = pool_max(grid.data[r0:r1, c0:c1], downsample)
     data = grid.data[r0:r1, c0:c1]
-    hard = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample)  # walls and laser returns
     cres = res * downsample
     ch, cw = cost.shape
 
@@ -316,6 +319,12 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
                 int(np.clip((xy[0] - ox) / res - c0, 0, cw * downsample - 1)) // downsample)
 
     start, goal = cell(start_xy), cell(goal_xy)
+    walls = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)  # and laser returns
+    k = int(math.ceil(inscribed_radius / cres))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    near_start = np.zeros_like(walls)
+    near_start[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = 1
+    hard = walls.astype(bool) | (cv2.dilate(walls, disk).astype(bool) & ~near_start.astype(bool))
     if cost[goal] >= INSCRIBED:
         rows, cols = np.nonzero(cost < INSCRIBED)
         if len(rows):

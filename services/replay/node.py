@@ -23,7 +23,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keys", nargs="+", metavar="PATTERN", help="only keys matching these shell patterns")
     parser.add_argument("--to-robot", metavar="NAME", help="publish snhi/<NAME>/... instead of the recorded robot")
     parser.add_argument("--wait", type=float, default=1.0, metavar="S",
-                        help="let subscribers connect this long before the first sample (default 1 s)")
+                        help="wait up to this long for subscribers to each key (default 1 s, in all)")
 
 
 def retarget(key: str, robot: str | None) -> str:
@@ -34,25 +34,30 @@ def retarget(key: str, robot: str | None) -> str:
 
 
 def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patterns=None,
-           to_robot: str | None = None) -> int:
-    """Publish the file's samples; returns how many. Stops early if the node is stopping."""
+           to_robot: str | None = None, wait: float = 0.0) -> int:
+    """Publish the file's samples; returns how many. Stops early if the node is stopping.
+    Each new key first waits for a subscriber (a put before the subscription has reached this
+    session is lost), until `wait` s after the start at the most."""
     if not fast and rate <= 0:
         raise ValueError("--rate must be positive (or use --fast)")
     publishers = {}
     result = ReadResult()
-    sent, t0_log, t0_wall = 0, None, time.monotonic()
+    deadline = time.monotonic() + wait
+    sent, t0_log, t0_wall = 0, None, None
     for sample in read_raw(path, patterns, result):
         if node.stopping:
             break
-        if not fast:
-            t0_log = sample.log_time if t0_log is None else t0_log
-            delay = t0_wall + (sample.log_time - t0_log) / rate - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
         key = retarget(sample.key, to_robot)
         pub = publishers.get(key)
         if pub is None:
             pub = publishers[key] = node.publisher(key)
+            pub.wait_for_subscribers(max(0.0, deadline - time.monotonic()))
+        if not fast:
+            if t0_log is None:
+                t0_log, t0_wall = sample.log_time, time.monotonic()
+            delay = t0_wall + (sample.log_time - t0_log) / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
         pub.put(sample.payload)
         sent += 1
     if result.truncated:
@@ -63,8 +68,8 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
 def run(args: argparse.Namespace) -> int:
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
-        time.sleep(args.wait)
-        sent = replay(node, args.file, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot)
+        sent = replay(node, args.file, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
+                      wait=args.wait)
         node.log.info("replayed", path=args.file, messages=sent)
         time.sleep(0.2)  # let the last samples leave before the session closes
     return 0
