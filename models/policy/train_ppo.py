@@ -52,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[2]
 @dataclass
 class Args:
     seed: int = 0
-    total_steps: int = 16_000_000  # environment steps (robot-steps); stop with Ctrl-C, resume later
+    total_steps: int = 14_400_000  # environment steps (robot-steps); stop with Ctrl-C, resume later
     stage1_steps: int = 1_000_000  # stage 1 (random static scenes) until here, then stage 2
     stage1: str = "random:32"  # scenario[:robots], comma-separated; circle_crossingN = N people
     # stage 2 mix. Until 2.5 M steps: random:8, circle_crossing5/10:4 each, -blind 4 each, robots_circle:8,
@@ -70,7 +70,7 @@ class Args:
     minibatch: int = 1024
     lr: float = 3e-4  # DESIGN.md: Long's 5e-5 barely moves in a short budget
     # linear decay from lr at --anneal-from steps to lr_final at --total-steps (lr_final = lr: constant);
-    # the run behind the committed policy: constant to 9.52 M steps, then down to 3e-5 at 16 M
+    # the run behind the committed policy: constant to 9.52 M steps, then down to 3e-5 at 14.4 M
     lr_final: float = 3e-5
     anneal_from: int = 9_523_200
     gamma: float = 0.99
