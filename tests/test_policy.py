@@ -165,6 +165,21 @@ def test_committed_policy_loads():
     assert 0.0 <= v <= 0.7 and abs(w) <= 1.8
 
 
+def test_committed_checkpoint_is_the_committed_policy():
+    """`--resume` on a fresh machine starts from models/policy/checkpoint.pt: it must hold the very
+    network that policy.npz ships."""
+    pytest.importorskip("torch")
+    from services.policy_eval.eval import load_policy
+
+    ck = ROOT / "models" / "policy" / "checkpoint.pt"
+    if not (COMMITTED.exists() and ck.exists()):
+        pytest.skip("no committed policy yet")
+    shipped, resumed = Policy.load(COMMITTED), load_policy(ck)
+    assert shipped.meta["step"] == resumed.meta["step"]
+    for k in shipped.p:
+        np.testing.assert_array_equal(shipped.p[k], resumed.p[k])
+
+
 @pytest.mark.parametrize("name", ["stop", "orca", "policy"])
 def test_eval_controllers_run(name, tmp_path):
     from services.policy_eval import eval as ev
