@@ -319,12 +319,13 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
                 int(np.clip((xy[0] - ox) / res - c0, 0, cw * downsample - 1)) // downsample)
 
     start, goal = cell(start_xy), cell(goal_xy)
-    walls = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)  # and laser returns
-    k = int(math.ceil(inscribed_radius / cres))
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
-    near_start = np.zeros_like(walls)
-    near_start[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = 1
-    hard = walls.astype(bool) | (cv2.dilate(walls, disk).astype(bool) & ~near_start.astype(bool))
+    hard = None  # what an escape from a blocked start may never cross; only then is it needed
+    if cost[start] >= INSCRIBED:
+        walls = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)  # and laser returns
+        k = int(math.ceil(inscribed_radius / cres))
+        too_close = cv2.dilate(walls, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool)
+        too_close[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = False
+        hard = walls.astype(bool) | too_close  # where the robot stands it may be that close already
     if cost[goal] >= INSCRIBED:
         rows, cols = np.nonzero(cost < INSCRIBED)
         if len(rows):
