@@ -83,9 +83,12 @@ def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
     try:
         assert wait_until(lambda: "running" in output(up), 30.0), output(up)
         assert re.search(r"logs in logs/\d{8}-\d{6}/", output(up))
-        status = subprocess.run(snhi_cmd("status", "--json", "--connect", f"tcp/127.0.0.1:{port}"), cwd=tmp_path,
-                                capture_output=True, text=True, timeout=30)
-        assert {"tb1/router", "tb1/recorder"} <= set(json.loads(status.stdout)["nodes"])
+        # "running" means started; a node appears in `snhi status` once its session is up (seconds on a busy host).
+        def nodes() -> set[str]:
+            status = subprocess.run(snhi_cmd("status", "--json", "--connect", f"tcp/127.0.0.1:{port}"),
+                                    cwd=tmp_path, capture_output=True, text=True, timeout=30)
+            return set(json.loads(status.stdout)["nodes"]) if status.returncode == 0 else set()
+        assert wait_until(lambda: {"tb1/router", "tb1/recorder"} <= nodes(), 60.0, 0.5), nodes()
         down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert down.returncode == 0 and "stopped" in down.stdout
         assert up.wait(30) == 0
