@@ -71,3 +71,21 @@ def test_go_to_goal_reaches_goal_in_open_circle():
             assert infos[0]["is_success"] and infos[0]["episode"]["r"] > 15
             return
     pytest.fail("did not arrive")
+
+
+def test_discomfort_penalises_a_robot_closer_than_the_comfort_distance():
+    def rewards(weight):
+        env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=3, discomfort_weight=weight, discomfort_dist=0.3))
+        env.reset(seed=0)
+        scene = env.scenes[0]
+        c, r = env.specs[0].center, env.config.robot.radius
+        scene.set_robot(0, (c[0], c[1], 0.0))
+        scene.set_robot(1, (c[0] + 2 * r + 0.1, c[1], np.pi))  # 0.1 m edge to edge from robot 0
+        scene.set_robot(2, (c[0], c[1] + 3.0, 0.0))  # alone: 2.6 m from the others
+        gaps = env.agent_gaps()
+        return gaps, env.step(np.zeros((3, 2)))[1]
+
+    gaps, plain = rewards(0.0)
+    assert np.allclose(gaps[:2], 0.1) and gaps[2] > 2.5
+    _, penalised = rewards(2.0)
+    assert np.allclose(plain - penalised, [0.4, 0.4, 0.0], atol=1e-5)

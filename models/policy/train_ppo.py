@@ -64,6 +64,10 @@ class Args:
     # campus/lab: steer at a carrot this far down the shortest path, as the onboard planners feed the
     # policy (from 3.6 M steps on; before, the robots there were shown their far goals directly)
     route_lookahead: float = 2.5
+    # CrowdNav-style discomfort penalty (VecEnvConfig.discomfort_*): weight per metre inside dist of a
+    # person or another robot, per step; 0 is Long et al.'s reward alone
+    discomfort_weight: float = 0.0
+    discomfort_dist: float = 0.3
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -174,11 +178,13 @@ def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
 class MixEnv:
     """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
 
-    def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None):
+    def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None,
+                 discomfort: tuple[float, float] = (0.0, 0.3)):
         self.envs, self.labels = [], []
         for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
             env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps,
-                                      people_see_robot=not blind, route_lookahead=route_lookahead))
+                                      people_see_robot=not blind, route_lookahead=route_lookahead,
+                                      discomfort_weight=discomfort[0], discomfort_dist=discomfort[1]))
             self.envs.append(env)
             label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
             self.labels += [label] * n
@@ -318,7 +324,8 @@ def train(args: Args, log=print) -> dict:
 
     def make_env(stage):
         spec = args.stage1 if stage == 1 else args.stage2
-        env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead)
+        env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead,
+                     (args.discomfort_weight, args.discomfort_dist))
         o = env.reset()
         b = ObservationBuilder(env.num_envs, layout)
         return env, b, b.reset(o["scan"], o["goal"], o["vel"])

@@ -1,22 +1,32 @@
 #!/bin/bash
-# Model selection: the policy's success in campus and lab on a validation seed (1; REPORT.md's
-# tables use seed 0), 200 episodes each, for every checkpoint given. PPO's quality swings from one
-# checkpoint to the next, so the committed policy is the best of the late ones on this seed.
+# Model selection on a validation seed (1; REPORT.md's tables use seed 0): the policy alone in every
+# scenario whose score can still move - campus (300 episodes), lab (200), robots on a circle (100) and
+# both blind crowds (100 each; with people that see the robot the policy is at 99.7% already).
+# PPO's quality swings from one checkpoint to the next, so the committed policy is the best late one
+# by the mean success over these five.
 #   bash models/policy/validate.sh runs/policy/keep/ckpt_*.pt
-# Results: runs/policy/val/<checkpoint>.json (skipped when present), one summary line per checkpoint.
+# Results: runs/policy/val_all/<checkpoint>{,.lab,.circle,.blind}.json (skipped when present), a line per checkpoint.
 set -e
 cd "$(dirname "$0")/../.."
-mkdir -p runs/policy/val
-for ck in "$@"; do
-    out=runs/policy/val/$(basename "$ck" .pt).json
+mkdir -p runs/policy/val_all
+ev() {  # output json, then eval-policy arguments
+    local out=$1; shift
     [ -f "$out" ] || .venv/bin/python -m services.policy_eval --policy "$ck" --controllers policy --seed 1 \
-        --scenarios campus,lab --episodes 200 --json "$out" > /dev/null
-    .venv/bin/python - "$out" <<'EOF'
+        "$@" --json "$out" > /dev/null
+}
+for ck in "$@"; do
+    base=runs/policy/val_all/$(basename "$ck" .pt)
+    ev "$base.json" --scenarios campus --episodes 300
+    ev "$base.lab.json" --scenarios lab --episodes 200
+    ev "$base.circle.json" --scenarios robots_circle --episodes 100
+    ev "$base.blind.json" --scenarios circle_crossing5,circle_crossing10 --invisible --episodes 100
+    .venv/bin/python - "$base" <<'PY'
 import json, sys
-d = json.load(open(sys.argv[1]))
-r = d["results"]
-print(f"{d['meta']['step']:>11,}  campus {r['campus']['policy']['success']:.3f} / {r['campus']['policy']['collision']:.3f}"
-      f"  lab {r['lab']['policy']['success']:.3f} / {r['lab']['policy']['collision']:.3f}"
-      f"  mean success {(r['campus']['policy']['success'] + r['lab']['policy']['success']) / 2:.3f}")
-EOF
+base = sys.argv[1]
+d = json.load(open(base + ".json"))
+r = {k: v["policy"] for f in (".json", ".lab.json", ".circle.json", ".blind.json") for k, v in json.load(open(base + f))["results"].items()}
+r = {("blind" + k[len("circle_crossing"):] if k.startswith("circle") else k): v for k, v in r.items()}
+cells = "  ".join(f"{k} {v['success']:.3f}/{v['collision']:.3f}" for k, v in r.items())
+print(f"{d['meta']['step']:>11,}  {cells}  mean success {sum(v['success'] for v in r.values()) / len(r):.3f}")
+PY
 done

@@ -60,6 +60,10 @@ class VecEnvConfig:
     laser: LaserConfig = field(default_factory=LaserConfig)
     crowd: CrowdConfig = field(default_factory=CrowdConfig)
     reward_fn: Callable = long2018_reward
+    # CrowdNav-style discomfort on top of reward_fn: -weight * (dist - gap) per step while the gap (edge
+    # to edge) to the nearest person or other robot is under dist; 0 keeps Long et al.'s reward as is
+    discomfort_weight: float = 0.0
+    discomfort_dist: float = 0.3
 
 
 def _open_grid(width: float, height: float, res: float = 0.05, origin=(0.0, 0.0)) -> OccupancyMap:
@@ -260,6 +264,9 @@ class VecEnv:
         # progress towards the target the action was chosen for (the carrot moves on afterwards)
         dist = np.hypot(*(self.target - xy).T)
         reward = np.asarray(cfg.reward_fn(self.dist, dist, arrived, collided, self._vels()[:, 1]), np.float64)
+        if cfg.discomfort_weight > 0:
+            short = np.maximum(cfg.discomfort_dist - self.agent_gaps(), 0.0)
+            reward -= np.where(arrived | collided, 0.0, cfg.discomfort_weight * short)
         self.returns += reward
         self.target = self._targets()
         self.dist = self._goal_polar()[:, 0]
@@ -281,6 +288,23 @@ class VecEnv:
             for k in obs:
                 obs[k][done] = fresh[k][done]
         return obs, reward.astype(np.float32), terminated, truncated, infos
+
+    def agent_gaps(self) -> np.ndarray:
+        """(N,) edge-to-edge distance from each robot to the nearest person or other robot of its scene (inf: none)."""
+        r = self.config.robot.radius
+        gaps = []
+        for s in self.scenes:
+            xy = s.pose[:, :2]
+            d = np.full(len(xy), np.inf)
+            ppl = s.people()
+            if len(ppl):
+                d = (np.linalg.norm(xy[:, None] - ppl[None, :, :2], axis=-1) - ppl[None, :, 4] - r).min(1)
+            if len(xy) > 1:
+                rr = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - 2 * r
+                np.fill_diagonal(rr, np.inf)
+                d = np.minimum(d, rr.min(1))
+            gaps.append(d)
+        return np.concatenate(gaps)
 
     def _reset_robots(self, idx):
         idx = set(int(i) for i in idx)
