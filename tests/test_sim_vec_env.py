@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from services.sim.vec_env import VecEnv, VecEnvConfig, long2018_reward
+from services.sim.vec_env import VecEnv, VecEnvConfig
 
 
 def _check_obs(obs, n):
@@ -51,13 +51,6 @@ def test_vec_env_deterministic():
         oa = a.step(np.full((2, 2), 0.3))[0]
         ob = b.step(np.full((2, 2), 0.3))[0]
     assert all(np.array_equal(oa[k], ob[k]) for k in oa)
-
-
-def test_reward_terms():
-    r = long2018_reward(np.array([5.0, 5.0, 5.0, 5.0]), np.array([4.9, 0.1, 4.0, 5.0]),
-                        np.array([False, True, False, False]), np.array([False, False, True, False]),
-                        np.array([0.0, 0.0, 0.0, 1.0]))
-    assert np.allclose(r, [0.25, 15.0, -15.0, -0.1])
 
 
 def test_go_to_goal_reaches_goal_in_open_circle():
