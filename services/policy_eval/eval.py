@@ -189,7 +189,6 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
     hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
     hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
-    rr = cfg.robot.radius
     t0 = time.time()
     step_cap = quota * cfg.max_steps + 10
     for _ in range(step_cap):
@@ -198,16 +197,9 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
         # person distances in the current state
         poses = np.concatenate([s.pose for s in env.scenes])
         people = [s.people().copy() for s in env.scenes]
-        i0 = 0
-        for s in env.scenes:
-            n = s.n_robots
-            ppl = s.people()
-            if len(ppl):
-                d = np.linalg.norm(s.pose[:, None, :2] - ppl[None, :, :2], axis=-1) - ppl[None, :, 4] - rr
-                dm = d.min(1)
-                min_person[i0:i0 + n] = np.minimum(min_person[i0:i0 + n], dm)
-                close_steps[i0:i0 + n] += dm < DISCOMFORT
-            i0 += n
+        gaps = env.person_gaps()
+        min_person = np.minimum(min_person, gaps)
+        close_steps += gaps < DISCOMFORT
         act = controller.act(env, obs)
         obs, _, term, trunc, infos = env.step(act)
         for e in env.events:

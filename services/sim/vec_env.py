@@ -289,22 +289,25 @@ class VecEnv:
                 obs[k][done] = fresh[k][done]
         return obs, reward.astype(np.float32), terminated, truncated, infos
 
+    def person_gaps(self) -> np.ndarray:
+        """(N,) edge-to-edge distance from each robot to the nearest person of its scene (inf: none)."""
+        r = self.config.robot.radius
+        gaps = []
+        for s in self.scenes:
+            ppl = s.people()
+            d = np.linalg.norm(s.pose[:, None, :2] - ppl[None, :, :2], axis=-1) - ppl[None, :, 4] - r
+            gaps.append(d.min(1) if len(ppl) else np.full(s.n_robots, np.inf))
+        return np.concatenate(gaps)
+
     def agent_gaps(self) -> np.ndarray:
         """(N,) edge-to-edge distance from each robot to the nearest person or other robot of its scene (inf: none)."""
         r = self.config.robot.radius
         gaps = []
         for s in self.scenes:
-            xy = s.pose[:, :2]
-            d = np.full(len(xy), np.inf)
-            ppl = s.people()
-            if len(ppl):
-                d = (np.linalg.norm(xy[:, None] - ppl[None, :, :2], axis=-1) - ppl[None, :, 4] - r).min(1)
-            if len(xy) > 1:
-                rr = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - 2 * r
-                np.fill_diagonal(rr, np.inf)
-                d = np.minimum(d, rr.min(1))
-            gaps.append(d)
-        return np.concatenate(gaps)
+            d = np.linalg.norm(s.pose[:, None, :2] - s.pose[None, :, :2], axis=-1) - 2 * r
+            np.fill_diagonal(d, np.inf)
+            gaps.append(d.min(1))
+        return np.minimum(self.person_gaps(), np.concatenate(gaps))
 
     def _reset_robots(self, idx):
         idx = set(int(i) for i in idx)
