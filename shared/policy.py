@@ -9,8 +9,8 @@
     V = policy.predict_batch(x)               # (N, 2) for N robots
 
 Observation layout (stored in the npz, so a retrained model with another layout still loads):
-- `scan` (N, 3, 512): the last three 512-beam scans, oldest first, each clipped to [0, range_max]
-  and normalised as scan / range_max - 0.5 (so [-0.5, 0.5]);
+- `scan` (N, 3, 512): the last three 512-beam scans over the layout's `fov` (beam 0 at -fov/2),
+  oldest first, each clipped to [0, range_max] and normalised as scan / range_max - 0.5 (so [-0.5, 0.5]);
 - `other` (N, 4): goal distance / goal_scale (clipped to goal_clip), goal angle / pi (robot frame,
   polar, as the VecEnv gives it), v / v_max, w / w_max.
 
@@ -21,6 +21,7 @@ for the lowest per-step latency (one small batch gains nothing from threads).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -35,10 +36,26 @@ class ObsLayout:
     beams: int = 512
     frames: int = 3
     range_max: float = 6.0
+    fov: float = math.pi  # radians the beams span, centred ahead (Long et al.: 180 deg); older npz files lack it
     goal_scale: float = 5.0
     goal_clip: float = 3.0  # normalised distance is clipped here (15 m)
     v_max: float = 0.7
     w_max: float = 1.8
+
+    def beam_angles(self) -> np.ndarray:
+        """(beams,) the direction of each beam the policy expects, counter-clockwise from -fov/2; a full
+        circle does not repeat its backward beam."""
+        full = self.fov >= 2 * math.pi - 1e-9
+        return -self.fov / 2 + self.fov / (self.beams if full else self.beams - 1) * np.arange(self.beams)
+
+    def scan_problem(self, angle_min: float, angle_increment: float, beams: int) -> str | None:
+        """Why a scan with this geometry is not what the policy was trained on (None: it is)."""
+        want = self.beam_angles()
+        got = angle_min + angle_increment * np.arange(beams)
+        if beams != self.beams or np.abs(got - want).max() > 1e-3:
+            return (f"the policy expects {self.beams} beams over {math.degrees(self.fov):.0f} deg, the scan has "
+                    f"{beams} over {math.degrees(angle_increment * beams):.0f} deg")
+        return None
 
     def normalise_scan(self, scan) -> np.ndarray:
         s = np.asarray(scan, np.float32)

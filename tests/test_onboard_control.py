@@ -85,6 +85,15 @@ def test_policy_controller_gives_bounded_commands():
     assert math.isfinite(v) and math.isfinite(w)
 
 
+@pytest.mark.skipif(not POLICY_PATH.exists(), reason="models/policy/policy.npz not trained yet")
+def test_policy_controller_reads_only_the_laser_it_was_trained_with():
+    c = make_controller("policy")
+    a = c.policy.layout.beam_angles()
+    assert c.scan_problem(LaserGeometry(a[0], a[1] - a[0]), len(a)) is None
+    problem = c.scan_problem(LaserGeometry(a[0] / 2, (a[1] - a[0]) / 2), len(a))  # half the field of view
+    assert problem and problem.startswith(f"the policy expects {len(a)} beams over")
+
+
 def test_constraint_discs_drawn_into_the_scan():
     laser = LaserGeometry()  # 512 beams over 180 deg, beam 255/256 straight ahead
     ranges = np.full(512, 6.0, np.float32)

@@ -58,6 +58,19 @@ def test_core_drives_the_simulator_to_a_nearby_place(campus):
     assert sim.collisions == 0
 
 
+def test_policy_controller_drops_scans_from_another_laser(campus):
+    from services.onboard.control import POLICY_PATH
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    scan = m.LaserScan(angle_min=-math.pi / 4, angle_increment=math.pi / 2 / 511, range_max=6.0,
+                       ranges=np.full(512, 6.0, np.float32), stamp=0.0)
+    st, out = core.step(st, core.Inputs(now=0.0, scan=scan))
+    assert out.rejected and out.rejected[0].startswith("scan: the policy expects 512 beams")
+    assert not st.scans  # nothing the policy would misread reaches it
+
+
 def test_no_task_means_no_motion(campus):
     st = core.make_state(campus.static_occupancy)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))

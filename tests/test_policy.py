@@ -103,6 +103,40 @@ def test_numpy_matches_torch(tmp_path):
     assert pol.meta["note"] == "test" and pol.meta["layers"]["fc1.weight"] == [256, 32 * 126]
 
 
+def test_layout_fov_round_trips_and_checks_the_laser(tmp_path):
+    from services.sim.laser import LaserConfig
+
+    for fov in (math.pi, 2 * math.pi):
+        lay, laser = ObsLayout(fov=fov), LaserConfig(fov=fov)
+        np.testing.assert_allclose(lay.beam_angles(), laser.angles(), atol=1e-12)  # the sim's laser is the policy's
+        assert lay.scan_problem(laser.angle_min, laser.angle_increment, laser.beams) is None
+    wide = LaserConfig(fov=2 * math.pi)
+    assert "512 beams over 180 deg" in ObsLayout().scan_problem(wide.angle_min, wide.angle_increment, 512)
+    assert ObsLayout().scan_problem(-math.pi / 2, math.pi / 255, 256) is not None
+    pol = Policy({k: v.copy() for k, v in Policy.load(COMMITTED).p.items()}, ObsLayout(fov=2 * math.pi))
+    pol.save(tmp_path / "wide.npz")
+    assert Policy.load(tmp_path / "wide.npz").layout.fov == 2 * math.pi
+    assert Policy.load(COMMITTED).layout.fov == math.pi  # older npz files have no fov: Long et al.'s 180 deg
+
+
+def test_widening_the_laser_keeps_what_the_policy_saw():
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import widen_fov
+
+    m = _torch_model()
+    sd = {k: v.clone() for k, v in m.state_dict().items()}
+    same = widen_fov(sd, ObsLayout(), math.pi)
+    assert torch.equal(same["trunk.fc1.weight"], sd["trunk.fc1.weight"])  # no change, no-op
+    wide = widen_fov(sd, ObsLayout(fov=2 * math.pi), math.pi)["trunk.fc1.weight"].reshape(256, 32, 126)
+    old = sd["trunk.fc1.weight"].reshape(256, 32, 126)
+    # conv2 position j looks along beam 4j + 4: 2.86 deg a step over 360 deg, 1.43 deg over 180 deg
+    assert float(wide[:, :, :31].abs().max()) == 0 and float(wide[:, :, 96:].abs().max()) == 0  # behind: unseen
+    # position 63 (beam 256 of the full circle) looks straight ahead, as beam 255.5 of the half one,
+    # i.e. old position 62.875; fewer positions now cover an object: weights x 2
+    expect = 2 * (old[:, :, 62] * 0.125 + old[:, :, 63] * 0.875)
+    torch.testing.assert_close(wide[:, :, 63], expect)
+
+
 def test_policy_module_needs_no_torch():
     import subprocess
     import sys

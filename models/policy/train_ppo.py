@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import time
@@ -43,6 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from services.sim.laser import LaserConfig
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, ObsLayout, Policy
 
@@ -68,6 +70,9 @@ class Args:
     # person or another robot, per step; 0 is Long et al.'s reward alone
     discomfort_weight: float = 0.0
     discomfort_dist: float = 0.3
+    # the laser's field of view in degrees (Long et al.: 180). Resuming a checkpoint trained with
+    # another one widens its first layer (widen_fov) and starts a fresh optimiser
+    laser_fov: float = 180.0
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -179,12 +184,12 @@ class MixEnv:
     """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
 
     def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None,
-                 discomfort: tuple[float, float] = (0.0, 0.3)):
+                 discomfort: tuple[float, float] = (0.0, 0.3), laser: LaserConfig = LaserConfig()):
         self.envs, self.labels = [], []
         for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
             env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps,
                                       people_see_robot=not blind, route_lookahead=route_lookahead,
-                                      discomfort_weight=discomfort[0], discomfort_dist=discomfort[1]))
+                                      discomfort_weight=discomfort[0], discomfort_dist=discomfort[1], laser=laser))
             self.envs.append(env)
             label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
             self.labels += [label] * n
@@ -223,6 +228,37 @@ class RunningStd:
 
     def state(self):
         return {"mean": self.mean, "var": self.var, "count": self.count}
+
+
+def widen_fov(state_dict: dict, layout: ObsLayout, old_fov: float) -> dict:
+    """A warm start for a wider laser: the same network, its FC 256 weights resampled along the beam axis.
+
+    The convolutions are local and keep their weights; fc1's weight for each conv2 position moves to
+    the position that now looks in the same direction, scaled by new_fov / old_fov (as many fewer
+    positions cover an object), and the directions the old laser never saw start at zero, so the
+    widened network first acts as the narrow one did and then learns what the new beams show."""
+    sd = dict(state_dict)
+    for prefix in ("trunk.", "critic."):
+        key = prefix + "fc1.weight"
+        if key not in sd:
+            continue
+        w = sd[key].numpy()
+        n_out, L = w.shape[0], w.shape[1] // 32
+        w = w.reshape(n_out, 32, L)
+        # conv2 position j is centred on beam 4j + 4 (two stride-2 convs, kernels 5 and 3)
+        centre = 4 * np.arange(L) + 4
+        angle = layout.beam_angles()[centre]
+        old = dataclasses.replace(layout, fov=old_fov).beam_angles()
+        j = (np.interp(angle, old, np.arange(len(old)), left=-1e9, right=1e9) - 4) / 4  # fractional old position
+        inside = (j >= 0) & (j <= L - 1)
+        j = np.clip(j, 0, L - 1)
+        lo = np.floor(j).astype(int)
+        hi = np.minimum(lo + 1, L - 1)
+        f = (j - lo)[None, None]
+        new = (w[:, :, lo] * (1 - f) + w[:, :, hi] * f) * (layout.fov / old_fov)
+        new[:, :, ~inside] = 0.0  # directions the old laser never saw
+        sd[key] = torch.from_numpy(np.ascontiguousarray(new.reshape(n_out, 32 * L), np.float32))
+    return sd
 
 
 # -- checkpoints and curves ---------------------------------------------------------------------
@@ -305,7 +341,7 @@ def train(args: Args, log=print) -> dict:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    layout = ObsLayout()
+    layout = ObsLayout(fov=math.radians(args.laser_fov))
     model = ActorCritic(layout, args.shared_trunk, tuple(args.log_std_init))
     opt = torch.optim.Adam(model.parameters(), lr=args.lr, eps=1e-5)
     state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 1, "ret_rms": RunningStd().state()}
@@ -315,9 +351,17 @@ def train(args: Args, log=print) -> dict:
             log(f"--resume: no checkpoint in {args.run_dir}, starting fresh")
         else:
             blob = torch.load(ck, weights_only=False)
-            model.load_state_dict(blob["model"])
-            opt.load_state_dict(blob["opt"])
             state = blob["state"]
+            old_fov = blob.get("layout", {}).get("fov", math.pi)
+            if abs(old_fov - layout.fov) > 1e-6:
+                model.load_state_dict(widen_fov(blob["model"], layout, old_fov))
+                state.setdefault("fov_changes", []).append({"step": state["step"], "from_deg": math.degrees(old_fov),
+                                                           "to_deg": args.laser_fov})
+                log(f"widened {ck} from a {math.degrees(old_fov):.0f} to a {args.laser_fov:.0f} deg laser "
+                    f"at step {state['step']:,} (fresh optimiser)")
+            else:
+                model.load_state_dict(blob["model"])
+                opt.load_state_dict(blob["opt"])
             log(f"resumed from {ck} at step {state['step']:,} ({state['seconds'] / 60:.1f} min trained)")
     ret_rms = RunningStd()
     ret_rms.mean, ret_rms.var, ret_rms.count = (state["ret_rms"][k] for k in ("mean", "var", "count"))
@@ -325,7 +369,7 @@ def train(args: Args, log=print) -> dict:
     def make_env(stage):
         spec = args.stage1 if stage == 1 else args.stage2
         env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead,
-                     (args.discomfort_weight, args.discomfort_dist))
+                     (args.discomfort_weight, args.discomfort_dist), LaserConfig(fov=layout.fov))
         o = env.reset()
         b = ObservationBuilder(env.num_envs, layout)
         return env, b, b.reset(o["scan"], o["goal"], o["vel"])

@@ -50,6 +50,7 @@ import numpy as np
 
 from services.onboard import core
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
+from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
@@ -238,11 +239,13 @@ def make_controller(kind: str, policy: PolicyController | None):
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
                 zones: dict[str, tuple[str, ...]] | None = None, policy: PolicyController | None = None) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record."""
-    sim = Simulation(world, ep.seed, SimConfig(camera_enabled=False))
+    controller = make_controller(ep.controller, policy)
+    # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
+    laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
+    sim = Simulation(world, ep.seed, SimConfig(camera_enabled=False, laser=laser))
     labels = parse_setting(ep.setting)
     zones = zones if zones is not None else ({ep.setting: labels} if labels else {})
-    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller),
-                         controller=make_controller(ep.controller, policy))
+    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller), controller=controller)
     goal = world.semantic[ep.place].xy
     task = make_task(ep.place, goal, labels, radius)
     eye = OraclePerception(world, task)

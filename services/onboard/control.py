@@ -115,6 +115,10 @@ class PolicyController:
 
         self.policy = Policy.load(str(path))
 
+    def scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
+        """Why this laser is not the one the policy was trained with (None: it is)."""
+        return self.policy.layout.scan_problem(laser.angle_min, laser.angle_increment, beams)
+
     def command(self, scans, goal, velocity):
         # The policy's own layout (from its npz): normalised 3-scan stack, polar goal, scaled velocity.
         layout = self.policy.layout

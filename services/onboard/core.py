@@ -178,6 +178,10 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if s.scans and len(s.scans[-1]) != len(ranges):
         s.scans.clear()  # a different laser layout: do not stack it with the old one
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
+    check = getattr(s.controller, "scan_problem", None)  # the RL policy reads only the laser it was trained with
+    mismatch = check(laser, len(ranges)) if check else None
+    if mismatch:
+        return f"scan: {mismatch}"
     layer = s.costmap.layer("constraints")
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three

@@ -38,6 +38,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
+from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
@@ -67,6 +68,7 @@ class PolicyController:
 
     def __init__(self, policy: Policy):
         self.policy = policy
+        self.fov = policy.layout.fov  # the laser it was trained with
 
     def reset(self, env: VecEnv, obs: dict):
         self.builder = ObservationBuilder(env.num_envs, self.policy.layout)
@@ -83,15 +85,13 @@ class StopController:
     """Straight at the goal; stop while something is within `stop_distance` in front."""
 
     name = "stop"
+    fov = math.pi
 
     def __init__(self, stop_distance: float = 0.5, half_fov: float = math.radians(60)):
         self.stop_distance, self.half_fov = stop_distance, half_fov
 
     def reset(self, env, obs):
-        lc = env.config.laser
-        ang = np.linspace(-np.pi / 2, np.pi / 2, env.beams)
-        self.front = np.abs(ang) <= self.half_fov
-        del lc
+        self.front = np.abs(env.config.laser.angles()) <= self.half_fov
 
     def act(self, env, obs):
         rc = env.config.robot
@@ -175,7 +175,8 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     path to its goal, as the robot's planners feed it (None: straight at the goal)."""
     kw, has_people = SCENARIOS[scenario]
     cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
-                       route_lookahead=route_lookahead or None)
+                       route_lookahead=route_lookahead or None,
+                       laser=LaserConfig(fov=getattr(controller, "fov", math.pi)))  # the policy's own laser
     env = VecEnv(cfg)
     obs = env.reset(seed=seed)
     controller.reset(env, obs)

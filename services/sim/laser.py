@@ -27,15 +27,16 @@ class LaserConfig:
 
     @property
     def angle_max(self) -> float:
-        return self.fov / 2
+        return self.angle_min + (self.beams - 1) * self.angle_increment
 
     @property
     def angle_increment(self) -> float:
-        # ROS: angle_max = angle_min + (beams - 1) * angle_increment
-        return self.fov / (self.beams - 1)
+        # ROS: angle_max = angle_min + (beams - 1) * angle_increment; a full circle does not repeat
+        # its backward beam
+        return self.fov / (self.beams if self.fov >= 2 * math.pi - 1e-9 else self.beams - 1)
 
     def angles(self) -> np.ndarray:
-        return np.linspace(self.angle_min, self.angle_max, self.beams)
+        return self.angle_min + self.angle_increment * np.arange(self.beams)
 
 
 def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: np.ndarray,

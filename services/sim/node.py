@@ -53,6 +53,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--truth-rate", type=float, default=5.0, metavar="HZ",
                         help="ground truth on sim/truth; 0 disables it (default %(default)s)")
     parser.add_argument("--no-people", action="store_true", help="spawn no pedestrians")
+    parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
+                        help="the laser's field of view, centred ahead; the RL policy needs the one it was "
+                             "trained with (default %(default)s)")
     parser.add_argument("--cmd-timeout", type=float, default=0.5, metavar="S",
                         help="stop the robot when cmd_vel is older than this (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many simulated seconds")
@@ -232,12 +235,14 @@ class SimNode:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.sim import Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
+    from services.sim import LaserConfig, Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
 
     if args.dt <= 0:
         raise SystemExit("--dt must be positive")
     if args.cmd_timeout <= 0:
         raise SystemExit("--cmd-timeout must be positive")
+    if not 0 < args.laser_fov <= 360:
+        raise SystemExit("--laser-fov must be in (0, 360] degrees")
     # SIGINT/SIGTERM during start-up (loading the world, opening the session) still stop cleanly;
     # node.spin() installs the Node's own handlers. A background job inherits SIGINT ignored.
     early = {"stop": False, "node": None}
@@ -251,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, on_signal)
     sim = Simulation(args.world, seed=args.seed,
-                     config=SimConfig(dt=args.dt, people=not args.no_people, camera_enabled=args.rgbd_rate > 0))
+                     config=SimConfig(dt=args.dt, people=not args.no_people, camera_enabled=args.rgbd_rate > 0,
+                                      laser=LaserConfig(fov=math.radians(args.laser_fov))))
     try:
         node = Node("sim", args.robot, config_from_args(args), log_level=args.log_level)
         try:
