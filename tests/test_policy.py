@@ -244,3 +244,13 @@ def test_eval_cli_markdown(tmp_path):
                          "--max-steps", "40", "--markdown", str(tmp_path / "t.md"), "--json", str(tmp_path / "t.json")])
     assert ev.run(args) == 0
     assert "| circle_crossing5 | stop |" in (tmp_path / "t.md").read_text()
+
+
+def test_rates_come_with_wilson_intervals():
+    from services.policy_eval.eval import wilson
+
+    lo, hi = wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)  # the textbook value
+    lo, hi = wilson(22, 400)  # the committed policy's campus collisions on seed 0
+    assert lo < 22 / 400 < hi and (lo, hi) == pytest.approx((0.0366, 0.0819), abs=1e-4)
+    assert wilson(40, 400)[1] - wilson(40, 400)[0] > wilson(400, 4000)[1] - wilson(400, 4000)[0]

@@ -16,9 +16,10 @@ In campus and lab every controller steers at a carrot 2.5 m down the shortest pa
 (`--route-lookahead`), as the onboard planners feed the policy; `--route-lookahead 0` aims it
 straight at goals that may lie behind walls.
 
-Metrics per scenario: success / collision / timeout rates (and, in brackets, the collisions with a
-person who came from outside the laser's 180 deg view, i.e. from behind), mean time to goal and
-path length (over successes), the minimum distance between the robot's and a person's edge (mean over episodes of the
+Metrics per scenario: success / collision / timeout rates, success and collisions with their 95%
+Wilson intervals (and, in brackets, the collisions with a person who came from outside the laser's
+view: behind the robot for a 180 deg laser), mean time to goal and path length (over successes),
+the minimum distance between the robot's and a person's edge (mean over episodes of the
 per-episode minimum), and the fraction of time closer than 0.2 m (edge to edge, i.e. 0.2 m + radii
 centre to centre) to a person. Episodes are counted per robot: each robot slot runs exactly
 ceil(episodes / robots) episodes, so short episodes are not over-represented.
@@ -230,12 +231,22 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     return summarise(rows, time.time() - t0)
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a rate k / n: how far two controllers' rates must differ to mean it."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p, zz = k / n, z * z
+    mid, half = (p + zz / (2 * n)) / (1 + zz / n), z * math.sqrt(p * (1 - p) / n + zz / (4 * n * n)) / (1 + zz / n)
+    return max(mid - half, 0.0), min(mid + half, 1.0)
+
+
 def summarise(rows: list[dict], seconds: float) -> dict:
     n = len(rows)
     ok = [r for r in rows if r["success"]]
+    hits = sum(r["collision"] for r in rows)
     f = lambda key, rs: float(np.nanmean([r[key] for r in rs])) if rs and not all(np.isnan(r[key]) for r in rs) else float("nan")
-    return {"episodes": n, "success": sum(r["success"] for r in rows) / max(n, 1),
-            "collision": sum(r["collision"] for r in rows) / max(n, 1),
+    return {"episodes": n, "success": len(ok) / max(n, 1), "success_ci95": wilson(len(ok), n),
+            "collision": hits / max(n, 1), "collision_ci95": wilson(hits, n),
             "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
             # collisions with a person who came from outside the laser's field of view (behind the robot)
             "collision_unseen": sum(r["hit_unseen"] for r in rows) / max(n, 1),
@@ -251,13 +262,14 @@ def fmt(x, pct=False, digits=2):
 
 
 def markdown(results: dict, episodes: int) -> str:
-    header = ("| scenario | controller | episodes | success | collision (from behind) | timeout | time to goal (s) | "
-              "path (m) | min dist to person (m) | time < 0.2 m of a person |")
+    header = ("| scenario | controller | episodes | success [95% interval] | collision [95% interval] (unseen) | timeout | "
+              "time to goal (s) | path (m) | min dist to person (m) | time < 0.2 m of a person |")
     lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
+    ci = lambda lo_hi: f"[{100 * lo_hi[0]:.1f}–{100 * lo_hi[1]:.1f}]"
     for sc, per in results.items():
         for ctrl, r in per.items():
-            lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} | "
-                         f"{fmt(r['collision'], True)} ({fmt(r['collision_unseen'], True)}) | "
+            lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} {ci(r['success_ci95'])} | "
+                         f"{fmt(r['collision'], True)} {ci(r['collision_ci95'])} ({fmt(r['collision_unseen'], True)}) | "
                          f"{fmt(r['timeout'], True)} | {fmt(r['time_to_goal'])} | {fmt(r['path_length'])} | "
                          f"{fmt(r['min_person_dist'])} | {fmt(r['close_frac'], True)} |")
     return "\n".join(lines)
