@@ -63,12 +63,19 @@ def test_policy_controller_drops_scans_from_another_laser(campus):
 
     if not POLICY_PATH.exists():
         pytest.skip("models/policy/policy.npz not trained yet")
+    # a simulator with a 90 deg laser, the policy trained on another: the robot must not move
+    from services.sim.laser import LaserConfig
+
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, laser=LaserConfig(fov=math.pi / 2)))
     st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
-    scan = m.LaserScan(angle_min=-math.pi / 4, angle_increment=math.pi / 2 / 511, range_max=6.0,
-                       ranges=np.full(512, 6.0, np.float32), stamp=0.0)
-    st, out = core.step(st, core.Inputs(now=0.0, scan=scan))
-    assert out.rejected and out.rejected[0].startswith("scan: the policy expects 512 beams")
-    assert not st.scans  # nothing the policy would misread reaches it
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy)))
+    for k in range(20):
+        t = 0.1 * k
+        st, out = core.step(st, sensor_inputs(sim, t))
+        assert out.rejected and out.rejected[0].startswith("scan: the policy expects 512 beams over")
+        st, out = core.step(st, core.Inputs(now=t, tick=True))
+        assert (out.cmd.v, out.cmd.w) == (0.0, 0.0), st.reason
+    assert not st.scans  # nothing the policy would misread reached it
 
 
 def test_no_task_means_no_motion(campus):
