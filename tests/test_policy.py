@@ -169,6 +169,21 @@ def test_short_training_run(tmp_path):
     assert out["state"]["update"] >= 3
 
 
+def test_resume_falls_back_to_a_committed_checkpoint(tmp_path):
+    pytest.importorskip("torch")
+    from models.policy.train_ppo import latest_checkpoint
+
+    run = tmp_path / "run"
+    run.mkdir()
+    committed = tmp_path / "committed.pt"
+    assert latest_checkpoint(run, committed) is None  # nothing anywhere: start fresh
+    committed.write_bytes(b"x")
+    assert latest_checkpoint(run, committed) == committed
+    for step in (5, 12):
+        (run / f"ckpt_{step:010d}.pt").write_bytes(b"x")
+    assert latest_checkpoint(run, committed) == run / "ckpt_0000000012.pt"  # the run's own come first
+
+
 def test_learning_rate_schedule():
     pytest.importorskip("torch")
     from models.policy.train_ppo import Args, learning_rate

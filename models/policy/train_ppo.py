@@ -101,6 +101,8 @@ class Args:
     keep_checkpoints: int = 5
     log_every: int = 1  # updates
     resume: bool = False
+    # --resume with no checkpoint in --run-dir starts from this one (a session's committed run)
+    resume_from: str = "models/policy/checkpoint.pt"
 
 
 # -- network ------------------------------------------------------------------------------------
@@ -262,14 +264,15 @@ def widen_fov(state_dict: dict, layout: ObsLayout, old_fov: float) -> dict:
 
 
 # -- checkpoints and curves ---------------------------------------------------------------------
-COMMITTED_CHECKPOINT = Path(__file__).parent / "checkpoint.pt"  # the last session's, so training spans sessions
-
-
-def latest_checkpoint(run_dir) -> Path | None:
+def latest_checkpoint(run_dir, fallback: str | Path | None = None) -> Path | None:
+    """The run's newest checkpoint, else `fallback` (a committed one, so training spans sessions)."""
     cks = sorted(Path(run_dir).glob("ckpt_*.pt"))
     if cks:
         return cks[-1]
-    return COMMITTED_CHECKPOINT if COMMITTED_CHECKPOINT.exists() else None
+    fb = Path(fallback) if fallback else None
+    if fb is not None and not fb.is_absolute():
+        fb = ROOT / fb
+    return fb if fb is not None and fb.exists() else None
 
 
 def plot_curves(history: list[dict], path, stage1_steps: int) -> None:
@@ -346,7 +349,7 @@ def train(args: Args, log=print) -> dict:
     opt = torch.optim.Adam(model.parameters(), lr=args.lr, eps=1e-5)
     state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 1, "ret_rms": RunningStd().state()}
     if args.resume:
-        ck = latest_checkpoint(args.run_dir)
+        ck = latest_checkpoint(args.run_dir, args.resume_from)
         if ck is None:
             log(f"--resume: no checkpoint in {args.run_dir}, starting fresh")
         else:
