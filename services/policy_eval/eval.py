@@ -86,7 +86,7 @@ class StopController:
     """Straight at the goal; stop while something is within `stop_distance` in front."""
 
     name = "stop"
-    fov = math.pi
+    fov = math.pi  # the robot's default laser (it looks only +-60 deg ahead)
 
     def __init__(self, stop_distance: float = 0.5, half_fov: float = math.radians(60)):
         self.stop_distance, self.half_fov = stop_distance, half_fov
