@@ -124,6 +124,14 @@ class GroundedObjects:
     stamp: float = field(default_factory=now)
 
 
+def laser_beams(fov: float, beams: int) -> tuple[float, float]:
+    """(angle_min, angle_increment) of `beams` beams spread over `fov` radians centred ahead,
+    counter-clockwise (ROS: angle_max = angle_min + (beams - 1) * angle_increment); a full circle
+    does not repeat its backward beam."""
+    full = fov >= 2 * math.pi - 1e-9
+    return -fov / 2, fov / (beams if full else beams - 1)
+
+
 @message
 class LaserScan:
     """A planar scan, REP-117 style: ranges beyond range_max are range_max."""

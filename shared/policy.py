@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
+from shared.messages import laser_beams
+
 FORMAT = "snhi-policy-v1"
 
 
@@ -43,10 +45,9 @@ class ObsLayout:
     w_max: float = 1.8
 
     def beam_angles(self) -> np.ndarray:
-        """(beams,) the direction of each beam the policy expects, counter-clockwise from -fov/2; a full
-        circle does not repeat its backward beam."""
-        full = self.fov >= 2 * math.pi - 1e-9
-        return -self.fov / 2 + self.fov / (self.beams if full else self.beams - 1) * np.arange(self.beams)
+        """(beams,) the direction of each beam the policy expects (shared.messages.laser_beams)."""
+        a0, da = laser_beams(self.fov, self.beams)
+        return a0 + da * np.arange(self.beams)
 
     def scan_problem(self, angle_min: float, angle_increment: float, beams: int) -> str | None:
         """Why a scan with this geometry is not what the policy was trained on (None: it is)."""

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.messages import laser_beams
+
 
 @dataclass(frozen=True)
 class LaserConfig:
@@ -23,7 +25,7 @@ class LaserConfig:
 
     @property
     def angle_min(self) -> float:
-        return -self.fov / 2
+        return laser_beams(self.fov, self.beams)[0]
 
     @property
     def angle_max(self) -> float:
@@ -31,9 +33,7 @@ class LaserConfig:
 
     @property
     def angle_increment(self) -> float:
-        # ROS: angle_max = angle_min + (beams - 1) * angle_increment; a full circle does not repeat
-        # its backward beam
-        return self.fov / (self.beams if self.fov >= 2 * math.pi - 1e-9 else self.beams - 1)
+        return laser_beams(self.fov, self.beams)[1]
 
     def angles(self) -> np.ndarray:
         return self.angle_min + self.angle_increment * np.arange(self.beams)
