@@ -82,3 +82,29 @@ def test_discomfort_penalises_a_robot_closer_than_the_comfort_distance():
     assert np.allclose(gaps[:2], 0.1) and gaps[2] > 2.5
     _, penalised = rewards(2.0)
     assert np.allclose(plain - penalised, [0.4, 0.4, 0.0], atol=1e-5)
+
+
+def test_closing_in_penalty_charges_the_shrinking_of_the_gap_not_the_gap():
+    def run(weight):
+        env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=3, approach_weight=weight, approach_dist=1.0))
+        env.reset(seed=0)
+        scene = env.scenes[0]
+        c, r = env.specs[0].center, env.config.robot.radius
+        scene.set_robot(0, (c[0], c[1], 0.0))
+        scene.set_robot(1, (c[0] + 2 * r + 0.8, c[1], np.pi))  # 0.8 m edge to edge, facing robot 0
+        scene.set_robot(2, (c[0], c[1] + 3.0, 0.0))
+        env.gap = env._approach_gap()
+        gaps, rewards = [env.agent_gaps()], []
+        for k in range(16):  # robot 1 drives at robot 0 for 4 steps, brakes (0.4 s), then everybody holds still
+            rewards.append(env.step(np.array([[0, 0], [0.7 if k < 4 else 0.0, 0], [0, 0]]))[1])
+            gaps.append(env.agent_gaps())
+        return np.array(gaps), np.array(rewards)
+
+    gaps, plain = run(0.0)
+    _, penalised = run(3.0)
+    extra = plain - penalised
+    shrink = gaps[0, :2] - gaps[-1, :2]
+    assert shrink.min() > 0.05  # they really closed in
+    assert np.allclose(extra[:, :2].sum(0), 3.0 * shrink, atol=1e-4)  # both robots pay, whoever moved
+    assert np.allclose(extra[:, 2], 0.0, atol=1e-6)  # the lone robot pays nothing
+    assert np.allclose(gaps[12], gaps[-1]) and np.allclose(extra[12:], 0.0, atol=1e-6)  # close, not closing: free

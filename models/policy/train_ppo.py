@@ -70,6 +70,10 @@ class Args:
     # person or another robot, per step; 0 is Long et al.'s reward alone
     discomfort_weight: float = 0.0
     discomfort_dist: float = 0.3
+    # closing-in penalty (VecEnvConfig.approach_*): weight per metre the gap to the nearest person or
+    # robot shrinks while it is under dist; 0 is off
+    approach_weight: float = 0.0
+    approach_dist: float = 1.0
     # the laser's field of view in degrees (Long et al.: 180). Resuming a checkpoint trained with
     # another one widens its first layer (widen_fov) and starts a fresh optimiser
     laser_fov: float = 180.0
@@ -186,12 +190,13 @@ class MixEnv:
     """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
 
     def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None,
-                 discomfort: tuple[float, float] = (0.0, 0.3), laser: LaserConfig = LaserConfig()):
+                 shaping: dict | None = None, laser: LaserConfig = LaserConfig()):
+        """shaping: reward terms on top of Long et al.'s, as VecEnvConfig fields (discomfort_*, approach_*)."""
         self.envs, self.labels = [], []
         for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
             env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps,
                                       people_see_robot=not blind, route_lookahead=route_lookahead,
-                                      discomfort_weight=discomfort[0], discomfort_dist=discomfort[1], laser=laser))
+                                      laser=laser, **(shaping or {})))
             self.envs.append(env)
             label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
             self.labels += [label] * n
@@ -372,7 +377,8 @@ def train(args: Args, log=print) -> dict:
     def make_env(stage):
         spec = args.stage1 if stage == 1 else args.stage2
         env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead,
-                     (args.discomfort_weight, args.discomfort_dist), LaserConfig(fov=layout.fov))
+                     {k: getattr(args, k) for k in ("discomfort_weight", "discomfort_dist", "approach_weight", "approach_dist")},
+                     LaserConfig(fov=layout.fov))
         o = env.reset()
         b = ObservationBuilder(env.num_envs, layout)
         return env, b, b.reset(o["scan"], o["goal"], o["vel"])

@@ -43,6 +43,7 @@ from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
+from shared.shield import LaserShield, ShieldConfig
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -60,7 +61,7 @@ SCENARIOS = {
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
-CONTROLLERS = ("policy", "orca", "stop")
+CONTROLLERS = ("policy", "orca", "stop")  # and "shield": the policy behind shared.shield
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -80,6 +81,33 @@ class PolicyController:
 
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
         self.x = self.builder.step(obs["scan"], obs["goal"], obs["vel"], done)
+
+
+class ShieldedController(PolicyController):
+    """The policy behind the laser safety shield (shared.shield): its action unless a mover would meet it."""
+
+    name = "shield"
+
+    def __init__(self, policy: Policy, config: ShieldConfig | None = None):
+        super().__init__(policy)
+        self.config = config
+
+    def reset(self, env: VecEnv, obs: dict):
+        super().reset(env, obs)
+        rc = env.config.robot
+        cfg = self.config or ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max,
+                                          alpha_max=rc.alpha_max, dt=env.config.dt,
+                                          range_max=env.config.laser.range_max)
+        self.shield = LaserShield(env.num_envs, env.config.laser.angles(), cfg)
+
+    def act(self, env: VecEnv, obs: dict) -> np.ndarray:
+        # the robot's pose stands in for its odometry: the shield sees people only in the laser
+        self.shield.observe(obs["scan"], np.concatenate([s.pose for s in env.scenes]), env.config.dt)
+        return self.shield.filter(super().act(env, obs), obs["vel"])
+
+    def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
+        super().observe(env, obs, done)
+        self.shield.reset(done)
 
 
 class StopController:
@@ -295,6 +323,8 @@ def load_policy(path) -> Policy:
 def make_controller(name: str, args) -> object:
     if name == "policy":
         return PolicyController(load_policy(args.policy))
+    if name == "shield":
+        return ShieldedController(load_policy(args.policy))
     if name == "orca":
         return OrcaController()
     if name == "stop":
@@ -331,7 +361,7 @@ def run(args) -> int:
             return 2
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     meta = {}
-    if "policy" in ctrls:
+    if "policy" in ctrls or "shield" in ctrls:
         pol = load_policy(args.policy)
         meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
         print(f"policy {args.policy}: {meta}", flush=True)

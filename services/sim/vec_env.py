@@ -64,6 +64,11 @@ class VecEnvConfig:
     # to edge) to the nearest person or other robot is under dist; 0 keeps Long et al.'s reward as is
     discomfort_weight: float = 0.0
     discomfort_dist: float = 0.3
+    # closing-in penalty: -weight * (how much that gap shrank this step) while it is under dist. Unlike
+    # discomfort, staying close costs nothing, only getting closer does (whoever moved), so the robot
+    # learns to give way to people who ignore it without being pushed to end its episode in a dense crowd
+    approach_weight: float = 0.0
+    approach_dist: float = 1.0
 
 
 def _open_grid(width: float, height: float, res: float = 0.05, origin=(0.0, 0.0)) -> OccupancyMap:
@@ -213,6 +218,7 @@ class VecEnv:
                 self._set_goal(base + k, spec, goals[k])
         self.target = self._targets()
         self.dist = self._goal_polar()[:, 0]
+        self.gap = self._approach_gap()
         return self._obs()
 
     def _set_goal(self, i: int, spec: _SceneSpec, goal) -> None:
@@ -267,6 +273,9 @@ class VecEnv:
         if cfg.discomfort_weight > 0:
             short = np.maximum(cfg.discomfort_dist - self.agent_gaps(), 0.0)
             reward -= np.where(arrived | collided, 0.0, cfg.discomfort_weight * short)
+        if cfg.approach_weight > 0:
+            gap = self._approach_gap()
+            reward -= np.where(arrived | collided, 0.0, cfg.approach_weight * np.maximum(self.gap - gap, 0.0))
         self.returns += reward
         self.target = self._targets()
         self.dist = self._goal_polar()[:, 0]
@@ -287,6 +296,8 @@ class VecEnv:
             fresh = self._obs()  # auto-reset robots report their new episode's first observation
             for k in obs:
                 obs[k][done] = fresh[k][done]
+        if cfg.approach_weight > 0:
+            self.gap = self._approach_gap()  # after the resets: a new episode starts from its own gap
         return obs, reward.astype(np.float32), terminated, truncated, infos
 
     def person_gaps(self) -> np.ndarray:
@@ -308,6 +319,10 @@ class VecEnv:
             np.fill_diagonal(d, np.inf)
             gaps.append(d.min(1))
         return np.minimum(self.person_gaps(), np.concatenate(gaps))
+
+    def _approach_gap(self) -> np.ndarray:
+        """agent_gaps capped at approach_dist, so only the closing inside that distance is penalised."""
+        return np.minimum(self.agent_gaps(), self.config.approach_dist)
 
     def _reset_robots(self, idx):
         idx = set(int(i) for i in idx)

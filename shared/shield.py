@@ -1,0 +1,250 @@
+"""A laser safety shield for the RL policy: track what moves in the scan, veto actions that meet it.
+
+The policy infers how fast a person comes from three scans (0.2 s); a child who ignores the robot
+and runs at it at 1.4 m/s is the campus' main cause of collisions. The shield, in the spirit of the
+hybrid control of Fan et al. (2020), the follow-up of Long et al. (2018), keeps the policy's action
+unless that action, held for `horizon` seconds while every tracked mover keeps its velocity, would
+bring the robot within `margin` of one. Then it takes the candidate action closest to the policy's
+that stays clear of movers and of the scan's static points, or, if none does, the one that meets a
+mover latest. It uses the laser and odometry only, so it runs on the robot as in the simulator.
+
+    shield = LaserShield(n_robots, layout.beam_angles(), ShieldConfig())
+    shield.observe(scans, poses)                  # each new scan (N, beams), odometry poses (N, 3)
+    act = shield.filter(policy_act, vel)          # each control step: (N, 2) actions, velocities
+    shield.reset(done)                            # robots whose episodes start afresh
+    shield.interventions                          # (N,) steps each robot's action was replaced
+
+Tracking: the scan is cut into clusters at range jumps; a cluster narrower than `max_width` is a
+candidate person, placed at its points' mean pushed back by its half width. Clusters are matched
+to tracks (greedy nearest within `gate`) in the odometry frame, so the robot's own motion does not
+read as theirs, and an alpha-beta filter smooths position and velocity. A track out of sight of the
+laser (behind a 180-degree scan) coasts for `coast` seconds; one that should be in sight but is
+not is dropped after `lost` seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    horizon: float = 1.5  # s an action is held in the check
+    dt: float = 0.1  # s, the control period
+    margin: float = 0.1  # m edge to edge that an action must keep from every mover
+    static_margin: float = 0.03  # m from the scan's other points, for a replacement action
+    min_speed: float = 0.3  # m/s: slower tracks are left to the policy
+    min_age: int = 3  # scans a track needs before it counts (its velocity has settled)
+    max_width: float = 0.8  # m: wider clusters are walls or furniture
+    split: float = 0.15  # m range jump between neighbouring beams that ends a cluster
+    gate: float = 0.4  # m a cluster may be from a track's prediction to continue it
+    alpha: float = 0.5  # alpha-beta filter gains
+    beta: float = 0.2
+    coast: float = 1.5  # s a track out of the laser's view is kept
+    lost: float = 0.3  # s a track in view but unmatched is kept
+    range_max: float = 6.0
+    # the robot (Turtlebot 2 as simulated)
+    radius: float = 0.18
+    v_max: float = 0.7
+    w_max: float = 1.8
+    a_max: float = 1.0
+    alpha_max: float = 3.0
+    # candidate actions besides the policy's: a grid of v x w
+    n_v: int = 5
+    n_w: int = 9
+
+
+def _rot(th: float) -> np.ndarray:
+    c, s = np.cos(th), np.sin(th)
+    return np.array([[c, -s], [s, c]])
+
+
+class _Tracks:
+    """One robot's tracked clusters, in its odometry frame."""
+
+    def __init__(self):
+        self.pose = np.zeros(3)  # robot in the odometry frame, at the last scan
+        self.points = np.zeros((0, 2))  # the last scan's returns (robot frame)
+        self.label = np.zeros(0, np.int64)  # each point's person cluster (-1: none)
+        self.cluster_track = np.zeros(0, np.int64)  # each person cluster's track
+        self.pos = np.zeros((0, 2))
+        self.vel = np.zeros((0, 2))
+        self.radius = np.zeros(0)
+        self.age = np.zeros(0, np.int64)
+        self.unseen = np.zeros(0)
+
+
+class LaserShield:
+    def __init__(self, n: int, beam_angles: np.ndarray, config: ShieldConfig = ShieldConfig()):
+        self.cfg = c = config
+        self.angles = np.asarray(beam_angles, np.float64)
+        self.half_fov = float(np.abs(self.angles).max())
+        self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], 1)
+        v, w = np.meshgrid(np.linspace(0.0, c.v_max, c.n_v), np.linspace(-c.w_max, c.w_max, c.n_w))
+        self.grid = np.stack([v.ravel(), w.ravel()], 1)
+        self.tracks = [_Tracks() for _ in range(n)]
+        self.interventions = np.zeros(n, np.int64)
+        self.plan = np.full((n, 2), np.nan)  # each robot's replacement action while it lasts (nan: none)
+        self.last = np.zeros(n, np.int64)  # each robot's last step: 0 no mover, 1 policy clear, 2 replaced, 3 no escape
+
+    # -- perception --------------------------------------------------------------------------
+    def clusters(self, scan: np.ndarray):
+        """(points (P, 2) robot frame, person centres (K, 2), radii (K,), cluster of each point (P,), -1: wide)."""
+        c = self.cfg
+        scan = np.asarray(scan, np.float64)
+        idx = np.nonzero(scan < c.range_max - 1e-3)[0]
+        pts = scan[idx, None] * self.dirs[idx]
+        if len(idx) == 0:
+            return pts, np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
+        cuts = np.nonzero((np.diff(idx) > 1) | (np.abs(np.diff(scan[idx])) > c.split))[0] + 1
+        label = np.full(len(idx), -1, np.int64)
+        centres, radii = [], []
+        for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(idx)]):
+            seg = pts[lo:hi]
+            width = float(np.linalg.norm(seg[-1] - seg[0]))
+            if hi - lo < 2 or width > c.max_width:
+                continue
+            rad = float(np.clip(width / 2, 0.1, 0.3))
+            m = seg.mean(0)
+            label[lo:hi] = len(centres)
+            centres.append(m + m / max(np.linalg.norm(m), 1e-9) * rad)  # the body's centre is behind its surface
+            radii.append(rad)
+        return pts, np.array(centres).reshape(-1, 2), np.array(radii), label
+
+    def _update(self, t: _Tracks, centres_robot: np.ndarray, radii: np.ndarray, dt: float) -> np.ndarray:
+        """Match the scan's person clusters to tracks; returns each cluster's track index."""
+        c = self.cfg
+        R, o = _rot(t.pose[2]), t.pose[:2]
+        z = centres_robot @ R.T + o
+        pred = t.pos + t.vel * dt
+        match = np.full(len(z), -1, np.int64)
+        if len(z) and len(pred):
+            d = np.linalg.norm(z[:, None] - pred[None], axis=-1)
+            for k in np.argsort(d, axis=None):
+                i, j = divmod(int(k), len(pred))
+                if d[i, j] > c.gate:
+                    break
+                if match[i] < 0 and j not in match:
+                    match[i] = j
+        seen = np.zeros(len(pred), bool)
+        seen[match[match >= 0]] = True
+        t.pos, t.unseen = pred, t.unseen + dt
+        for i, j in enumerate(match):
+            if j >= 0:
+                resid = z[i] - pred[j]
+                t.pos[j] = pred[j] + c.alpha * resid
+                t.vel[j] = t.vel[j] + c.beta * resid / dt
+                t.radius[j], t.unseen[j] = radii[i], 0.0
+                t.age[j] += 1
+        # drop what should be in view and is not, or has been out of view too long
+        rel = (t.pos - o) @ R
+        in_view = (np.abs(np.arctan2(rel[:, 1], rel[:, 0])) < self.half_fov) & (np.hypot(*rel.T) < c.range_max)
+        keep = seen | (t.unseen <= np.where(in_view, c.lost, c.coast))
+        remap = np.append(np.cumsum(keep) - 1, -1)  # old index -> new; index -1 (no match) stays -1
+        match = remap[match]
+        t.pos, t.vel, t.radius, t.age, t.unseen = t.pos[keep], t.vel[keep], t.radius[keep], t.age[keep], t.unseen[keep]
+        new = np.nonzero(match < 0)[0]
+        match[new] = len(t.pos) + np.arange(len(new))
+        t.pos = np.concatenate([t.pos, z[new]])
+        t.vel = np.concatenate([t.vel, np.zeros((len(new), 2))])
+        t.radius = np.concatenate([t.radius, radii[new]])
+        t.age = np.concatenate([t.age, np.ones(len(new), np.int64)])
+        t.unseen = np.concatenate([t.unseen, np.zeros(len(new))])
+        return match
+
+    # -- control -----------------------------------------------------------------------------
+    def _rollout(self, cands: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """(C, H, 2) robot positions, in its current frame, under each held command from velocity vel."""
+        c = self.cfg
+        steps = int(round(c.horizon / c.dt))
+        v = np.full(len(cands), float(vel[0]))
+        w = np.full(len(cands), float(vel[1]))
+        x, y, th = np.zeros(len(cands)), np.zeros(len(cands)), np.zeros(len(cands))
+        out = np.empty((len(cands), steps, 2))
+        for k in range(steps):
+            v = v + np.clip(cands[:, 0] - v, -c.a_max * c.dt, c.a_max * c.dt)
+            w = w + np.clip(cands[:, 1] - w, -c.alpha_max * c.dt, c.alpha_max * c.dt)
+            mid = th + 0.5 * w * c.dt
+            x, y, th = x + v * np.cos(mid) * c.dt, y + v * np.sin(mid) * c.dt, th + w * c.dt
+            out[:, k, 0], out[:, k, 1] = x, y
+        return out
+
+    def _check(self, paths, movers_p, movers_v, movers_r):
+        """Per candidate: the first step within margin of a mover (H: none), and the least gap."""
+        c = self.cfg
+        H = paths.shape[1]
+        if len(movers_p) == 0:
+            return np.full(len(paths), H), np.full(len(paths), np.inf)
+        t = (np.arange(1, H + 1) * c.dt)[:, None, None]
+        future = movers_p[None] + movers_v[None] * t  # (H, M, 2)
+        gap = np.linalg.norm(paths[:, :, None] - future[None], axis=-1) - c.radius - movers_r  # (C, H, M)
+        gap = gap.min(2)
+        bad = gap < c.margin
+        first = np.where(bad.any(1), bad.argmax(1), H)
+        return first, gap.min(1)
+
+    def observe(self, scans: np.ndarray, poses: np.ndarray, dt: float | None = None) -> None:
+        """A new scan per robot, (N, beams), taken at odometry poses (N, 3) x, y, yaw; dt since the last."""
+        c = self.cfg
+        dt = c.dt if dt is None else dt
+        for i, t in enumerate(self.tracks):
+            t.pose = np.asarray(poses[i], np.float64)
+            t.points, centres, radii, t.label = self.clusters(scans[i])
+            t.cluster_track = self._update(t, centres, radii, dt)
+
+    def filter(self, actions: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """The actions (N, 2) to execute from velocities vel (N, 2): the policy's, or a replacement
+        where the policy's would meet a mover."""
+        c = self.cfg
+        vel, actions = np.asarray(vel, np.float64), np.asarray(actions, np.float64)
+        out = actions.copy()
+        for i, t in enumerate(self.tracks):
+            moving = (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
+            self.last[i] = 0
+            if not moving.any():
+                self.plan[i] = np.nan
+                continue
+            R = _rot(t.pose[2])
+            mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
+            # the policy's action first, then the replacement chosen last step (kept while it stays clear:
+            # re-choosing every step would dither between sides), then the grid
+            plan = self.plan[i:i + 1] if not np.isnan(self.plan[i, 0]) else actions[i:i + 1]
+            cands = np.concatenate([actions[i:i + 1], plan, self.grid])
+            paths = self._rollout(cands, vel[i])
+            first, least = self._check(paths, mp, mv, t.radius[moving])
+            H = paths.shape[1]
+            self.last[i] = 1
+            if first[0] == H:
+                self.plan[i] = np.nan
+                continue  # the policy's action stays clear
+            # the scan's points that are not movers: a replacement must not drive into them
+            static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
+            static = static[np.hypot(*static.T) < c.v_max * c.horizon + c.radius + 0.3]
+            if len(static):
+                sgap = np.linalg.norm(paths[:, :, None] - static[None, None], axis=-1).min((1, 2)) - c.radius
+                ok_static = sgap >= c.static_margin
+            else:
+                ok_static = np.ones(len(cands), bool)
+            safe = (first == H) & ok_static
+            if safe[1]:
+                k = 1
+                self.last[i] = 2
+            elif safe.any():
+                d = ((cands[:, 0] - actions[i, 0]) / c.v_max) ** 2 + ((cands[:, 1] - actions[i, 1]) / c.w_max) ** 2
+                k = int(np.argmin(np.where(safe, d, np.inf)))
+                self.last[i] = 2
+            else:  # nothing stays clear: meet the mover as late, then as far, as possible
+                score = first + np.minimum(least, 1.0) / 2.0
+                k = int(np.argmax(np.where(ok_static if ok_static.any() else True, score, -np.inf)))
+                self.last[i] = 3
+            out[i] = self.plan[i] = cands[k]
+            self.interventions[i] += k != 0
+        return out
+
+    def reset(self, idx=None) -> None:
+        """Forget the tracks of robots idx (all if None): their episodes start afresh."""
+        for i in range(len(self.tracks)) if idx is None else np.nonzero(np.asarray(idx, bool))[0]:
+            self.tracks[i] = _Tracks()
+            self.plan[i] = np.nan

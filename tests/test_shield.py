@@ -1,0 +1,68 @@
+"""The laser safety shield (shared/shield.py): tracking from scans and odometry, and its veto."""
+
+import numpy as np
+
+from services.sim.laser import Laser, LaserConfig
+from services.sim.robot import RobotConfig, accelerate, integrate
+from shared.shield import LaserShield, ShieldConfig
+
+LASER = Laser(LaserConfig())
+NO_WALLS = np.zeros((0, 4))
+
+
+def drive(shield, robot_pose, robot_cmd, people, steps, pole=None):
+    """Closed loop: robot and straight-walking people (x, y, vx, vy, r); returns the least edge gap."""
+    rc = RobotConfig()
+    pose, vel = np.array([robot_pose], float), np.zeros((1, 2))
+    people = np.array(people, float)
+    least = np.inf
+    for _ in range(steps):
+        circles = people[:, [0, 1, 4]] if pole is None else np.concatenate([people[:, [0, 1, 4]], [pole]])
+        scan = LASER.scan(pose[0], NO_WALLS, circles)
+        shield.observe(scan[None], pose)
+        cmd = shield.filter(np.array([robot_cmd], float), vel)
+        vel = accelerate(vel, cmd, rc, 0.1)
+        pose = integrate(pose, vel, 0.1)
+        people[:, :2] += people[:, 2:4] * 0.1
+        least = min(least, float((np.hypot(*(people[:, :2] - pose[0, :2]).T) - people[:, 4] - rc.radius).min()))
+    return least
+
+
+def test_a_walking_person_is_tracked_and_a_pole_is_not_while_the_robot_drives():
+    shield = LaserShield(1, LASER.angles)
+    drive(shield, (0, 0, 0), (0.5, 0.3), [(4.0, -2.0, 0.0, 1.0, 0.25)], steps=15, pole=(3.0, 1.5, 0.1))
+    t = shield.tracks[0]
+    # tracks live in the odometry frame, which is the world frame here (the robot started at the origin)
+    person = np.argmin(np.hypot(*(t.pos - (4.0, -0.5)).T))
+    pole = np.argmin(np.hypot(*(t.pos - (3.0, 1.5)).T))
+    assert np.hypot(*(t.pos[person] - (4.0, -0.5))) < 0.15
+    assert np.hypot(*(t.vel[person] - (0.0, 1.0))) < 0.2
+    assert np.hypot(*t.vel[pole]) < 0.1 < ShieldConfig().min_speed
+
+
+def test_with_nothing_moving_the_policy_action_passes_unchanged():
+    shield = LaserShield(1, LASER.angles)
+    rng = np.random.default_rng(0)
+    scan = LASER.scan((0, 0, 0), NO_WALLS, np.array([[1.0, 0.2, 0.3], [2.5, -1.0, 0.25]]))
+    for _ in range(10):
+        act = np.array([[rng.uniform(0, 0.7), rng.uniform(-1.8, 1.8)]])
+        shield.observe(scan[None], np.zeros((1, 3)))
+        assert np.array_equal(shield.filter(act, np.zeros((1, 2))), act)
+    assert shield.interventions[0] == 0
+
+
+def test_a_robot_waiting_in_a_runners_path_gets_out_of_the_way():
+    runner = [(4.0, 0.05, -1.2, 0.0, 0.2)]  # a child running straight at the robot, blind to it
+    plain = LaserShield(1, LASER.angles, ShieldConfig(min_speed=1e9))  # tracks nothing: the policy's action as is
+    assert drive(plain, (0, 0, 0), (0.0, 0.0), runner, steps=40) < 0.0  # waiting: it is run into
+    shield = LaserShield(1, LASER.angles, ShieldConfig(horizon=2.5))
+    assert drive(shield, (0, 0, 0), (0.0, 0.0), runner, steps=40) > 0.0
+    assert shield.interventions[0] > 0
+
+
+def test_reset_forgets_a_robots_tracks():
+    shield = LaserShield(2, LASER.angles)
+    scan = LASER.scan((0, 0, 0), NO_WALLS, np.array([[1.0, 0.0, 0.25]]))
+    shield.observe(np.stack([scan, scan]), np.zeros((2, 3)))
+    shield.reset(np.array([True, False]))
+    assert len(shield.tracks[0].pos) == 0 and len(shield.tracks[1].pos) == 1
