@@ -78,6 +78,28 @@ def test_policy_controller_drops_scans_from_another_laser(campus):
     assert not st.scans  # nothing the policy would misread reached it
 
 
+def test_policy_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campus):
+    from services.onboard.control import POLICY_PATH
+    from services.sim.laser import Laser, LaserConfig
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    laser = Laser(LaserConfig())
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    robot = (20.0, 18.0, math.pi / 2)  # facing +y; a person walks across 3 m ahead at 1 m/s
+    for k in range(12):
+        t = 0.1 * k
+        person = np.array([[18.5 + 1.0 * t, 21.0, 0.25]])
+        scan = m.LaserScan(angle_min=laser.config.angle_min, angle_increment=laser.config.angle_increment,
+                           range_max=6.0, ranges=laser.scan(robot, np.zeros((0, 4)), person), stamp=t)
+        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t)))
+        assert not out.rejected
+    tracks = st.controller.shield.tracks[0]
+    k = np.argmin(np.hypot(*(tracks.pos - (18.5 + 1.1, 21.0)).T))
+    assert np.hypot(*(tracks.pos[k] - (18.5 + 1.1, 21.0))) < 0.15  # in the odometry (here: map) frame
+    assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
+
+
 def test_no_task_means_no_motion(campus):
     st = core.make_state(campus.static_occupancy)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))

@@ -229,17 +229,17 @@ def test_committed_checkpoint_is_the_committed_policy():
         np.testing.assert_array_equal(shipped.p[k], resumed.p[k])
 
 
-@pytest.mark.parametrize("name", ["stop", "orca", "policy"])
+@pytest.mark.parametrize("name", ["stop", "orca", "policy", "shield"])
 def test_eval_controllers_run(name, tmp_path):
     from services.policy_eval import eval as ev
 
-    if name == "policy":
+    if name in ("policy", "shield"):
         torch = pytest.importorskip("torch")  # noqa: F841
         from models.policy.train_ppo import export_policy
 
         path = tmp_path / "p.npz"
         export_policy(_torch_model(), path)
-        ctrl = ev.PolicyController(Policy.load(path))
+        ctrl = (ev.PolicyController if name == "policy" else ev.ShieldedController)(Policy.load(path))
     else:
         ctrl = ev.OrcaController() if name == "orca" else ev.StopController()
     r = ev.evaluate(ctrl, "circle_crossing5", episodes=3, seed=0, max_steps=60)

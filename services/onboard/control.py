@@ -110,10 +110,20 @@ class PolicyController:
     # 0.6 m reads to it as "almost there" and it dawdles; at 1.2 m it still follows the A* bends.
     waypoint_distance = 1.2
 
-    def __init__(self, path: str | Path = POLICY_PATH):
+    def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True):
         from shared.policy import Policy  # lazy: the policy module may not exist on every checkout
+        from shared.shield import LaserShield, ShieldConfig
 
         self.policy = Policy.load(str(path))
+        layout = self.policy.layout
+        # the laser safety shield (shared/shield.py): vetoes an action that would meet a tracked mover
+        self.shield = LaserShield(1, layout.beam_angles(), ShieldConfig(v_max=layout.v_max, w_max=layout.w_max,
+                                                                        range_max=layout.range_max)) if shield else None
+
+    def observe_scan(self, ranges: np.ndarray, pose: tuple[float, float, float], dt: float) -> None:
+        """Every accepted scan (as the policy sees it), with the odometry pose it was taken at."""
+        if self.shield is not None:
+            self.shield.observe(np.asarray(ranges)[None], np.asarray(pose, np.float64)[None], dt)
 
     def scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
         """Why this laser is not the one the policy was trained with (None: it is)."""
@@ -125,6 +135,8 @@ class PolicyController:
         scan = layout.normalise_scan(np.asarray(scans, np.float32)[-layout.frames:])[None]
         polar = (math.hypot(*goal), math.atan2(goal[1], goal[0]))
         v, w = self.policy.predict({"scan": scan, "other": layout.other(polar, velocity)})
+        if self.shield is not None:
+            v, w = self.shield.filter(np.array([[v, w]]), np.array([velocity], np.float64))[0]
         return float(v), float(w)
 
 

@@ -189,7 +189,12 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
         layer.set(list(s.discs.values()), now)
         ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active())
     s.scans.append(ranges)
-    s.scan_stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
+    stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
+    observe = getattr(s.controller, "observe_scan", None)  # the policy's shield tracks movers scan by scan
+    if observe is not None and s.odom is not None:
+        dt = stamp - s.scan_stamp if s.scan_stamp is not None else 0.1
+        observe(ranges, (s.odom.x, s.odom.y, s.odom.yaw), float(np.clip(dt, 0.02, 0.5)))
+    s.scan_stamp = stamp
     s.supervisor.laser = laser
     if hasattr(s.controller, "laser"):
         s.controller.laser = laser

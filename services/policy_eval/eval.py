@@ -6,6 +6,8 @@
 
 Controllers, all run on the same scenarios and seeds:
 - `policy`: the exported network (shared/policy.py, numpy), deterministic mean action;
+- `shield`: the same policy behind the laser safety shield (shared/shield.py), as the onboard
+  navigator runs it: the policy's action unless it would meet a mover the laser tracks;
 - `orca`: the robot follows its goal with ORCA (pyrvo) and sees every person's and robot's true
   position and velocity (privileged, as CrowdNav's ORCA baseline), the holonomic ORCA velocity
   turned into (v, w) for the differential drive;
@@ -61,7 +63,7 @@ SCENARIOS = {
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
-CONTROLLERS = ("policy", "orca", "stop")  # and "shield": the policy behind shared.shield
+CONTROLLERS = ("policy", "shield", "orca", "stop")
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -336,7 +338,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default=str(DEFAULT_POLICY), help="policy .npz (or a training checkpoint .pt)")
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and controller")
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help=f"comma-separated: {', '.join(SCENARIOS)}")
-    parser.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated: policy, orca, stop")
+    parser.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"comma-separated: {', '.join(CONTROLLERS)}")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
     parser.add_argument("--world-max-steps", type=int, default=900,

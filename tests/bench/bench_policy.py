@@ -66,6 +66,9 @@ def run(quick: bool = False) -> dict:
     with torch.no_grad():
         diff = float(np.abs(model.act_mean(ts, to).numpy() - pol.mean(x["scan"], x["other"])).max())
 
+    with threadpool_limits(1):
+        t_shield, shield_acts, shield_steps = _time_shield(pol, n)
+
     # training throughput: a few PPO updates of the stage-1 recipe (32 robots in random scenes)
     with tempfile.TemporaryDirectory() as d:
         robots, n_steps, updates = (16, 32, 2) if quick else (32, 128, 3)
@@ -85,6 +88,9 @@ def run(quick: bool = False) -> dict:
          "baseline": f"torch {t_torch * 1e6:.0f} µs", "target": "", "ok": None},
         {"metric": "numpy vs torch max |action difference|", "value": f"{diff:.1e}", "baseline": "",
          "target": "< 1e-5", "ok": diff < 1e-5},
+        {"metric": "safety shield step, one robot, 3 people walking at it (observe + filter)",
+         "value": f"{t_shield * 1e6:.0f} µs", "baseline": f"policy step above: {t_np * 1e6:.0f} µs "
+         f"(ratio {t_shield / t_np:.1f}); it replaced {shield_acts} of {shield_steps} actions", "target": "", "ok": None},
         {"metric": f"PPO training throughput ({robots} robots, random scenes, 1 torch thread)",
          "value": f"{sps:.0f} env steps/s", "baseline": f"{env_frac:.0%} of the time in the environment",
          "target": "", "ok": None},
@@ -94,6 +100,32 @@ def run(quick: bool = False) -> dict:
              f"machine is shared, so this is a lower bound. OPENBLAS limited to 1 thread via threadpoolctl "
              f"(OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}).")
     return {"title": "RL collision-avoidance policy", "rows": rows, "notes": notes}
+
+
+def _time_shield(pol: Policy, n: int) -> tuple[float, int, int]:
+    """Median seconds of one shield step on real scans (a corridor, three people walking at a waiting
+    robot), and how many of the steps' actions it replaced."""
+    from services.sim.laser import Laser, LaserConfig
+    from shared.shield import LaserShield
+
+    laser = Laser(LaserConfig(fov=pol.layout.fov))
+    walls = np.array([[-1.0, -2.0, 8.0, -2.0], [-1.0, 2.0, 8.0, 2.0]])
+    start = np.array([[5.0, -1.5, -0.6, 0.3], [4.0, 1.2, -0.8, -0.2], [6.0, 0.0, -1.0, 0.0]])
+    frames = [laser.scan((0.0, 0.0, 0.0), walls, np.c_[start[:, :2] + start[:, 2:] * 0.1 * (k % 40), np.full(3, 0.25)])
+              for k in range(40)]
+    shield = LaserShield(1, pol.layout.beam_angles())
+    k = [0]
+    act, vel, pose = np.array([[0.0, 0.0]]), np.zeros((1, 2)), np.zeros((1, 3))
+
+    def step():
+        i = k[0] % len(frames)
+        if i == 0:
+            shield.reset()
+        shield.observe(frames[i][None], pose)
+        shield.filter(act, vel)
+        k[0] += 1
+
+    return _time(step, n), int(shield.interventions.sum()), k[0]
 
 
 def _load_into(model, pol: Policy) -> None:
