@@ -31,7 +31,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    horizon: float = 1.5  # s an action is held in the check
+    horizon: float = 2.5  # s an action is held in the check
     dt: float = 0.1  # s, the control period
     margin: float = 0.1  # m edge to edge that an action must keep from every mover
     static_margin: float = 0.03  # m from the scan's other points, for a replacement action
@@ -87,7 +87,7 @@ class LaserShield:
         self.tracks = [_Tracks() for _ in range(n)]
         self.interventions = np.zeros(n, np.int64)
         self.plan = np.full((n, 2), np.nan)  # each robot's replacement action while it lasts (nan: none)
-        self.last = np.zeros(n, np.int64)  # each robot's last step: 0 no mover, 1 policy clear, 2 replaced, 3 no escape
+        self.decision = np.zeros(n, np.int64)  # each robot's last step: 0 no mover, 1 policy clear, 2 replaced, 3 no action clear
 
     # -- perception --------------------------------------------------------------------------
     def clusters(self, scan: np.ndarray):
@@ -158,18 +158,13 @@ class LaserShield:
     def _rollout(self, cands: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """(C, H, 2) robot positions, in its current frame, under each held command from velocity vel."""
         c = self.cfg
-        steps = int(round(c.horizon / c.dt))
-        v = np.full(len(cands), float(vel[0]))
-        w = np.full(len(cands), float(vel[1]))
-        x, y, th = np.zeros(len(cands)), np.zeros(len(cands)), np.zeros(len(cands))
-        out = np.empty((len(cands), steps, 2))
-        for k in range(steps):
-            v = v + np.clip(cands[:, 0] - v, -c.a_max * c.dt, c.a_max * c.dt)
-            w = w + np.clip(cands[:, 1] - w, -c.alpha_max * c.dt, c.alpha_max * c.dt)
-            mid = th + 0.5 * w * c.dt
-            x, y, th = x + v * np.cos(mid) * c.dt, y + v * np.sin(mid) * c.dt, th + w * c.dt
-            out[:, k, 0], out[:, k, 1] = x, y
-        return out
+        k = np.arange(1, int(round(c.horizon / c.dt)) + 1) * c.dt  # (H,) time of each step
+        # a held command is reached at the acceleration limits, then kept
+        v = vel[0] + np.clip(cands[:, :1] - vel[0], -c.a_max * k, c.a_max * k)  # (C, H)
+        w = vel[1] + np.clip(cands[:, 1:] - vel[1], -c.alpha_max * k, c.alpha_max * k)
+        th = np.cumsum(w * c.dt, axis=1)
+        mid = th - 0.5 * w * c.dt
+        return np.stack([np.cumsum(v * np.cos(mid) * c.dt, axis=1), np.cumsum(v * np.sin(mid) * c.dt, axis=1)], -1)
 
     def _check(self, paths, movers_p, movers_v, movers_r):
         """Per candidate: the first step within margin of a mover (H: none), and the least gap."""
@@ -202,7 +197,7 @@ class LaserShield:
         out = actions.copy()
         for i, t in enumerate(self.tracks):
             moving = (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
-            self.last[i] = 0
+            self.decision[i] = 0
             if not moving.any():
                 self.plan[i] = np.nan
                 continue
@@ -215,30 +210,34 @@ class LaserShield:
             paths = self._rollout(cands, vel[i])
             first, least = self._check(paths, mp, mv, t.radius[moving])
             H = paths.shape[1]
-            self.last[i] = 1
+            self.decision[i] = 1
             if first[0] == H:
                 self.plan[i] = np.nan
                 continue  # the policy's action stays clear
             # the scan's points that are not movers: a replacement must not drive into them
             static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
-            static = static[np.hypot(*static.T) < c.v_max * c.horizon + c.radius + 0.3]
-            if len(static):
-                sgap = np.linalg.norm(paths[:, :, None] - static[None, None], axis=-1).min((1, 2)) - c.radius
-                ok_static = sgap >= c.static_margin
-            else:
-                ok_static = np.ones(len(cands), bool)
-            safe = (first == H) & ok_static
-            if safe[1]:
+            static = static[np.hypot(*static.T) < c.v_max * c.horizon + c.radius + 0.3][::3]  # ~3 cm apart at 2 m
+
+            def clear_of_static(idx):
+                if not len(static):
+                    return np.ones(len(idx), bool)
+                gap = np.linalg.norm(paths[idx][:, :, None] - static[None, None], axis=-1).min((1, 2)) - c.radius
+                return gap >= c.static_margin
+
+            safe = np.nonzero(first == H)[0]
+            safe = safe[clear_of_static(safe)]  # checked only where needed: the costly part
+            if 1 in safe:
                 k = 1
-                self.last[i] = 2
-            elif safe.any():
-                d = ((cands[:, 0] - actions[i, 0]) / c.v_max) ** 2 + ((cands[:, 1] - actions[i, 1]) / c.w_max) ** 2
-                k = int(np.argmin(np.where(safe, d, np.inf)))
-                self.last[i] = 2
+                self.decision[i] = 2
+            elif len(safe):
+                d = ((cands[safe, 0] - actions[i, 0]) / c.v_max) ** 2 + ((cands[safe, 1] - actions[i, 1]) / c.w_max) ** 2
+                k = int(safe[np.argmin(d)])
+                self.decision[i] = 2
             else:  # nothing stays clear: meet the mover as late, then as far, as possible
+                ok = clear_of_static(np.arange(len(cands)))
                 score = first + np.minimum(least, 1.0) / 2.0
-                k = int(np.argmax(np.where(ok_static if ok_static.any() else True, score, -np.inf)))
-                self.last[i] = 3
+                k = int(np.argmax(np.where(ok if ok.any() else True, score, -np.inf)))
+                self.decision[i] = 3
             out[i] = self.plan[i] = cands[k]
             self.interventions[i] += k != 0
         return out

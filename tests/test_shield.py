@@ -55,7 +55,7 @@ def test_a_robot_waiting_in_a_runners_path_gets_out_of_the_way():
     runner = [(4.0, 0.05, -1.2, 0.0, 0.2)]  # a child running straight at the robot, blind to it
     plain = LaserShield(1, LASER.angles, ShieldConfig(min_speed=1e9))  # tracks nothing: the policy's action as is
     assert drive(plain, (0, 0, 0), (0.0, 0.0), runner, steps=40) < 0.0  # waiting: it is run into
-    shield = LaserShield(1, LASER.angles, ShieldConfig(horizon=2.5))
+    shield = LaserShield(1, LASER.angles, ShieldConfig())
     assert drive(shield, (0, 0, 0), (0.0, 0.0), runner, steps=40) > 0.0
     assert shield.interventions[0] > 0
 

@@ -108,3 +108,34 @@ def test_closing_in_penalty_charges_the_shrinking_of_the_gap_not_the_gap():
     assert np.allclose(extra[:, :2].sum(0), 3.0 * shrink, atol=1e-4)  # both robots pay, whoever moved
     assert np.allclose(extra[:, 2], 0.0, atol=1e-6)  # the lone robot pays nothing
     assert np.allclose(gaps[12], gaps[-1]) and np.allclose(extra[12:], 0.0, atol=1e-6)  # close, not closing: free
+
+
+def test_robots_circle_in_rounds_parks_a_finished_robot_until_all_are_done():
+    env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=4, circle_rounds=True, max_steps=150))
+    obs = env.reset(seed=0)
+    scene, slots = env.scenes[0], env.scenes[0].pose[:, :2].copy()
+    finished = {}
+    for t in range(160):
+        g = obs["goal"]  # robot 0 drives straight at its goal, robot 2's slot; the others stand still
+        a = np.zeros((4, 2))
+        a[0] = np.clip(g[0, 0], 0, 0.7) * (abs(g[0, 1]) < 0.3), np.clip(2 * g[0, 1], -1.8, 1.8)
+        parked, before = env.parked.copy(), scene.pose.copy()
+        obs, rew, term, trunc, infos = env.step(a)
+        assert not (term | trunc)[parked].any() and (rew[parked] == 0).all()  # a parked robot's episode is over
+        for i in np.nonzero(term | trunc)[0]:
+            finished[int(i)] = (t, "collision" if infos[i]["collided"] else "timeout" if trunc[i] else "success")
+        if env.restarted.any():
+            break
+        assert np.allclose(scene.pose[parked], before[parked])  # parked robots stand still
+        if env.parked[0]:  # out of the scene: robot 1 neither sees nor measures the parked ones
+            seen = scene.scan(1, ~env.parked)
+            away = scene.pose.copy()
+            scene.pose[env.parked, :2] = 1e3
+            assert np.array_equal(seen, scene.scan(1))
+            scene.pose[:] = away
+            assert env.agent_gaps()[1] == pytest.approx(np.hypot(*(away[1, :2] - away[3, :2])) - 0.36)
+    # robot 0 ran into robot 2 at its goal; both waited while 1 and 3 ran out of time; then all restarted
+    assert finished[0] == finished[2] and finished[0][1] == "collision"
+    assert finished[1] == finished[3] == (149, "timeout")
+    assert env.restarted.all() and not env.parked.any() and (env.steps == 0).all()
+    assert np.allclose(scene.pose[:, :2], slots)

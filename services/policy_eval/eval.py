@@ -59,7 +59,8 @@ SCENARIOS = {
     "circle_crossing10": ({"scenario": "circle_crossing", "people": 10, "num_robots": 10}, True),
     "campus": ({"scenario": "campus", "num_robots": 8}, True),
     "lab": ({"scenario": "lab", "num_robots": 8}, True),
-    "robots_circle": ({"scenario": "robots_circle", "num_robots": 12}, False),
+    # in rounds (VecEnvConfig.circle_rounds): a robot sent back to its slot at once could land on another
+    "robots_circle": ({"scenario": "robots_circle", "num_robots": 12, "circle_rounds": True}, False),
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
@@ -171,8 +172,9 @@ class OrcaController:
             n = scene.n_robots
             goal = env.target[i0:i0 + n]  # the goal, or the carrot on the route in the worlds
             vw = scene.robot_world_velocity()
+            parked = env.parked[i0:i0 + n]  # robots_circle in rounds: out of the scene until the round ends
             for k in range(n):
-                x, y = float(scene.pose[k, 0]), float(scene.pose[k, 1])
+                x, y = (float(scene.pose[k, 0]), float(scene.pose[k, 1])) if not parked[k] else (1e4 + 10.0 * k, 1e4)
                 sim.set_agent_position(k, (x, y))
                 sim.set_agent_velocity(k, (float(vw[k, 0]), float(vw[k, 1])))
                 d = goal[k] - scene.pose[k, :2]
@@ -242,7 +244,8 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
                 hit_unseen[i] |= abs(bearing) > cfg.laser.fov / 2
         xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
         done = term | trunc
-        path += np.where(done, 0.0, np.linalg.norm(xy - prev_xy, axis=1))
+        fresh = done | env.restarted  # episodes that start this step: with a done, or at a new round
+        path += np.where(fresh, 0.0, np.linalg.norm(xy - prev_xy, axis=1))
         for i in np.nonzero(done)[0]:
             if count[i] < quota:
                 inf = infos[i]
@@ -255,7 +258,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
                              "hit_what": hit_what[i] if inf["collided"] else ""})
             count[i] += 1
             path[i], min_person[i], close_steps[i], hit_unseen[i], hit_what[i] = 0.0, np.inf, 0, False, ""
-        controller.observe(env, obs, done)
+        controller.observe(env, obs, fresh)
         prev_xy = xy
     rows = rows[:episodes] if len(rows) > episodes else rows
     return summarise(rows, time.time() - t0)

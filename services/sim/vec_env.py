@@ -54,6 +54,11 @@ class VecEnvConfig:
     # campus/lab: the robot is shown a carrot this far down the shortest path to its goal rather than
     # the goal itself, as the planners feed the policy on the robot (None: the goal, however far)
     route_lookahead: float | None = None
+    # robots_circle: run it in rounds, as Long et al. do: everybody starts together, a robot that is done
+    # waits parked (out of the scene: nobody sees or hits it) until the whole circle is done, then all
+    # start again. False: each robot goes back to its slot at once, which can put it onto a robot that
+    # is passing there (fine for training, not for measuring collisions)
+    circle_rounds: bool = False
     obstacles: int = 6  # random scenario
     arena: float = 10.0  # random scenario side, metres
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -201,6 +206,8 @@ class VecEnv:
         self.routes: list = [None] * n  # per robot: its goal's RouteField when the scene guides it
         self.steps = np.zeros(n, np.int64)
         self.returns = np.zeros(n)
+        self.parked = np.zeros(n, bool)  # circle_rounds: done, waiting for the round to end
+        self.restarted = np.zeros(n, bool)  # robots whose new episode began this step without a done
         for n_r in self._layout:
             spec = _SceneSpec(cfg, n_r, self._rng)
             scene = Scene(spec.statics, spec.groups, n_r, cfg.robot, cfg.laser, cfg.dt, cfg.crowd)
@@ -246,30 +253,39 @@ class VecEnv:
         d = self.target - p[:, :2]
         return np.stack([np.hypot(d[:, 0], d[:, 1]), wrap(np.arctan2(d[:, 1], d[:, 0]) - p[:, 2])], 1)
 
+    def _active(self, s: int) -> np.ndarray | None:
+        """Scene s's robots that take part (None: all of them)."""
+        if not self.parked.any():
+            return None
+        i0 = sum(self._layout[:s])
+        return ~self.parked[i0:i0 + self._layout[s]]
+
     def _obs(self) -> dict:
         scans = np.empty((self.num_envs, self.beams), np.float32)
         for i, s, k in self._iter():
-            scans[i] = self.scenes[s].scan(k)
+            scans[i] = self.scenes[s].scan(k, self._active(s))
         return {"scan": scans, "goal": self._goal_polar().astype(np.float32), "vel": self._vels().astype(np.float32)}
 
     def step(self, actions):
         cfg = self.config
-        actions = np.asarray(actions, np.float64).reshape(self.num_envs, 2)
+        actions = np.where(self.parked[:, None], 0.0, np.asarray(actions, np.float64).reshape(self.num_envs, 2))
         collided = np.zeros(self.num_envs, bool)
         self.events = []  # this step's collision events, "robot" = index in the batch, "scene" = scene index
+        self.restarted[:] = False
         i0 = 0
         for s, scene in enumerate(self.scenes):
             n = len(scene.pose)
-            for e in scene.step(actions[i0:i0 + n]):
+            for e in scene.step(actions[i0:i0 + n], self._active(s)):
                 collided[i0 + e["robot"]] = True
                 self.events.append({**e, "robot": i0 + e["robot"], "scene": s, "in_scene": e["robot"]})
             i0 += n
-        self.steps += 1
+        self.steps += ~self.parked
         xy = self._poses()[:, :2]
-        arrived = (np.hypot(*(self.goal - xy).T) < cfg.goal_tolerance) & ~collided
+        arrived = (np.hypot(*(self.goal - xy).T) < cfg.goal_tolerance) & ~collided & ~self.parked
         # progress towards the target the action was chosen for (the carrot moves on afterwards)
         dist = np.hypot(*(self.target - xy).T)
         reward = np.asarray(cfg.reward_fn(self.dist, dist, arrived, collided, self._vels()[:, 1]), np.float64)
+        reward[self.parked] = 0.0
         if cfg.discomfort_weight > 0:
             short = np.maximum(cfg.discomfort_dist - self.agent_gaps(), 0.0)
             reward -= np.where(arrived | collided, 0.0, cfg.discomfort_weight * short)
@@ -280,7 +296,7 @@ class VecEnv:
         self.target = self._targets()
         self.dist = self._goal_polar()[:, 0]
         terminated = arrived | collided
-        truncated = (self.steps >= cfg.max_steps) & ~terminated
+        truncated = (self.steps >= cfg.max_steps) & ~terminated & ~self.parked
         obs = self._obs()
         infos = [{} for _ in range(self.num_envs)]
         done = np.nonzero(terminated | truncated)[0]
@@ -292,10 +308,18 @@ class VecEnv:
                     "is_success": bool(arrived[i]), "collided": bool(collided[i]),
                     "TimeLimit.truncated": bool(truncated[i]),
                 }
-            self._reset_robots(done)
-            fresh = self._obs()  # auto-reset robots report their new episode's first observation
-            for k in obs:
-                obs[k][done] = fresh[k][done]
+            if self._rounds:
+                self._park(done)
+            else:
+                self._reset_robots(done)
+                fresh = self._obs()  # auto-reset robots report their new episode's first observation
+                for k in obs:
+                    obs[k][done] = fresh[k][done]
+        if self._rounds and self.parked.all():  # the round is over: everybody back to their slots
+            self.restarted[:] = True
+            self.parked[:] = False
+            self._reset_robots(np.arange(self.num_envs))
+            obs = self._obs()
         if cfg.approach_weight > 0:
             self.gap = self._approach_gap()  # after the resets: a new episode starts from its own gap
         return obs, reward.astype(np.float32), terminated, truncated, infos
@@ -314,11 +338,25 @@ class VecEnv:
         """(N,) edge-to-edge distance from each robot to the nearest person or other robot of its scene (inf: none)."""
         r = self.config.robot.radius
         gaps = []
-        for s in self.scenes:
+        for k, s in enumerate(self.scenes):
             d = np.linalg.norm(s.pose[:, None, :2] - s.pose[None, :, :2], axis=-1) - 2 * r
             np.fill_diagonal(d, np.inf)
+            active = self._active(k)
+            if active is not None:
+                d[:, ~active] = np.inf  # parked robots are out of the scene
             gaps.append(d.min(1))
         return np.minimum(self.person_gaps(), np.concatenate(gaps))
+
+    @property
+    def _rounds(self) -> bool:
+        return self.config.circle_rounds and self.config.scenario == "robots_circle"
+
+    def _park(self, idx) -> None:
+        """circle_rounds: robots idx are done; they stand still, out of the scene, until the round ends."""
+        for i, s, k in self._iter():
+            if i in set(int(j) for j in idx):
+                self.scenes[s].set_robot(k, self.scenes[s].pose[k])  # velocity 0
+        self.parked[idx] = True
 
     def _approach_gap(self) -> np.ndarray:
         """agent_gaps capped at approach_dist, so only the closing inside that distance is penalised."""
