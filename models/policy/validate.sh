@@ -1,7 +1,8 @@
 #!/bin/bash
 # Model selection on a validation seed (1; REPORT.md's tables use seed 0): the policy alone in every
 # scenario whose score can still move - campus (300 episodes), lab (200), robots on a circle (100) and
-# both blind crowds (100 each; with people that see the robot the policy is at 99.7% already).
+# both blind crowds (100 each; with people that see the robot the policy is at 99.7% already). The
+# robots circle runs in rounds since the seventh session (eval.SCENARIOS); older rows ran it staggered.
 # PPO's quality swings from one checkpoint to the next, so the committed policy is the best late one
 # by the mean success over these five.
 #   bash models/policy/validate.sh runs/policy/keep/ckpt_*.pt
