@@ -353,10 +353,11 @@ class VecEnv:
 
     def _park(self, idx) -> None:
         """circle_rounds: robots idx are done; they stand still, out of the scene, until the round ends."""
+        idx = set(int(j) for j in idx)
         for i, s, k in self._iter():
-            if i in set(int(j) for j in idx):
+            if i in idx:
                 self.scenes[s].set_robot(k, self.scenes[s].pose[k])  # velocity 0
-        self.parked[idx] = True
+        self.parked[list(idx)] = True
 
     def _approach_gap(self) -> np.ndarray:
         """agent_gaps capped at approach_dist, so only the closing inside that distance is penalised."""
