@@ -66,15 +66,22 @@ def test_go_to_goal_reaches_goal_in_open_circle():
     pytest.fail("did not arrive")
 
 
+def pair_and_loner(gap: float, **shaping) -> VecEnv:
+    """Three robots: 0 and 1 face each other `gap` m edge to edge, 2 stands alone 2.6 m away."""
+    env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=3, **shaping))
+    env.reset(seed=0)
+    scene = env.scenes[0]
+    c, r = env.specs[0].center, env.config.robot.radius
+    scene.set_robot(0, (c[0], c[1], 0.0))
+    scene.set_robot(1, (c[0] + 2 * r + gap, c[1], np.pi))
+    scene.set_robot(2, (c[0], c[1] + 3.0, 0.0))
+    env.gap = env._approach_gap()  # the closing-in term's reference, after the teleports
+    return env
+
+
 def test_discomfort_penalises_a_robot_closer_than_the_comfort_distance():
     def rewards(weight):
-        env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=3, discomfort_weight=weight, discomfort_dist=0.3))
-        env.reset(seed=0)
-        scene = env.scenes[0]
-        c, r = env.specs[0].center, env.config.robot.radius
-        scene.set_robot(0, (c[0], c[1], 0.0))
-        scene.set_robot(1, (c[0] + 2 * r + 0.1, c[1], np.pi))  # 0.1 m edge to edge from robot 0
-        scene.set_robot(2, (c[0], c[1] + 3.0, 0.0))  # alone: 2.6 m from the others
+        env = pair_and_loner(0.1, discomfort_weight=weight, discomfort_dist=0.3)
         gaps = env.agent_gaps()
         return gaps, env.step(np.zeros((3, 2)))[1]
 
@@ -86,14 +93,7 @@ def test_discomfort_penalises_a_robot_closer_than_the_comfort_distance():
 
 def test_closing_in_penalty_charges_the_shrinking_of_the_gap_not_the_gap():
     def run(weight):
-        env = VecEnv(VecEnvConfig(scenario="robots_circle", num_robots=3, approach_weight=weight, approach_dist=1.0))
-        env.reset(seed=0)
-        scene = env.scenes[0]
-        c, r = env.specs[0].center, env.config.robot.radius
-        scene.set_robot(0, (c[0], c[1], 0.0))
-        scene.set_robot(1, (c[0] + 2 * r + 0.8, c[1], np.pi))  # 0.8 m edge to edge, facing robot 0
-        scene.set_robot(2, (c[0], c[1] + 3.0, 0.0))
-        env.gap = env._approach_gap()
+        env = pair_and_loner(0.8, approach_weight=weight, approach_dist=1.0)
         gaps, rewards = [env.agent_gaps()], []
         for k in range(16):  # robot 1 drives at robot 0 for 4 steps, brakes (0.4 s), then everybody holds still
             rewards.append(env.step(np.array([[0, 0], [0.7 if k < 4 else 0.0, 0], [0, 0]]))[1])
