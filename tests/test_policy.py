@@ -229,7 +229,7 @@ def test_committed_checkpoint_is_the_committed_policy():
         np.testing.assert_array_equal(shipped.p[k], resumed.p[k])
 
 
-@pytest.mark.parametrize("name", ["stop", "orca", "policy", "shield"])
+@pytest.mark.parametrize("name", ["stop", "orca", "orca-laser", "policy", "shield"])
 def test_eval_controllers_run(name, tmp_path):
     from services.policy_eval import eval as ev
 
@@ -241,11 +241,21 @@ def test_eval_controllers_run(name, tmp_path):
         export_policy(_torch_model(), path)
         ctrl = (ev.PolicyController if name == "policy" else ev.ShieldedController)(Policy.load(path))
     else:
-        ctrl = ev.OrcaController() if name == "orca" else ev.StopController()
+        ctrl = {"orca": ev.OrcaController, "orca-laser": ev.SensedOrcaController, "stop": ev.StopController}[name]()
     r = ev.evaluate(ctrl, "circle_crossing5", episodes=3, seed=0, max_steps=60)
     assert r["episodes"] >= 3 - 0 and abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
     assert math.isnan(r["min_person_dist"]) or r["min_person_dist"] > -1.0
     assert 0.0 <= r["close_frac"] <= 1.0
+
+
+def test_sensed_orca_crosses_the_circle_on_laser_tracks_alone():
+    """ORCA fed only by the laser tracker still gets the robots across a crowd, without collisions."""
+    from services.policy_eval import eval as ev
+
+    ctrl = ev.SensedOrcaController()
+    r = ev.evaluate(ctrl, "circle_crossing5", episodes=10, seed=0, max_steps=250)
+    assert r["success"] >= 0.8 and r["collision"] == 0.0
+    assert sum(len(t.pos) for t in ctrl.tracker.tracks) > 0  # it did see people and robots
 
 
 def test_eval_cli_markdown(tmp_path):

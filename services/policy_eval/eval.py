@@ -64,7 +64,7 @@ SCENARIOS = {
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
-CONTROLLERS = ("policy", "shield", "orca", "stop")
+CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -146,58 +146,107 @@ class OrcaController:
         self.time_horizon, self.margin, self.jitter = time_horizon, margin, jitter
         self.rng = np.random.default_rng(seed)  # perturbs preferred velocities: breaks symmetric deadlocks
 
-    def reset(self, env, obs):
+    def _new_sim(self, env, scene):
         import pyrvo
 
+        sim = pyrvo.RVOSimulator()
+        sim.set_time_step(env.config.dt)
+        for poly in scene.crowd._obstacles:  # the map's walls and objects: the robot has the map
+            sim.add_obstacle(poly)
+        sim.process_obstacles()
+        return sim
+
+    def _add_robot(self, sim, env):
+        rc = env.config.robot
+        sim.add_agent((0.0, 0.0), 5.0, 10, self.time_horizon, 1.0, rc.radius + self.margin, rc.v_max, (0.0, 0.0))
+
+    def _add_other(self, sim, xy, vel, radius):
+        sim.add_agent((float(xy[0]), float(xy[1])), 5.0, 10, self.time_horizon, 1.0, float(radius) + 0.02, 2.0,
+                      (float(vel[0]), float(vel[1])))
+
+    def reset(self, env, obs):
         self.sims = []
         for scene in env.scenes:
-            sim = pyrvo.RVOSimulator()
-            sim.set_time_step(env.config.dt)
-            for poly in scene.crowd._obstacles:
-                sim.add_obstacle(poly)
-            sim.process_obstacles()
-            r = env.config.robot.radius + self.margin
+            sim = self._new_sim(env, scene)
             for _ in range(scene.n_robots):
-                sim.add_agent((0.0, 0.0), 5.0, 10, self.time_horizon, 1.0, r, env.config.robot.v_max, (0.0, 0.0))
+                self._add_robot(sim, env)
             for p in scene.people():
-                sim.add_agent((float(p[0]), float(p[1])), 5.0, 10, self.time_horizon, 1.0, float(p[4]) + 0.02, 2.0,
-                              (0.0, 0.0))
+                self._add_other(sim, p[:2], (0.0, 0.0), p[4])
             self.sims.append(sim)
 
+    def _set_robot(self, sim, agent, env, scene, k, i):
+        """Robot k of the scene (global index i) as ORCA agent `agent`, preferring to head for its target."""
+        x, y = (float(scene.pose[k, 0]), float(scene.pose[k, 1])) if not env.parked[i] else (1e4 + 10.0 * k, 1e4)
+        sim.set_agent_position(agent, (x, y))
+        sim.set_agent_velocity(agent, tuple(float(u) for u in scene.robot_world_velocity()[k]))
+        d = env.target[i] - scene.pose[k, :2]  # the goal, or the carrot on the route in the worlds
+        dist = float(np.hypot(*d))
+        pv = d / max(dist, 1e-9) * env.config.robot.v_max * min(1.0, dist / 0.5) + self.rng.normal(0.0, self.jitter, 2)
+        sim.set_agent_pref_velocity(agent, (float(pv[0]), float(pv[1])))
+
+    @staticmethod
+    def _drive(sim, agent, yaw, rc) -> tuple[float, float]:
+        """ORCA's holonomic velocity as (v, w) for the differential drive."""
+        vx, vy = sim.get_agent_velocity(agent).to_tuple()
+        sp = math.hypot(vx, vy)
+        err = float(wrap(math.atan2(vy, vx) - yaw)) if sp > 1e-3 else 0.0
+        return sp * max(math.cos(err), 0.0), float(np.clip(3.0 * err, -rc.w_max, rc.w_max))
+
     def act(self, env, obs):
-        rc = env.config.robot
         out = np.zeros((env.num_envs, 2))
         i0 = 0
         for scene, sim in zip(env.scenes, self.sims):
             n = scene.n_robots
-            goal = env.target[i0:i0 + n]  # the goal, or the carrot on the route in the worlds
-            vw = scene.robot_world_velocity()
-            parked = env.parked[i0:i0 + n]  # robots_circle in rounds: out of the scene until the round ends
             for k in range(n):
-                x, y = (float(scene.pose[k, 0]), float(scene.pose[k, 1])) if not parked[k] else (1e4 + 10.0 * k, 1e4)
-                sim.set_agent_position(k, (x, y))
-                sim.set_agent_velocity(k, (float(vw[k, 0]), float(vw[k, 1])))
-                d = goal[k] - scene.pose[k, :2]
-                dist = float(np.hypot(*d))
-                speed = rc.v_max * min(1.0, dist / 0.5)
-                pv = d / max(dist, 1e-9) * speed + self.rng.normal(0.0, self.jitter, 2)
-                sim.set_agent_pref_velocity(k, (float(pv[0]), float(pv[1])))
+                self._set_robot(sim, k, env, scene, k, i0 + k)
             for j, p in enumerate(scene.people()):
                 sim.set_agent_position(n + j, (float(p[0]), float(p[1])))
                 sim.set_agent_velocity(n + j, (float(p[2]), float(p[3])))
                 sim.set_agent_pref_velocity(n + j, (float(p[2]), float(p[3])))
             sim.do_step()
             for k in range(n):
-                vx, vy = sim.get_agent_velocity(k).to_tuple()
-                sp = math.hypot(vx, vy)
-                yaw = scene.pose[k, 2]
-                err = float(wrap(math.atan2(vy, vx) - yaw)) if sp > 1e-3 else 0.0
-                out[i0 + k] = (sp * max(math.cos(err), 0.0), np.clip(3.0 * err, -rc.w_max, rc.w_max))
+                out[i0 + k] = self._drive(sim, k, scene.pose[k, 2], env.config.robot)
             i0 += n
         return out
 
     def observe(self, env, obs, done):
         pass
+
+
+class SensedOrcaController(OrcaController):
+    """ORCA with the robot's own sensors: the map's statics, and people and other robots only as the
+    laser tracks them (the shield's tracker, shared.shield), each with its estimated velocity. The
+    fair classical counterpart of the shielded policy."""
+
+    name = "orca-laser"
+
+    def reset(self, env, obs):
+        rc = env.config.robot
+        self.tracker = LaserShield(env.num_envs, env.config.laser.angles(),
+                                   ShieldConfig(radius=rc.radius, dt=env.config.dt, range_max=env.config.laser.range_max))
+        self.sims = [self._new_sim(env, scene) for scene in env.scenes]
+
+    def act(self, env, obs):
+        poses = np.concatenate([s.pose for s in env.scenes])
+        self.tracker.observe(obs["scan"], poses, env.config.dt)
+        out = np.zeros((env.num_envs, 2))
+        i0 = 0
+        for scene, sim in zip(env.scenes, self.sims):
+            for k in range(scene.n_robots):  # one ORCA problem per robot: what it alone sees
+                t = self.tracker.tracks[i0 + k]
+                sim.clear_agents()
+                self._add_robot(sim, env)
+                self._set_robot(sim, 0, env, scene, k, i0 + k)
+                for xy, vel, r in zip(t.pos, t.vel, t.radius):
+                    self._add_other(sim, xy, vel, r)
+                    sim.set_agent_pref_velocity(sim.get_num_agents() - 1, (float(vel[0]), float(vel[1])))
+                sim.do_step()
+                out[i0 + k] = self._drive(sim, 0, scene.pose[k, 2], env.config.robot)
+            i0 += scene.n_robots
+        return out
+
+    def observe(self, env, obs, done):
+        self.tracker.reset(done)
 
 
 # -- episodes -----------------------------------------------------------------------------------
@@ -332,6 +381,8 @@ def make_controller(name: str, args) -> object:
         return ShieldedController(load_policy(args.policy))
     if name == "orca":
         return OrcaController()
+    if name == "orca-laser":
+        return SensedOrcaController()
     if name == "stop":
         return StopController(args.stop_distance)
     raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS}")
