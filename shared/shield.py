@@ -34,7 +34,6 @@ class ShieldConfig:
     horizon: float = 2.5  # s an action is held in the check
     dt: float = 0.1  # s, the control period
     margin: float = 0.1  # m edge to edge that an action must keep from every mover
-    margin_growth: float = 0.0  # m/s the margin widens with look-ahead time: a mover may turn or speed up
     static_margin: float = 0.03  # m from the scan's other points, for a replacement action
     min_speed: float = 0.3  # m/s: slower tracks are left to the policy
     min_age: int = 3  # scans a track needs before it counts (its velocity has settled)
@@ -177,7 +176,7 @@ class LaserShield:
         future = movers_p[None] + movers_v[None] * t  # (H, M, 2)
         gap = np.linalg.norm(paths[:, :, None] - future[None], axis=-1) - c.radius - movers_r  # (C, H, M)
         gap = gap.min(2)
-        bad = gap < c.margin + c.margin_growth * t[:, 0, 0]
+        bad = gap < c.margin
         first = np.where(bad.any(1), bad.argmax(1), H)
         return first, gap.min(1)
 
