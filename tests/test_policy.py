@@ -258,6 +258,18 @@ def test_sensed_orca_crosses_the_circle_on_laser_tracks_alone():
     assert sum(len(t.pos) for t in ctrl.tracker.tracks) > 0  # it did see people and robots
 
 
+def test_seeds_pool_their_episodes():
+    """Several seeds: each runs its own episodes, and the pooled rates are their episode-weighted mean."""
+    from services.policy_eval import eval as ev
+
+    one = [ev.evaluate(ev.StopController(), "circle_crossing5", episodes=10, seed=sd, max_steps=80) for sd in (0, 1)]
+    both = ev.evaluate(ev.StopController(), "circle_crossing5", episodes=10, seed=[0, 1], max_steps=80)
+    assert both["episodes"] == 20
+    for key in ("success", "collision", "timeout"):
+        assert both["per_seed"][0][key] == one[0][key] and both["per_seed"][1][key] == one[1][key]
+        assert abs(both[key] - (one[0][key] + one[1][key]) / 2) < 1e-12
+
+
 def test_eval_cli_markdown(tmp_path):
     import argparse
 

@@ -1,6 +1,7 @@
-"""`snhi eval-policy`: fixed-seed episodes of the RL policy and two baselines, CrowdNav-style metrics.
+"""`snhi eval-policy`: fixed-seed episodes of the RL policy and the baselines, CrowdNav-style metrics.
 
     snhi eval-policy                                  # models/policy/policy.npz, 100 episodes a scenario
+    snhi eval-policy --scenarios campus --episodes 400 --seed 0,2,3   # 400 on each seed, pooled
     snhi eval-policy --episodes 500 --markdown models/policy/eval.md --json eval.json
     snhi eval-policy --policy runs/policy/ckpt_0001234567.pt   # a training checkpoint (needs torch)
 
@@ -11,6 +12,8 @@ Controllers, all run on the same scenarios and seeds:
 - `orca`: the robot follows its goal with ORCA (pyrvo) and sees every person's and robot's true
   position and velocity (privileged, as CrowdNav's ORCA baseline), the holonomic ORCA velocity
   turned into (v, w) for the differential drive;
+- `orca-laser`: the same ORCA with the shielded policy's sensors: the map, and people and other
+  robots only as the shield's laser tracker sees them, with its velocity estimates;
 - `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
   the front +-60 deg is under --stop-distance.
 
@@ -36,6 +39,7 @@ import os
 import time
 from collections import Counter
 from pathlib import Path
+from typing import Sequence
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -250,15 +254,29 @@ class SensedOrcaController(OrcaController):
 
 
 # -- episodes -----------------------------------------------------------------------------------
-def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps: int | None = None,
+def evaluate(controller, scenario: str, episodes: int, seed: int | Sequence[int] = 0, max_steps: int | None = None,
              invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD) -> dict:
-    """invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it).
+    """seed: one seed, or several: `episodes` on each, pooled (a seed draws the crowd, and seeds differ
+    by more than one seed's binomial interval), with each seed's rates under "per_seed".
+    invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it).
     route_lookahead: in campus and lab every controller steers at a carrot this far down the shortest
     path to its goal, as the robot's planners feed it (None: straight at the goal)."""
     kw, has_people = SCENARIOS[scenario]
     cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
                        route_lookahead=route_lookahead or None,
                        laser=LaserConfig(fov=getattr(controller, "fov", math.pi)))  # the policy's own laser
+    seeds = [seed] if isinstance(seed, int) else list(seed)
+    t0 = time.time()
+    per_seed = {sd: _episodes(controller, cfg, has_people, episodes, sd) for sd in seeds}
+    out = summarise([r for rows in per_seed.values() for r in rows], time.time() - t0)
+    if len(seeds) > 1:
+        out["per_seed"] = {sd: {k: v for k, v in summarise(rows, 0.0).items() if k in ("success", "collision", "timeout")}
+                           for sd, rows in per_seed.items()}
+    return out
+
+
+def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, seed: int) -> list[dict]:
+    """One row per episode of `controller` in a fresh VecEnv(cfg) reset with `seed`."""
     env = VecEnv(cfg)
     obs = env.reset(seed=seed)
     controller.reset(env, obs)
@@ -272,7 +290,6 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
     prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
     hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
     hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
-    t0 = time.time()
     step_cap = quota * cfg.max_steps + 10
     for _ in range(step_cap):
         if (count >= quota).all():
@@ -309,8 +326,7 @@ def evaluate(controller, scenario: str, episodes: int, seed: int = 0, max_steps:
             path[i], min_person[i], close_steps[i], hit_unseen[i], hit_what[i] = 0.0, np.inf, 0, False, ""
         controller.observe(env, obs, fresh)
         prev_xy = xy
-    rows = rows[:episodes] if len(rows) > episodes else rows
-    return summarise(rows, time.time() - t0)
+    return rows[:episodes]
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -393,7 +409,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and controller")
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help=f"comma-separated: {', '.join(SCENARIOS)}")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"comma-separated: {', '.join(CONTROLLERS)}")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=lambda t: [int(x) for x in t.split(",")], default=[0],
+                        help="seed, or comma-separated seeds: --episodes on each, pooled (e.g. 0,2,3)")
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
     parser.add_argument("--world-max-steps", type=int, default=900,
                         help="episode limit in campus and lab (goals there are 5-40 m apart)")
@@ -433,6 +450,9 @@ def run(args) -> int:
                   f"time {fmt(r['time_to_goal'])} s path {fmt(r['path_length'])} m "
                   f"min-person {fmt(r['min_person_dist'])} m close {fmt(r['close_frac'], True)} ({r['seconds']:.0f} s)",
                   flush=True)
+            for sd, q in r.get("per_seed", {}).items():
+                print(f"{'':18s} {'':7s} seed {sd}: success {fmt(q['success'], True)} collision "
+                      f"{fmt(q['collision'], True)} timeout {fmt(q['timeout'], True)}", flush=True)
     table = markdown(results, args.episodes)
     print()
     print(table)
