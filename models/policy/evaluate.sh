@@ -1,6 +1,6 @@
 #!/bin/bash
 # The evaluation behind models/policy/REPORT.md: the policy, the policy behind the safety shield and
-# both baselines, seed 0, three processes side by side on 2 cores (about 25 minutes). Campus and lab get 400 episodes: their
+# the three baselines, seed 0, three processes side by side on 2 cores (about 25 minutes). Campus and lab get 400 episodes: their
 # collision rates sit near the 2% target, where 200 episodes (4 vs 6 collisions) cannot tell.
 # Results go to runs/policy/eval_{crossing,blind,campus,lab}.{json,md,log}
 #   bash models/policy/evaluate.sh [POLICY.npz]
