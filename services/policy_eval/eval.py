@@ -165,8 +165,10 @@ class OrcaController:
         sim.add_agent((0.0, 0.0), 5.0, 10, self.time_horizon, 1.0, rc.radius + self.margin, rc.v_max, (0.0, 0.0))
 
     def _add_other(self, sim, xy, vel, radius):
-        sim.add_agent((float(xy[0]), float(xy[1])), 5.0, 10, self.time_horizon, 1.0, float(radius) + 0.02, 2.0,
-                      (float(vel[0]), float(vel[1])))
+        """A person or another robot, expected to keep its velocity."""
+        vel = (float(vel[0]), float(vel[1]))
+        sim.add_agent((float(xy[0]), float(xy[1])), 5.0, 10, self.time_horizon, 1.0, float(radius) + 0.02, 2.0, vel)
+        sim.set_agent_pref_velocity(sim.get_num_agents() - 1, vel)
 
     def reset(self, env, obs):
         self.sims = []
@@ -243,7 +245,6 @@ class SensedOrcaController(OrcaController):
                 self._set_robot(sim, 0, env, scene, k, i0 + k)
                 for xy, vel, r in zip(t.pos, t.vel, t.radius):
                     self._add_other(sim, xy, vel, r)
-                    sim.set_agent_pref_velocity(sim.get_num_agents() - 1, (float(vel[0]), float(vel[1])))
                 sim.do_step()
                 out[i0 + k] = self._drive(sim, 0, scene.pose[k, 2], env.config.robot)
             i0 += scene.n_robots
