@@ -169,6 +169,28 @@ def test_short_training_run(tmp_path):
     assert out["state"]["update"] >= 3
 
 
+def test_parked_robots_steps_are_left_out_of_the_update(tmp_path):
+    """Robots circle in rounds: a robot that is done waits parked, and PPO learns only from the others."""
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import ActorCritic, Args, MixEnv, RunningStd, _loop
+
+    args = Args(stage1_steps=0, total_steps=1, n_steps=32, epochs=1, minibatch=64, max_episode_steps=400,
+                circle_rounds=True, checkpoint_every=1e9)
+    layout = ObsLayout()
+    env = MixEnv("robots_circle:4", seed=0, max_steps=400, options={"circle_rounds": True})
+    o = env.reset()
+    env.envs[0]._park([0, 1])  # two robots done at once; the other two take far longer than 32 steps
+    builder = ObservationBuilder(env.num_envs, layout)
+    obs = builder.reset(o["scan"], o["goal"], o["vel"])
+    model = ActorCritic(layout)
+    state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 2, "ret_rms": RunningStd().state()}
+    _loop(args, model, torch.optim.Adam(model.parameters()), state, RunningStd(), lambda stage: (env, builder, obs),
+          lambda s: None, np.random.default_rng(0))
+    assert state["step"] == 32 * 4  # every robot-step counts as experience gathered...
+    assert env.parked[:2].all() and not env.parked[2:].any()
+    assert state["learnt_frac"] == 0.5  # ...but only the two driving robots' are learnt from
+
+
 def test_resume_falls_back_to_a_committed_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from models.policy.train_ppo import latest_checkpoint

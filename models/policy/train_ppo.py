@@ -74,6 +74,9 @@ class Args:
     # robot shrinks while it is under dist; 0 is off
     approach_weight: float = 0.0
     approach_dist: float = 1.0
+    # robots_circle in rounds (VecEnvConfig.circle_rounds), as eval-policy runs it: all robots start
+    # together and a robot that is done waits parked; its parked steps are left out of the PPO update
+    circle_rounds: bool = False
     # the laser's field of view in degrees (Long et al.: 180). Resuming a checkpoint trained with
     # another one widens its first layer (widen_fov) and starts a fresh optimiser
     laser_fov: float = 180.0
@@ -190,13 +193,14 @@ class MixEnv:
     """Several VecEnvs side by side as one batch of robots (every robot shares the policy)."""
 
     def __init__(self, spec: str, seed: int, max_steps: int, route_lookahead: float | None = None,
-                 shaping: dict | None = None, laser: LaserConfig = LaserConfig()):
-        """shaping: reward terms on top of Long et al.'s, as VecEnvConfig fields (discomfort_*, approach_*)."""
+                 options: dict | None = None, laser: LaserConfig = LaserConfig()):
+        """options: VecEnvConfig fields for every scene: reward terms on top of Long et al.'s (discomfort_*,
+        approach_*), circle_rounds."""
         self.envs, self.labels = [], []
         for k, (sc, n, people, blind) in enumerate(parse_mix(spec)):
             env = VecEnv(VecEnvConfig(scenario=sc, num_robots=n, people=people, max_steps=max_steps,
                                       people_see_robot=not blind, route_lookahead=route_lookahead,
-                                      laser=laser, **(shaping or {})))
+                                      laser=laser, **(options or {})))
             self.envs.append(env)
             label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
             self.labels += [label] * n
@@ -217,6 +221,16 @@ class MixEnv:
         cat = lambda j: np.concatenate([o[j] for o in out])
         infos = [inf for o in out for inf in o[4]]
         return obs, cat(1), cat(2), cat(3), infos
+
+    @property
+    def parked(self) -> np.ndarray:
+        """(N,) robots waiting, done, for their circle's round to end (circle_rounds)."""
+        return np.concatenate([e.parked for e in self.envs])
+
+    @property
+    def restarted(self) -> np.ndarray:
+        """(N,) robots whose new episode began at the last step without a done (a new round)."""
+        return np.concatenate([e.restarted for e in self.envs])
 
 
 class RunningStd:
@@ -377,7 +391,8 @@ def train(args: Args, log=print) -> dict:
     def make_env(stage):
         spec = args.stage1 if stage == 1 else args.stage2
         env = MixEnv(spec, args.seed + 7919 * state["update"] + stage, args.max_episode_steps, args.route_lookahead,
-                     {k: getattr(args, k) for k in ("discomfort_weight", "discomfort_dist", "approach_weight", "approach_dist")},
+                     {k: getattr(args, k) for k in ("discomfort_weight", "discomfort_dist", "approach_weight", "approach_dist",
+                                                    "circle_rounds")},
                      LaserConfig(fov=layout.fov))
         o = env.reset()
         b = ObservationBuilder(env.num_envs, layout)
@@ -429,6 +444,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
         b_val = np.zeros((T + 1, N), np.float32)
         b_rew = np.zeros((T, N), np.float32)
         b_done = np.zeros((T, N), np.float32)
+        b_alive = np.ones((T, N), bool)  # False: a parked robot's step, which its actions cannot change
         t0 = time.time()
         for t in range(T):
             with torch.no_grad():
@@ -439,12 +455,13 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
             b_scan[t], b_other[t] = obs["scan"], obs["other"]
             b_act[t], b_logp[t], b_val[t] = act.numpy(), logp.numpy(), val.numpy()
             a = act.numpy().astype(np.float64)
+            b_alive[t] = alive = ~env.parked
             o, rew, term, trunc, infos = env.step(a)
             done = term | trunc
             rew = rew.astype(np.float64)
             if args.norm_reward:
                 disc_ret = disc_ret * args.gamma + rew
-                ret_rms.update(disc_ret)
+                ret_rms.update(disc_ret[alive])
                 rew = np.clip(rew / np.sqrt(ret_rms.var + 1e-8), -10, 10)
                 disc_ret[done] = 0.0
             tr = np.nonzero(trunc & ~term)[0]
@@ -457,7 +474,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                     _, _, tv = model(torch.from_numpy(tobs["scan"]), torch.from_numpy(tobs["other"]))
                 rew[tr] += args.gamma * tv.numpy()
             b_rew[t], b_done[t] = rew, done
-            obs = builder.step(o["scan"], o["goal"], o["vel"], done)
+            obs = builder.step(o["scan"], o["goal"], o["vel"], done | env.restarted)
             for i in np.nonzero(done)[0]:
                 inf = infos[i]
                 res = (float(inf["is_success"]), float(inf["collided"]), float(inf["TimeLimit.truncated"]),
@@ -477,12 +494,14 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
         ret = adv + b_val[:T]
         t1 = time.time()
         env_time += t1 - t0
-        # PPO update
-        B = T * N
-        f_scan = torch.from_numpy(b_scan.reshape(B, layout.frames, layout.beams))
-        f_other = torch.from_numpy(b_other.reshape(B, 4))
-        f_act, f_logp = torch.from_numpy(b_act.reshape(B, 2)), torch.from_numpy(b_logp.reshape(B))
-        f_adv, f_ret = torch.from_numpy(adv.reshape(B)), torch.from_numpy(ret.reshape(B))
+        # PPO update, on the steps where the robot was in the scene (parked steps end no GAE chain that
+        # matters: the arrival before them is a done, and the round's restart starts a fresh one)
+        keep = np.nonzero(b_alive.reshape(T * N))[0]
+        B = len(keep)
+        f_scan = torch.from_numpy(b_scan.reshape(T * N, layout.frames, layout.beams)[keep])
+        f_other = torch.from_numpy(b_other.reshape(T * N, 4)[keep])
+        f_act, f_logp = torch.from_numpy(b_act.reshape(T * N, 2)[keep]), torch.from_numpy(b_logp.reshape(T * N)[keep])
+        f_adv, f_ret = torch.from_numpy(adv.reshape(T * N)[keep]), torch.from_numpy(ret.reshape(T * N)[keep])
         stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "n": 0}
         stop = False
         for _ in range(args.epochs):
@@ -516,7 +535,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
             if stop:
                 break
         learn_time += time.time() - t1
-        state["step"] += B
+        state["step"] += T * N
+        state["learnt_frac"] = B / (T * N)  # below 1 while robots wait parked (circle_rounds)
         state["update"] += 1
         now = time.time()
         state["seconds"] = seconds0 + now - t_start
@@ -531,7 +551,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                  "success": float(r[:, 0].mean()), "collision": float(r[:, 1].mean()),
                  "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
-                 "lr": opt.param_groups[0]["lr"], "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
+                 "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"], "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
                  "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
             state["history"].append(h)
