@@ -551,7 +551,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                  "success": float(r[:, 0].mean()), "collision": float(r[:, 1].mean()),
                  "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
-                 "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"], "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
+                 "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"],
+                 "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
                  "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
             state["history"].append(h)
