@@ -40,7 +40,9 @@ def test_say_prints_the_replies_and_ends_with_the_task(router):
         task_pub, status_pub = nlp.publisher(keys.TASK), nlp.publisher(keys.STATUS)
 
         def answer(ins: messages.Instruction) -> None:
+            # Both of say's subscriptions must have reached us (on a loaded machine they arrive apart).
             task_pub.wait_for_subscribers(5.0)
+            status_pub.wait_for_subscribers(5.0)
             task_pub.put(messages.Task(task_id="t7", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
                                        instruction=ins.text, instruction_id=ins.id))
             status_pub.put(messages.Status(node="onboard", state=messages.State.NAVIGATING, task_id="t7"))
