@@ -191,6 +191,45 @@ def test_parked_robots_steps_are_left_out_of_the_update(tmp_path):
     assert state["learnt_frac"] == 0.5  # ...but only the two driving robots' are learnt from
 
 
+def test_anchor_holds_the_policy_to_a_reference_except_on_free_scenes():
+    """--anchor: the behaviour-cloning term pulls the action means towards a frozen checkpoint's on
+    the scenes it holds, and leaves the scenes in --anchor-free alone."""
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import ActorCritic, Args, MixEnv, RunningStd, _loop
+
+    layout = ObsLayout()
+    scan, other = (torch.from_numpy(x) for x in _inputs(16))
+
+    def gap_after(anchor_free: str) -> tuple[float, float]:
+        torch.manual_seed(0)
+        model = ActorCritic(layout)
+        anchor = ActorCritic(layout)
+        anchor.load_state_dict(model.state_dict())
+        with torch.no_grad():
+            anchor.mu.bias += torch.tensor([0.8, -0.8])  # the reference drives differently everywhere
+        def gap() -> float:
+            with torch.no_grad():
+                d = (model.act_mean(scan, other) - anchor.act_mean(scan, other)) / (torch.exp(anchor.log_std) * anchor.scale)
+            return float((d ** 2).sum(1).mean())
+
+        before = gap()
+        args = Args(stage1_steps=0, total_steps=4 * 32 * 4, n_steps=32, epochs=2, minibatch=64, max_episode_steps=50,
+                    anchor_coef=20.0, anchor_free=anchor_free, checkpoint_every=1e9)
+        env = MixEnv("random:4", seed=0, max_steps=50)
+        o = env.reset()
+        builder = ObservationBuilder(env.num_envs, layout)
+        obs = builder.reset(o["scan"], o["goal"], o["vel"])
+        state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 2, "ret_rms": RunningStd().state()}
+        _loop(args, model, torch.optim.Adam(model.parameters(), lr=1e-3), state, RunningStd(),
+              lambda stage: (env, builder, obs), lambda s: None, np.random.default_rng(0), anchor.requires_grad_(False))
+        return before, gap()
+
+    before, held = gap_after("robots_circle")
+    _, free = gap_after("random")
+    assert held < 0.5 * before  # pulled towards the reference
+    assert free > 0.8 * before  # a free scene is not
+
+
 def test_resume_falls_back_to_a_committed_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from models.policy.train_ppo import latest_checkpoint

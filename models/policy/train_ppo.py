@@ -80,6 +80,13 @@ class Args:
     # the laser's field of view in degrees (Long et al.: 180). Resuming a checkpoint trained with
     # another one widens its first layer (widen_fov) and starts a fresh optimiser
     laser_fov: float = 180.0
+    # behaviour anchor: a frozen checkpoint whose action means the policy is held to, as a
+    # behaviour-cloning term anchor_coef * 0.5 * |(mean - anchor mean) / anchor std|^2 on the rollout's
+    # own states, for every scene but those in anchor_free - so a fine-tune learns those scenes without
+    # forgetting the others ("" is off)
+    anchor: str = ""
+    anchor_coef: float = 1.0
+    anchor_free: str = "robots_circle"  # comma-separated scene labels (as in by_scenario) left free
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -398,8 +405,14 @@ def train(args: Args, log=print) -> dict:
         b = ObservationBuilder(env.num_envs, layout)
         return env, b, b.reset(o["scan"], o["goal"], o["vel"])
 
+    anchor = None
+    if args.anchor:
+        anchor = ActorCritic(layout, args.shared_trunk)
+        anchor.load_state_dict(torch.load(args.anchor, weights_only=False)["model"])
+        anchor.requires_grad_(False)
+        log(f"anchored to {args.anchor} (coef {args.anchor_coef:g}) on every scene but {args.anchor_free}")
     try:
-        _loop(args, model, opt, state, ret_rms, make_env, log, rng)
+        _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep what was learnt since the last checkpoint
         if state["update"] > 0:
             state["ret_rms"] = ret_rms.state()
@@ -410,7 +423,7 @@ def train(args: Args, log=print) -> dict:
     return {"state": state, "checkpoint": path, "model": model}
 
 
-def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
+def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCritic | None = None):
     layout = model.layout
     stage = 1 if state["step"] < args.stage1_steps else 2
     env, builder, obs = make_env(stage)
@@ -502,7 +515,14 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
         f_other = torch.from_numpy(b_other.reshape(T * N, 4)[keep])
         f_act, f_logp = torch.from_numpy(b_act.reshape(T * N, 2)[keep]), torch.from_numpy(b_logp.reshape(T * N)[keep])
         f_adv, f_ret = torch.from_numpy(adv.reshape(T * N)[keep]), torch.from_numpy(ret.reshape(T * N)[keep])
-        stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "n": 0}
+        if anchor is not None:
+            free = set(args.anchor_free.split(","))
+            held = np.tile([lab not in free for lab in env.labels], T)[keep]
+            f_held = torch.from_numpy(held.astype(np.float32))
+            with torch.no_grad():
+                f_ref = torch.cat([anchor.act_mean(sc, ot) for sc, ot in zip(f_scan.split(2048), f_other.split(2048))])
+                ref_std = torch.exp(anchor.log_std) * anchor.scale
+        stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "anchor": 0.0, "n": 0}
         stop = False
         for _ in range(args.epochs):
             perm = torch.from_numpy(rng.permutation(B))
@@ -518,6 +538,11 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                 vf = 0.5 * ((val - f_ret[mb]) ** 2).mean()
                 ent = dist.entropy().sum(1).mean()
                 loss = pg + args.vf_coef * vf - args.ent_coef * ent
+                if anchor is not None:
+                    gap = 0.5 * (((mean - f_ref[mb]) / ref_std) ** 2).sum(1)
+                    bc = (gap * f_held[mb]).sum() / f_held[mb].sum().clamp(min=1.0)
+                    loss = loss + args.anchor_coef * bc
+                    stats["anchor"] += float(bc.detach())
                 opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
@@ -553,13 +578,14 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng):
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
                  "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"],
                  "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
+                 "anchor": stats["anchor"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
                  "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
             state["history"].append(h)
             per = " ".join(f"{k}={v:.2f}" for k, v in h["by_scenario"].items())
             log(f"[{h['minutes']:6.1f} min] step {state['step']:>10,} stage {stage} | success {h['success']:.2f} "
                 f"coll {h['collision']:.2f} timeout {h['timeout']:.2f} return {h['return']:6.2f} | {sps:5.0f} steps/s "
-                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
+                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} anchor {h['anchor']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
         if now - t_ck >= args.checkpoint_every:
             path = save_checkpoint(args, model, opt, state)
             log(f"checkpoint {path} (+ {args.export}, {args.curves})")
