@@ -20,6 +20,10 @@ of the discounted return. Stage 1: random scenes (boxes and cylinders, 4 robots 
 of circle crossing with 5 and 10 people (most of them blind to the robot, CrowdNav's protocol),
 robots on a circle, random scenes, campus and lab.
 
+Fine-tunes from the committed policy can hold it to its own behaviour with --anchor CHECKPOINT: a
+behaviour-cloning term on the rollout's states keeps the action means near the frozen checkpoint's on
+every scene but those in --anchor-free (by default the robots circle, the one left to learn).
+
 Each checkpoint (every --checkpoint-every seconds, under runs/policy/) also rewrites the exported
 numpy policy models/policy/policy.npz (see shared/policy.py) and models/policy/curves.png.
 """
