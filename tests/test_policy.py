@@ -207,6 +207,7 @@ def test_anchor_holds_the_policy_to_a_reference_except_on_free_scenes():
         anchor.load_state_dict(model.state_dict())
         with torch.no_grad():
             anchor.mu.bias += torch.tensor([0.8, -0.8])  # the reference drives differently everywhere
+
         def gap() -> float:
             with torch.no_grad():
                 d = (model.act_mean(scan, other) - anchor.act_mean(scan, other)) / (torch.exp(anchor.log_std) * anchor.scale)
