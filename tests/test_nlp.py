@@ -208,6 +208,7 @@ def test_the_service_over_zenoh(router):
             assert wait_until(lambda: (node.spin_once(0.05), any(s.reason.startswith("ready") for s in statuses))[1],
                               90.0), output(nlp)
             pub = node.publisher(keys.INSTRUCTION)
+            assert pub.wait_for_subscribers(10.0)
             pub.put(messages.Instruction(text="go to the canteen and keep away from people", id="i1"))
             assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
             assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"

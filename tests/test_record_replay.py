@@ -99,7 +99,7 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file(router, tmp_path):
     sent = []
     with router.node("source") as src:
         pub = src.publisher(keys.ODOM)
-        time.sleep(0.3)
+        assert pub.wait_for_subscribers(10.0)
         for i in range(150):  # 1.5 s at 100 Hz
             msg = messages.encode(messages.Odometry(x=float(i), y=0.0, yaw=0.0))
             pub.put(msg)

@@ -38,7 +38,7 @@ def test_malformed_samples_are_counted_and_dropped_and_the_node_keeps_going(rout
         rx.subscribe(keys.ODOM, got.append)
         pub = tx.publisher(keys.ODOM)
         junk = tx.publisher(keys.ODOM.key("tb1"))
-        time.sleep(0.5)
+        assert pub.wait_for_subscribers(10.0) and junk.wait_for_subscribers(10.0)
         for payload in (b"\x00garbage", messages.encode(messages.VelocityCommand(v=1, w=0)), b""):
             junk.put(payload)
         pub.put(messages.Odometry(x=1.0, y=2.0, yaw=0.0))
@@ -59,7 +59,7 @@ def test_handler_errors_are_counted_not_fatal(router):
 
         rx.subscribe(keys.CMD_VEL, handler)
         pub = tx.publisher(keys.CMD_VEL)
-        time.sleep(0.5)
+        assert pub.wait_for_subscribers(10.0)
         pub.put(messages.VelocityCommand(v=0.1, w=0.0))
         pub.put(messages.VelocityCommand(v=0.2, w=0.0))
         assert wait_until(lambda: (rx.spin_once(0.05), len(seen) == 2)[1])
@@ -71,7 +71,7 @@ def test_latest_subscription_keeps_only_the_newest(router):
         got = []
         rx.subscribe(keys.ODOM, got.append, latest=True)
         pub = tx.publisher(keys.ODOM)
-        time.sleep(0.5)
+        assert pub.wait_for_subscribers(10.0)
         for i in range(20):
             pub.put(messages.Odometry(x=float(i), y=0.0, yaw=0.0))
         assert wait_until(lambda: rx.counters.get("odom.received") == 20)
@@ -102,7 +102,7 @@ def test_status_sees_live_nodes_with_counters_and_forgets_dead_ones(router, tmp_
         assert wait_until(lambda: "tb1/recorder" in _status(router)["nodes"], 20.0), output(rec)
         with router.node("sender") as tx:
             pub = tx.publisher(keys.ODOM)
-            time.sleep(0.5)
+            assert pub.wait_for_subscribers(10.0)
             for _ in range(5):
                 pub.put(messages.Odometry(x=0.0, y=0.0, yaw=0.0))
             assert wait_until(lambda: _status(router)["nodes"]["tb1/recorder"]["counters"].get("recorded.received") == 5)
