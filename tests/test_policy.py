@@ -231,6 +231,39 @@ def test_anchor_holds_the_policy_to_a_reference_except_on_free_scenes():
     assert free > 0.8 * before  # a free scene is not
 
 
+def test_shield_in_the_loop_replaces_actions_and_frees_them_from_the_anchor():
+    """--shield: the robots drive behind the laser shield during training; the steps where it replaced
+    the sampled action are counted, and the anchor leaves them free."""
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import ActorCritic, Args, MixEnv, RunningStd, _loop, anchor_held
+
+    layout = ObsLayout()
+
+    def rollout(shield: bool) -> dict:
+        torch.manual_seed(0)
+        model = ActorCritic(layout)
+        with torch.no_grad():
+            model.mu.bias += torch.tensor([3.0, 0.0])  # straight ahead at full speed, into the crowd
+        args = Args(stage1_steps=0, total_steps=64 * 2, n_steps=64, epochs=1, minibatch=64, max_episode_steps=200,
+                    shield=shield, shield_penalty=0.5, anchor_coef=1.0, anchor_free="none", checkpoint_every=1e9)
+        env = MixEnv("circle_crossing10-blind:2", seed=0, max_steps=200)
+        o = env.reset()
+        builder = ObservationBuilder(env.num_envs, layout)
+        obs = builder.reset(o["scan"], o["goal"], o["vel"])
+        state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 2, "ret_rms": RunningStd().state()}
+        anchor = ActorCritic(layout)
+        anchor.load_state_dict(model.state_dict())
+        _loop(args, model, torch.optim.Adam(model.parameters()), state, RunningStd(), lambda stage: (env, builder, obs),
+              lambda s: None, np.random.default_rng(0), anchor.requires_grad_(False))
+        return state
+
+    assert rollout(shield=False)["shielded_frac"] == 0.0
+    assert rollout(shield=True)["shielded_frac"] > 0.0  # ten people walking through the robot's path
+    shielded = np.array([[False, True, False], [False, False, False]])
+    held = anchor_held(["campus", "campus", "robots_circle"], "robots_circle", shielded)
+    assert held.tolist() == [[True, False, False], [True, True, False]]
+
+
 def test_resume_falls_back_to_a_committed_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from models.policy.train_ppo import latest_checkpoint

@@ -147,6 +147,19 @@ def test_people_reach_goals_and_avoid_walls():
     assert (clear > r - 0.1).all()  # ORCA keeps them out of walls and objects
 
 
+def test_people_spawn_beside_robots_that_fill_their_spawn_region():
+    """Robots standing in a small spawn region (the campus cafe, 2 x 1.5 m) push its people nearer
+    than the usual keep-out, never onto the robots (a training run once stopped here)."""
+    sim = Simulation("campus", seed=1, config=SimConfig(camera_enabled=False))
+    crowd = sim._scene.crowd
+    cafe = next(g for g in crowd.groups if g.name == "cafe_visitors")
+    robots = np.array([[30.5, 22.25], [31.5, 22.25]])
+    crowd.reset(np.random.default_rng(0), keep_out=robots, keep_out_dist=0.98)
+    mine = crowd.group_of == crowd.groups.index(cafe)
+    d = np.linalg.norm(crowd.pos[mine, None] - robots[None], axis=-1)
+    assert mine.sum() == cafe.count and (d > 0.18 + crowd.radius[mine, None]).all()
+
+
 def test_multi_robot_laser_and_collision(tmp_path):
     cfg = SimConfig(people=False, camera_enabled=False, robot_starts=((2.0, 2.0, 0.0), (4.0, 2.0, math.pi)))
     sim = Simulation(make_world(tmp_path), config=cfg)

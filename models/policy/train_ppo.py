@@ -23,6 +23,10 @@ robots on a circle, random scenes, campus and lab.
 Fine-tunes from the committed policy can hold it to its own behaviour with --anchor CHECKPOINT: a
 behaviour-cloning term on the rollout's states keeps the action means near the frozen checkpoint's on
 every scene but those in --anchor-free (by default the robots circle, the one left to learn).
+With --shield every robot drives behind the laser safety shield (shared/shield.py), as the onboard
+process runs the policy: the shield is part of the environment, so PPO learns from the policy's own
+sampled actions and the states the shield's replacements lead to; --shield-penalty charges each step
+the shield had to replace the action, and the anchor leaves those steps free.
 
 Each checkpoint (every --checkpoint-every seconds, under runs/policy/) also rewrites the exported
 numpy policy models/policy/policy.npz (see shared/policy.py) and models/policy/curves.png.
@@ -49,7 +53,7 @@ import torch
 from torch import nn
 
 from services.sim.laser import LaserConfig
-from services.sim.vec_env import VecEnv, VecEnvConfig
+from services.sim.vec_env import VecEnv, VecEnvConfig, laser_shield
 from shared.policy import ObservationBuilder, ObsLayout, Policy
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -91,6 +95,11 @@ class Args:
     anchor: str = ""
     anchor_coef: float = 1.0
     anchor_free: str = "robots_circle"  # comma-separated scene labels (as in by_scenario) left free
+    # drive behind the laser safety shield (shared.shield), as onboard; the reward loses shield_penalty
+    # each step the shield replaced the policy's action, and those steps are free of the anchor (its
+    # action there is the one the shield vetoed)
+    shield: bool = False
+    shield_penalty: float = 0.0
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -221,17 +230,27 @@ class MixEnv:
 
     def reset(self):
         obs = [e.reset(seed=self.seed * 1000 + k) for k, e in enumerate(self.envs)]
-        return {key: np.concatenate([o[key] for o in obs]) for key in obs[0]}
+        self.obs = {key: np.concatenate([o[key] for o in obs]) for key in obs[0]}
+        return self.obs
 
     def step(self, actions):
         out, i0 = [], 0
         for e in self.envs:
             out.append(e.step(actions[i0:i0 + e.num_envs]))
             i0 += e.num_envs
-        obs = {key: np.concatenate([o[0][key] for o in out]) for key in out[0][0]}
+        self.obs = {key: np.concatenate([o[0][key] for o in out]) for key in out[0][0]}  # the latest, raw
         cat = lambda j: np.concatenate([o[j] for o in out])
         infos = [inf for o in out for inf in o[4]]
-        return obs, cat(1), cat(2), cat(3), infos
+        return self.obs, cat(1), cat(2), cat(3), infos
+
+    def shield(self):
+        """The laser safety shield for every robot (services.sim.vec_env.laser_shield)."""
+        return laser_shield(self.cfg, self.num_envs)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 3) robot poses x, y, yaw: the odometry the shield tracks movers in."""
+        return np.concatenate([s.pose for e in self.envs for s in e.scenes])
 
     @property
     def parked(self) -> np.ndarray:
@@ -427,10 +446,18 @@ def train(args: Args, log=print) -> dict:
     return {"state": state, "checkpoint": path, "model": model}
 
 
+def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray) -> np.ndarray:
+    """(T, N) the rollout steps the anchor holds: every robot's whose scene is not in anchor_free
+    (comma-separated labels), except the steps where the shield replaced the action (shielded, (T, N))."""
+    free = set(anchor_free.split(","))
+    return np.array([lab not in free for lab in labels])[None] & ~shielded
+
+
 def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCritic | None = None):
     layout = model.layout
     stage = 1 if state["step"] < args.stage1_steps else 2
     env, builder, obs = make_env(stage)
+    shield = env.shield() if args.shield else None
     N, T = env.num_envs, args.n_steps
     log(f"stage {stage}: {N} robots ({args.stage1 if stage == 1 else args.stage2}), batch {N * T}")
     recent = deque(maxlen=400)
@@ -445,6 +472,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         if stage == 1 and state["step"] >= args.stage1_steps:
             stage = state["stage"] = 2
             env, builder, obs = make_env(stage)
+            shield = env.shield() if args.shield else None
             N = env.num_envs
             disc_ret = np.zeros(N)
             recent.clear()
@@ -462,6 +490,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         b_rew = np.zeros((T, N), np.float32)
         b_done = np.zeros((T, N), np.float32)
         b_alive = np.ones((T, N), bool)  # False: a parked robot's step, which its actions cannot change
+        b_shielded = np.zeros((T, N), bool)  # the shield replaced the policy's action
         t0 = time.time()
         for t in range(T):
             with torch.no_grad():
@@ -473,9 +502,16 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             b_act[t], b_logp[t], b_val[t] = act.numpy(), logp.numpy(), val.numpy()
             a = act.numpy().astype(np.float64)
             b_alive[t] = alive = ~env.parked
+            if shield is not None:  # part of the environment: PPO learns from the sampled action a
+                shield.observe(env.obs["scan"], env.poses, env.cfg.dt)
+                executed = shield.filter(a, env.obs["vel"])
+                b_shielded[t] = (executed != a).any(1)
+                a = executed
             o, rew, term, trunc, infos = env.step(a)
             done = term | trunc
-            rew = rew.astype(np.float64)
+            rew = rew.astype(np.float64) - args.shield_penalty * b_shielded[t]
+            if shield is not None:
+                shield.reset(done | env.restarted)
             if args.norm_reward:
                 disc_ret = disc_ret * args.gamma + rew
                 ret_rms.update(disc_ret[alive])
@@ -520,8 +556,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         f_act, f_logp = torch.from_numpy(b_act.reshape(T * N, 2)[keep]), torch.from_numpy(b_logp.reshape(T * N)[keep])
         f_adv, f_ret = torch.from_numpy(adv.reshape(T * N)[keep]), torch.from_numpy(ret.reshape(T * N)[keep])
         if anchor is not None:
-            free = set(args.anchor_free.split(","))
-            held = np.tile([lab not in free for lab in env.labels], T)[keep]
+            held = anchor_held(env.labels, args.anchor_free, b_shielded).reshape(T * N)[keep]
             f_held = torch.from_numpy(held.astype(np.float32))
             with torch.no_grad():
                 f_ref = torch.cat([anchor.act_mean(sc, ot) for sc, ot in zip(f_scan.split(2048), f_other.split(2048))])
@@ -566,6 +601,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         learn_time += time.time() - t1
         state["step"] += T * N
         state["learnt_frac"] = B / (T * N)  # below 1 while robots wait parked (circle_rounds)
+        state["shielded_frac"] = float(b_shielded[b_alive].mean())
         state["update"] += 1
         now = time.time()
         state["seconds"] = seconds0 + now - t_start
@@ -581,6 +617,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
                  "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
                  "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"],
+                 "shielded_frac": state["shielded_frac"],
                  "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
                  "anchor": stats["anchor"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
@@ -589,7 +626,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             per = " ".join(f"{k}={v:.2f}" for k, v in h["by_scenario"].items())
             log(f"[{h['minutes']:6.1f} min] step {state['step']:>10,} stage {stage} | success {h['success']:.2f} "
                 f"coll {h['collision']:.2f} timeout {h['timeout']:.2f} return {h['return']:6.2f} | {sps:5.0f} steps/s "
-                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} anchor {h['anchor']:.4f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
+                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} anchor {h['anchor']:.4f} shielded {h['shielded_frac']:.3f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
         if now - t_ck >= args.checkpoint_every:
             path = save_checkpoint(args, model, opt, state)
             log(f"checkpoint {path} (+ {args.export}, {args.curves})")

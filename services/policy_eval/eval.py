@@ -49,7 +49,6 @@ from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
-from shared.shield import LaserShield, ShieldConfig
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -95,17 +94,14 @@ class ShieldedController(PolicyController):
 
     name = "shield"
 
-    def __init__(self, policy: Policy, config: ShieldConfig | None = None):
+    def __init__(self, policy: Policy, **shield_overrides):
+        """shield_overrides: ShieldConfig fields other than the simulated robot's defaults (experiments)."""
         super().__init__(policy)
-        self.config = config
+        self.shield_overrides = shield_overrides
 
     def reset(self, env: VecEnv, obs: dict):
         super().reset(env, obs)
-        rc = env.config.robot
-        cfg = self.config or ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max,
-                                          alpha_max=rc.alpha_max, dt=env.config.dt,
-                                          range_max=env.config.laser.range_max)
-        self.shield = LaserShield(env.num_envs, env.config.laser.angles(), cfg)
+        self.shield = env.shield(**self.shield_overrides)
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
@@ -227,9 +223,7 @@ class SensedOrcaController(OrcaController):
     name = "orca-laser"
 
     def reset(self, env, obs):
-        rc = env.config.robot
-        self.tracker = LaserShield(env.num_envs, env.config.laser.angles(),
-                                   ShieldConfig(radius=rc.radius, dt=env.config.dt, range_max=env.config.laser.range_max))
+        self.tracker = env.shield()
         self.sims = [self._new_sim(env, scene) for scene in env.scenes]
 
     def act(self, env, obs):

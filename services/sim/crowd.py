@@ -109,21 +109,28 @@ class Crowd:
 
     # -- public -----------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, keep_out: np.ndarray | None = None, keep_out_dist: float = 1.0):
-        """Spawn everybody in their spawn regions, at least keep_out_dist from keep_out (R, 2) points."""
+        """Spawn everybody in their spawn regions, at least keep_out_dist from keep_out (R, 2) points.
+
+        Where robots fill a small spawn region, a person may start nearer a robot than keep_out_dist
+        (a quarter of it), never touching it."""
         self.rng = rng
         placed = np.zeros((0, 3))
         if keep_out is not None and len(keep_out):
             placed = np.concatenate([np.asarray(keep_out, float)[:, :2], np.full((len(keep_out), 1), keep_out_dist)], 1)
+        n_keep_out = len(placed)
         for i in range(self.n):
             g = self.groups[self.group_of[i]]
             self.speed[i] = rng.uniform(*g.speed)
             lo, hi = np.array(g.spawn[:2]), np.array(g.spawn[2:])
-            for _ in range(50):
+            for attempt in range(100):
                 cand = lo + (hi - lo) * rng.random((32, 2))
                 ok = self.statics.clearance(cand, exact=False) >= self.radius[i] + 0.08
                 if len(placed):
+                    keep = placed[:, 2].copy()
+                    if attempt >= 50:
+                        keep[:n_keep_out] *= 0.25
                     d = np.linalg.norm(cand[:, None] - placed[None, :, :2], axis=-1)
-                    ok &= (d >= placed[None, :, 2] + self.radius[i] + 0.05).all(1)
+                    ok &= (d >= keep[None] + self.radius[i] + 0.05).all(1)
                 idx = np.nonzero(ok)[0]
                 if len(idx):
                     break

@@ -24,6 +24,7 @@ from typing import Callable
 
 import numpy as np
 
+from shared.shield import LaserShield, ShieldConfig
 from shared.world import OccupancyMap, PedestrianGroup, StaticObject, load_world
 
 from .crowd import CrowdConfig
@@ -175,6 +176,15 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
+def laser_shield(config: VecEnvConfig, n: int, **overrides) -> LaserShield:
+    """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
+    overrides: other ShieldConfig fields."""
+    rc = config.robot
+    cfg = ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max, alpha_max=rc.alpha_max,
+                       dt=config.dt, range_max=config.laser.range_max, **overrides)
+    return LaserShield(n, config.laser.angles(), cfg)
+
+
 class VecEnv:
     def __init__(self, config: VecEnvConfig = VecEnvConfig()):
         self.config = cfg = config
@@ -188,6 +198,9 @@ class VecEnv:
         self.action_high = np.array([cfg.robot.v_max, cfg.robot.w_max], np.float32)
         self.scenes: list[Scene] = []
         self.reset(seed=0)
+
+    def shield(self, **overrides) -> LaserShield:
+        return laser_shield(self.config, self.num_envs, **overrides)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
