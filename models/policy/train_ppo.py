@@ -447,8 +447,8 @@ def train(args: Args, log=print) -> dict:
 
 
 def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray) -> np.ndarray:
-    """(T, N) the rollout steps the anchor holds: every robot's whose scene is not in anchor_free
-    (comma-separated labels), except the steps where the shield replaced the action (shielded, (T, N))."""
+    """(T, N) the rollout steps the anchor holds: those of robots whose scene is not in anchor_free
+    (comma-separated labels), except where the shield replaced the action (shielded, (T, N))."""
     free = set(anchor_free.split(","))
     return np.array([lab not in free for lab in labels])[None] & ~shielded
 
