@@ -94,14 +94,9 @@ class ShieldedController(PolicyController):
 
     name = "shield"
 
-    def __init__(self, policy: Policy, **shield_overrides):
-        """shield_overrides: ShieldConfig fields other than the simulated robot's defaults (experiments)."""
-        super().__init__(policy)
-        self.shield_overrides = shield_overrides
-
     def reset(self, env: VecEnv, obs: dict):
         super().reset(env, obs)
-        self.shield = env.shield(**self.shield_overrides)
+        self.shield = env.shield()
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser

@@ -176,12 +176,11 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
-def laser_shield(config: VecEnvConfig, n: int, **overrides) -> LaserShield:
-    """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
-    overrides: other ShieldConfig fields."""
+def laser_shield(config: VecEnvConfig, n: int) -> LaserShield:
+    """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser."""
     rc = config.robot
     cfg = ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max, alpha_max=rc.alpha_max,
-                       dt=config.dt, range_max=config.laser.range_max, **overrides)
+                       dt=config.dt, range_max=config.laser.range_max)
     return LaserShield(n, config.laser.angles(), cfg)
 
 
@@ -199,8 +198,8 @@ class VecEnv:
         self.scenes: list[Scene] = []
         self.reset(seed=0)
 
-    def shield(self, **overrides) -> LaserShield:
-        return laser_shield(self.config, self.num_envs, **overrides)
+    def shield(self) -> LaserShield:
+        return laser_shield(self.config, self.num_envs)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
