@@ -35,7 +35,7 @@ def test_goal_frame():
     np.testing.assert_allclose(g, [[2.0, 0.0], [1.0, math.pi / 2]], atol=1e-6)
     env = VecEnv(VecEnvConfig(scenario="random", num_robots=4))
     obs = env.reset(seed=3)
-    np.testing.assert_allclose(obs["goal"], goal_in_robot_frame(env._poses(), env.goal), atol=1e-5)
+    np.testing.assert_allclose(obs["goal"], goal_in_robot_frame(env.poses, env.goal), atol=1e-5)
 
 
 def test_frame_stacking():

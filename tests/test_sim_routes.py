@@ -63,7 +63,7 @@ def test_guided_world_scenario_shows_carrots_and_scores_the_real_goal():
     env = VecEnv(VecEnvConfig(scenario="lab", num_robots=4, route_lookahead=2.0, max_steps=50))
     obs = env.reset(seed=3)
     assert (obs["goal"][:, 0] <= 2.0 + 1e-5).all()  # what the robots see is never beyond the look-ahead
-    far = np.hypot(*(env.goal - env._poses()[:, :2]).T) > 2.5
+    far = np.hypot(*(env.goal - env.poses[:, :2]).T) > 2.5
     assert far.any() and not np.allclose(env.target[far], env.goal[far])
     for _ in range(30):
         obs, rew, term, trunc, infos = env.step(np.zeros((4, 2)))  # standing still: no arrival, no progress

@@ -250,7 +250,7 @@ class MixEnv:
     @property
     def poses(self) -> np.ndarray:
         """(N, 3) robot poses x, y, yaw: the odometry the shield tracks movers in."""
-        return np.concatenate([s.pose for e in self.envs for s in e.scenes])
+        return np.concatenate([e.poses for e in self.envs])
 
     @property
     def parked(self) -> np.ndarray:

@@ -100,7 +100,7 @@ class ShieldedController(PolicyController):
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
-        self.shield.observe(obs["scan"], np.concatenate([s.pose for s in env.scenes]), env.config.dt)
+        self.shield.observe(obs["scan"], env.poses, env.config.dt)
         return self.shield.filter(super().act(env, obs), obs["vel"])
 
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
@@ -222,7 +222,7 @@ class SensedOrcaController(OrcaController):
         self.sims = [self._new_sim(env, scene) for scene in env.scenes]
 
     def act(self, env, obs):
-        poses = np.concatenate([s.pose for s in env.scenes])
+        poses = env.poses
         self.tracker.observe(obs["scan"], poses, env.config.dt)
         out = np.zeros((env.num_envs, 2))
         i0 = 0
@@ -285,7 +285,7 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
         if (count >= quota).all():
             break
         # person distances in the current state
-        poses = np.concatenate([s.pose for s in env.scenes])
+        poses = env.poses
         people = [s.people().copy() for s in env.scenes]
         gaps = env.person_gaps()
         min_person = np.minimum(min_person, gaps)

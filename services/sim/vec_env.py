@@ -247,13 +247,15 @@ class VecEnv:
     def _targets(self) -> np.ndarray:
         """What each robot is steered at: its goal, or the carrot on its route."""
         target = self.goal.copy()
-        poses = self._poses()
+        poses = self.poses
         for i, route in enumerate(self.routes):
             if route is not None:
                 target[i] = route.carrot(poses[i, :2], self.config.route_lookahead)
         return target
 
-    def _poses(self) -> np.ndarray:
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 3) robot poses x, y, yaw (the shield's odometry in evaluation and training)."""
         return np.concatenate([s.pose for s in self.scenes])
 
     def _vels(self) -> np.ndarray:
@@ -261,7 +263,7 @@ class VecEnv:
 
     def _goal_polar(self) -> np.ndarray:
         """(distance, bearing) of each robot's target in its own frame."""
-        p = self._poses()
+        p = self.poses
         d = self.target - p[:, :2]
         return np.stack([np.hypot(d[:, 0], d[:, 1]), wrap(np.arctan2(d[:, 1], d[:, 0]) - p[:, 2])], 1)
 
@@ -292,7 +294,7 @@ class VecEnv:
                 self.events.append({**e, "robot": i0 + e["robot"], "scene": s, "in_scene": e["robot"]})
             i0 += n
         self.steps += ~self.parked
-        xy = self._poses()[:, :2]
+        xy = self.poses[:, :2]
         arrived = (np.hypot(*(self.goal - xy).T) < cfg.goal_tolerance) & ~collided & ~self.parked
         # progress towards the target the action was chosen for (the carrot moves on afterwards)
         dist = np.hypot(*(self.target - xy).T)
