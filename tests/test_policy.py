@@ -353,6 +353,16 @@ def test_sensed_orca_crosses_the_circle_on_laser_tracks_alone():
     assert sum(len(t.pos) for t in ctrl.tracker.tracks) > 0  # it did see people and robots
 
 
+def test_sensed_orca_is_reproducible():
+    """The same seed gives the same episodes: the number of tracks changes every step, and pyrvo's
+    clear_agents (used before) left its agent tree on freed agents, so runs differed."""
+    from services.policy_eval import eval as ev
+
+    runs = [ev.evaluate(ev.SensedOrcaController(), "lab", episodes=8, seed=0, max_steps=150) for _ in range(2)]
+    for key in ("success", "collision", "time_to_goal", "path_length", "min_person_dist", "close_frac"):
+        assert runs[0][key] == runs[1][key] or (math.isnan(runs[0][key]) and math.isnan(runs[1][key]))
+
+
 def test_seeds_pool_their_episodes():
     """Several seeds: each runs its own episodes, and the pooled rates are their episode-weighted mean."""
     from services.policy_eval import eval as ev

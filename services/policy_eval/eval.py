@@ -157,9 +157,15 @@ class OrcaController:
 
     def _add_other(self, sim, xy, vel, radius):
         """A person or another robot, expected to keep its velocity."""
+        sim.add_agent((0.0, 0.0), 5.0, 10, self.time_horizon, 1.0, 0.1, 2.0, (0.0, 0.0))
+        self._set_other(sim, sim.get_num_agents() - 1, xy, vel, radius)
+
+    def _set_other(self, sim, agent, xy, vel, radius):
         vel = (float(vel[0]), float(vel[1]))
-        sim.add_agent((float(xy[0]), float(xy[1])), 5.0, 10, self.time_horizon, 1.0, float(radius) + 0.02, 2.0, vel)
-        sim.set_agent_pref_velocity(sim.get_num_agents() - 1, vel)
+        sim.set_agent_position(agent, (float(xy[0]), float(xy[1])))
+        sim.set_agent_velocity(agent, vel)
+        sim.set_agent_pref_velocity(agent, vel)
+        sim.set_agent_radius(agent, float(radius) + 0.02)
 
     def reset(self, env, obs):
         self.sims = []
@@ -197,9 +203,7 @@ class OrcaController:
             for k in range(n):
                 self._set_robot(sim, k, env, scene, k, i0 + k)
             for j, p in enumerate(scene.people()):
-                sim.set_agent_position(n + j, (float(p[0]), float(p[1])))
-                sim.set_agent_velocity(n + j, (float(p[2]), float(p[3])))
-                sim.set_agent_pref_velocity(n + j, (float(p[2]), float(p[3])))
+                self._set_other(sim, n + j, p[:2], p[2:4], p[4])
             sim.do_step()
             for k in range(n):
                 out[i0 + k] = self._drive(sim, k, scene.pose[k, 2], env.config.robot)
@@ -219,24 +223,31 @@ class SensedOrcaController(OrcaController):
 
     def reset(self, env, obs):
         self.tracker = env.shield()
-        self.sims = [self._new_sim(env, scene) for scene in env.scenes]
+        # One ORCA problem per robot, what it alone sees. Each keeps a pool of agents for the tracks,
+        # unused ones parked far away: pyrvo's clear_agents leaves its agent tree pointing at freed
+        # agents (runs were not reproducible), and a fresh simulator per step would rebuild the map.
+        self.sims = [self._new_sim(env, scene) for scene in env.scenes for _ in range(scene.n_robots)]
+        for sim in self.sims:
+            self._add_robot(sim, env)
 
     def act(self, env, obs):
-        poses = env.poses
-        self.tracker.observe(obs["scan"], poses, env.config.dt)
+        self.tracker.observe(obs["scan"], env.poses, env.config.dt)
         out = np.zeros((env.num_envs, 2))
-        i0 = 0
-        for scene, sim in zip(env.scenes, self.sims):
-            for k in range(scene.n_robots):  # one ORCA problem per robot: what it alone sees
-                t = self.tracker.tracks[i0 + k]
-                sim.clear_agents()
-                self._add_robot(sim, env)
-                self._set_robot(sim, 0, env, scene, k, i0 + k)
-                for xy, vel, r in zip(t.pos, t.vel, t.radius):
-                    self._add_other(sim, xy, vel, r)
+        i = 0
+        for scene in env.scenes:
+            for k in range(scene.n_robots):
+                sim, t = self.sims[i], self.tracker.tracks[i]
+                self._set_robot(sim, 0, env, scene, k, i)
+                while sim.get_num_agents() < 1 + len(t.pos):
+                    self._add_other(sim, (0.0, 0.0), (0.0, 0.0), 0.1)
+                for j in range(1, sim.get_num_agents()):
+                    if j <= len(t.pos):
+                        self._set_other(sim, j, t.pos[j - 1], t.vel[j - 1], t.radius[j - 1])
+                    else:
+                        self._set_other(sim, j, (1e4 + 10.0 * j, -1e4), (0.0, 0.0), 0.1)
                 sim.do_step()
-                out[i0 + k] = self._drive(sim, 0, scene.pose[k, 2], env.config.robot)
-            i0 += scene.n_robots
+                out[i] = self._drive(sim, 0, scene.pose[k, 2], env.config.robot)
+                i += 1
         return out
 
     def observe(self, env, obs, done):
