@@ -56,7 +56,7 @@ class ShieldConfig:
     n_w: int = 9
 
 
-def _rot(th: float) -> np.ndarray:
+def rotation(th: float) -> np.ndarray:
     c, s = np.cos(th), np.sin(th)
     return np.array([[c, -s], [s, c]])
 
@@ -82,6 +82,7 @@ class LaserShield:
         self.angles = np.asarray(beam_angles, np.float64)
         self.half_fov = float(np.abs(self.angles).max())
         self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], 1)
+        self.times = np.arange(1, int(round(c.horizon / c.dt)) + 1) * c.dt  # (H,) look-ahead of each step
         v, w = np.meshgrid(np.linspace(0.0, c.v_max, c.n_v), np.linspace(-c.w_max, c.w_max, c.n_w))
         self.grid = np.stack([v.ravel(), w.ravel()], 1)
         self.tracks = [_Tracks() for _ in range(n)]
@@ -116,7 +117,7 @@ class LaserShield:
     def _update(self, t: _Tracks, centres_robot: np.ndarray, radii: np.ndarray, dt: float) -> np.ndarray:
         """Match the scan's person clusters to tracks; returns each cluster's track index."""
         c = self.cfg
-        R, o = _rot(t.pose[2]), t.pose[:2]
+        R, o = rotation(t.pose[2]), t.pose[:2]
         z = centres_robot @ R.T + o
         pred = t.pos + t.vel * dt
         match = np.full(len(z), -1, np.int64)
@@ -157,8 +158,7 @@ class LaserShield:
     # -- control -----------------------------------------------------------------------------
     def _rollout(self, cands: np.ndarray, vel: np.ndarray) -> np.ndarray:
         """(C, H, 2) robot positions, in its current frame, under each held command from velocity vel."""
-        c = self.cfg
-        k = np.arange(1, int(round(c.horizon / c.dt)) + 1) * c.dt  # (H,) time of each step
+        c, k = self.cfg, self.times
         # a held command is reached at the acceleration limits, then kept
         v = vel[0] + np.clip(cands[:, :1] - vel[0], -c.a_max * k, c.a_max * k)  # (C, H)
         w = vel[1] + np.clip(cands[:, 1:] - vel[1], -c.alpha_max * k, c.alpha_max * k)
@@ -166,19 +166,26 @@ class LaserShield:
         mid = th - 0.5 * w * c.dt
         return np.stack([np.cumsum(v * np.cos(mid) * c.dt, axis=1), np.cumsum(v * np.sin(mid) * c.dt, axis=1)], -1)
 
-    def _check(self, paths, movers_p, movers_v, movers_r):
-        """Per candidate: the first step within margin of a mover (H: none), and the least gap."""
+    def _check(self, paths, future, radius):
+        """Per candidate: the first step within margin of a mover (H: none), and the least gap.
+        future: (H, M, 2) the movers' predicted positions, radius (M,)."""
         c = self.cfg
-        H = paths.shape[1]
-        if len(movers_p) == 0:
-            return np.full(len(paths), H), np.full(len(paths), np.inf)
-        t = (np.arange(1, H + 1) * c.dt)[:, None, None]
-        future = movers_p[None] + movers_v[None] * t  # (H, M, 2)
-        gap = np.linalg.norm(paths[:, :, None] - future[None], axis=-1) - c.radius - movers_r  # (C, H, M)
-        gap = gap.min(2)
-        bad = gap < c.margin
-        first = np.where(bad.any(1), bad.argmax(1), H)
-        return first, gap.min(1)
+        gap = np.linalg.norm(paths[:, :, None] - future[None], axis=-1) - c.radius - radius  # (C, H, M)
+        bad = gap.min(2) < c.margin
+        return np.where(bad.any(1), bad.argmax(1), paths.shape[1]), gap.min((1, 2))
+
+    def _movers(self, i: int):
+        """Robot i's movers in its frame: predicted positions (H, M, 2), radii (M,), and the scan's
+        points that are not movers (P, 2); None while nothing moves. Tracks of 3 scans at 0.3 m/s or
+        more, kept at their velocity."""
+        c, t = self.cfg, self.tracks[i]
+        moving = (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
+        if not moving.any():
+            return None
+        R = rotation(t.pose[2])
+        mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
+        static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
+        return mp[None] + mv[None] * self.times[:, None, None], t.radius[moving], static
 
     def observe(self, scans: np.ndarray, poses: np.ndarray, dt: float | None = None) -> None:
         """A new scan per robot, (N, beams), taken at odometry poses (N, 3) x, y, yaw; dt since the last."""
@@ -195,27 +202,25 @@ class LaserShield:
         c = self.cfg
         vel, actions = np.asarray(vel, np.float64), np.asarray(actions, np.float64)
         out = actions.copy()
-        for i, t in enumerate(self.tracks):
-            moving = (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
+        for i in range(len(self.tracks)):
             self.decision[i] = 0
-            if not moving.any():
+            movers = self._movers(i)
+            if movers is None:
                 self.plan[i] = np.nan
                 continue
-            R = _rot(t.pose[2])
-            mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
+            future, radius, static = movers
             # the policy's action first, then the replacement chosen last step (kept while it stays clear:
             # re-choosing every step would dither between sides), then the grid
             plan = self.plan[i:i + 1] if not np.isnan(self.plan[i, 0]) else actions[i:i + 1]
             cands = np.concatenate([actions[i:i + 1], plan, self.grid])
             paths = self._rollout(cands, vel[i])
-            first, least = self._check(paths, mp, mv, t.radius[moving])
+            first, least = self._check(paths, future, radius)
             H = paths.shape[1]
             self.decision[i] = 1
             if first[0] == H:
                 self.plan[i] = np.nan
                 continue  # the policy's action stays clear
             # the scan's points that are not movers: a replacement must not drive into them
-            static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
             static = static[np.hypot(*static.T) < c.v_max * c.horizon + c.radius + 0.3][::3]  # ~3 cm apart at 2 m
 
             def clear_of_static(idx):

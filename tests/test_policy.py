@@ -343,6 +343,22 @@ def test_eval_controllers_run(name, tmp_path):
     assert 0.0 <= r["close_frac"] <= 1.0
 
 
+def test_oracle_shield_diagnostics_run_and_the_future_needs_own_crowd_streams(tmp_path):
+    pytest.importorskip("torch")
+    from models.policy.train_ppo import export_policy
+    from services.policy_eval import eval as ev
+
+    path = tmp_path / "p.npz"
+    export_policy(_torch_model(), path)
+    future = ev.OracleShieldController(Policy.load(path), future=True)
+    with pytest.raises(ValueError, match="own-crowd-streams"):
+        ev.evaluate(future, "campus", episodes=2, seed=0, max_steps=20)
+    for ctrl in (ev.OracleShieldController(Policy.load(path), future=False), future):
+        r = ev.evaluate(ctrl, "campus", episodes=4, seed=0, max_steps=40, own_crowd_streams=True)
+        assert r["episodes"] == 4 and abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
+    assert future.forecasts  # it did forecast the crowd
+
+
 def test_sensed_orca_crosses_the_circle_on_laser_tracks_alone():
     """ORCA fed only by the laser tracker still gets the robots across a crowd, without collisions."""
     from services.policy_eval import eval as ev

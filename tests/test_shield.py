@@ -66,3 +66,35 @@ def test_reset_forgets_a_robots_tracks():
     shield.observe(np.stack([scan, scan]), np.zeros((2, 3)))
     shield.reset(np.array([True, False]))
     assert len(shield.tracks[0].pos) == 0 and len(shield.tracks[1].pos) == 1
+
+
+def _oracle(now, future, radius):
+    """The evaluation's OracleShield for one robot at the origin, facing +x, that sees nothing in its laser."""
+    from services.policy_eval.eval import OracleShield
+
+    shield = OracleShield(LaserShield(1, LASER.angles))
+    shield.observe(np.full((1, len(LASER.angles)), LaserConfig().range_max), np.zeros((1, 3)))
+    shield.truth[0] = np.array(now, float), np.array(future, float), np.array(radius, float)
+    return shield
+
+
+def test_the_oracle_shield_sees_a_runner_behind_the_robot():
+    """A runner closing from behind is invisible to the 180-degree laser; the oracle diagnostic knows it."""
+    times = LaserShield(1, LASER.angles).times
+    now, vel = np.array([[-2.0, 0.0]]), np.array([[1.2, 0.0]])
+    shield = _oracle(now, now[None] + vel[None] * times[:, None, None], [0.2])
+    wait = np.zeros((1, 2))
+    assert np.array_equal(LaserShield(1, LASER.angles).filter(wait, np.zeros((1, 2))), wait)
+    assert not np.array_equal(shield.filter(wait, np.zeros((1, 2))), wait)
+
+
+def test_the_oracle_shield_acts_on_a_future_that_constant_velocity_misses():
+    """A person crossing the robot's path ahead: kept at their velocity they are gone before the robot
+    gets there; in truth they stop in its path, and only the true future shows it."""
+    t = LaserShield(1, LASER.angles).times[:, None, None]
+    now, vel = np.array([[1.5, 1.0]]), np.array([[0.0, -1.0]])
+    drive_on, moving = np.array([[0.5, 0.0]]), np.array([[0.5, 0.0]])
+    crossing = now[None] + vel[None] * t
+    stopping = now[None] + vel[None] * np.minimum(t, 1.0)  # stands at (1.5, 0) after 1 s
+    assert np.array_equal(_oracle(now, crossing, [0.25]).filter(drive_on, moving), drive_on)
+    assert not np.array_equal(_oracle(now, stopping, [0.25]).filter(drive_on, moving), drive_on)

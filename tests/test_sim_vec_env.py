@@ -139,3 +139,22 @@ def test_robots_circle_in_rounds_parks_a_finished_robot_until_all_are_done():
     assert finished[1] == finished[3] == (149, "timeout")
     assert env.restarted.all() and not env.parked.any() and (env.steps == 0).all()
     assert np.allclose(scene.pose[:, :2], slots)
+
+
+@pytest.mark.parametrize("people_see_robot", [False, True])
+def test_crowd_forecast_is_where_people_go(people_see_robot):
+    """With its own random stream a crowd's forecast is exactly its future: whatever the robots do
+    when nobody sees them, and when people do see them, while the robots keep their velocity (0)."""
+    env = VecEnv(VecEnvConfig(scenario="campus", num_robots=4, own_crowd_streams=True, people_see_robot=people_see_robot))
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    act = (lambda: rng.uniform([0.0, -1.0], [0.7, 1.0], (4, 2))) if not people_see_robot else (lambda: np.zeros((4, 2)))
+    for _ in range(10):
+        env.step(act())
+    scene = env.scenes[0]
+    future = scene.forecast(40)
+    for k in range(40):
+        env.step(act())
+        np.testing.assert_allclose(scene.people()[:, :2], future[k], atol=1e-9)
+    moved = np.linalg.norm(future[-1] - future[0], axis=1)
+    assert (moved > 1.0).sum() > 5  # people did walk

@@ -17,6 +17,10 @@ Controllers, all run on the same scenarios and seeds:
 - `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
   the front +-60 deg is under --stop-distance.
 
+Diagnostics (not in the default list; no robot has what they know): `shield-true-now` is the shield
+checking every person's and robot's true position and velocity all round, `shield-true-future` the
+people's actual next 2.5 s (with --own-crowd-streams, and `shield` run the same way to compare).
+
 In campus and lab every controller steers at a carrot 2.5 m down the shortest path to its goal
 (`--route-lookahead`), as the onboard planners feed the policy; `--route-lookahead 0` aims it
 straight at goals that may lie behind walls.
@@ -49,6 +53,7 @@ from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
+from shared.shield import LaserShield, rotation
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -68,6 +73,8 @@ SCENARIOS = {
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
+# the shield on true positions (now, or the actual future): what sensing and prediction could give
+DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-future")
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -106,6 +113,87 @@ class ShieldedController(PolicyController):
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
         super().observe(env, obs, done)
         self.shield.reset(done)
+
+
+class OracleShield(LaserShield):
+    """Diagnostic: the shield's check on people's and robots' true positions all round, with no
+    tracking and no field of view, rather than on its laser tracks. `truth[i]` holds robot i's
+    others (the controller sets it every step): positions now (M, 2), predicted positions (H, M, 2)
+    and radii (M,), in the map. A body counts as a mover where it is within laser range and its
+    predicted speed reaches min_speed at some point."""
+
+    def __init__(self, base: LaserShield):
+        super().__init__(len(base.tracks), base.angles, base.cfg)
+        self.truth: list = [None] * len(self.tracks)
+
+    def _movers(self, i: int):
+        c, t = self.cfg, self.tracks[i]
+        now, future, radius = self.truth[i]
+        speed = np.linalg.norm(np.diff(np.concatenate([now[None], future]), axis=0), axis=-1).max(0) / c.dt
+        moving = (np.hypot(*(now - t.pose[:2]).T) < c.range_max) & (speed >= c.min_speed)
+        if not moving.any():
+            return None
+        R = rotation(t.pose[2])
+        body = (now[moving] - t.pose[:2]) @ R
+        gap = np.linalg.norm(t.points[:, None] - body[None], axis=-1) - radius[moving]
+        static = t.points[(gap > 0.1).all(1)]  # the scan's points off the movers' bodies
+        return (future[:, moving] - t.pose[:2]) @ R, radius[moving], static
+
+
+class OracleShieldController(ShieldedController):
+    """The policy behind an OracleShield (diagnostic, no robot has this): `shield-true-now` checks every
+    body's true position and velocity, kept constant as the laser shield assumes; `shield-true-future`
+    the people's true next 2.5 s (Scene.forecast; robots keep their velocity). Against `shield` they
+    split what is left between sensing and prediction. The future needs --own-crowd-streams."""
+
+    def __init__(self, policy: Policy, future: bool):
+        super().__init__(policy)
+        self.future = future
+        self.name = "shield-true-future" if future else "shield-true-now"
+
+    def reset(self, env: VecEnv, obs: dict):
+        if self.future and not env.config.own_crowd_streams:
+            raise ValueError("shield-true-future forecasts the crowd: run it with --own-crowd-streams")
+        super().reset(env, obs)
+        self.shield = OracleShield(self.shield)
+        self.forecasts: dict[int, list] = {}  # scene -> [people's positions over the coming steps, steps used]
+
+    REFORECAST = 10  # steps a forecast is used at most
+    TOLERANCE = 0.02  # m from the forecast that anybody may be before it is made anew
+
+    def _forecast(self, s: int, scene, active, steps: int) -> np.ndarray:
+        """The people's next `steps` positions, from a forecast made up to REFORECAST steps ago (it costs
+        a crowd step per step ahead) while everybody is where it said. People who ignore the robots go
+        where it says anyway; those who avoid them go elsewhere once a robot changes its velocity."""
+        f = self.forecasts.get(s)
+        pos = scene.people()[:, :2]
+        stale = (f is None or f[1] >= self.REFORECAST or f[0].shape[1] != len(pos)
+                 or (f[1] > 0 and np.abs(f[0][f[1] - 1] - pos).max(initial=0.0) > self.TOLERANCE))
+        if stale:  # f[0][k]: where people will be k + 1 steps after the forecast; f[1]: steps since
+            f = self.forecasts[s] = [scene.forecast(steps + self.REFORECAST, None if active.all() else active), 0]
+        f[1] += 1
+        return f[0][f[1] - 1:f[1] - 1 + steps]
+
+    def act(self, env: VecEnv, obs: dict) -> np.ndarray:
+        times = self.shield.times[:, None, None]
+        self.shield.truth = [(np.zeros((0, 2)), np.zeros((len(times), 0, 2)), np.zeros(0))] * env.num_envs  # parked
+        i0 = 0
+        for s, scene in enumerate(env.scenes):
+            n = scene.n_robots
+            active = ~env.parked[i0:i0 + n]
+            people = scene.people()
+            now = np.concatenate([people[:, :2], scene.pose[active, :2]])
+            vel = np.concatenate([people[:, 2:4], scene.robot_world_velocity()[active]])
+            radius = np.concatenate([people[:, 4], np.full(active.sum(), scene.robot_cfg.radius)])
+            future = now[None] + vel[None] * times
+            if self.future:
+                future[:, :len(people)] = self._forecast(s, scene, active, len(times))
+            body = len(people) + np.cumsum(active) - 1  # each active robot's own row
+            for k in np.nonzero(active)[0]:
+                others = np.arange(len(now)) != body[k]
+                self.shield.truth[i0 + k] = now[others], future[:, others], radius[others]
+            i0 += n
+        return super().act(env, obs)
 
 
 class StopController:
@@ -256,15 +344,17 @@ class SensedOrcaController(OrcaController):
 
 # -- episodes -----------------------------------------------------------------------------------
 def evaluate(controller, scenario: str, episodes: int, seed: int | Sequence[int] = 0, max_steps: int | None = None,
-             invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD) -> dict:
+             invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD,
+             own_crowd_streams: bool = False) -> dict:
     """seed: one seed, or several: `episodes` on each, pooled (a seed draws the crowd, and seeds differ
     by more than one seed's binomial interval), with each seed's rates under "per_seed".
     invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it).
     route_lookahead: in campus and lab every controller steers at a carrot this far down the shortest
-    path to its goal, as the robot's planners feed it (None: straight at the goal)."""
+    path to its goal, as the robot's planners feed it (None: straight at the goal).
+    own_crowd_streams: VecEnvConfig.own_crowd_streams (for shield-true-future)."""
     kw, has_people = SCENARIOS[scenario]
     cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
-                       route_lookahead=route_lookahead or None,
+                       route_lookahead=route_lookahead or None, own_crowd_streams=own_crowd_streams,
                        laser=LaserConfig(fov=getattr(controller, "fov", math.pi)))  # the policy's own laser
     seeds = [seed] if isinstance(seed, int) else list(seed)
     t0 = time.time()
@@ -396,20 +486,23 @@ def make_controller(name: str, args) -> object:
         return PolicyController(load_policy(args.policy))
     if name == "shield":
         return ShieldedController(load_policy(args.policy))
+    if name in DIAGNOSTIC_CONTROLLERS:
+        return OracleShieldController(load_policy(args.policy), future=name == "shield-true-future")
     if name == "orca":
         return OrcaController()
     if name == "orca-laser":
         return SensedOrcaController()
     if name == "stop":
         return StopController(args.stop_distance)
-    raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS}")
+    raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS + DIAGNOSTIC_CONTROLLERS}")
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default=str(DEFAULT_POLICY), help="policy .npz (or a training checkpoint .pt)")
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and controller")
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help=f"comma-separated: {', '.join(SCENARIOS)}")
-    parser.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"comma-separated: {', '.join(CONTROLLERS)}")
+    parser.add_argument("--controllers", default=",".join(CONTROLLERS),
+                        help=f"comma-separated: {', '.join(CONTROLLERS)}; diagnostics: {', '.join(DIAGNOSTIC_CONTROLLERS)}")
     parser.add_argument("--seed", type=lambda t: [int(x) for x in t.split(",")], default=[0],
                         help="seed, or comma-separated seeds: --episodes on each, pooled (e.g. 0,2,3)")
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
@@ -419,6 +512,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="campus and lab: steer at a carrot this far down the shortest path (0: at the goal)")
     parser.add_argument("--invisible", action="store_true",
                         help="people do not see the robot (CrowdNav protocol); by default they avoid it")
+    parser.add_argument("--own-crowd-streams", action="store_true",
+                        help="each crowd draws from its own random stream (VecEnvConfig.own_crowd_streams; other "
+                             "crowds than the default's), which shield-true-future needs")
     parser.add_argument("--stop-distance", type=float, default=0.5, help="stop baseline: front laser threshold (m)")
     parser.add_argument("--json", help="write the results here as JSON")
     parser.add_argument("--markdown", help="write the table here as Markdown")
@@ -435,7 +531,7 @@ def run(args) -> int:
             return 2
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     meta = {}
-    if "policy" in ctrls or "shield" in ctrls:
+    if {"policy", "shield", *DIAGNOSTIC_CONTROLLERS} & set(ctrls):
         pol = load_policy(args.policy)
         meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
         print(f"policy {args.policy}: {meta}", flush=True)
@@ -444,7 +540,7 @@ def run(args) -> int:
         ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
         for c in ctrls:
             r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible,
-                         args.route_lookahead)
+                         args.route_lookahead, args.own_crowd_streams)
             results[s][c] = r
             print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
                   f"collision {fmt(r['collision'], True):>6s} {r['collisions_with']} timeout {fmt(r['timeout'], True):>6s} "
@@ -459,7 +555,7 @@ def run(args) -> int:
     print(table)
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": str(args.policy), "meta": meta, "seed": args.seed,
-                                               "invisible": args.invisible,
+                                               "invisible": args.invisible, "own_crowd_streams": args.own_crowd_streams,
                                                "route_lookahead": args.route_lookahead, "episodes": args.episodes,
                                                "results": results}, indent=1))
     if args.markdown:

@@ -8,6 +8,7 @@ comes from one numpy Generator, so a seed reproduces the whole crowd (RVO2 itsel
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -195,6 +196,31 @@ class Crowd:
         self.since_progress = np.where(improved, 0.0, self.since_progress + dt)
         for i in np.nonzero((dist < c.arrive_dist) | (self.since_progress > c.stuck_time))[0]:
             self._next_goal(int(i))
+
+    def forecast(self, robots: np.ndarray | None, steps: int) -> np.ndarray:
+        """(steps, N, 2): where everybody will be after each of the next `steps` steps, from a twin of
+        this crowd stepped with the robots (R, 4: x, y, vx, vy) keeping their velocities; this crowd
+        is left as it is. The twin draws what this crowd will draw only if nothing else draws from its
+        Generator in between (VecEnvConfig.own_crowd_streams). An oracle for diagnostics: a robot
+        cannot know where people will go."""
+        twin = copy.copy(self)
+        for name in ("pos", "vel", "goal", "speed", "route_idx", "best_dist", "since_progress"):
+            setattr(twin, name, getattr(self, name).copy())
+        twin.rng = copy.deepcopy(self.rng)
+        twin._sim = twin._new_sim(with_robots=True)
+        twin._sim_blind = twin._new_sim(with_robots=False) if self._sim_blind is not None else None
+        vel = self.vel.tolist()
+        for sim in (twin._sim, twin._sim_blind):
+            for i in range(self.n if sim is not None else 0):
+                sim.set_agent_velocity(i, vel[i])
+        out = np.empty((steps, self.n, 2))
+        for k in range(steps):
+            if robots is None:
+                twin.step(None)
+            else:
+                twin.step(np.concatenate([robots[:, :2] + robots[:, 2:] * (k * self.dt), robots[:, 2:]], 1))
+            out[k] = twin.pos
+        return out
 
     @property
     def state(self) -> np.ndarray:

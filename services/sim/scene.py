@@ -64,10 +64,7 @@ class Scene:
         """Advance dt with (R, 2) [v, w] commands; returns collision events that began this step."""
         cfg, dt = self.robot_cfg, self.dt
         cmds = np.asarray(cmds, np.float64).reshape(self.n_robots, 2)
-        robots_now = np.concatenate([self.pose[:, :2], self.robot_world_velocity()], 1)
-        if active is not None:  # inactive robots are parked far away so people ignore them
-            robots_now[~active] = (1e4, 1e4, 0.0, 0.0)
-        self.crowd.step(robots_now)
+        self.crowd.step(self._robot_agents(active))
         vel = accelerate(self.vel, cmds, cfg, dt)
         prop = integrate(self.pose, vel, dt)
         self.time += dt
@@ -91,6 +88,18 @@ class Scene:
                 self._contacts[r] = set(hits[r]) | (self._contacts[r] & set(near[r]))
         self.pose, self.vel = prop, vel
         return events
+
+    def _robot_agents(self, active) -> np.ndarray:
+        """(R, 4) x, y, vx, vy of the robots as the crowd's ORCA sees them."""
+        robots = np.concatenate([self.pose[:, :2], self.robot_world_velocity()], 1)
+        if active is not None:  # inactive robots are parked far away so people ignore them
+            robots[~active] = (1e4, 1e4, 0.0, 0.0)
+        return robots
+
+    def forecast(self, steps: int, active: np.ndarray | None = None) -> np.ndarray:
+        """(steps, N, 2) the people's positions over the next steps if the robots keep their velocities
+        (Crowd.forecast: a diagnostic oracle)."""
+        return self.crowd.forecast(self._robot_agents(active), steps) if self.crowd.n else np.zeros((steps, 0, 2))
 
     def _hits(self, xy: np.ndarray, active=None, margin: float = 0.0) -> list[dict]:
         """Per robot: {key: {what, label, id}} of everything within radius + margin of positions xy (R, 2)."""

@@ -60,6 +60,10 @@ class VecEnvConfig:
     # start again. False: each robot goes back to its slot at once, which can put it onto a robot that
     # is passing there (fine for training, not for measuring collisions)
     circle_rounds: bool = False
+    # each crowd draws from a Generator of its own (split off the seed's) rather than the scene's shared
+    # one, so Scene.forecast can replay what it will draw (the shield's oracle diagnostics). Off by
+    # default: with it every seed draws other crowds than those the reports' tables were measured on
+    own_crowd_streams: bool = False
     obstacles: int = 6  # random scenario
     arena: float = 10.0  # random scenario side, metres
     robot: RobotConfig = field(default_factory=RobotConfig)
@@ -227,7 +231,7 @@ class VecEnv:
             goals = np.zeros((n_r, 2))
             for k in range(n_r):
                 poses[k], goals[k] = spec.sample_pose_goal(self._rng, poses[:k], np.zeros((0, 2)), slot=k)
-            scene.reset(self._rng, poses)
+            self._reset_scene(scene, poses)
             if not cfg.people_see_robot:
                 scene.crowd.ignore_robots()
             self.specs.append(spec)
@@ -239,6 +243,11 @@ class VecEnv:
         self.dist = self._goal_polar()[:, 0]
         self.gap = self._approach_gap()
         return self._obs()
+
+    def _reset_scene(self, scene: Scene, poses: np.ndarray) -> None:
+        scene.reset(self._rng, poses)
+        if self.config.own_crowd_streams:
+            scene.crowd.rng = np.random.default_rng(self._rng.integers(2**63))
 
     def _set_goal(self, i: int, spec: _SceneSpec, goal) -> None:
         self.goal[i] = goal
@@ -386,7 +395,7 @@ class VecEnv:
             if spec.circle is not None and (scene.n_robots == 1 or self.config.scenario == "robots_circle"):
                 if scene.n_robots == 1:  # circle crossing: fresh people too
                     pose, goal = spec.sample_pose_goal(self._rng, np.zeros((0, 3)), np.zeros((0, 2)), slot=0)
-                    scene.reset(self._rng, pose[None])
+                    self._reset_scene(scene, pose[None])
                 else:  # back to its slot on the circle
                     pose, goal = spec.sample_pose_goal(self._rng, scene.pose, scene.people(), slot=k)
                     scene.set_robot(k, pose)
