@@ -31,6 +31,10 @@ train-nlp *ARGS:
 train-policy *ARGS:
     nice -n 10 python -m models.policy.train_ppo {{ARGS}}
 
+# train the people forecast the laser shield can use; writes models/forecast/{forecast.npz,metrics.json}
+train-forecast *ARGS:
+    nice -n 10 python -m models.forecast.train {{ARGS}}
+
 # evaluate the policy against the ORCA and go-straight baselines (CrowdNav-style metrics)
 eval-policy *ARGS:
     snhi eval-policy {{ARGS}}

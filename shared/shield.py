@@ -64,7 +64,7 @@ def rotation(th: float) -> np.ndarray:
 class _Tracks:
     """One robot's tracked clusters, in its odometry frame."""
 
-    def __init__(self):
+    def __init__(self, history: int = 1):
         self.pose = np.zeros(3)  # robot in the odometry frame, at the last scan
         self.points = np.zeros((0, 2))  # the last scan's returns (robot frame)
         self.label = np.zeros(0, np.int64)  # each point's person cluster (-1: none)
@@ -74,18 +74,24 @@ class _Tracks:
         self.radius = np.zeros(0)
         self.age = np.zeros(0, np.int64)
         self.unseen = np.zeros(0)
+        self.hist = np.zeros((0, history, 2))  # each track's last positions, oldest first (for a forecaster)
 
 
 class LaserShield:
-    def __init__(self, n: int, beam_angles: np.ndarray, config: ShieldConfig = ShieldConfig()):
+    def __init__(self, n: int, beam_angles: np.ndarray, config: ShieldConfig = ShieldConfig(), forecaster=None):
+        """forecaster: a shared.forecast.Forecaster to predict the movers' paths (None: their velocity)."""
         self.cfg = c = config
+        self.forecaster = forecaster
         self.angles = np.asarray(beam_angles, np.float64)
         self.half_fov = float(np.abs(self.angles).max())
         self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], 1)
         self.times = np.arange(1, int(round(c.horizon / c.dt)) + 1) * c.dt  # (H,) look-ahead of each step
         v, w = np.meshgrid(np.linspace(0.0, c.v_max, c.n_v), np.linspace(-c.w_max, c.w_max, c.n_w))
         self.grid = np.stack([v.ravel(), w.ravel()], 1)
-        self.tracks = [_Tracks() for _ in range(n)]
+        if forecaster is not None and forecaster.h != len(self.times):
+            raise ValueError(f"the forecaster looks {forecaster.h} steps ahead, the shield {len(self.times)}")
+        self.history = forecaster.length if forecaster is not None else 1
+        self.tracks = [_Tracks(self.history) for _ in range(n)]
         self.interventions = np.zeros(n, np.int64)
         self.plan = np.full((n, 2), np.nan)  # each robot's replacement action while it lasts (nan: none)
         self.decision = np.zeros(n, np.int64)  # each robot's last step: 0 no mover, 1 policy clear, 2 replaced, 3 no action clear
@@ -145,8 +151,10 @@ class LaserShield:
         keep = seen | (t.unseen <= np.where(in_view, c.lost, c.coast))
         remap = np.append(np.cumsum(keep) - 1, -1)  # old index -> new; index -1 (no match) stays -1
         match = remap[match]
+        hist = np.concatenate([t.hist[:, 1:], t.pos[:, None]], 1)
         t.pos, t.vel, t.radius, t.age, t.unseen = t.pos[keep], t.vel[keep], t.radius[keep], t.age[keep], t.unseen[keep]
         new = np.nonzero(match < 0)[0]
+        t.hist = np.concatenate([hist[keep], np.repeat(z[new, None], self.history, 1)])
         match[new] = len(t.pos) + np.arange(len(new))
         t.pos = np.concatenate([t.pos, z[new]])
         t.vel = np.concatenate([t.vel, np.zeros((len(new), 2))])
@@ -183,9 +191,17 @@ class LaserShield:
         if not moving.any():
             return None
         R = rotation(t.pose[2])
-        mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
         static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
-        return mp[None] + mv[None] * self.times[:, None, None], t.radius[moving], static
+        if self.forecaster is None:
+            mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
+            return mp[None] + mv[None] * self.times[:, None, None], t.radius[moving], static
+        # a young track has no history yet: walk it back along its velocity
+        back = t.pos[moving, None] - t.vel[moving, None] * (c.dt * np.arange(self.history)[::-1])[None, :, None]
+        hist = np.where((t.age[moving] >= self.history)[:, None, None], t.hist[moving], back)
+        paths, prob = self.forecaster.predict(hist)  # (M, K, H, 2), (M, K)
+        likely = prob >= self.forecaster.min_prob
+        future = (paths[likely] - t.pose[:2]) @ R  # (M', H, 2): every likely path is a mover of its own
+        return future.transpose(1, 0, 2), np.repeat(t.radius[moving], likely.sum(1)), static
 
     def observe(self, scans: np.ndarray, poses: np.ndarray, dt: float | None = None) -> None:
         """A new scan per robot, (N, beams), taken at odometry poses (N, 3) x, y, yaw; dt since the last."""
@@ -250,5 +266,5 @@ class LaserShield:
     def reset(self, idx=None) -> None:
         """Forget the tracks of robots idx (all if None): their episodes start afresh."""
         for i in range(len(self.tracks)) if idx is None else np.nonzero(np.asarray(idx, bool))[0]:
-            self.tracks[i] = _Tracks()
+            self.tracks[i] = _Tracks(self.history)
             self.plan[i] = np.nan

@@ -98,3 +98,37 @@ def test_the_oracle_shield_acts_on_a_future_that_constant_velocity_misses():
     stopping = now[None] + vel[None] * np.minimum(t, 1.0)  # stands at (1.5, 0) after 1 s
     assert np.array_equal(_oracle(now, crossing, [0.25]).filter(drive_on, moving), drive_on)
     assert not np.array_equal(_oracle(now, stopping, [0.25]).filter(drive_on, moving), drive_on)
+
+
+def _walk_on_forecaster(k=2, h=25, length=11):
+    """A Forecaster whose every path keeps walking at the last step's velocity (its weights built by hand)."""
+    from shared.forecast import Forecaster
+
+    w = np.zeros((k + k * h * 2, 2 * (length - 1)))
+    for m in range(k):
+        for s in range(h):
+            for d in range(2):  # step s's offset is (s + 1) times minus the previous position's
+                w[k + ((m * h + s) * 2 + d), 2 * (length - 2) + d] = -(s + 1)
+    return Forecaster({"w0": w, "b0": np.zeros(len(w)), "n_layers": 1, "modes": k, "horizon": h,
+                       "history": length, "dt": 0.1, "min_prob": 0.1})
+
+
+def test_forecaster_frames_round_trip():
+    """Histories in any place and heading come back as paths in the same frame."""
+    fc = _walk_on_forecaster()
+    t = np.arange(11) * 0.1
+    for th, origin in ((0.0, (0, 0)), (2.0, (3.0, -1.0)), (-2.8, (-5.0, 4.0))):
+        v = 0.8 * np.array([np.cos(th), np.sin(th)])
+        hist = np.asarray(origin) + t[:, None] * v
+        paths, prob = fc.predict(hist[None])
+        expect = hist[-1] + np.arange(1, 26)[:, None] * 0.1 * v
+        np.testing.assert_allclose(paths[0, 0], expect, atol=1e-5)
+        np.testing.assert_allclose(prob, 0.5)
+
+
+def test_a_shield_with_a_forecaster_gets_out_of_a_runners_way():
+    runner = [(4.0, 0.05, -1.2, 0.0, 0.2)]
+    shield = LaserShield(1, LASER.angles, ShieldConfig(), forecaster=_walk_on_forecaster())
+    assert drive(shield, (0, 0, 0), (0.0, 0.0), runner, steps=40) > 0.0
+    assert shield.interventions[0] > 0
+    assert shield.tracks[0].hist.shape[1:] == (11, 2)

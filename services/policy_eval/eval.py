@@ -73,6 +73,7 @@ SCENARIOS = {
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
+EXPERIMENTAL_CONTROLLERS = ("shield-forecast",)  # the shield with the learnt forecast (models/forecast)
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
 DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-future")
 
@@ -97,13 +98,20 @@ class PolicyController:
 
 
 class ShieldedController(PolicyController):
-    """The policy behind the laser safety shield (shared.shield): its action unless a mover would meet it."""
+    """The policy behind the laser safety shield (shared.shield): its action unless a mover would meet it.
+    With a forecaster (`shield-forecast`) the shield checks the movers' likely paths, not their velocity."""
 
     name = "shield"
 
+    def __init__(self, policy: Policy, forecaster=None):
+        super().__init__(policy)
+        self.forecaster = forecaster
+        if forecaster is not None:
+            self.name = "shield-forecast"
+
     def reset(self, env: VecEnv, obs: dict):
         super().reset(env, obs)
-        self.shield = env.shield()
+        self.shield = env.shield(self.forecaster)
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
@@ -486,6 +494,10 @@ def make_controller(name: str, args) -> object:
         return PolicyController(load_policy(args.policy))
     if name == "shield":
         return ShieldedController(load_policy(args.policy))
+    if name == "shield-forecast":
+        from shared.forecast import Forecaster
+
+        return ShieldedController(load_policy(args.policy), Forecaster.load(args.forecast))
     if name in DIAGNOSTIC_CONTROLLERS:
         return OracleShieldController(load_policy(args.policy), future=name == "shield-true-future")
     if name == "orca":
@@ -494,7 +506,7 @@ def make_controller(name: str, args) -> object:
         return SensedOrcaController()
     if name == "stop":
         return StopController(args.stop_distance)
-    raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS + DIAGNOSTIC_CONTROLLERS}")
+    raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS + EXPERIMENTAL_CONTROLLERS + DIAGNOSTIC_CONTROLLERS}")
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -502,7 +514,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per scenario and controller")
     parser.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS), help=f"comma-separated: {', '.join(SCENARIOS)}")
     parser.add_argument("--controllers", default=",".join(CONTROLLERS),
-                        help=f"comma-separated: {', '.join(CONTROLLERS)}; diagnostics: {', '.join(DIAGNOSTIC_CONTROLLERS)}")
+                        help=f"comma-separated: {', '.join(CONTROLLERS + EXPERIMENTAL_CONTROLLERS)}; "
+                             f"diagnostics: {', '.join(DIAGNOSTIC_CONTROLLERS)}")
+    parser.add_argument("--forecast", default=str(ROOT / "models" / "forecast" / "forecast.npz"),
+                        help="shield-forecast: the forecaster (models/forecast/train.py)")
     parser.add_argument("--seed", type=lambda t: [int(x) for x in t.split(",")], default=[0],
                         help="seed, or comma-separated seeds: --episodes on each, pooled (e.g. 0,2,3)")
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
@@ -531,7 +546,7 @@ def run(args) -> int:
             return 2
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     meta = {}
-    if {"policy", "shield", *DIAGNOSTIC_CONTROLLERS} & set(ctrls):
+    if {"policy", "shield", *EXPERIMENTAL_CONTROLLERS, *DIAGNOSTIC_CONTROLLERS} & set(ctrls):
         pol = load_policy(args.policy)
         meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
         print(f"policy {args.policy}: {meta}", flush=True)

@@ -180,12 +180,13 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
-def laser_shield(config: VecEnvConfig, n: int) -> LaserShield:
-    """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser."""
+def laser_shield(config: VecEnvConfig, n: int, forecaster=None) -> LaserShield:
+    """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
+    forecaster: a shared.forecast.Forecaster for the movers' paths (None: kept at their velocity)."""
     rc = config.robot
     cfg = ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max, alpha_max=rc.alpha_max,
                        dt=config.dt, range_max=config.laser.range_max)
-    return LaserShield(n, config.laser.angles(), cfg)
+    return LaserShield(n, config.laser.angles(), cfg, forecaster)
 
 
 class VecEnv:
@@ -202,8 +203,8 @@ class VecEnv:
         self.scenes: list[Scene] = []
         self.reset(seed=0)
 
-    def shield(self) -> LaserShield:
-        return laser_shield(self.config, self.num_envs)
+    def shield(self, forecaster=None) -> LaserShield:
+        return laser_shield(self.config, self.num_envs, forecaster)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
