@@ -19,7 +19,8 @@ Controllers, all run on the same scenarios and seeds:
 
 Diagnostics (not in the default list; no robot has what they know): `shield-true-now` is the shield
 checking every person's and robot's true position and velocity all round, `shield-true-future` the
-people's actual next 2.5 s (with --own-crowd-streams, and `shield` run the same way to compare).
+people's actual next 2.5 s, `shield-true-intent` that future if people stopped at the goal they walk
+to now (with --own-crowd-streams, and `shield` run the same way to compare).
 
 In campus and lab every controller steers at a carrot 2.5 m down the shortest path to its goal
 (`--route-lookahead`), as the onboard planners feed the policy; `--route-lookahead 0` aims it
@@ -75,7 +76,7 @@ DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "
 CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
 EXPERIMENTAL_CONTROLLERS = ("shield-forecast",)  # the shield with the learnt forecast (models/forecast)
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
-DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-future")
+DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-intent", "shield-true-future")
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -149,19 +150,23 @@ class OracleShield(LaserShield):
 
 
 class OracleShieldController(ShieldedController):
-    """The policy behind an OracleShield (diagnostic, no robot has this): `shield-true-now` checks every
-    body's true position and velocity, kept constant as the laser shield assumes; `shield-true-future`
-    the people's true next 2.5 s (Scene.forecast; robots keep their velocity). Against `shield` they
-    split what is left between sensing and prediction. The future needs --own-crowd-streams."""
+    """The policy behind an OracleShield (diagnostic, no robot has this). knows: "now", every body's
+    true position and velocity, kept constant as the laser shield assumes; "future", the people's true
+    next 2.5 s (Scene.forecast; robots keep their velocity); "intent", that future if everybody stopped
+    at the goal they walk to now. Against `shield` they split what is left between sensing, knowing
+    where people head, and knowing where they turn next. The forecasts need --own-crowd-streams."""
 
-    def __init__(self, policy: Policy, future: bool):
+    def __init__(self, policy: Policy, knows: str):
+        if knows not in ("now", "intent", "future"):
+            raise ValueError(f"knows: now, intent or future, not {knows!r}")
         super().__init__(policy)
-        self.future = future
-        self.name = "shield-true-future" if future else "shield-true-now"
+        self.knows = knows
+        self.future = knows != "now"
+        self.name = f"shield-true-{knows}"
 
     def reset(self, env: VecEnv, obs: dict):
         if self.future and not env.config.own_crowd_streams:
-            raise ValueError("shield-true-future forecasts the crowd: run it with --own-crowd-streams")
+            raise ValueError(f"{self.name} forecasts the crowd: run it with --own-crowd-streams")
         super().reset(env, obs)
         self.shield = OracleShield(self.shield)
         self.forecasts: dict[int, list] = {}  # scene -> [people's positions over the coming steps, steps used]
@@ -178,7 +183,8 @@ class OracleShieldController(ShieldedController):
         stale = (f is None or f[1] >= self.REFORECAST or f[0].shape[1] != len(pos)
                  or (f[1] > 0 and np.abs(f[0][f[1] - 1] - pos).max(initial=0.0) > self.TOLERANCE))
         if stale:  # f[0][k]: where people will be k + 1 steps after the forecast; f[1]: steps since
-            f = self.forecasts[s] = [scene.forecast(steps + self.REFORECAST, None if active.all() else active), 0]
+            f = self.forecasts[s] = [scene.forecast(steps + self.REFORECAST, None if active.all() else active,
+                                                    keep_goals=self.knows == "intent"), 0]
         f[1] += 1
         return f[0][f[1] - 1:f[1] - 1 + steps]
 
@@ -499,7 +505,7 @@ def make_controller(name: str, args) -> object:
 
         return ShieldedController(load_policy(args.policy), Forecaster.load(args.forecast))
     if name in DIAGNOSTIC_CONTROLLERS:
-        return OracleShieldController(load_policy(args.policy), future=name == "shield-true-future")
+        return OracleShieldController(load_policy(args.policy), knows=name.removeprefix("shield-true-"))
     if name == "orca":
         return OrcaController()
     if name == "orca-laser":

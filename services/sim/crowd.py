@@ -197,16 +197,19 @@ class Crowd:
         for i in np.nonzero((dist < c.arrive_dist) | (self.since_progress > c.stuck_time))[0]:
             self._next_goal(int(i))
 
-    def forecast(self, robots: np.ndarray | None, steps: int) -> np.ndarray:
+    def forecast(self, robots: np.ndarray | None, steps: int, keep_goals: bool = False) -> np.ndarray:
         """(steps, N, 2): where everybody will be after each of the next `steps` steps, from a twin of
         this crowd stepped with the robots (R, 4: x, y, vx, vy) keeping their velocities; this crowd
         is left as it is. The twin draws what this crowd will draw only if nothing else draws from its
-        Generator in between (VecEnvConfig.own_crowd_streams). An oracle for diagnostics: a robot
-        cannot know where people will go."""
+        Generator in between (VecEnvConfig.own_crowd_streams). keep_goals: people stop at the goal they
+        walk to now rather than pick the next (the forecast knows their intent, not what comes after).
+        An oracle for diagnostics: a robot cannot know where people will go."""
         twin = copy.copy(self)
         for name in ("pos", "vel", "goal", "speed", "route_idx", "best_dist", "since_progress"):
             setattr(twin, name, getattr(self, name).copy())
         twin.rng = copy.deepcopy(self.rng)
+        if keep_goals:
+            twin._next_goal = lambda i, advance=True: None
         twin._sim = twin._new_sim(with_robots=True)
         twin._sim_blind = twin._new_sim(with_robots=False) if self._sim_blind is not None else None
         vel = self.vel.tolist()

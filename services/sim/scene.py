@@ -96,10 +96,12 @@ class Scene:
             robots[~active] = (1e4, 1e4, 0.0, 0.0)
         return robots
 
-    def forecast(self, steps: int, active: np.ndarray | None = None) -> np.ndarray:
+    def forecast(self, steps: int, active: np.ndarray | None = None, keep_goals: bool = False) -> np.ndarray:
         """(steps, N, 2) the people's positions over the next steps if the robots keep their velocities
         (Crowd.forecast: a diagnostic oracle)."""
-        return self.crowd.forecast(self._robot_agents(active), steps) if self.crowd.n else np.zeros((steps, 0, 2))
+        if not self.crowd.n:
+            return np.zeros((steps, 0, 2))
+        return self.crowd.forecast(self._robot_agents(active), steps, keep_goals)
 
     def _hits(self, xy: np.ndarray, active=None, margin: float = 0.0) -> list[dict]:
         """Per robot: {key: {what, label, id}} of everything within radius + margin of positions xy (R, 2)."""
