@@ -20,6 +20,9 @@ to tracks (greedy nearest within `gate`) in the odometry frame, so the robot's o
 read as theirs, and an alpha-beta filter smooths position and velocity. A track out of sight of the
 laser (behind a 180-degree scan) coasts for `coast` seconds; one that should be in sight but is
 not is dropped after `lost` seconds.
+
+Prediction: movers keep their velocity, or, with a `forecaster` (shared.forecast, experimental: it
+made the shield no safer, models/forecast/REPORT.md), each of their likely learnt paths is checked.
 """
 
 from __future__ import annotations
