@@ -161,11 +161,10 @@ class OracleShieldController(ShieldedController):
             raise ValueError(f"knows: now, intent or future, not {knows!r}")
         super().__init__(policy)
         self.knows = knows
-        self.future = knows != "now"
         self.name = f"shield-true-{knows}"
 
     def reset(self, env: VecEnv, obs: dict):
-        if self.future and not env.config.own_crowd_streams:
+        if self.knows != "now" and not env.config.own_crowd_streams:
             raise ValueError(f"{self.name} forecasts the crowd: run it with --own-crowd-streams")
         super().reset(env, obs)
         self.shield = OracleShield(self.shield)
@@ -200,7 +199,7 @@ class OracleShieldController(ShieldedController):
             vel = np.concatenate([people[:, 2:4], scene.robot_world_velocity()[active]])
             radius = np.concatenate([people[:, 4], np.full(active.sum(), scene.robot_cfg.radius)])
             future = now[None] + vel[None] * times
-            if self.future:
+            if self.knows != "now":  # the people's forecast; robots keep their velocity
                 future[:, :len(people)] = self._forecast(s, scene, active, len(times))
             body = len(people) + np.cumsum(active) - 1  # each active robot's own row
             for k in np.nonzero(active)[0]:
