@@ -40,7 +40,16 @@ class ShieldConfig:
     static_margin: float = 0.03  # m from the scan's other points, for a replacement action
     min_speed: float = 0.3  # m/s: slower tracks are left to the policy
     min_age: int = 3  # scans a track needs before it counts (its velocity has settled)
+    # A person who has walked and now goes slower than `hesitant_speed` is arriving or waiting: they
+    # may set off anew in any direction (0: off, movers keep their velocity whatever their speed).
+    # Their predicted body grows at `spread` m/s of look-ahead, up to `spread_max`.
+    hesitant_speed: float = 0.0
+    spread: float = 1.0
+    spread_max: float = 0.3
     max_width: float = 0.8  # m: wider clusters are walls or furniture
+    # a body bulges towards the laser; a flat cluster is a piece of wall or furniture, whose visible
+    # part slides as the robot moves and reads as a mover: it must bulge this fraction of its width
+    min_bulge: float = 0.0
     split: float = 0.15  # m range jump between neighbouring beams that ends a cluster
     gate: float = 0.4  # m a cluster may be from a track's prediction to continue it
     alpha: float = 0.5  # alpha-beta filter gains
@@ -77,6 +86,7 @@ class _Tracks:
         self.radius = np.zeros(0)
         self.age = np.zeros(0, np.int64)
         self.unseen = np.zeros(0)
+        self.walked = np.zeros(0, bool)  # has moved at min_speed or more since it was settled
         self.hist = np.zeros((0, history, 2))  # each track's last positions, oldest first (for a forecaster)
 
 
@@ -114,7 +124,7 @@ class LaserShield:
         for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(idx)]):
             seg = pts[lo:hi]
             width = float(np.linalg.norm(seg[-1] - seg[0]))
-            if hi - lo < 2 or width > c.max_width:
+            if hi - lo < 2 or width > c.max_width or self._bulge(seg, width) < c.min_bulge * width:
                 continue
             rad = float(np.clip(width / 2, 0.1, 0.3))
             m = seg.mean(0)
@@ -122,6 +132,15 @@ class LaserShield:
             centres.append(m + m / max(np.linalg.norm(m), 1e-9) * rad)  # the body's centre is behind its surface
             radii.append(rad)
         return pts, np.array(centres).reshape(-1, 2), np.array(radii), label
+
+    @staticmethod
+    def _bulge(seg: np.ndarray, width: float) -> float:
+        """How far a cluster's points come out of its chord towards the laser (m)."""
+        chord = seg[-1] - seg[0]
+        normal = np.array([-chord[1], chord[0]]) / max(width, 1e-9)
+        if seg[0] @ normal > 0:
+            normal = -normal  # point it at the laser, at the origin
+        return float(((seg - seg[0]) @ normal).max())
 
     def _update(self, t: _Tracks, centres_robot: np.ndarray, radii: np.ndarray, dt: float) -> np.ndarray:
         """Match the scan's person clusters to tracks; returns each cluster's track index."""
@@ -148,6 +167,7 @@ class LaserShield:
                 t.vel[j] = t.vel[j] + c.beta * resid / dt
                 t.radius[j], t.unseen[j] = radii[i], 0.0
                 t.age[j] += 1
+        t.walked |= (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
         # drop what should be in view and is not, or has been out of view too long
         rel = (t.pos - o) @ R
         in_view = (np.abs(np.arctan2(rel[:, 1], rel[:, 0])) < self.half_fov) & (np.hypot(*rel.T) < c.range_max)
@@ -156,6 +176,7 @@ class LaserShield:
         match = remap[match]
         hist = np.concatenate([t.hist[:, 1:], t.pos[:, None]], 1)
         t.pos, t.vel, t.radius, t.age, t.unseen = t.pos[keep], t.vel[keep], t.radius[keep], t.age[keep], t.unseen[keep]
+        t.walked = t.walked[keep]
         new = np.nonzero(match < 0)[0]
         t.hist = np.concatenate([hist[keep], np.repeat(z[new, None], self.history, 1)])
         match[new] = len(t.pos) + np.arange(len(new))
@@ -164,6 +185,7 @@ class LaserShield:
         t.radius = np.concatenate([t.radius, radii[new]])
         t.age = np.concatenate([t.age, np.ones(len(new), np.int64)])
         t.unseen = np.concatenate([t.unseen, np.zeros(len(new))])
+        t.walked = np.concatenate([t.walked, np.zeros(len(new), bool)])
         return match
 
     # -- control -----------------------------------------------------------------------------
@@ -179,25 +201,29 @@ class LaserShield:
 
     def _check(self, paths, future, radius):
         """Per candidate: the first step within margin of a mover (H: none), and the least gap.
-        future: (H, M, 2) the movers' predicted positions, radius (M,)."""
+        future: (H, M, 2) the movers' predicted positions, radius (M,) or, growing, (H, M)."""
         c = self.cfg
         gap = np.linalg.norm(paths[:, :, None] - future[None], axis=-1) - c.radius - radius  # (C, H, M)
         bad = gap.min(2) < c.margin
         return np.where(bad.any(1), bad.argmax(1), paths.shape[1]), gap.min((1, 2))
 
     def _movers(self, i: int):
-        """Robot i's movers in its frame: predicted positions (H, M, 2), radii (M,), and the scan's
-        points that are not movers (P, 2); None while nothing moves. Tracks of 3 scans at 0.3 m/s or
-        more, kept at their velocity."""
+        """Robot i's movers in its frame: predicted positions (H, M, 2), radii (M,) or (H, M), and the
+        scan's points that are not movers (P, 2); None while nothing moves. Tracks of 3 scans at
+        0.3 m/s or more, kept at their velocity, and hesitant ones (ShieldConfig.hesitant_speed)."""
         c, t = self.cfg, self.tracks[i]
-        moving = (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
+        speed = np.hypot(*t.vel.T)
+        settled = t.age >= c.min_age
+        hesitant = settled & t.walked & (speed < c.hesitant_speed)
+        moving = (settled & (speed >= c.min_speed)) | hesitant
         if not moving.any():
             return None
         R = rotation(t.pose[2])
         static = t.points[~np.isin(t.label, np.nonzero(moving[t.cluster_track])[0])]
         if self.forecaster is None:
             mp, mv = (t.pos[moving] - t.pose[:2]) @ R, t.vel[moving] @ R  # into the robot frame
-            return mp[None] + mv[None] * self.times[:, None, None], t.radius[moving], static
+            spread = np.minimum(c.spread * self.times, c.spread_max)[:, None] * hesitant[moving]  # (H, M)
+            return mp[None] + mv[None] * self.times[:, None, None], t.radius[moving] + spread, static
         # a young track has no history yet: walk it back along its velocity
         back = t.pos[moving, None] - t.vel[moving, None] * (c.dt * np.arange(self.history)[::-1])[None, :, None]
         hist = np.where((t.age[moving] >= self.history)[:, None, None], t.hist[moving], back)

@@ -413,3 +413,25 @@ def test_rates_come_with_wilson_intervals():
     lo, hi = wilson(22, 400)  # the committed policy's campus collisions on seed 0
     assert lo < 22 / 400 < hi and (lo, hi) == pytest.approx((0.0366, 0.0819), abs=1e-4)
     assert wilson(40, 400)[1] - wilson(40, 400)[0] > wilson(400, 4000)[1] - wilson(400, 4000)[0]
+
+
+def test_shield_set_reaches_the_shield_and_rejects_unknown_fields():
+    """`eval-policy --shield-set` changes ShieldConfig fields of the shield controllers (experiments)."""
+    import argparse
+
+    from services.policy_eval import eval as ev
+    from services.sim.vec_env import VecEnv, VecEnvConfig
+
+    parser = argparse.ArgumentParser()
+    ev.add_args(parser)
+    args = parser.parse_args(["--shield-set", "hesitant_speed=0.6,min_age=2", "--policy", str(COMMITTED)])
+    assert args.shield_set == {"hesitant_speed": 0.6, "min_age": 2} and isinstance(args.shield_set["min_age"], int)
+    with pytest.raises(argparse.ArgumentTypeError, match="ShieldConfig field"):
+        ev.shield_settings("no_such_field=1")
+    if not COMMITTED.exists():
+        pytest.skip("no committed policy yet")
+    ctrl = ev.make_controller("shield", args)
+    env = VecEnv(VecEnvConfig(scenario="circle_crossing", people=2, num_robots=2))
+    ctrl.reset(env, env.reset(seed=0))
+    cfg = ctrl.shield.cfg
+    assert (cfg.hesitant_speed, cfg.min_age, cfg.radius) == (0.6, 2, env.config.robot.radius)  # the robot's own fields kept

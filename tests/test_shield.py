@@ -132,3 +132,34 @@ def test_a_shield_with_a_forecaster_gets_out_of_a_runners_way():
     assert drive(shield, (0, 0, 0), (0.0, 0.0), runner, steps=40) > 0.0
     assert shield.interventions[0] > 0
     assert shield.tracks[0].hist.shape[1:] == (11, 2)
+
+
+
+def test_a_person_who_walked_and_stopped_is_given_room_and_a_pole_is_not():
+    """Someone who arrives and stops beside the robot's path may set off anywhere (hesitant_speed):
+    the shield keeps the robot from brushing past them; a pole in the same place never walked, and
+    the default shield leaves slow people to the policy."""
+    stop, radius = np.array([1.2, 0.55]), 0.2
+    pass_by = np.array([[0.5, 0.0]])  # straight ahead: 0.17 m edge to edge from the stopped person
+
+    def replaced(cfg, walks):
+        shield = LaserShield(1, LASER.angles, cfg)
+        for k in range(25):  # 1.5 s walking to the stop at 1 m/s, then 1 s standing
+            at = stop + (np.array([0.0, 1.0]) * max(0.0, 1.5 - k * 0.1) if walks else 0.0)
+            shield.observe(LASER.scan((0, 0, 0), NO_WALLS, np.array([[*at, radius]]))[None], np.zeros((1, 3)))
+        assert shield.tracks[0].walked.any() == walks
+        return not np.array_equal(shield.filter(pass_by, np.zeros((1, 2))), pass_by)
+
+    assert replaced(ShieldConfig(hesitant_speed=0.6), walks=True)
+    assert not replaced(ShieldConfig(hesitant_speed=0.6), walks=False)
+    assert not replaced(ShieldConfig(), walks=True)
+
+
+def test_min_bulge_keeps_a_person_and_drops_a_flat_piece_of_wall():
+    """A body bulges towards the laser; a short straight stretch of wall does not (ShieldConfig.min_bulge)."""
+    wall = np.array([[2.0, -0.2, 2.0, 0.2]])  # 0.4 m of wall, narrow enough to pass for a person
+    person = np.array([[2.0, 1.0, 0.25]])
+    scan = LASER.scan((0, 0, 0), wall, person)
+    centres = {b: LaserShield(1, LASER.angles, ShieldConfig(min_bulge=b)).clusters(scan)[1] for b in (0.0, 0.1)}
+    assert len(centres[0.0]) == 2  # by default both are candidates
+    assert len(centres[0.1]) == 1 and np.hypot(*(centres[0.1][0] - (2.0, 1.0))) < 0.1

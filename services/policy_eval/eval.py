@@ -20,7 +20,8 @@ Controllers, all run on the same scenarios and seeds:
 Diagnostics (not in the default list; no robot has what they know): `shield-true-now` is the shield
 checking every person's and robot's true position and velocity all round, `shield-true-future` the
 people's actual next 2.5 s, `shield-true-intent` that future if people stopped at the goal they walk
-to now (with --own-crowd-streams, and `shield` run the same way to compare).
+to now (with --own-crowd-streams, and `shield` run the same way to compare). `--shield-set
+FIELD=VALUE,...` runs the shield controllers with other ShieldConfig settings, for experiments.
 
 In campus and lab every controller steers at a carrot 2.5 m down the shortest path to its goal
 (`--route-lookahead`), as the onboard planners feed the policy; `--route-lookahead 0` aims it
@@ -38,6 +39,7 @@ ceil(episodes / robots) episodes, so short episodes are not over-represented.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -54,7 +56,7 @@ from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.policy import ObservationBuilder, Policy
-from shared.shield import LaserShield, rotation
+from shared.shield import LaserShield, ShieldConfig, rotation
 
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -100,19 +102,21 @@ class PolicyController:
 
 class ShieldedController(PolicyController):
     """The policy behind the laser safety shield (shared.shield): its action unless a mover would meet it.
-    With a forecaster (`shield-forecast`) the shield checks the movers' likely paths, not their velocity."""
+    With a forecaster (`shield-forecast`) the shield checks the movers' likely paths, not their velocity;
+    settings: ShieldConfig fields that differ from the robot's shield (`--shield-set`, experiments)."""
 
     name = "shield"
 
-    def __init__(self, policy: Policy, forecaster=None):
+    def __init__(self, policy: Policy, forecaster=None, settings: dict | None = None):
         super().__init__(policy)
         self.forecaster = forecaster
+        self.settings = settings or {}
         if forecaster is not None:
             self.name = "shield-forecast"
 
     def reset(self, env: VecEnv, obs: dict):
         super().reset(env, obs)
-        self.shield = env.shield(self.forecaster)
+        self.shield = env.shield(self.forecaster, **self.settings)
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
@@ -156,10 +160,10 @@ class OracleShieldController(ShieldedController):
     at the goal they walk to now. Against `shield` they split what is left between sensing, knowing
     where people head, and knowing where they turn next. The forecasts need --own-crowd-streams."""
 
-    def __init__(self, policy: Policy, knows: str):
+    def __init__(self, policy: Policy, knows: str, settings: dict | None = None):
         if knows not in ("now", "intent", "future"):
             raise ValueError(f"knows: now, intent or future, not {knows!r}")
-        super().__init__(policy)
+        super().__init__(policy, settings=settings)
         self.knows = knows
         self.name = f"shield-true-{knows}"
 
@@ -498,13 +502,13 @@ def make_controller(name: str, args) -> object:
     if name == "policy":
         return PolicyController(load_policy(args.policy))
     if name == "shield":
-        return ShieldedController(load_policy(args.policy))
+        return ShieldedController(load_policy(args.policy), settings=args.shield_set)
     if name == "shield-forecast":
         from shared.forecast import Forecaster
 
-        return ShieldedController(load_policy(args.policy), Forecaster.load(args.forecast))
+        return ShieldedController(load_policy(args.policy), Forecaster.load(args.forecast), args.shield_set)
     if name in DIAGNOSTIC_CONTROLLERS:
-        return OracleShieldController(load_policy(args.policy), knows=name.removeprefix("shield-true-"))
+        return OracleShieldController(load_policy(args.policy), name.removeprefix("shield-true-"), args.shield_set)
     if name == "orca":
         return OrcaController()
     if name == "orca-laser":
@@ -512,6 +516,18 @@ def make_controller(name: str, args) -> object:
     if name == "stop":
         return StopController(args.stop_distance)
     raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS + EXPERIMENTAL_CONTROLLERS + DIAGNOSTIC_CONTROLLERS}")
+
+
+def shield_settings(text: str) -> dict:
+    """"hesitant_speed=0.6,margin=0.15" -> ShieldConfig fields, each value of its field's type."""
+    defaults, out = ShieldConfig(), {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or not hasattr(defaults, key.strip()):
+            raise argparse.ArgumentTypeError(f"{item!r}: want FIELD=VALUE with a ShieldConfig field "
+                                             f"({', '.join(f.name for f in dataclasses.fields(ShieldConfig))})")
+        out[key.strip()] = type(getattr(defaults, key.strip()))(value)
+    return out
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -523,6 +539,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                              f"diagnostics: {', '.join(DIAGNOSTIC_CONTROLLERS)}")
     parser.add_argument("--forecast", default=str(ROOT / "models" / "forecast" / "forecast.npz"),
                         help="shield-forecast: the forecaster (models/forecast/train.py)")
+    parser.add_argument("--shield-set", type=shield_settings, default={}, metavar="FIELD=VALUE,...",
+                        help="the shield controllers: ShieldConfig fields changed from the robot's (experiments)")
     parser.add_argument("--seed", type=lambda t: [int(x) for x in t.split(",")], default=[0],
                         help="seed, or comma-separated seeds: --episodes on each, pooled (e.g. 0,2,3)")
     parser.add_argument("--max-steps", type=int, default=400, help="episode limit in steps of 0.1 s")
@@ -555,6 +573,8 @@ def run(args) -> int:
         pol = load_policy(args.policy)
         meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
         print(f"policy {args.policy}: {meta}", flush=True)
+    if args.shield_set:
+        print(f"shield settings: {args.shield_set}", flush=True)
     for s in scen:
         results[s] = {}
         ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
@@ -576,6 +596,7 @@ def run(args) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": str(args.policy), "meta": meta, "seed": args.seed,
                                                "invisible": args.invisible, "own_crowd_streams": args.own_crowd_streams,
+                                               "shield_set": args.shield_set,
                                                "route_lookahead": args.route_lookahead, "episodes": args.episodes,
                                                "results": results}, indent=1))
     if args.markdown:

@@ -180,12 +180,13 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
-def laser_shield(config: VecEnvConfig, n: int, forecaster=None) -> LaserShield:
+def laser_shield(config: VecEnvConfig, n: int, forecaster=None, **settings) -> LaserShield:
     """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
-    forecaster: a shared.forecast.Forecaster for the movers' paths (None: kept at their velocity)."""
+    forecaster: a shared.forecast.Forecaster for the movers' paths (None: kept at their velocity);
+    settings: other ShieldConfig fields (an experiment's variant)."""
     rc = config.robot
-    cfg = ShieldConfig(radius=rc.radius, v_max=rc.v_max, w_max=rc.w_max, a_max=rc.a_max, alpha_max=rc.alpha_max,
-                       dt=config.dt, range_max=config.laser.range_max)
+    cfg = ShieldConfig(**{"radius": rc.radius, "v_max": rc.v_max, "w_max": rc.w_max, "a_max": rc.a_max,
+                          "alpha_max": rc.alpha_max, "dt": config.dt, "range_max": config.laser.range_max, **settings})
     return LaserShield(n, config.laser.angles(), cfg, forecaster)
 
 
@@ -203,8 +204,8 @@ class VecEnv:
         self.scenes: list[Scene] = []
         self.reset(seed=0)
 
-    def shield(self, forecaster=None) -> LaserShield:
-        return laser_shield(self.config, self.num_envs, forecaster)
+    def shield(self, forecaster=None, **settings) -> LaserShield:
+        return laser_shield(self.config, self.num_envs, forecaster, **settings)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
