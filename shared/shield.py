@@ -14,8 +14,9 @@ mover latest. It uses the laser and odometry only, so it runs on the robot as in
     shield.reset(done)                            # robots whose episodes start afresh
     shield.interventions                          # (N,) steps each robot's action was replaced
 
-Tracking: the scan is cut into clusters at range jumps; a cluster narrower than `max_width` is a
-candidate person, placed at its points' mean pushed back by its half width. Clusters are matched
+Tracking: the scan is cut into clusters at range jumps; a cluster narrower than `max_width` that
+bulges towards the laser (`min_bulge`; a flat one is a piece of wall) is a candidate person, placed
+at its points' mean pushed back by its half width. Clusters are matched
 to tracks (greedy nearest within `gate`) in the odometry frame, so the robot's own motion does not
 read as theirs, and an alpha-beta filter smooths position and velocity. A track out of sight of the
 laser (behind a 180-degree scan) coasts for `coast` seconds; one that should be in sight but is
@@ -49,7 +50,7 @@ class ShieldConfig:
     max_width: float = 0.8  # m: wider clusters are walls or furniture
     # a body bulges towards the laser; a flat cluster is a piece of wall or furniture, whose visible
     # part slides as the robot moves and reads as a mover: it must bulge this fraction of its width
-    min_bulge: float = 0.0
+    min_bulge: float = 0.1  # (a whole body: 0.38; 0 takes every narrow cluster, as before the thirteenth session)
     split: float = 0.15  # m range jump between neighbouring beams that ends a cluster
     gate: float = 0.4  # m a cluster may be from a track's prediction to continue it
     alpha: float = 0.5  # alpha-beta filter gains

@@ -161,5 +161,5 @@ def test_min_bulge_keeps_a_person_and_drops_a_flat_piece_of_wall():
     person = np.array([[2.0, 1.0, 0.25]])
     scan = LASER.scan((0, 0, 0), wall, person)
     centres = {b: LaserShield(1, LASER.angles, ShieldConfig(min_bulge=b)).clusters(scan)[1] for b in (0.0, 0.1)}
-    assert len(centres[0.0]) == 2  # by default both are candidates
+    assert len(centres[0.0]) == 2  # without the test both are candidates
     assert len(centres[0.1]) == 1 and np.hypot(*(centres[0.1][0] - (2.0, 1.0))) < 0.1

@@ -327,7 +327,9 @@ class SensedOrcaController(OrcaController):
     name = "orca-laser"
 
     def reset(self, env, obs):
-        self.tracker = env.shield()
+        # Every narrow cluster is a body to ORCA: the shield's flat-cluster filter (min_bulge) also drops
+        # slivers of people and robots, and cost ORCA collisions (4.2% against 2.7% in the campus)
+        self.tracker = env.shield(min_bulge=0.0)
         # One ORCA problem per robot, what it alone sees. Each keeps a pool of agents for the tracks,
         # unused ones parked far away: pyrvo's clear_agents leaves its agent tree pointing at freed
         # agents (runs were not reproducible), and a fresh simulator per step would rebuild the map.
