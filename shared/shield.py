@@ -43,7 +43,8 @@ class ShieldConfig:
     min_age: int = 3  # scans a track needs before it counts (its velocity has settled)
     # A person who has walked and now goes slower than `hesitant_speed` is arriving or waiting: they
     # may set off anew in any direction (0: off, movers keep their velocity whatever their speed).
-    # Their predicted body grows at `spread` m/s of look-ahead, up to `spread_max`.
+    # Their predicted body grows at `spread` m/s of look-ahead, up to `spread_max`. Tried and not
+    # adopted (thirteenth session): it held the robot up and it collided no less.
     hesitant_speed: float = 0.0
     spread: float = 1.0
     spread_max: float = 0.3

@@ -134,7 +134,6 @@ def test_a_shield_with_a_forecaster_gets_out_of_a_runners_way():
     assert shield.tracks[0].hist.shape[1:] == (11, 2)
 
 
-
 def test_a_person_who_walked_and_stopped_is_given_room_and_a_pole_is_not():
     """Someone who arrives and stops beside the robot's path may set off anywhere (hesitant_speed):
     the shield keeps the robot from brushing past them; a pole in the same place never walked, and
