@@ -126,7 +126,7 @@ class LaserShield:
         for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(idx)]):
             seg = pts[lo:hi]
             width = float(np.linalg.norm(seg[-1] - seg[0]))
-            if hi - lo < 2 or width > c.max_width or self._bulge(seg, width) < c.min_bulge * width:
+            if hi - lo < 2 or width > c.max_width or (c.min_bulge > 0 and self._bulge(seg, width) < c.min_bulge * width):
                 continue
             rad = float(np.clip(width / 2, 0.1, 0.3))
             m = seg.mean(0)

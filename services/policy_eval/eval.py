@@ -524,11 +524,11 @@ def shield_settings(text: str) -> dict:
     """"hesitant_speed=0.6,margin=0.15" -> ShieldConfig fields, each value of its field's type."""
     defaults, out = ShieldConfig(), {}
     for item in filter(None, (t.strip() for t in text.split(","))):
-        key, sep, value = item.partition("=")
-        if not sep or not hasattr(defaults, key.strip()):
+        key, sep, value = (t.strip() for t in item.partition("="))
+        if not sep or not hasattr(defaults, key):
             raise argparse.ArgumentTypeError(f"{item!r}: want FIELD=VALUE with a ShieldConfig field "
                                              f"({', '.join(f.name for f in dataclasses.fields(ShieldConfig))})")
-        out[key.strip()] = type(getattr(defaults, key.strip()))(value)
+        out[key] = type(getattr(defaults, key))(value)
     return out
 
 
