@@ -40,6 +40,7 @@ TASK = Topic("task", m.Task, "nlp: the grounded goal and constraint list")
 CONSTRAINTS = Topic("constraints", m.GroundedObjects, "perception: constraint objects in the map")
 DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection, for display")
 SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser")
+SCAN_REAR = Topic("scan/rear", m.LaserScan, "driver: a second laser looking back (optional: the shield sees all round)")
 ODOM = Topic("odom", m.Odometry, "driver: pose and velocity")
 RGBD = Topic("rgbd", m.RGBDFrame, "driver: colour + depth camera")
 CMD_VEL = Topic("cmd_vel", m.VelocityCommand, "onboard: velocity command to the base")
@@ -52,7 +53,7 @@ SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, 
 SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision")
 
 TOPICS = [
-    INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, ODOM, RGBD, CMD_VEL, STATUS,
+    INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, SCAN_REAR, ODOM, RGBD, CMD_VEL, STATUS,
     GLOBAL_PATH, LOCAL_PATH, COSTMAP, SIM_TRUTH, SIM_COLLISION,
 ]
 

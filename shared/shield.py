@@ -20,7 +20,10 @@ at its points' mean pushed back by its half width. Clusters are matched
 to tracks (greedy nearest within `gate`) in the odometry frame, so the robot's own motion does not
 read as theirs, and an alpha-beta filter smooths position and velocity. A track out of sight of the
 laser (behind a 180-degree scan) coasts for `coast` seconds; one that should be in sight but is
-not is dropped after `lost` seconds.
+not is dropped after `lost` seconds. Given a rear laser's beams after the front one's, so that
+the angles go once round (`full_circle`), the shield sees all round: the campus' children who
+caught the robot up from behind, and most people who walk into it in a crowd blind to it, are in
+view (fourteenth session, models/policy/REPORT.md).
 
 Prediction: movers keep their velocity, or, with a `forecaster` (shared.forecast, experimental: it
 made the shield no safer, models/forecast/REPORT.md), each of their likely learnt paths is checked.
@@ -75,6 +78,13 @@ def rotation(th: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def full_circle(angles: np.ndarray) -> bool:
+    """Whether beam angles, counter-clockwise at an even spacing, go once round the robot."""
+    step = np.diff(np.asarray(angles, np.float64))
+    return len(step) > 0 and bool(np.all(np.abs(step - step[0]) < 1e-3 * abs(step[0]))) \
+        and abs((len(step) + 1) * step[0] - 2 * np.pi) < 0.5 * abs(step[0])
+
+
 class _Tracks:
     """One robot's tracked clusters, in its odometry frame."""
 
@@ -98,7 +108,10 @@ class LaserShield:
         self.cfg = c = config
         self.forecaster = forecaster
         self.angles = np.asarray(beam_angles, np.float64)
-        self.half_fov = float(np.abs(self.angles).max())
+        # a scan that closes the circle (a rear laser's beams after the front one's): nothing is out of
+        # view, and a body on the seam between its last and first beams is one cluster
+        self.all_round = full_circle(self.angles)
+        self.half_fov = np.inf if self.all_round else float(np.abs(self.angles).max())
         self.dirs = np.stack([np.cos(self.angles), np.sin(self.angles)], 1)
         self.times = np.arange(1, int(round(c.horizon / c.dt)) + 1) * c.dt  # (H,) look-ahead of each step
         v, w = np.meshgrid(np.linspace(0.0, c.v_max, c.n_v), np.linspace(-c.w_max, c.w_max, c.n_w))
@@ -116,8 +129,13 @@ class LaserShield:
         """(points (P, 2) robot frame, person centres (K, 2), radii (K,), cluster of each point (P,), -1: wide)."""
         c = self.cfg
         scan = np.asarray(scan, np.float64)
+        dirs = self.dirs
+        if self.all_round:  # start the circle where a cluster ends (a miss or a range jump), not on the seam
+            ends = np.nonzero((scan >= c.range_max - 1e-3) | (np.abs(scan - np.roll(scan, 1)) > c.split))[0]
+            if len(ends):
+                scan, dirs = np.roll(scan, -ends[0]), np.roll(dirs, -ends[0], 0)
         idx = np.nonzero(scan < c.range_max - 1e-3)[0]
-        pts = scan[idx, None] * self.dirs[idx]
+        pts = scan[idx, None] * dirs[idx]
         if len(idx) == 0:
             return pts, np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
         cuts = np.nonzero((np.diff(idx) > 1) | (np.abs(np.diff(scan[idx])) > c.split))[0] + 1

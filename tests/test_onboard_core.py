@@ -100,6 +100,43 @@ def test_policy_controller_feeds_its_shield_every_scan_with_the_odometry_pose(ca
     assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
 
 
+def test_policy_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round(campus):
+    from services.onboard.control import POLICY_PATH
+    from services.sim.laser import Laser, LaserConfig, rear_half
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    front, back = Laser(LaserConfig()), Laser(rear_half(LaserConfig()))
+    rear_min = front.config.angle_max + front.config.angle_increment  # its beams, in the robot's frame
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    robot = (20.0, 18.0, math.pi / 2)  # facing +y; a person walks 2 m behind it at 1 m/s
+    for k in range(12):
+        t = 0.1 * k
+        person = np.array([[18.5 + 1.0 * t, 16.0, 0.25]])
+        scans = {"scan": m.LaserScan(angle_min=front.config.angle_min, angle_increment=front.config.angle_increment,
+                                     range_max=6.0, ranges=front.scan(robot, np.zeros((0, 4)), person), stamp=t),
+                 "rear_scan": m.LaserScan(angle_min=rear_min, angle_increment=front.config.angle_increment,
+                                          range_max=6.0, stamp=t, ranges=back.scan(
+                                              np.add(robot, (0, 0, math.pi)), np.zeros((0, 4)), person))}
+        st, out = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t), **scans))
+        assert not out.rejected
+    shield = st.controller.shield
+    assert shield.all_round
+    k = np.argmin(np.hypot(*(shield.tracks[0].pos - (18.5 + 1.1, 16.0)).T))
+    assert np.hypot(*(shield.tracks[0].vel[k] - (1.0, 0.0))) < 0.25
+
+    # a rear laser that leaves a gap is dropped with a reason; a rear scan from another time is not
+    # paired, and the shield goes back to the front laser alone
+    gap = m.LaserScan(angle_min=rear_min + 0.1, angle_increment=front.config.angle_increment, range_max=6.0,
+                      ranges=np.full(510, 6.0, np.float32), stamp=1.2)
+    st, out = core.step(st, core.Inputs(now=1.2, rear_scan=gap))
+    assert out.rejected and out.rejected[0].startswith("scan/rear: its 510 beams")
+    st, out = core.step(st, core.Inputs(now=1.3, scan=m.LaserScan(
+        angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
+        ranges=np.full(512, 6.0, np.float32), stamp=1.3)))
+    assert not out.rejected and not st.controller.shield.all_round
+
+
 def test_no_task_means_no_motion(campus):
     st = core.make_state(campus.static_occupancy)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))

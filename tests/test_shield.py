@@ -2,23 +2,30 @@
 
 import numpy as np
 
-from services.sim.laser import Laser, LaserConfig
+from services.sim.laser import Laser, LaserConfig, rear_half
 from services.sim.robot import RobotConfig, accelerate, integrate
-from shared.shield import LaserShield, ShieldConfig
+from shared.shield import LaserShield, ShieldConfig, full_circle
 
 LASER = Laser(LaserConfig())
+REAR = Laser(rear_half(LaserConfig()))  # a second laser looking back: with LASER, all round
+ALL_ROUND = np.concatenate([LASER.angles, REAR.angles + np.pi])
 NO_WALLS = np.zeros((0, 4))
 
 
+def scan_all_round(pose, walls, circles):
+    return np.concatenate([LASER.scan(pose, walls, circles), REAR.scan(np.add(pose, (0, 0, np.pi)), walls, circles)])
+
+
 def drive(shield, robot_pose, robot_cmd, people, steps, pole=None):
-    """Closed loop: robot and straight-walking people (x, y, vx, vy, r); returns the least edge gap."""
+    """Closed loop: robot and straight-walking people (x, y, vx, vy, r); returns the least edge gap.
+    A shield whose angles go all round gets the rear laser's scan too."""
     rc = RobotConfig()
     pose, vel = np.array([robot_pose], float), np.zeros((1, 2))
     people = np.array(people, float)
     least = np.inf
     for _ in range(steps):
         circles = people[:, [0, 1, 4]] if pole is None else np.concatenate([people[:, [0, 1, 4]], [pole]])
-        scan = LASER.scan(pose[0], NO_WALLS, circles)
+        scan = (scan_all_round if shield.all_round else LASER.scan)(pose[0], NO_WALLS, circles)
         shield.observe(scan[None], pose)
         cmd = shield.filter(np.array([robot_cmd], float), vel)
         vel = accelerate(vel, cmd, rc, 0.1)
@@ -162,3 +169,29 @@ def test_min_bulge_keeps_a_person_and_drops_a_flat_piece_of_wall():
     centres = {b: LaserShield(1, LASER.angles, ShieldConfig(min_bulge=b)).clusters(scan)[1] for b in (0.0, 0.1)}
     assert len(centres[0.0]) == 2  # without the test both are candidates
     assert len(centres[0.1]) == 1 and np.hypot(*(centres[0.1][0] - (2.0, 1.0))) < 0.1
+
+
+def test_a_rear_laser_completes_the_front_one_to_a_full_circle():
+    assert full_circle(ALL_ROUND) and not full_circle(LASER.angles)
+    assert not full_circle(np.concatenate([LASER.angles, REAR.angles[:-5] + np.pi]))  # a gap at the back
+    assert np.allclose(np.diff(ALL_ROUND), LASER.config.angle_increment)
+    shield = LaserShield(1, ALL_ROUND)
+    assert shield.all_round and not LaserShield(1, LASER.angles).all_round
+
+
+def test_an_all_round_shield_gets_out_of_the_way_of_a_runner_from_behind():
+    """The campus' children catch the robot up from behind, outside a 180-degree laser."""
+    runner = [(-3.0, 0.05, 1.4, 0.0, 0.2)]
+    front = LaserShield(1, LASER.angles)
+    assert drive(front, (0, 0, 0), (0.3, 0.0), runner, steps=50) < 0.0  # it never sees the child
+    shield = LaserShield(1, ALL_ROUND)
+    assert drive(shield, (0, 0, 0), (0.3, 0.0), runner, steps=50) > 0.0
+    assert shield.interventions[0] > 0
+
+
+def test_a_person_on_the_seam_of_an_all_round_scan_is_one_cluster():
+    """The seam is at the robot's right, between the front laser's first beam and the rear's last."""
+    person = np.array([[0.0, -1.5, 0.25]])
+    shield = LaserShield(1, ALL_ROUND)
+    _, centres, _, _ = shield.clusters(scan_all_round((0, 0, 0), NO_WALLS, person))
+    assert len(centres) == 1 and np.hypot(*(centres[0] - (0.0, -1.5))) < 0.1

@@ -73,9 +73,10 @@ def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
     sim = router.spawn("sim", "--world", world, "--rgbd-rate", "2", "--truth-rate", "5", "--cmd-timeout", "0.5")
     try:
         with router.node("driver") as node:
-            got = {"odom": [], "scan": [], "rgbd": [], "truth": [], "status": []}
+            got = {"odom": [], "scan": [], "rear": [], "rgbd": [], "truth": [], "status": []}
             node.subscribe(keys.ODOM, lambda m: got["odom"].append((time.monotonic(), m)))
             node.subscribe(keys.SCAN, lambda m: got["scan"].append((time.monotonic(), m)))
+            node.subscribe(keys.SCAN_REAR, lambda m: got["rear"].append(m))
             node.subscribe(keys.RGBD, lambda m: got["rgbd"].append(m))
             node.subscribe(keys.SIM_TRUTH, lambda m: got["truth"].append(m))
             node.subscribe(keys.STATUS, lambda m: got["status"].append(m))
@@ -100,6 +101,11 @@ def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
             scan = got["scan"][-1][1]
             assert scan.ranges.shape == (512,) and scan.ranges.dtype == np.float32 and scan.frame == "base_link"
             assert scan.angle_min == pytest.approx(-math.pi / 2) and scan.range_max == pytest.approx(6.0)
+            # the laser looking back goes on round from the front one's last beam, taken at the same time
+            rear = next(r for r in reversed(got["rear"]) if r.stamp == scan.stamp)
+            assert rear.ranges.shape == (510,) and rear.frame == "base_link"
+            assert rear.angle_increment == pytest.approx(scan.angle_increment)
+            assert rear.angle_min == pytest.approx(math.pi / 2 + scan.angle_increment)
 
             # stop sending: the watchdog stops the base within cmd-timeout + deceleration (0.3 s) + slack
             t_last = time.monotonic()

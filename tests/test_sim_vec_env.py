@@ -158,3 +158,22 @@ def test_crowd_forecast_is_where_people_go(people_see_robot):
         np.testing.assert_allclose(scene.people()[:, :2], future[k], atol=1e-9)
     moved = np.linalg.norm(future[-1] - future[0], axis=1)
     assert (moved > 1.0).sum() > 5  # people did walk
+
+
+def test_rear_scans_complete_the_front_ones_to_a_full_circle():
+    """VecEnv.rear_scans: what a 360-degree laser at the same spacing sees behind the 180-degree one."""
+    from services.sim.laser import cast
+    from shared.shield import full_circle
+
+    env = VecEnv(VecEnvConfig(scenario="circle_crossing", num_robots=2, people=10))
+    obs = env.reset(seed=3)
+    full = np.concatenate([obs["scan"], env.rear_scans()], 1)
+    shield = env.shield(all_round=True)
+    assert full.shape == (2, len(shield.angles)) and full_circle(shield.angles)
+    scene, pose = env.scenes[0], env.poses[0]
+    si, ci = scene._near(0, pose[:2])
+    people = np.concatenate([scene.crowd.pos, scene.crowd.radius[:, None]], 1)
+    direct = cast(pose[:2], pose[2], shield.angles, scene.statics.segments[si],
+                  np.concatenate([scene.statics.circles[ci], people]), 6.0)
+    assert np.allclose(direct, full[0], atol=1e-4)
+    assert (full[0, 512:] < 6.0).any()  # someone is behind the robot: the test sees something

@@ -17,6 +17,9 @@ from typing import Protocol
 
 import numpy as np
 
+from shared import messages as m
+from shared.shield import LaserShield, ShieldConfig, full_circle
+
 POLICY_PATH = Path(__file__).resolve().parents[2] / "models" / "policy" / "policy.npz"
 
 
@@ -112,18 +115,34 @@ class PolicyController:
 
     def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True):
         from shared.policy import Policy  # lazy: the policy module may not exist on every checkout
-        from shared.shield import LaserShield, ShieldConfig
 
         self.policy = Policy.load(str(path))
         layout = self.policy.layout
         # the laser safety shield (shared/shield.py): vetoes an action that would meet a tracked mover
-        self.shield = LaserShield(1, layout.beam_angles(), ShieldConfig(v_max=layout.v_max, w_max=layout.w_max,
-                                                                        range_max=layout.range_max)) if shield else None
+        self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max, range_max=layout.range_max)
+        self.shield = LaserShield(1, layout.beam_angles(), self.shield_config) if shield else None
 
-    def observe_scan(self, ranges: np.ndarray, pose: tuple[float, float, float], dt: float) -> None:
-        """Every accepted scan (as the policy sees it), with the odometry pose it was taken at."""
-        if self.shield is not None:
-            self.shield.observe(np.asarray(ranges)[None], np.asarray(pose, np.float64)[None], dt)
+    def rear_scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
+        """Why a laser looking back cannot complete the policy's to a full circle (None: it can)."""
+        if not full_circle(np.concatenate([self.policy.layout.beam_angles(), laser.angles(beams)])):
+            return (f"its {beams} beams from {math.degrees(laser.angle_min):.1f} deg do not go on round the back "
+                    f"from the front laser's last beam at its spacing")
+        return None
+
+    def observe_scan(self, ranges: np.ndarray, pose: tuple[float, float, float], dt: float,
+                     rear: m.LaserScan | None = None) -> None:
+        """Every accepted scan (as the policy sees it), with the odometry pose it was taken at, and the
+        rear laser's scan taken with it, if any (rear_scan_problem has passed it): the shield then sees
+        all round. It starts afresh when the rear laser comes or goes."""
+        if self.shield is None:
+            return
+        front = self.policy.layout.beam_angles()
+        angles = front if rear is None else np.concatenate([front, LaserGeometry(
+            rear.angle_min, rear.angle_increment, rear.range_max).angles(len(rear.ranges))])
+        if not np.array_equal(angles, self.shield.angles):
+            self.shield = LaserShield(1, angles, self.shield_config)
+        scan = np.asarray(ranges) if rear is None else np.concatenate([ranges, np.asarray(rear.ranges, np.float32)])
+        self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt)
 
     def scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
         """Why this laser is not the one the policy was trained with (None: it is)."""

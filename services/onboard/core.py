@@ -57,6 +57,7 @@ class Inputs:
     task: m.Task | None = None
     constraints: m.GroundedObjects | None = None
     scan: m.LaserScan | None = None
+    rear_scan: m.LaserScan | None = None
     odom: m.Odometry | None = None
     tick: bool = False
 
@@ -91,6 +92,7 @@ class State:
     scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))  # as the controller sees them
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
+    rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     constraints_stamp: float | None = None
@@ -193,12 +195,33 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     observe = getattr(s.controller, "observe_scan", None)  # the policy's shield tracks movers scan by scan
     if observe is not None and s.odom is not None:
         dt = stamp - s.scan_stamp if s.scan_stamp is not None else 0.1
-        observe(ranges, (s.odom.x, s.odom.y, s.odom.yaw), float(np.clip(dt, 0.02, 0.5)))
+        rear = s.rear_scan
+        if rear is not None and abs(rear.stamp - scan.stamp) > REAR_SCAN_SKEW:
+            rear = None  # not taken with this scan: the shield sees the front only
+        observe(ranges, (s.odom.x, s.odom.y, s.odom.yaw), float(np.clip(dt, 0.02, 0.5)), rear)
     s.scan_stamp = stamp
     s.supervisor.laser = laser
     if hasattr(s.controller, "laser"):
         s.controller.laser = laser
     s.last_scan = scan
+    return None
+
+
+REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from the front one's stamp is not paired with it
+
+
+def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
+    """A laser looking back: kept for the next front scan if it closes the circle with it."""
+    problem = _scan_problem(scan)
+    if problem:
+        return problem.replace("scan:", "scan/rear:", 1)
+    check = getattr(s.controller, "rear_scan_problem", None)  # only the policy's shield uses it
+    if check is None:
+        return None  # accepted and unused
+    mismatch = check(LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max), len(scan.ranges))
+    if mismatch:
+        return f"scan/rear: {mismatch}"
+    s.rear_scan = scan
     return None
 
 
@@ -360,6 +383,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         _on_task(s, inputs.task)
     if inputs.constraints is not None:
         out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
+    if inputs.rear_scan is not None:
+        out.rejected.append(_on_rear_scan(s, inputs.rear_scan))
     if inputs.scan is not None:
         out.rejected.append(_on_scan(s, inputs.scan, inputs.now))
     if inputs.odom is not None:

@@ -26,7 +26,8 @@ from shared.mcaplog import LogWriter, read_raw
 from shared.runtime import Node, add_zenoh_args, config_from_args
 from shared.world import load_world
 
-INPUTS = {keys.TASK: "task", keys.CONSTRAINTS: "constraints", keys.SCAN: "scan", keys.ODOM: "odom"}
+INPUTS = {keys.TASK: "task", keys.CONSTRAINTS: "constraints", keys.SCAN: "scan", keys.SCAN_REAR: "rear_scan",
+          keys.ODOM: "odom"}
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -58,7 +59,7 @@ class Onboard:
         self.last_status: messages.Status | None = None
         self.last_grid = None
         for topic in INPUTS:
-            node.subscribe(node.key(topic), self.on_input, latest=topic in (keys.SCAN, keys.ODOM),
+            node.subscribe(node.key(topic), self.on_input, latest=topic in (keys.SCAN, keys.SCAN_REAR, keys.ODOM),
                            name=topic.suffix)
 
     def _record(self, key: str, payload: bytes, t: float) -> None:

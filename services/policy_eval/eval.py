@@ -76,7 +76,8 @@ SCENARIOS = {
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
-EXPERIMENTAL_CONTROLLERS = ("shield-forecast",)  # the shield with the learnt forecast (models/forecast)
+# the shield with the learnt forecast (models/forecast); the shield with a second laser looking back
+EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "shield-360")
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
 DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-intent", "shield-true-future")
 
@@ -107,20 +108,24 @@ class ShieldedController(PolicyController):
 
     name = "shield"
 
-    def __init__(self, policy: Policy, forecaster=None, settings: dict | None = None):
+    def __init__(self, policy: Policy, forecaster=None, settings: dict | None = None, all_round: bool = False):
         super().__init__(policy)
         self.forecaster = forecaster
         self.settings = settings or {}
+        self.all_round = all_round
         if forecaster is not None:
             self.name = "shield-forecast"
+        if all_round:
+            self.name = "shield-360"
 
     def reset(self, env: VecEnv, obs: dict):
         super().reset(env, obs)
-        self.shield = env.shield(self.forecaster, **self.settings)
+        self.shield = env.shield(self.forecaster, self.all_round, **self.settings)
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
-        self.shield.observe(obs["scan"], env.poses, env.config.dt)
+        scans = np.concatenate([obs["scan"], env.rear_scans()], 1) if self.all_round else obs["scan"]
+        self.shield.observe(scans, env.poses, env.config.dt)
         return self.shield.filter(super().act(env, obs), obs["vel"])
 
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
@@ -505,6 +510,8 @@ def make_controller(name: str, args) -> object:
         return PolicyController(load_policy(args.policy))
     if name == "shield":
         return ShieldedController(load_policy(args.policy), settings=args.shield_set)
+    if name == "shield-360":
+        return ShieldedController(load_policy(args.policy), settings=args.shield_set, all_round=True)
     if name == "shield-forecast":
         from shared.forecast import Forecaster
 

@@ -79,6 +79,15 @@ def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: 
     return best
 
 
+def rear_half(config: LaserConfig) -> LaserConfig:
+    """The beams that complete a 180-degree scan to a full circle at the same spacing, as seen by the
+    robot turned round: a second scanner looking back (the shield's all-round view)."""
+    if abs(config.fov - math.pi) > 1e-9:
+        raise ValueError(f"a rear half completes a 180-degree scan, not {math.degrees(config.fov):.0f} degrees")
+    return LaserConfig(config.beams - 2, config.fov - 2 * config.angle_increment, config.range_max,
+                       config.range_min, config.noise_std)
+
+
 class Laser:
     """A configured scanner; `scan` casts from one pose against pre-culled primitives."""
 

@@ -2,7 +2,8 @@
 
     snhi sim --world campus [--seed 0] [--fast] [--duration 60] [--rgbd-rate 5] ...
 
-Out: scan (LaserScan), odom (Odometry, the true pose), rgbd (RGBDFrame), sim/truth (SimTruth),
+Out: scan (LaserScan), scan/rear (LaserScan: a second laser looking back, which the policy's shield
+uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose), rgbd (RGBDFrame), sim/truth (SimTruth),
 sim/collision (Collision, one per event) and one Status at start. In: cmd_vel (VelocityCommand),
 newest wins, with a stop watchdog like a real base's.
 
@@ -56,6 +57,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
                         help="the laser's field of view, centred ahead; the RL policy needs the one it was "
                              "trained with (default %(default)s)")
+    parser.add_argument("--no-rear-laser", dest="rear_laser", action="store_false",
+                        help="no second laser looking back on scan/rear (it needs a 180-degree front laser; "
+                             "the policy's shield uses it to see all round)")
     parser.add_argument("--cmd-timeout", type=float, default=0.5, metavar="S",
                         help="stop the robot when cmd_vel is older than this (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many simulated seconds")
@@ -96,7 +100,7 @@ class SimNode:
         self.frame_id = 0
         self.steps = 0
         self.reported_collisions = 0
-        self.pubs = {t: node.publisher(t) for t in (keys.SCAN, keys.ODOM, keys.RGBD, keys.SIM_TRUTH,
+        self.pubs = {t: node.publisher(t) for t in (keys.SCAN, keys.SCAN_REAR, keys.ODOM, keys.RGBD, keys.SIM_TRUTH,
                                                       keys.SIM_COLLISION, keys.STATUS)}
         self.streams = [_Stream("odom", args.odom_rate, self.publish_odom) if args.odom_rate > 0 else None,
                         _Stream("scan", args.scan_rate, self.publish_scan) if args.scan_rate > 0 else None,
@@ -148,11 +152,14 @@ class SimNode:
         self._put(keys.ODOM, "odom", messages.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, frame="map", stamp=self.stamp()))
 
     def publish_scan(self) -> None:
-        li = self.sim.laser
-        self._put(keys.SCAN, "scan", messages.LaserScan(
-            angle_min=float(li.angle_min), angle_increment=float(li.angle_increment), range_max=float(li.range_max),
-            range_min=float(li.range_min), ranges=np.asarray(self.sim.scan(), np.float32), frame="base_link",
-            stamp=self.stamp()))
+        stamp = self.stamp()
+        lasers = [(keys.SCAN, False)] + ([(keys.SCAN_REAR, True)] if self.args.rear_laser else [])
+        for topic, rear in lasers:
+            li = self.sim.rear_laser if rear else self.sim.laser
+            self._put(topic, topic.suffix, messages.LaserScan(
+                angle_min=float(li.angle_min), angle_increment=float(li.angle_increment), range_max=float(li.range_max),
+                range_min=float(li.range_min), ranges=np.asarray(self.sim.scan(rear=rear), np.float32),
+                frame="base_link", stamp=stamp))
 
     def publish_rgbd(self) -> None:
         rgbd = self.sim.render_rgbd()
@@ -243,6 +250,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--cmd-timeout must be positive")
     if not 0 < args.laser_fov <= 360:
         raise SystemExit("--laser-fov must be in (0, 360] degrees")
+    args.rear_laser = args.rear_laser and args.laser_fov == 180.0  # it completes a 180-degree laser only
     # SIGINT/SIGTERM during start-up (loading the world, opening the session) still stop cleanly;
     # node.spin() installs the Node's own handlers. A background job inherits SIGINT ignored.
     early = {"stop": False, "node": None}

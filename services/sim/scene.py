@@ -11,7 +11,7 @@ from shared.world import PedestrianGroup
 
 from .crowd import Crowd, CrowdConfig
 from .geometry import StaticGeometry
-from .laser import Laser, LaserConfig
+from .laser import Laser, LaserConfig, rear_half
 from .robot import RobotConfig, accelerate, integrate
 
 
@@ -25,6 +25,7 @@ class Scene:
         self.statics = statics
         self.robot_cfg = robot
         self.laser = Laser(laser)
+        self._rear: Laser | None = None  # made on first use
         self.dt = dt
         self.n_robots = n_robots
         self.crowd = Crowd(groups if people else [], statics, dt, crowd, n_robots, robot.radius)
@@ -144,10 +145,16 @@ class Scene:
             self._cull_at[r] = np.array(xy, np.float64)
         return self._cull[r]
 
-    def scan(self, r: int = 0, active: np.ndarray | None = None) -> np.ndarray:
-        """(beams,) float32 ranges of robot r: walls, objects, people and the other robots."""
+    def scan(self, r: int = 0, active: np.ndarray | None = None, rear: bool = False) -> np.ndarray:
+        """(beams,) float32 ranges of robot r: walls, objects, people and the other robots.
+        rear: the beams behind the robot that complete its 180-degree scan to a full circle
+        (laser.rear_half), counter-clockwise from just past its left."""
         cfg = self.laser.config
         pose = self.pose[r]
+        laser = self.laser
+        if rear:
+            laser = self._rear = self._rear or Laser(rear_half(cfg))
+            pose = pose + np.array([0.0, 0.0, np.pi])
         si, ci = self._near(r, pose[:2])
         circles = [self.statics.circles[ci]]
         if self.crowd.n:
@@ -160,7 +167,7 @@ class Scene:
             circles.append(np.concatenate([self.pose[others, :2], np.full((others.sum(), 1), self.robot_cfg.radius)], 1))
         circles = np.concatenate(circles)
         near = np.hypot(circles[:, 0] - pose[0], circles[:, 1] - pose[1]) < cfg.range_max + circles[:, 2]
-        return self.laser.scan(pose, self.statics.segments[si], circles[near], self.rng)
+        return laser.scan(pose, self.statics.segments[si], circles[near], self.rng)
 
     def people(self) -> np.ndarray:
         return self.crowd.state if self.crowd.n else np.zeros((0, 5))

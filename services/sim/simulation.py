@@ -10,7 +10,7 @@ from shared.world import World, load_world
 
 from .crowd import CrowdConfig
 from .geometry import StaticGeometry
-from .laser import LaserConfig
+from .laser import LaserConfig, rear_half
 from .robot import RobotConfig
 from .scene import Scene
 
@@ -161,9 +161,20 @@ class Simulation:
                     s.set_agent_velocity(i, tuple(crowd.vel[i]))
 
     # -- sensors ----------------------------------------------------------------------------------
-    def scan(self, robot: int = 0) -> np.ndarray:
-        """(beams,) float32 ranges in metres, counter-clockwise from laser.angle_min; misses = range_max."""
-        return self._scene.scan(robot)
+    def scan(self, robot: int = 0, rear: bool = False) -> np.ndarray:
+        """(beams,) float32 ranges in metres, counter-clockwise from laser.angle_min; misses = range_max.
+        rear: a second laser looking back, which completes a 180-degree one to a full circle
+        (laser.rear_half; rear_laser gives its angles in the robot's frame)."""
+        return self._scene.scan(robot, rear=rear)
+
+    @property
+    def rear_laser(self) -> LaserInfo:
+        """The rear laser's geometry in the robot's frame: its beams go on from just past the front
+        laser's last (to the left) round the back."""
+        rc = rear_half(self.config.laser)
+        lo = self.laser.angle_max + self.laser.angle_increment
+        return LaserInfo(lo, lo + (rc.beams - 1) * rc.angle_increment, rc.angle_increment, rc.range_min,
+                         rc.range_max, rc.beams)
 
     def render_rgbd(self, robot: int = 0) -> RGBD:
         if not self.config.camera_enabled:

@@ -29,7 +29,7 @@ from shared.world import OccupancyMap, PedestrianGroup, StaticObject, load_world
 
 from .crowd import CrowdConfig
 from .geometry import StaticGeometry
-from .laser import LaserConfig
+from .laser import LaserConfig, rear_half
 from .robot import RobotConfig, wrap
 from .routes import RouteMap
 from .scene import Scene
@@ -180,14 +180,18 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
-def laser_shield(config: VecEnvConfig, n: int, forecaster=None, **settings) -> LaserShield:
+def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool = False, **settings) -> LaserShield:
     """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
     forecaster: a shared.forecast.Forecaster for the movers' paths (None: kept at their velocity);
+    all_round: it also sees the rear half (VecEnv.rear_scans; give it both scans, front first);
     settings: other ShieldConfig fields (an experiment's variant)."""
     rc = config.robot
     cfg = ShieldConfig(**{"radius": rc.radius, "v_max": rc.v_max, "w_max": rc.w_max, "a_max": rc.a_max,
                           "alpha_max": rc.alpha_max, "dt": config.dt, "range_max": config.laser.range_max, **settings})
-    return LaserShield(n, config.laser.angles(), cfg, forecaster)
+    angles = config.laser.angles()
+    if all_round:
+        angles = np.concatenate([angles, rear_half(config.laser).angles() + np.pi])
+    return LaserShield(n, angles, cfg, forecaster)
 
 
 class VecEnv:
@@ -204,8 +208,8 @@ class VecEnv:
         self.scenes: list[Scene] = []
         self.reset(seed=0)
 
-    def shield(self, forecaster=None, **settings) -> LaserShield:
-        return laser_shield(self.config, self.num_envs, forecaster, **settings)
+    def shield(self, forecaster=None, all_round: bool = False, **settings) -> LaserShield:
+        return laser_shield(self.config, self.num_envs, forecaster, all_round, **settings)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
@@ -290,6 +294,11 @@ class VecEnv:
         for i, s, k in self._iter():
             scans[i] = self.scenes[s].scan(k, self._active(s))
         return {"scan": scans, "goal": self._goal_polar().astype(np.float32), "vel": self._vels().astype(np.float32)}
+
+    def rear_scans(self) -> np.ndarray:
+        """(N, beams - 2) each robot's view behind it (sim.laser.rear_half): with obs["scan"] in front
+        of it, a full circle. Not part of the policy's observation."""
+        return np.stack([self.scenes[s].scan(k, self._active(s), rear=True) for _, s, k in self._iter()])
 
     def step(self, actions):
         cfg = self.config
