@@ -3,6 +3,7 @@ run, the committed policy file, and the evaluation's controllers (fast: a few se
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 
@@ -324,19 +325,22 @@ def test_committed_checkpoint_is_the_committed_policy():
         np.testing.assert_array_equal(shipped.p[k], resumed.p[k])
 
 
-@pytest.mark.parametrize("name", ["stop", "orca", "orca-laser", "policy", "shield"])
+@pytest.mark.parametrize("name", ["stop", "orca", "orca-laser", "orca-laser-360", "policy", "shield", "shield-360"])
 def test_eval_controllers_run(name, tmp_path):
     from services.policy_eval import eval as ev
 
-    if name in ("policy", "shield"):
+    if name in ("policy", "shield", "shield-360"):
         torch = pytest.importorskip("torch")  # noqa: F841
         from models.policy.train_ppo import export_policy
 
         path = tmp_path / "p.npz"
         export_policy(_torch_model(), path)
-        ctrl = (ev.PolicyController if name == "policy" else ev.ShieldedController)(Policy.load(path))
+        ctrl = ev.make_controller(name, argparse.Namespace(policy=path, shield_set={}))
+        if name == "shield-360":
+            ev.evaluate(ctrl, "circle_crossing5", episodes=1, seed=0, max_steps=2)
+            assert ctrl.shield.all_round and len(ctrl.shield.angles) == 1022
     else:
-        ctrl = {"orca": ev.OrcaController, "orca-laser": ev.SensedOrcaController, "stop": ev.StopController}[name]()
+        ctrl = ev.make_controller(name, argparse.Namespace(stop_distance=0.5))
     r = ev.evaluate(ctrl, "circle_crossing5", episodes=3, seed=0, max_steps=60)
     assert r["episodes"] >= 3 - 0 and abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
     assert math.isnan(r["min_person_dist"]) or r["min_person_dist"] > -1.0

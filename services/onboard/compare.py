@@ -252,6 +252,9 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     trace = Trace(world, zones, radius, sim.config.robot.radius)
     trace.sample(sim.robot_pose, sim.people())
     lz = sim.laser
+    # the policy's shield sees all round with the second laser looking back (pursuit does not use it)
+    rear_laser = isinstance(controller, PolicyController) and laser.fov == math.pi
+    rz = sim.rear_laser if rear_laser else None
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
     sent = [0, 0]  # constraints messages, objects in them
@@ -260,10 +263,14 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
         t, (x, y, yaw), (v, w) = sim.time, sim.robot_pose, sim.robot_velocity
         scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
                            ranges=sim.scan(), stamp=t)
+        rear = None
+        if rear_laser:  # as `snhi sim` publishes it on scan/rear
+            rear = m.LaserScan(angle_min=rz.angle_min, angle_increment=rz.angle_increment, range_max=rz.range_max,
+                               ranges=sim.scan(rear=True), stamp=t)
         grounded = eye.poll(t, sim.robot_pose, sim.people())
         if grounded is not None:
             sent[0], sent[1] = sent[0] + 1, sent[1] + len(grounded.objects)
-        sensed = core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
+        sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
                              constraints=grounded)
         st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))

@@ -76,8 +76,9 @@ SCENARIOS = {
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
-# the shield with the learnt forecast (models/forecast); the shield with a second laser looking back
-EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "shield-360")
+# the shield with the learnt forecast (models/forecast); the shield and ORCA on the laser with a
+# second laser looking back (VecEnv.rear_scans), so that they see all round
+EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "shield-360", "orca-laser-360")
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
 DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-intent", "shield-true-future")
 
@@ -99,6 +100,11 @@ class PolicyController:
 
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
         self.x = self.builder.step(obs["scan"], obs["goal"], obs["vel"], done)
+
+
+def laser_view(env: VecEnv, obs: dict, all_round: bool) -> np.ndarray:
+    """The scans a laser tracker reads: the policy's, and with all_round the rear laser's after them."""
+    return np.concatenate([obs["scan"], env.rear_scans()], 1) if all_round else obs["scan"]
 
 
 class ShieldedController(PolicyController):
@@ -124,8 +130,7 @@ class ShieldedController(PolicyController):
 
     def act(self, env: VecEnv, obs: dict) -> np.ndarray:
         # the robot's pose stands in for its odometry: the shield sees people only in the laser
-        scans = np.concatenate([obs["scan"], env.rear_scans()], 1) if self.all_round else obs["scan"]
-        self.shield.observe(scans, env.poses, env.config.dt)
+        self.shield.observe(laser_view(env, obs, self.all_round), env.poses, env.config.dt)
         return self.shield.filter(super().act(env, obs), obs["vel"])
 
     def observe(self, env: VecEnv, obs: dict, done: np.ndarray):
@@ -331,10 +336,17 @@ class SensedOrcaController(OrcaController):
 
     name = "orca-laser"
 
+    def __init__(self, all_round: bool = False):
+        """all_round: it tracks with the rear laser too, as `shield-360` does (`orca-laser-360`)."""
+        super().__init__()
+        self.all_round = all_round
+        if all_round:
+            self.name = "orca-laser-360"
+
     def reset(self, env, obs):
         # Every narrow cluster is a body to ORCA: the shield's flat-cluster filter (min_bulge) also drops
         # slivers of people and robots, and cost ORCA collisions (4.2% against 2.7% in the campus)
-        self.tracker = env.shield(min_bulge=0.0)
+        self.tracker = env.shield(all_round=self.all_round, min_bulge=0.0)
         # One ORCA problem per robot, what it alone sees. Each keeps a pool of agents for the tracks,
         # unused ones parked far away: pyrvo's clear_agents leaves its agent tree pointing at freed
         # agents (runs were not reproducible), and a fresh simulator per step would rebuild the map.
@@ -343,7 +355,7 @@ class SensedOrcaController(OrcaController):
             self._add_robot(sim, env)
 
     def act(self, env, obs):
-        self.tracker.observe(obs["scan"], env.poses, env.config.dt)
+        self.tracker.observe(laser_view(env, obs, self.all_round), env.poses, env.config.dt)
         out = np.zeros((env.num_envs, 2))
         i = 0
         for scene in env.scenes:
@@ -520,8 +532,8 @@ def make_controller(name: str, args) -> object:
         return OracleShieldController(load_policy(args.policy), name.removeprefix("shield-true-"), args.shield_set)
     if name == "orca":
         return OrcaController()
-    if name == "orca-laser":
-        return SensedOrcaController()
+    if name in ("orca-laser", "orca-laser-360"):
+        return SensedOrcaController(all_round=name.endswith("-360"))
     if name == "stop":
         return StopController(args.stop_distance)
     raise ValueError(f"unknown controller {name!r}; have {CONTROLLERS + EXPERIMENTAL_CONTROLLERS + DIAGNOSTIC_CONTROLLERS}")

@@ -68,6 +68,7 @@ def run(quick: bool = False) -> dict:
 
     with threadpool_limits(1):
         t_shield, shield_acts, shield_steps = _time_shield(pol, n)
+        t_round, round_acts, _ = _time_shield(pol, n, all_round=True)
 
     # training throughput: a few PPO updates of the stage-1 recipe (32 robots in random scenes)
     with tempfile.TemporaryDirectory() as d:
@@ -91,6 +92,9 @@ def run(quick: bool = False) -> dict:
         {"metric": "safety shield step, one robot, 3 people walking at it (observe + filter)",
          "value": f"{t_shield * 1e6:.0f} µs", "baseline": f"policy step above: {t_np * 1e6:.0f} µs "
          f"(ratio {t_shield / t_np:.1f}); it replaced {shield_acts} of {shield_steps} actions", "target": "", "ok": None},
+        {"metric": "safety shield step seeing all round (front + rear laser, 1022 beams), same scene",
+         "value": f"{t_round * 1e6:.0f} µs", "baseline": f"front laser only: {t_shield * 1e6:.0f} µs "
+         f"(ratio {t_round / t_shield:.2f}); it replaced {round_acts} of {shield_steps} actions", "target": "", "ok": None},
         {"metric": f"PPO training throughput ({robots} robots, random scenes, 1 torch thread)",
          "value": f"{sps:.0f} env steps/s", "baseline": f"{env_frac:.0%} of the time in the environment",
          "target": "", "ok": None},
@@ -102,18 +106,20 @@ def run(quick: bool = False) -> dict:
     return {"title": "RL collision-avoidance policy", "rows": rows, "notes": notes}
 
 
-def _time_shield(pol: Policy, n: int) -> tuple[float, int, int]:
+def _time_shield(pol: Policy, n: int, all_round: bool = False) -> tuple[float, int, int]:
     """Median seconds of one shield step on real scans (a corridor, three people walking at a waiting
-    robot), and how many of the steps' actions it replaced."""
-    from services.sim.laser import Laser, LaserConfig
+    robot), and how many of the steps' actions it replaced; all_round: with a rear laser's scan too."""
+    from services.sim.laser import Laser, LaserConfig, rear_half
     from shared.shield import LaserShield
 
-    laser = Laser(LaserConfig(fov=pol.layout.fov))
+    front = LaserConfig(fov=pol.layout.fov)
+    lasers = [(Laser(front), 0.0)] + ([(Laser(rear_half(front)), np.pi)] if all_round else [])
     walls = np.array([[-1.0, -2.0, 8.0, -2.0], [-1.0, 2.0, 8.0, 2.0]])
     start = np.array([[5.0, -1.5, -0.6, 0.3], [4.0, 1.2, -0.8, -0.2], [6.0, 0.0, -1.0, 0.0]])
-    frames = [laser.scan((0.0, 0.0, 0.0), walls, np.c_[start[:, :2] + start[:, 2:] * 0.1 * (k % 40), np.full(3, 0.25)])
+    frames = [np.concatenate([laser.scan((0.0, 0.0, yaw), walls, np.c_[start[:, :2] + start[:, 2:] * 0.1 * (k % 40),
+                                                                       np.full(3, 0.25)]) for laser, yaw in lasers])
               for k in range(40)]
-    shield = LaserShield(1, pol.layout.beam_angles())
+    shield = LaserShield(1, np.concatenate([laser.angles + yaw for laser, yaw in lasers]))
     k = [0]
     act, vel, pose = np.array([[0.0, 0.0]]), np.zeros((1, 2)), np.zeros((1, 3))
 
