@@ -7,13 +7,16 @@
 
 Controllers, all run on the same scenarios and seeds:
 - `policy`: the exported network (shared/policy.py, numpy), deterministic mean action;
-- `shield`: the same policy behind the laser safety shield (shared/shield.py), as the onboard
-  navigator runs it: the policy's action unless it would meet a mover the laser tracks;
+- `shield`: the same policy behind the laser safety shield (shared/shield.py): the policy's action
+  unless it would meet a mover the front laser tracks;
+- `shield-360`: the same shield with the rear laser too, so that it tracks all round, as the
+  onboard navigator runs it on the robot (the policy still reads its 180-degree scan only);
 - `orca`: the robot follows its goal with ORCA (pyrvo) and sees every person's and robot's true
   position and velocity (privileged, as CrowdNav's ORCA baseline), the holonomic ORCA velocity
   turned into (v, w) for the differential drive;
 - `orca-laser`: the same ORCA with the shielded policy's sensors: the map, and people and other
-  robots only as the shield's laser tracker sees them, with its velocity estimates;
+  robots only as the shield's laser tracker sees them, with its velocity estimates
+  (`orca-laser-360`, experimental: on the front and rear lasers' tracks);
 - `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
   the front +-60 deg is under --stop-distance.
 
@@ -75,10 +78,9 @@ SCENARIOS = {
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
-CONTROLLERS = ("policy", "shield", "orca", "orca-laser", "stop")
-# the shield with the learnt forecast (models/forecast); the shield and ORCA on the laser with a
-# second laser looking back (VecEnv.rear_scans), so that they see all round
-EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "shield-360", "orca-laser-360")
+CONTROLLERS = ("policy", "shield", "shield-360", "orca", "orca-laser", "stop")
+# the shield with the learnt forecast (models/forecast); ORCA on the front and rear lasers' tracks
+EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "orca-laser-360")
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
 DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-intent", "shield-true-future")
 
@@ -590,7 +592,7 @@ def run(args) -> int:
             return 2
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     meta = {}
-    if {"policy", "shield", *EXPERIMENTAL_CONTROLLERS, *DIAGNOSTIC_CONTROLLERS} & set(ctrls):
+    if {"policy", "shield", "shield-360", "shield-forecast", *DIAGNOSTIC_CONTROLLERS} & set(ctrls):
         pol = load_policy(args.policy)
         meta = {k: pol.meta.get(k) for k in ("step", "train_seconds", "stage", "checkpoint")}
         print(f"policy {args.policy}: {meta}", flush=True)
