@@ -3,9 +3,9 @@
     snhi sim --world campus [--seed 0] [--fast] [--duration 60] [--rgbd-rate 5] ...
 
 Out: scan (LaserScan), scan/rear (LaserScan: a second laser looking back, which the policy's shield
-uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose), rgbd (RGBDFrame), sim/truth (SimTruth),
-sim/collision (Collision, one per event) and one Status at start. In: cmd_vel (VelocityCommand),
-newest wins, with a stop watchdog like a real base's.
+uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose), rgbd (RGBDFrame),
+sim/truth (SimTruth), sim/collision (Collision, one per event) and one Status at start. In: cmd_vel
+(VelocityCommand), newest wins, with a stop watchdog like a real base's.
 
 One fixed-step timer on the node's loop thread advances the simulation by `dt` and publishes each
 stream when its period (in simulated time) has elapsed, so the rates are exact in simulated time and
