@@ -81,3 +81,37 @@ def test_a_constraint_waits_for_perception_then_arrives(router, tmp_path):
     finally:
         for p in reversed(procs):
             stop(p)
+
+
+def test_the_policy_navigator_reads_the_rear_laser_and_arrives(router):
+    """The RL policy behind its shield, as real processes: the simulator's rear laser (scan/rear) is
+    paired with each front scan and none of it is dropped."""
+    from services.onboard.control import POLICY_PATH
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0"),
+             router.spawn("onboard", "--world", "campus", "--controller", "policy", "--no-record")]
+    try:
+        with router.node("e2e") as node:
+            statuses, truth = [], []
+            node.subscribe(keys.STATUS, statuses.append)
+            node.subscribe(keys.SIM_TRUTH, truth.append, latest=True)
+            spin = lambda: node.spin_once(0.05)  # noqa: E731
+            pub = node.publisher(keys.TASK)
+            assert pub.wait_for_subscribers(20.0), output(procs[1])
+            fountain = load_world("campus").semantic["fountain"].xy
+            pub.put(messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(fountain),
+                                  constraints=[], active=True, stamp=time.time()))
+            arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
+            assert wait_until(lambda: (spin(), arrived())[1], 120.0), output(procs[1])
+            counters = {}
+            for reply in node.session.get(keys.stats("tb1", "onboard"), timeout=2.0):
+                if reply.ok:
+                    counters = messages.decode(reply.ok.payload.to_bytes(), messages.NodeStats).counters
+            assert counters.get("scan/rear.received", 0) > 50, counters
+            assert counters.get("scan/rear.rejected", 0) == 0 and counters.get("scan.rejected", 0) == 0, counters
+            assert truth and truth[-1].collisions == 0
+    finally:
+        for p in reversed(procs):
+            stop(p)

@@ -118,23 +118,26 @@ def test_policy_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_ro
                  "rear_scan": m.LaserScan(angle_min=rear_min, angle_increment=front.config.angle_increment,
                                           range_max=6.0, stamp=t, ranges=back.scan(
                                               np.add(robot, (0, 0, math.pi)), np.zeros((0, 4)), person))}
-        st, out = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t), **scans))
-        assert not out.rejected
-    shield = st.controller.shield
-    assert shield.all_round
-    k = np.argmin(np.hypot(*(shield.tracks[0].pos - (18.5 + 1.1, 16.0)).T))
-    assert np.hypot(*(shield.tracks[0].vel[k] - (1.0, 0.0))) < 0.25
+        st, _ = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t)))
+        for name in (("scan", "rear_scan") if k % 2 else ("rear_scan", "scan")):  # either may come first
+            st, out = core.step(st, core.Inputs(now=t, **{name: scans[name]}))
+            assert not out.rejected
+        assert st.controller.shield.all_round and st.observed_stamp == t  # each pair observed once
+    tracks = st.controller.shield.tracks[0]
+    k = np.argmin(np.hypot(*(tracks.pos - (18.5 + 1.1, 16.0)).T))
+    assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
 
-    # a rear laser that leaves a gap is dropped with a reason; a rear scan from another time is not
-    # paired, and the shield goes back to the front laser alone
+    # a rear laser that leaves a gap is dropped with a reason; when the rear laser has been silent
+    # for REAR_SCAN_TIMEOUT, the shield goes back to the front laser alone
     gap = m.LaserScan(angle_min=rear_min + 0.1, angle_increment=front.config.angle_increment, range_max=6.0,
                       ranges=np.full(510, 6.0, np.float32), stamp=1.2)
     st, out = core.step(st, core.Inputs(now=1.2, rear_scan=gap))
     assert out.rejected and out.rejected[0].startswith("scan/rear: its 510 beams")
-    st, out = core.step(st, core.Inputs(now=1.3, scan=m.LaserScan(
-        angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
-        ranges=np.full(512, 6.0, np.float32), stamp=1.3)))
-    assert not out.rejected and not st.controller.shield.all_round
+    for t, all_round in ((1.3, True), (1.1 + core.REAR_SCAN_TIMEOUT + 0.05, False)):
+        st, out = core.step(st, core.Inputs(now=t, scan=m.LaserScan(
+            angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
+            ranges=np.full(512, 6.0, np.float32), stamp=t)))
+        assert not out.rejected and st.controller.shield.all_round == all_round  # 1.3: waits for its rear scan
 
 
 def test_no_task_means_no_motion(campus):

@@ -93,6 +93,8 @@ class State:
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
+    unobserved: tuple | None = None  # the newest front scan (ranges, odometry pose, stamp) the shield has not had
+    observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     constraints_stamp: float | None = None
@@ -192,13 +194,9 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
         ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active())
     s.scans.append(ranges)
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
-    observe = getattr(s.controller, "observe_scan", None)  # the policy's shield tracks movers scan by scan
-    if observe is not None and s.odom is not None:
-        dt = stamp - s.scan_stamp if s.scan_stamp is not None else 0.1
-        rear = s.rear_scan
-        if rear is not None and abs(rear.stamp - scan.stamp) > REAR_SCAN_SKEW:
-            rear = None  # not taken with this scan: the shield sees the front only
-        observe(ranges, (s.odom.x, s.odom.y, s.odom.yaw), float(np.clip(dt, 0.02, 0.5)), rear)
+    if s.odom is not None:
+        s.unobserved = (ranges, (s.odom.x, s.odom.y, s.odom.yaw), stamp)
+        _feed_shield(s)
     s.scan_stamp = stamp
     s.supervisor.laser = laser
     if hasattr(s.controller, "laser"):
@@ -207,11 +205,12 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     return None
 
 
-REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from the front one's stamp is not paired with it
+REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from a front one's stamp was not taken with it
+REAR_SCAN_TIMEOUT = 0.5  # s without a rear scan: the robot has none (any more), the shield sees the front only
 
 
 def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
-    """A laser looking back: kept for the next front scan if it closes the circle with it."""
+    """A laser looking back: paired with the front scan of its stamp, whichever of the two comes first."""
     problem = _scan_problem(scan)
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
@@ -222,7 +221,24 @@ def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
     if mismatch:
         return f"scan/rear: {mismatch}"
     s.rear_scan = scan
+    _feed_shield(s)
     return None
+
+
+def _feed_shield(s: State) -> None:
+    """The policy's shield tracks movers scan by scan: give it the newest front scan, with the rear
+    scan of the same stamp where the robot has a rear laser (it may arrive before or after)."""
+    observe = getattr(s.controller, "observe_scan", None)
+    if observe is None or s.unobserved is None:
+        return
+    ranges, pose, stamp = s.unobserved
+    rear = s.rear_scan
+    paired = rear is not None and abs(rear.stamp - stamp) <= REAR_SCAN_SKEW
+    if not paired and rear is not None and stamp - rear.stamp < REAR_SCAN_TIMEOUT:
+        return  # its rear scan is on the way (a newer front scan would take this one's place)
+    dt = stamp - s.observed_stamp if s.observed_stamp is not None else 0.1
+    observe(ranges, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
+    s.unobserved, s.observed_stamp = None, stamp
 
 
 # -- the control cycle ---------------------------------------------------------------------------
