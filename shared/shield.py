@@ -56,6 +56,10 @@ class ShieldConfig:
     # part slides as the robot moves and reads as a mover: it must bulge this fraction of its width
     min_bulge: float = 0.1  # (a whole body: 0.38; 0 takes every narrow cluster, as before the thirteenth session)
     split: float = 0.15  # m range jump between neighbouring beams that ends a cluster
+    # with a static map (LaserShield's static_map): returns this close to a mapped wall or object
+    # belong to it, and a cluster of them is no person (0: the map is not used). Tried at 0.1 and not
+    # adopted (fourteenth session): campus 98.2% / 1.5% against 98.2% / 1.3% without
+    map_tolerance: float = 0.0
     gate: float = 0.4  # m a cluster may be from a track's prediction to continue it
     alpha: float = 0.5  # alpha-beta filter gains
     beta: float = 0.2
@@ -103,10 +107,14 @@ class _Tracks:
 
 
 class LaserShield:
-    def __init__(self, n: int, beam_angles: np.ndarray, config: ShieldConfig = ShieldConfig(), forecaster=None):
-        """forecaster: a shared.forecast.Forecaster to predict the movers' paths (None: their velocity)."""
+    def __init__(self, n: int, beam_angles: np.ndarray, config: ShieldConfig = ShieldConfig(), forecaster=None,
+                 static_map=None):
+        """forecaster: a shared.forecast.Forecaster to predict the movers' paths (None: their velocity);
+        static_map: per robot, a function from points (P, 2) in its odometry frame to their distance
+        (m) from the static map's walls and objects (used where config.map_tolerance > 0)."""
         self.cfg = c = config
         self.forecaster = forecaster
+        self.static_map = static_map if c.map_tolerance > 0 else None
         self.angles = np.asarray(beam_angles, np.float64)
         # a scan that closes the circle (a rear laser's beams after the front one's): nothing is out of
         # view, and a body on the seam between its last and first beams is one cluster
@@ -125,26 +133,30 @@ class LaserShield:
         self.decision = np.zeros(n, np.int64)  # each robot's last step: 0 no mover, 1 policy clear, 2 replaced, 3 no action clear
 
     # -- perception --------------------------------------------------------------------------
-    def clusters(self, scan: np.ndarray):
-        """(points (P, 2) robot frame, person centres (K, 2), radii (K,), cluster of each point (P,), -1: wide)."""
+    def clusters(self, scan: np.ndarray, on_map: np.ndarray | None = None):
+        """(points (P, 2) robot frame, person centres (K, 2), radii (K,), cluster of each point (P,), -1: wide).
+        on_map: (beams,) which returns belong to the static map (none of them make a person)."""
         c = self.cfg
         scan = np.asarray(scan, np.float64)
         dirs = self.dirs
+        on_map = np.zeros(len(scan), bool) if on_map is None else on_map
         if self.all_round:  # start the circle where a cluster ends (a miss or a range jump), not on the seam
             ends = np.nonzero((scan >= c.range_max - 1e-3) | (np.abs(scan - np.roll(scan, 1)) > c.split))[0]
             if len(ends):
-                scan, dirs = np.roll(scan, -ends[0]), np.roll(dirs, -ends[0], 0)
+                scan, dirs, on_map = np.roll(scan, -ends[0]), np.roll(dirs, -ends[0], 0), np.roll(on_map, -ends[0])
         idx = np.nonzero(scan < c.range_max - 1e-3)[0]
         pts = scan[idx, None] * dirs[idx]
         if len(idx) == 0:
             return pts, np.zeros((0, 2)), np.zeros(0), np.zeros(0, np.int64)
-        cuts = np.nonzero((np.diff(idx) > 1) | (np.abs(np.diff(scan[idx])) > c.split))[0] + 1
+        mapped = on_map[idx]
+        cuts = np.nonzero((np.diff(idx) > 1) | (np.abs(np.diff(scan[idx])) > c.split) | (np.diff(mapped) != 0))[0] + 1
         label = np.full(len(idx), -1, np.int64)
         centres, radii = [], []
         for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(idx)]):
             seg = pts[lo:hi]
             width = float(np.linalg.norm(seg[-1] - seg[0]))
-            if hi - lo < 2 or width > c.max_width or (c.min_bulge > 0 and self._bulge(seg, width) < c.min_bulge * width):
+            if hi - lo < 2 or width > c.max_width or mapped[lo] or \
+                    (c.min_bulge > 0 and self._bulge(seg, width) < c.min_bulge * width):
                 continue
             rad = float(np.clip(width / 2, 0.1, 0.3))
             m = seg.mean(0)
@@ -258,7 +270,11 @@ class LaserShield:
         dt = c.dt if dt is None else dt
         for i, t in enumerate(self.tracks):
             t.pose = np.asarray(poses[i], np.float64)
-            t.points, centres, radii, t.label = self.clusters(scans[i])
+            on_map = None
+            if self.static_map is not None:  # each return in the odometry frame, against the map
+                xy = np.asarray(scans[i], np.float64)[:, None] * self.dirs @ rotation(t.pose[2]).T + t.pose[:2]
+                on_map = self.static_map[i](xy) < c.map_tolerance
+            t.points, centres, radii, t.label = self.clusters(scans[i], on_map)
             t.cluster_track = self._update(t, centres, radii, dt)
 
     def filter(self, actions: np.ndarray, vel: np.ndarray) -> np.ndarray:

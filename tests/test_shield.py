@@ -195,3 +195,23 @@ def test_a_person_on_the_seam_of_an_all_round_scan_is_one_cluster():
     shield = LaserShield(1, ALL_ROUND)
     _, centres, _, _ = shield.clusters(scan_all_round((0, 0, 0), NO_WALLS, person))
     assert len(centres) == 1 and np.hypot(*(centres[0] - (0.0, -1.5))) < 0.1
+
+
+def test_with_the_static_map_a_piece_of_mapped_wall_is_no_person():
+    """ShieldConfig.map_tolerance: returns on the map's walls make no person, whatever their shape."""
+    wall = np.array([[2.0, -0.2, 2.0, 0.2]])  # a short mapped wall the bulge test cannot catch here
+    person = np.array([[2.0, 1.0, 0.25]])
+    scan = LASER.scan((0, 0, 0), wall, person)
+
+    def wall_distance(xy):  # what the map knows: the distance to the wall segment
+        y = np.clip(xy[:, 1], -0.2, 0.2)
+        return np.hypot(xy[:, 0] - 2.0, xy[:, 1] - y)
+
+    def people(cfg, static_map=None):
+        shield = LaserShield(1, LASER.angles, cfg, static_map=static_map)
+        shield.observe(scan[None], np.zeros((1, 3)))
+        return shield.tracks[0].pos
+
+    assert len(people(ShieldConfig(min_bulge=0.0))) == 2
+    found = people(ShieldConfig(min_bulge=0.0, map_tolerance=0.1), [wall_distance])
+    assert len(found) == 1 and np.hypot(*(found[0] - (2.0, 1.0))) < 0.1

@@ -18,6 +18,8 @@ with `route_lookahead` the robots there are shown a carrot on the shortest path,
 
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -180,7 +182,8 @@ class _SceneSpec:
         raise RuntimeError("could not sample a robot start and goal")
 
 
-def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool = False, **settings) -> LaserShield:
+def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool = False, static_map=None,
+                 **settings) -> LaserShield:
     """A laser safety shield (shared.shield) for n robots, matched to the simulated robot and laser;
     forecaster: a shared.forecast.Forecaster for the movers' paths (None: kept at their velocity);
     all_round: it also sees the rear half (VecEnv.rear_scans; give it both scans, front first);
@@ -191,7 +194,7 @@ def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool 
     angles = config.laser.angles()
     if all_round:
         angles = np.concatenate([angles, rear_half(config.laser).angles() + np.pi])
-    return LaserShield(n, angles, cfg, forecaster)
+    return LaserShield(n, angles, cfg, forecaster, static_map)
 
 
 class VecEnv:
@@ -209,7 +212,9 @@ class VecEnv:
         self.reset(seed=0)
 
     def shield(self, forecaster=None, all_round: bool = False, **settings) -> LaserShield:
-        return laser_shield(self.config, self.num_envs, forecaster, all_round, **settings)
+        # the robot's pose is its odometry here, so the map frame is the odometry frame
+        maps = [functools.partial(self.scenes[s].statics.clearance, exact=False) for _, s, _ in self._iter()]
+        return laser_shield(self.config, self.num_envs, forecaster, all_round, maps, **settings)
 
     # robot index -> (scene, robot within scene)
     def _iter(self):
