@@ -19,7 +19,6 @@ with `route_lookahead` the robots there are shown a carrot on the shortest path,
 from __future__ import annotations
 
 import functools
-
 import math
 from dataclasses import dataclass, field
 from typing import Callable
