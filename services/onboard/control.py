@@ -120,11 +120,12 @@ class PolicyController:
         layout = self.policy.layout
         # the laser safety shield (shared/shield.py): vetoes an action that would meet a tracked mover
         self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max, range_max=layout.range_max)
-        self.shield = LaserShield(1, layout.beam_angles(), self.shield_config) if shield else None
+        self.front_angles = layout.beam_angles()  # the policy's laser, computed once: the shield checks every scan
+        self.shield = LaserShield(1, self.front_angles, self.shield_config) if shield else None
 
     def rear_scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
         """Why a laser looking back cannot complete the policy's to a full circle (None: it can)."""
-        if not full_circle(np.concatenate([self.policy.layout.beam_angles(), laser.angles(beams)])):
+        if not full_circle(np.concatenate([self.front_angles, laser.angles(beams)])):
             return (f"its {beams} beams from {math.degrees(laser.angle_min):.1f} deg do not go on round the back "
                     f"from the front laser's last beam at its spacing")
         return None
@@ -136,7 +137,7 @@ class PolicyController:
         all round. It starts afresh when the rear laser comes or goes."""
         if self.shield is None:
             return
-        front = self.policy.layout.beam_angles()
+        front = self.front_angles
         angles = front if rear is None else np.concatenate([front, LaserGeometry(
             rear.angle_min, rear.angle_increment, rear.range_max).angles(len(rear.ranges))])
         if not np.array_equal(angles, self.shield.angles):
