@@ -358,7 +358,7 @@ def test_oracle_shield_diagnostics_run_and_the_future_needs_own_crowd_streams(tm
     with pytest.raises(ValueError, match="own-crowd-streams"):
         ev.evaluate(future, "campus", episodes=2, seed=0, max_steps=20)
     for ctrl in (ev.OracleShieldController(Policy.load(path), knows="now"), future,
-                 ev.OracleShieldController(Policy.load(path), knows="intent")):
+                 ev.OracleShieldController(Policy.load(path), knows="intent"), ev.TrueTrackController(Policy.load(path))):
         r = ev.evaluate(ctrl, "campus", episodes=4, seed=0, max_steps=40, own_crowd_streams=True)
         assert r["episodes"] == 4 and abs(r["success"] + r["collision"] + r["timeout"] - 1.0) < 1e-9
     assert future.forecasts  # it did forecast the crowd

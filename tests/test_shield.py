@@ -107,6 +107,24 @@ def test_the_oracle_shield_acts_on_a_future_that_constant_velocity_misses():
     assert not np.array_equal(_oracle(now, stopping, [0.25]).filter(drive_on, moving), drive_on)
 
 
+def test_the_true_track_shield_acts_on_a_track_the_laser_shield_still_settles():
+    """A runner first seen 3 m ahead: the laser shield waits for three scans and a velocity; the
+    diagnostic that gives each track its person's true state acts on the first scan."""
+    from services.policy_eval.eval import TrueTrackShield
+
+    runner = np.array([[3.0, 0.0, -1.2, 0.0, 0.25]])
+    scan = LASER.scan((0, 0, 0), NO_WALLS, runner[:, [0, 1, 4]])[None]
+    wait = np.zeros((1, 2))
+    laser = LaserShield(1, LASER.angles)
+    true = TrueTrackShield(LaserShield(1, LASER.angles))
+    true.people = [runner]
+    for shield in (laser, true):
+        shield.observe(scan, np.zeros((1, 3)))
+    assert np.array_equal(laser.filter(wait, wait), wait)
+    assert not np.array_equal(true.filter(wait, wait), wait)
+    assert true.tracks[0].age[0] == 1  # the shield's own tracks are left as they were
+
+
 def _walk_on_forecaster(k=2, h=25, length=11):
     """A Forecaster whose every path keeps walking at the last step's velocity (its weights built by hand)."""
     from shared.forecast import Forecaster

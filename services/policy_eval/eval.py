@@ -20,7 +20,10 @@ Controllers, all run on the same scenarios and seeds:
 - `stop`: turns towards the goal and drives straight at it, and stops while the laser's minimum over
   the front +-60 deg is under --stop-distance.
 
-Diagnostics (not in the default list; no robot has what they know): `shield-true-now` is the shield
+Diagnostics (not in the default list; no robot has what they know): `shield-true-tracks` is
+`shield-360` with every laser track that lies on a person given that person's true position,
+velocity and size, and counted from its first scan (so it splits what sensing costs into the
+people the laser tracks badly and those it does not track at all); `shield-true-now` is the shield
 checking every person's and robot's true position and velocity all round, `shield-true-future` the
 people's actual next 2.5 s, `shield-true-intent` that future if people stopped at the goal they walk
 to now (with --own-crowd-streams, and `shield` run the same way to compare). `--shield-set
@@ -42,6 +45,7 @@ ceil(episodes / robots) episodes, so short episodes are not over-represented.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
@@ -82,7 +86,7 @@ CONTROLLERS = ("policy", "shield", "shield-360", "orca", "orca-laser", "stop")
 # the shield with the learnt forecast (models/forecast); ORCA on the front and rear lasers' tracks
 EXPERIMENTAL_CONTROLLERS = ("shield-forecast", "orca-laser-360")
 # the shield on true positions (now, or the actual future): what sensing and prediction could give
-DIAGNOSTIC_CONTROLLERS = ("shield-true-now", "shield-true-intent", "shield-true-future")
+DIAGNOSTIC_CONTROLLERS = ("shield-true-tracks", "shield-true-now", "shield-true-intent", "shield-true-future")
 
 
 # -- controllers --------------------------------------------------------------------------------
@@ -163,6 +167,51 @@ class OracleShield(LaserShield):
         gap = np.linalg.norm(t.points[:, None] - body[None], axis=-1) - radius[moving]
         static = t.points[(gap > 0.1).all(1)]  # the scan's points off the movers' bodies
         return (future[:, moving] - t.pose[:2]) @ R, radius[moving], static
+
+
+class TrueTrackShield(LaserShield):
+    """Diagnostic: the laser shield, where each track within 0.4 m of a person takes that person's
+    true position, velocity and radius, and counts however young it is. `people[i]` holds robot i's
+    scene's people (x, y, vx, vy, radius) in the map, set every step by the controller."""
+
+    GATE = 0.4
+
+    def __init__(self, base: LaserShield):
+        super().__init__(len(base.tracks), base.angles, base.cfg)
+        self.people: list = [np.zeros((0, 5))] * len(self.tracks)
+
+    def _movers(self, i: int):
+        t, people = self.tracks[i], self.people[i]
+        if not (len(t.pos) and len(people)):
+            return super()._movers(i)
+        d = np.linalg.norm(t.pos[:, None] - people[None, :, :2], axis=-1)
+        near = d.argmin(1)
+        on = d[np.arange(len(d)), near] < self.GATE
+        true = copy.copy(t)
+        true.pos, true.vel, true.radius, true.age = t.pos.copy(), t.vel.copy(), t.radius.copy(), t.age.copy()
+        true.pos[on], true.vel[on], true.radius[on] = people[near[on], :2], people[near[on], 2:4], people[near[on], 4]
+        true.age[on] = np.maximum(t.age[on], self.cfg.min_age)
+        self.tracks[i] = true
+        try:
+            return super()._movers(i)
+        finally:
+            self.tracks[i] = t
+
+
+class TrueTrackController(ShieldedController):
+    """`shield-true-tracks`: the all-round shield on its laser tracks with true states (TrueTrackShield)."""
+
+    def __init__(self, policy: Policy, settings: dict | None = None):
+        super().__init__(policy, settings=settings, all_round=True)
+        self.name = "shield-true-tracks"
+
+    def reset(self, env: VecEnv, obs: dict):
+        super().reset(env, obs)
+        self.shield = TrueTrackShield(self.shield)
+
+    def act(self, env: VecEnv, obs: dict) -> np.ndarray:
+        self.shield.people = [scene.people() for scene in env.scenes for _ in range(scene.n_robots)]
+        return super().act(env, obs)
 
 
 class OracleShieldController(ShieldedController):
@@ -530,6 +579,8 @@ def make_controller(name: str, args) -> object:
         from shared.forecast import Forecaster
 
         return ShieldedController(load_policy(args.policy), Forecaster.load(args.forecast), args.shield_set)
+    if name == "shield-true-tracks":
+        return TrueTrackController(load_policy(args.policy), args.shield_set)
     if name in DIAGNOSTIC_CONTROLLERS:
         return OracleShieldController(load_policy(args.policy), name.removeprefix("shield-true-"), args.shield_set)
     if name == "orca":
