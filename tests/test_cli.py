@@ -34,8 +34,10 @@ def test_zenoh_cli_put_of_plain_text_reaches_a_subscriber_as_an_instruction(rout
     assert got[0].text == "go to the cafe" and got[0].source == "text"
 
 
-def test_say_prints_the_replies_and_ends_with_the_task(router):
-    """A stand-in for nlp + onboard answers the instruction; `snhi say` follows the task to its end."""
+@pytest.mark.parametrize("status_first", [False, True], ids=["task-first", "status-first"])
+def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
+    """A stand-in for nlp + onboard answers the instruction; `snhi say` follows the task to its end,
+    also when the statuses overtake the task (they travel on another key)."""
     with router.node("nlp") as nlp:
         task_pub, status_pub = nlp.publisher(keys.TASK), nlp.publisher(keys.STATUS)
 
@@ -43,11 +45,16 @@ def test_say_prints_the_replies_and_ends_with_the_task(router):
             # Both of say's subscriptions must have reached us (on a loaded machine they arrive apart).
             task_pub.wait_for_subscribers(5.0)
             status_pub.wait_for_subscribers(5.0)
-            task_pub.put(messages.Task(task_id="t7", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
-                                       instruction=ins.text, instruction_id=ins.id))
+            task = messages.Task(task_id="t7", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                 instruction=ins.text, instruction_id=ins.id)
+            if not status_first:
+                task_pub.put(task)
             status_pub.put(messages.Status(node="onboard", state=messages.State.NAVIGATING, task_id="t7"))
             status_pub.put(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t7",
                                            reason="within 0.3 m of cafe"))
+            if status_first:
+                time.sleep(0.3)
+                task_pub.put(task)
 
         nlp.subscribe(keys.INSTRUCTION, answer)
         say = router.spawn("say", "go to the cafe", "--timeout", "20")

@@ -32,22 +32,30 @@ def run(args: argparse.Namespace) -> int:
     with Node("say-" + ins.id[:6], args.robot, config_from_args(args), log_level="warning") as node:
         task_ids: set[str] = set()
         done = {"final": None}
+        last_said: dict[str, str] = {}  # per node: heartbeats repeat their status, print changes only
+        # Order holds within a key, not across keys (each subscription has its own zenoh thread),
+        # so a status can overtake its task: keep it until we know whether the task is ours.
+        early: dict[str, list[messages.Status]] = {}
 
         def on_task(task: messages.Task) -> None:
             if task.instruction_id == ins.id:
                 task_ids.add(task.task_id)
                 print(describe(task), flush=True)
-
-        last_said: dict[str, str] = {}  # per node: heartbeats repeat their status, print changes only
+                for st in early.pop(task.task_id, []):
+                    on_status(st)
 
         def on_status(st: messages.Status) -> None:
-            if st.instruction_id == ins.id or st.task_id in task_ids:
-                line = describe(st)
-                if last_said.get(st.node) != line:
-                    last_said[st.node] = line
-                    print(line, flush=True)
-                if st.final and (st.task_id in task_ids or not st.task_id):
-                    done["final"] = st
+            if st.instruction_id != ins.id and st.task_id not in task_ids:
+                if st.task_id and len(early) < 64:
+                    kept = early.setdefault(st.task_id, [])
+                    kept[:] = kept[-7:] + [st]  # heartbeats repeat: the last few say enough
+                return
+            line = describe(st)
+            if last_said.get(st.node) != line:
+                last_said[st.node] = line
+                print(line, flush=True)
+            if st.final:
+                done["final"] = st
 
         node.subscribe(keys.TASK, on_task)
         node.subscribe(keys.STATUS, on_status)

@@ -144,7 +144,8 @@ class Node:
 
         A Topic decodes to its record type (the instruction topic also accepts plain text); a raw
         key string hands over `(key, payload bytes, receive time)` unless `decode` is given.
-        `name` labels its counters (default: the key under snhi/<robot>/).
+        `name` labels its counters (default: the key under snhi/<robot>/). Samples keep their order
+        within one key only: each subscription's callback runs on its own zenoh thread.
         """
         key = self.key(topic)
         if decode is None and isinstance(topic, keys.Topic):
