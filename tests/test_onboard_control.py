@@ -72,6 +72,28 @@ def test_pursuit_turns_towards_the_goal_and_slows_for_obstacles():
     assert v < 0.1
 
 
+@pytest.mark.parametrize("shield", [False, True])
+def test_pursuit_behind_its_shield_gives_way_to_a_person_crossing_ahead(shield):
+    """A person walks at 1 m/s across the robot's path 1 m ahead, to be there when the robot is: the
+    corridor ahead is clear until they are in it, so bare pursuit drives on at full speed; the
+    shield sees them coming."""
+    from services.sim.laser import Laser, LaserConfig
+
+    laser = Laser(LaserConfig())
+    geometry = LaserGeometry(laser.config.angle_min, laser.config.angle_increment, laser.config.range_max)
+    c = PursuitController(shield=shield)
+    robot, velocity, scans = (0.0, 0.0, 0.0), (0.5, 0.0), []
+    for k in range(6):
+        person = np.array([[1.0, -2.5 + 0.1 * k, 0.25]])  # from the right: on the path in 2 s, as the robot
+        scans = (scans + [laser.scan(robot, np.zeros((0, 4)), person)])[-3:]
+        c.observe_scan(scans[-1], geometry, robot, 0.1)
+        v, w = c.command(np.stack([scans[0]] * (3 - len(scans)) + scans), (3.0, 0.0), velocity)
+    if shield:
+        assert c.shield.decision[0] in (2, 3) and (v < 0.3 or abs(w) > 0.3)
+    else:
+        assert c.shield is None and v == pytest.approx(c.config.v_max) and w == 0.0
+
+
 def test_make_controller():
     assert isinstance(make_controller("pursuit"), PursuitController)
     with pytest.raises(ValueError):

@@ -78,14 +78,15 @@ def test_policy_controller_drops_scans_from_another_laser(campus):
     assert not st.scans  # nothing the policy would misread reached it
 
 
-def test_policy_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campus):
+@pytest.mark.parametrize("controller", ["policy", "pursuit"])
+def test_the_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campus, controller):
     from services.onboard.control import POLICY_PATH
     from services.sim.laser import Laser, LaserConfig
 
-    if not POLICY_PATH.exists():
+    if controller == "policy" and not POLICY_PATH.exists():
         pytest.skip("models/policy/policy.npz not trained yet")
     laser = Laser(LaserConfig())
-    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller=controller))
     robot = (20.0, 18.0, math.pi / 2)  # facing +y; a person walks across 3 m ahead at 1 m/s
     for k in range(12):
         t = 0.1 * k
@@ -100,15 +101,20 @@ def test_policy_controller_feeds_its_shield_every_scan_with_the_odometry_pose(ca
     assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
 
 
-def test_policy_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round(campus):
+@pytest.mark.parametrize("controller", ["policy", "pursuit"])
+def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round(campus, controller):
     from services.onboard.control import POLICY_PATH
     from services.sim.laser import Laser, LaserConfig, rear_half
 
-    if not POLICY_PATH.exists():
+    if controller == "policy" and not POLICY_PATH.exists():
         pytest.skip("models/policy/policy.npz not trained yet")
     front, back = Laser(LaserConfig()), Laser(rear_half(LaserConfig()))
     rear_min = front.config.angle_max + front.config.angle_increment  # its beams, in the robot's frame
-    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller=controller))
+    gap = m.LaserScan(angle_min=rear_min + 0.1, angle_increment=front.config.angle_increment, range_max=6.0,
+                      ranges=np.full(510, 6.0, np.float32), stamp=0.0)
+    st, out = core.step(st, core.Inputs(now=0.0, rear_scan=gap))  # before any front scan: nothing to check it by
+    assert not out.rejected and st.controller.shield is None
     robot = (20.0, 18.0, math.pi / 2)  # facing +y; a person walks 2 m behind it at 1 m/s
     for k in range(12):
         t = 0.1 * k
@@ -197,20 +203,24 @@ def test_missing_constraints_stop_then_block(campus):
     assert st.mode == m.State.BLOCKED and "no progress" in st.reason
 
 
-def test_local_plan_goes_around_a_constraint_disc(campus):
+@pytest.mark.parametrize("label", ["chair", "person"])
+def test_local_plan_goes_around_a_constraint_disc(campus, label):
+    """A standing chair's zone shapes both plans; a standing person's only the local one (they will
+    move on: the route goes past, and the local plan keeps out of the zone)."""
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
     st = core.make_state(campus.static_occupancy)
-    person = m.Constraint(id=0, phrase="keep away from the person", object="person", label="person", radius=0.6)
+    cons = m.Constraint(id=0, phrase=f"keep away from the {label}", object=label, label=label, radius=0.6)
     goal = (27.5, 13.8)  # straight ahead of the start: (24.0, 13.8), yaw 0
-    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [person])))
-    obj = m.GroundedObject(constraint_id=0, label="person", x=25.6, y=13.8, radius=0.6, confidence=0.9)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [cons])))
+    obj = m.GroundedObject(constraint_id=0, label=label, x=25.6, y=13.8, radius=0.6, confidence=0.9)
     st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0,
                                                                                   objects=[obj])))
     st, _ = core.step(st, sensor_inputs(sim, 0.0))
     st, out = core.step(st, core.Inputs(now=0.0, tick=True))
     assert out.global_path is not None and out.local_path is not None
-    for path in (out.global_path.poses, out.local_path.poses):
-        assert np.hypot(path[:, 0] - 25.6, path[:, 1] - 13.8).min() > 0.6
+    clear = lambda path: np.hypot(path[:, 0] - 25.6, path[:, 1] - 13.8).min() > 0.6  # noqa: E731
+    assert clear(out.local_path.poses)
+    assert clear(out.global_path.poses) == (label == "chair")
     # and the costmap has the disc as lethal
     rc = out.costmap.world_to_cell((25.6, 13.8))
     assert out.costmap.data[rc[0], rc[1]] == 254
@@ -219,16 +229,16 @@ def test_local_plan_goes_around_a_constraint_disc(campus):
 def test_replans_when_a_constraint_blocks_the_path_or_the_robot_strays(campus):
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
     st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0))
-    person = m.Constraint(id=0, phrase="avoid people", object="people", label="person", radius=0.6)
+    chairs = m.Constraint(id=0, phrase="avoid the chairs", object="chairs", label="chair", radius=0.6)
     goal = (30.0, 13.8)
-    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [person])))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal, [chairs])))
     st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0)))
     st, _ = core.step(st, sensor_inputs(sim, 0.0))
     st, out = core.step(st, core.Inputs(now=0.0, tick=True))
     first = out.global_path.poses
     assert np.abs(first[:, 1] - 13.8).max() < 0.3  # nothing in the way: straight
-    # a person steps onto the route: the next cycle after the re-plan interval goes around
-    obj = m.GroundedObject(constraint_id=0, label="person", x=27.0, y=13.8, radius=0.6, confidence=0.9, track_id=1)
+    # a chair is put on the route: the next cycle after the re-plan interval goes around
+    obj = m.GroundedObject(constraint_id=0, label="chair", x=27.0, y=13.8, radius=0.6, confidence=0.9, track_id=1)
     st, _ = core.step(st, core.Inputs(now=1.5, constraints=m.GroundedObjects(task_id="t1", frame_stamp=1.5,
                                                                                   objects=[obj])))
     st, _ = core.step(st, sensor_inputs(sim, 1.5))
@@ -243,6 +253,27 @@ def test_replans_when_a_constraint_blocks_the_path_or_the_robot_strays(campus):
     st, out = core.step(st, core.Inputs(now=3.0, tick=True))
     assert out.global_path is not None and st.plans["strayed"] == 1
     assert np.allclose(out.global_path.poses[0], (25.0, 12.0))
+
+
+def test_a_person_standing_on_the_route_is_planned_round_only_once_the_robot_is_blocked(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0, blocked_after=3.0,
+                                                                 blocked_retry=1.0))
+    person = m.Constraint(id=0, phrase="avoid people", object="people", label="person", radius=0.6)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), [person])))
+    stander = m.GroundedObject(constraint_id=0, label="person", x=27.0, y=13.8, radius=0.6, confidence=0.9,
+                               track_id=1)  # on the route, not moving
+    through = lambda path: np.hypot(path[:, 0] - 27.0, path[:, 1] - 13.8).min() < 0.6  # noqa: E731
+    st, out = _constraint_cycle(st, sim, 0.0, [stander])
+    assert through(out.global_path.poses) and not through(out.local_path.poses)
+    retried = None
+    for k in range(1, 60):  # the odometry never changes: the robot waits at the zone's edge
+        st, out = _constraint_cycle(st, sim, 0.1 * k, [stander])
+        if out.global_path is not None and st.plans["retry"]:
+            retried = out.global_path.poses
+            break
+    assert st.plans["blocked"] == 0  # the person never triggered a re-plan of their own
+    assert retried is not None and not through(retried)  # blocked: the route now goes round them
 
 
 def _constraint_cycle(st, sim, t, objects):

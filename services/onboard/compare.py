@@ -55,6 +55,7 @@ from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
+from shared.policy import Policy
 from shared.world import OccupancyMap, World, load_world
 
 ROUTES = {"campus": ["fountain", "cafe", "table area", "library", "playground", "bus stop"],
@@ -228,16 +229,21 @@ class Episode:
     setting: str = "none"
 
 
-def make_controller(kind: str, policy: PolicyController | None):
+CONTROLLERS = ("policy", "pursuit", "pursuit-unshielded")
+
+
+def make_controller(kind: str, policy: Policy | None):
+    """A fresh controller for one run (its shield's tracks start empty), on the policy's weights as
+    loaded once (policy_snapshot)."""
     if kind == "policy":
-        return policy or PolicyController()
-    if kind == "pursuit":
-        return PursuitController()
-    raise ValueError(f"controller {kind!r}: use pursuit or policy")
+        return PolicyController(policy=policy)
+    if kind in ("pursuit", "pursuit-unshielded"):
+        return PursuitController(shield=kind == "pursuit")
+    raise ValueError(f"controller {kind!r}: use one of {', '.join(CONTROLLERS)}")
 
 
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
-                zones: dict[str, tuple[str, ...]] | None = None, policy: PolicyController | None = None) -> dict:
+                zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
@@ -252,8 +258,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     trace = Trace(world, zones, radius, sim.config.robot.radius)
     trace.sample(sim.robot_pose, sim.people())
     lz = sim.laser
-    # the policy's shield sees all round with the second laser looking back (pursuit does not use it)
-    rear_laser = isinstance(controller, PolicyController) and laser.fov == math.pi
+    # the shield sees all round with the second laser looking back
+    rear_laser = controller.shield_config is not None and laser.fov == math.pi
     rz = sim.rear_laser if rear_laser else None
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
@@ -379,13 +385,13 @@ def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
 # -- the whole evaluation ------------------------------------------------------------------------
 
 
-def policy_snapshot(controllers) -> PolicyController | None:
+def policy_snapshot(controllers) -> Policy | None:
     """Load the policy once, so every run evaluates the same weights while training rewrites the file."""
-    return PolicyController(POLICY_PATH) if "policy" in controllers else None
+    return Policy.load(str(POLICY_PATH)) if "policy" in controllers else None
 
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
-             radius: float = 0.8, policy: PolicyController | None = None, log=None) -> dict:
+             radius: float = 0.8, policy: Policy | None = None, log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
@@ -416,7 +422,8 @@ def report(result: dict, header: str) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 (the seed changes the people)")
-    p.add_argument("--controllers", nargs="+", default=["policy", "pursuit"], choices=["policy", "pursuit"])
+    p.add_argument("--controllers", nargs="+", default=["policy", "pursuit"], choices=CONTROLLERS,
+                   help="pursuit-unshielded: pursuit without the laser shield, for comparison")
     p.add_argument("--constraints", nargs="+", default=["none,person"],
                    help="settings, comma-separated or as separate words: none, a COCO label, labels joined by +")
     p.add_argument("--radius", type=float, default=0.8, help="each constraint's a (m)")
@@ -437,7 +444,7 @@ def main(argv=None) -> int:
     if not routes:
         p.error("no route left: --places names none of ROUTES' places in --worlds")
     policy = policy_snapshot(args.controllers)
-    policy_step = policy.policy.meta.get("step") if policy else None
+    policy_step = policy.meta.get("step") if policy else None
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
                       radius=args.radius, policy=policy, log=sys.stderr)

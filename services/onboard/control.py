@@ -6,12 +6,14 @@
   velocity  (v, w) now
 The default is `PursuitController`, a small heading controller that slows for what the laser sees
 ahead. `PolicyController` runs the RL policy (shared.policy, numpy only) when its weights exist.
+Both drive behind the laser safety shield (`Shielded`: shared/shield.py), which the navigator feeds
+every scan.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -53,15 +55,64 @@ class PursuitConfig:
     waypoint_distance: float = 0.6  # m along the A* path: close, so that it tracks the path's bends
 
 
-class PursuitController:
-    """Turn towards the waypoint, drive when facing it, and never faster than the free space in
-    the robot's swept corridor allows (the laser sees what the costmap may not yet know)."""
+class Shielded:
+    """The laser safety shield (shared/shield.py) as part of a controller: it tracks movers scan by
+    scan (`observe_scan`, fed by the navigator) and vetoes an action that would meet one within its
+    look-ahead, putting the nearest clear action in its place (`shielded`). With a rear laser that
+    completes the front one to a full circle it sees all round."""
 
-    def __init__(self, config: PursuitConfig = PursuitConfig(), laser: LaserGeometry = LaserGeometry()):
+    shield_config: ShieldConfig | None = None  # None: no shield
+    shield: LaserShield | None = None  # made for the first scan's beams, remade when they change
+    front: np.ndarray | None = None  # the front laser's beam angles, from its last scan
+
+    def rear_scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
+        """Why a laser looking back cannot complete the front one to a full circle (None: it can, or
+        no front scan has come yet: observe_scan checks again)."""
+        if self.front is not None and not full_circle(np.concatenate([self.front, laser.angles(beams)])):
+            return (f"its {beams} beams from {math.degrees(laser.angle_min):.1f} deg do not go on round the back "
+                    f"from the front laser's last beam at its spacing")
+        return None
+
+    def observe_scan(self, ranges: np.ndarray, laser: LaserGeometry, pose: tuple[float, float, float], dt: float,
+                     rear: m.LaserScan | None = None) -> None:
+        """Every accepted scan (as the controller sees it) with its geometry and the odometry pose it
+        was taken at, and the rear laser's scan taken with it, if any. The shield starts afresh when
+        the beams change (a rear laser comes or goes)."""
+        if self.shield_config is None:
+            return
+        self.front = angles = laser.angles(len(ranges))
+        scan = np.asarray(ranges)
+        if rear is not None:
+            back = LaserGeometry(rear.angle_min, rear.angle_increment, rear.range_max)
+            if self.rear_scan_problem(back, len(rear.ranges)) is None:
+                angles = np.concatenate([angles, back.angles(len(rear.ranges))])
+                scan = np.concatenate([scan, np.asarray(rear.ranges, np.float32)])
+        if self.shield is None or not np.array_equal(angles, self.shield.angles):
+            self.shield = LaserShield(1, angles, replace(self.shield_config, range_max=laser.range_max))
+        self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt)
+
+    def shielded(self, v: float, w: float, velocity) -> tuple[float, float]:
+        if self.shield is not None:
+            v, w = self.shield.filter(np.array([[v, w]]), np.array([velocity], np.float64))[0]
+        return float(v), float(w)
+
+
+class PursuitController(Shielded):
+    """Turn towards the waypoint, drive when facing it, and never faster than the free space in
+    the robot's swept corridor allows (the laser sees what the costmap may not yet know); behind
+    the shield (`shield=True`), which sees the movers coming."""
+
+    def __init__(self, config: PursuitConfig = PursuitConfig(), laser: LaserGeometry = LaserGeometry(),
+                 shield: bool = True):
         self.config, self.laser = config, laser
         self.waypoint_distance = config.waypoint_distance
+        # its replacement actions stay within the pursuit's own speed limits
+        self.shield_config = ShieldConfig(v_max=config.v_max, w_max=config.w_max) if shield else None
 
     def command(self, scans, goal, velocity):
+        return self.shielded(*self.pursue(scans, goal), velocity)
+
+    def pursue(self, scans, goal) -> tuple[float, float]:
         cfg = self.config
         gx, gy = goal
         dist = math.hypot(gx, gy)
@@ -105,45 +156,21 @@ def corridor_clearance(ranges: np.ndarray, laser: LaserGeometry, half_width: flo
     return float(x[hit].min()) if hit.any() else laser.range_max
 
 
-class PolicyController:
-    """The RL collision-avoidance policy (Long et al.) as a Controller; numpy inference only."""
+class PolicyController(Shielded):
+    """The RL collision-avoidance policy (Long et al.) as a Controller, behind the shield; numpy
+    inference only. `policy`: weights already loaded (shared.policy.Policy), in place of `path`."""
 
     zones_in_scan = True  # it sees constraint zones only as obstacles drawn into its scans
     # Trained on goals 3-30 m away and, in the worlds, on carrots 2.5 m down a route: a waypoint at
     # 0.6 m reads to it as "almost there" and it dawdles; at 1.2 m it still follows the A* bends.
     waypoint_distance = 1.2
 
-    def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True):
+    def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True, policy=None):
         from shared.policy import Policy  # lazy: the policy module may not exist on every checkout
 
-        self.policy = Policy.load(str(path))
+        self.policy = policy or Policy.load(str(path))
         layout = self.policy.layout
-        # the laser safety shield (shared/shield.py): vetoes an action that would meet a tracked mover
-        self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max, range_max=layout.range_max)
-        self.front_angles = layout.beam_angles()  # the policy's laser, computed once: the shield checks every scan
-        self.shield = LaserShield(1, self.front_angles, self.shield_config) if shield else None
-
-    def rear_scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
-        """Why a laser looking back cannot complete the policy's to a full circle (None: it can)."""
-        if not full_circle(np.concatenate([self.front_angles, laser.angles(beams)])):
-            return (f"its {beams} beams from {math.degrees(laser.angle_min):.1f} deg do not go on round the back "
-                    f"from the front laser's last beam at its spacing")
-        return None
-
-    def observe_scan(self, ranges: np.ndarray, pose: tuple[float, float, float], dt: float,
-                     rear: m.LaserScan | None = None) -> None:
-        """Every accepted scan (as the policy sees it), with the odometry pose it was taken at, and the
-        rear laser's scan taken with it, if any (rear_scan_problem has passed it): the shield then sees
-        all round. It starts afresh when the rear laser comes or goes."""
-        if self.shield is None:
-            return
-        front = self.front_angles
-        angles = front if rear is None else np.concatenate([front, LaserGeometry(
-            rear.angle_min, rear.angle_increment, rear.range_max).angles(len(rear.ranges))])
-        if not np.array_equal(angles, self.shield.angles):
-            self.shield = LaserShield(1, angles, self.shield_config)
-        scan = np.asarray(ranges) if rear is None else np.concatenate([ranges, np.asarray(rear.ranges, np.float32)])
-        self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt)
+        self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max) if shield else None
 
     def scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
         """Why this laser is not the one the policy was trained with (None: it is)."""
@@ -155,9 +182,7 @@ class PolicyController:
         scan = layout.normalise_scan(np.asarray(scans, np.float32)[-layout.frames:])[None]
         polar = (math.hypot(*goal), math.atan2(goal[1], goal[0]))
         v, w = self.policy.predict({"scan": scan, "other": layout.other(polar, velocity)})
-        if self.shield is not None:
-            v, w = self.shield.filter(np.array([[v, w]]), np.array([velocity], np.float64))[0]
-        return float(v), float(w)
+        return self.shielded(v, w, velocity)
 
 
 def make_controller(kind: str = "pursuit") -> Controller:

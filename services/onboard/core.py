@@ -49,6 +49,9 @@ class NavConfig:
     blocked_after: float = 20.0  # s without progress: blocked
     blocked_retry: float = 5.0  # s: then plan again
     global_disc_speed: float = 0.3  # m/s: constraint objects slower than this shape the global plan
+    # ... except these labels' objects: a person standing now walks on later, so the route goes past
+    # their zones and the local plan waits at the edge; only the re-plan after "blocked" avoids them
+    global_skip_labels: tuple[str, ...] = ("person",)
 
 
 @dataclass
@@ -93,7 +96,7 @@ class State:
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
-    unobserved: tuple | None = None  # the newest front scan (ranges, odometry pose, stamp) the shield has not had
+    unobserved: tuple | None = None  # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
@@ -195,7 +198,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     s.scans.append(ranges)
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
     if s.odom is not None:
-        s.unobserved = (ranges, (s.odom.x, s.odom.y, s.odom.yaw), stamp)
+        s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp)
         _feed_shield(s)
     s.scan_stamp = stamp
     s.supervisor.laser = laser
@@ -214,7 +217,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
     problem = _scan_problem(scan)
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
-    check = getattr(s.controller, "rear_scan_problem", None)  # only the policy's shield uses it
+    check = getattr(s.controller, "rear_scan_problem", None)  # only the controller's shield uses it
     if check is None:
         return None  # accepted and unused
     mismatch = check(LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max), len(scan.ranges))
@@ -226,18 +229,18 @@ def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
 
 
 def _feed_shield(s: State) -> None:
-    """The policy's shield tracks movers scan by scan: give it the newest front scan, with the rear
+    """The controller's shield tracks movers scan by scan: give it the newest front scan, with the rear
     scan of the same stamp where the robot has a rear laser (it may arrive before or after)."""
     observe = getattr(s.controller, "observe_scan", None)
     if observe is None or s.unobserved is None:
         return
-    ranges, pose, stamp = s.unobserved
+    ranges, laser, pose, stamp = s.unobserved
     rear = s.rear_scan
     paired = rear is not None and abs(rear.stamp - stamp) <= REAR_SCAN_SKEW
     if not paired and rear is not None and stamp - rear.stamp < REAR_SCAN_TIMEOUT:
         return  # its rear scan is on the way (a newer front scan would take this one's place)
     dt = stamp - s.observed_stamp if s.observed_stamp is not None else 0.1
-    observe(ranges, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
+    observe(ranges, laser, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
     s.unobserved, s.observed_stamp = None, stamp
 
 
@@ -253,16 +256,20 @@ def _status(s: State, now: float) -> m.Status | None:
                     instruction_id=s.task.instruction_id if s.task else "", stamp=now)
 
 
-def _global_discs(s: State) -> list[tuple[float, float, float]]:
-    """The constraint discs the global plan avoids: objects that stay put. Walking people are left
-    to the local plan; planning the whole route round where someone is now sends the robot on
-    detours that the next person undoes (a person in a doorway closes it for a moment only)."""
+def _global_discs(s: State, blocked: bool = False) -> list[tuple[float, float, float]]:
+    """The constraint discs the global plan avoids: objects that stay put, and people only once the
+    robot is blocked. Walking people are left to the local plan, and so are standing people until
+    then: planning the whole route round where someone is now sends the robot on detours that the
+    next person undoes (a person in a doorway closes it for a moment only)."""
     layer = s.costmap.layer("constraints")
-    return layer.active(max_speed=s.config.global_disc_speed) if layer is not None else []
+    if layer is None:
+        return []
+    skip = () if blocked else s.config.global_skip_labels
+    return layer.active(max_speed=s.config.global_disc_speed, skip_labels=skip)
 
 
 def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
-    discs = _global_discs(s)
+    discs = _global_discs(s, blocked=why == "retry")
     goal = tuple(s.task.goal_xy[:2])
     result = s.planner.plan(pose[:2], goal, discs)
     if result.path is None and discs:  # e.g. the goal lies in a constraint zone: the local plan copes

@@ -173,13 +173,14 @@ class ConstraintLayer(Layer):
         self.now = now
         self.discs = discs
 
-    def active(self, max_speed: float | None = None) -> list[tuple[float, float, float]]:
+    def active(self, max_speed: float | None = None, skip_labels=()) -> list[tuple[float, float, float]]:
         """(x, y, a) of the live discs at `now`, moved along their velocity (people walk); with
-        max_speed, only the objects moving slower than that."""
+        max_speed, only the objects moving slower than that; none of the labels in skip_labels."""
         out = []
         for d in self.discs:
             age = self.now - d.stamp
-            if age > self.timeout or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed):
+            if age > self.timeout or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed) \
+                    or d.label in skip_labels:
                 continue
             dt = min(max(age, 0.0), self.extrapolate_s)
             out.append((d.x + d.vx * dt, d.y + d.vy * dt, d.radius))

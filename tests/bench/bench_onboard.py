@@ -142,7 +142,7 @@ def run(quick: bool = False) -> dict:
     naive_s = time.perf_counter() - t0
     agree = float((naive == st.costmap.grid.data).mean())
     p50, p99 = pct(cycles, 50), pct(cycles, 99)
-    rows.append({"metric": f"control cycle with 10 constraint objects (costmap + A* + pursuit), p50 / p99 ms "
+    rows.append({"metric": f"control cycle with 10 constraint objects (costmap + A* + pursuit behind its shield), p50 / p99 ms "
                            f"({len(cycles)} cycles)", "value": f"{p50:.1f} / {p99:.1f}",
                  "baseline": f"naive per-cell costmap alone: {naive_s * 1e3:.0f} ms ({naive_s / (p50 / 1e3):.0f}× "
                              f"the whole cycle's p50)", "target": "p99 < 20 ms", "ok": p99 < 20.0})
