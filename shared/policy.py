@@ -177,7 +177,7 @@ class Policy:
         x = np.concatenate([x, np.asarray(other, np.float32)], 1)
         x = np.maximum(x @ self._fc2[0] + self._fc2[1], 0)
         m = x @ self._mu[0] + self._mu[1]
-        v = 1.0 / (1.0 + np.exp(-m[:, 0]))
+        v = 0.5 * (1.0 + np.tanh(0.5 * m[:, 0]))  # the sigmoid, without exp's overflow for a large -m
         return (np.stack([v, np.tanh(m[:, 1])], 1) * self.scale).astype(np.float32)
 
     def predict_batch(self, obs: dict) -> np.ndarray:
