@@ -96,7 +96,8 @@ class State:
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
-    unobserved: tuple | None = None  # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
+    # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
+    unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
