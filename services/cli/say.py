@@ -33,8 +33,8 @@ def run(args: argparse.Namespace) -> int:
         task_ids: set[str] = set()
         done = {"final": None}
         last_said: dict[str, str] = {}  # per node: heartbeats repeat their status, print changes only
-        # Order holds within a key, not across keys (each subscription has its own zenoh thread),
-        # so a status can overtake its task: keep it until we know whether the task is ours.
+        # The task (from nlp) and the statuses (from onboard) come on different keys, from different
+        # processes, so a status can overtake its task: keep it until we know whether the task is ours.
         early: dict[str, list[messages.Status]] = {}
 
         def on_task(task: messages.Task) -> None:
