@@ -102,7 +102,9 @@ def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
             assert scan.ranges.shape == (512,) and scan.ranges.dtype == np.float32 and scan.frame == "base_link"
             assert scan.angle_min == pytest.approx(-math.pi / 2) and scan.range_max == pytest.approx(6.0)
             # the laser looking back goes on round from the front one's last beam, taken at the same time
-            rear = next(r for r in reversed(got["rear"]) if r.stamp == scan.stamp)
+            # (its scan may come after the front one's: each key has its own subscription thread)
+            rears = {r.stamp: r for r in got["rear"]}
+            rear = rears[next(s.stamp for _, s in reversed(got["scan"]) if s.stamp in rears)]
             assert rear.ranges.shape == (510,) and rear.frame == "base_link"
             assert rear.angle_increment == pytest.approx(scan.angle_increment)
             assert rear.angle_min == pytest.approx(math.pi / 2 + scan.angle_increment)
