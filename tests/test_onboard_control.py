@@ -132,3 +132,7 @@ def test_constraint_discs_drawn_into_the_scan():
     near = ranges.copy()
     near[ahead] = 0.7  # a real return nearer than the zone stays
     assert draw_discs(near, pose, laser, [(1.0, 4.0, 0.5)])[ahead] == pytest.approx(0.7)
+    # with a standoff the zone's edge keeps that far from the robot, and a zone centred nearer goes
+    assert draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=1.0)[ahead] == pytest.approx(1.5, abs=0.01)
+    assert draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=1.8)[ahead] == pytest.approx(1.8, abs=0.01)
+    assert np.array_equal(draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=2.1), ranges)

@@ -283,6 +283,31 @@ def _constraint_cycle(st, sim, t, objects):
     return core.step(st, core.Inputs(now=t, tick=True))
 
 
+def test_the_policy_sees_zones_in_its_scans_but_none_at_its_body(campus):
+    """The policy keeps out of zones it sees drawn into its scans; a zone edge at its body would
+    stop it turning on the spot, so a zone is drawn no nearer than the controller's standoff."""
+    from services.onboard.control import POLICY_PATH
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))  # start (24.0, 13.8), yaw 0
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    standoff = st.controller.zone_standoff
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), [person])))
+    d = 3.0 / math.sqrt(2)
+    people = [m.GroundedObject(constraint_id=0, label="person", x=24.0 + x, y=13.8 + y, radius=0.8,
+                               confidence=0.9, track_id=k) for k, (x, y) in enumerate([(1.1, 0.0), (d, d)])]
+    for t in (0.0, 0.1):  # the first scan comes with the first odometry: zones are drawn from the next
+        st, _ = _constraint_cycle(st, sim, t, people)
+    seen, raw = st.scans[-1], sim.scan()
+    lz = sim.laser
+    angles = lz.angle_min + lz.angle_increment * np.arange(len(raw))
+    ahead, left = np.argmin(np.abs(angles)), np.argmin(np.abs(angles - math.pi / 4))
+    assert seen[ahead] == pytest.approx(min(raw[ahead], standoff), abs=0.02)  # its edge 0.3 m ahead: held off
+    assert seen[left] == pytest.approx(min(raw[left], 3.0 - 0.8), abs=0.02)  # 3 m away: the whole zone
+
+
 def test_walking_people_shape_the_local_plan_not_the_global_one(campus):
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
     st = core.make_state(campus.static_occupancy, core.NavConfig(replan_interval=1.0))

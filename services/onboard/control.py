@@ -128,16 +128,19 @@ class PursuitController(Shielded):
         return float(max(v, 0.0)), w
 
 
-def draw_discs(ranges: np.ndarray, pose, laser: LaserGeometry, discs) -> np.ndarray:
+def draw_discs(ranges: np.ndarray, pose, laser: LaserGeometry, discs, standoff: float = 0.0) -> np.ndarray:
     """The scan with every constraint disc (x, y, a) in the map frame drawn in as a solid obstacle,
     so that a controller that only avoids what its laser sees also keeps out of the zones. A disc
-    the robot is already inside is left out (every beam would end at once)."""
+    the robot is already inside is left out (every beam would end at once). With a standoff, a disc
+    is drawn no nearer than that to the robot's centre: it shrinks, and goes once its centre is that
+    near."""
     r = np.asarray(ranges, np.float32)
     d = np.asarray(discs, np.float64).reshape(-1, 3)
     if not len(d):
         return r
-    ox, oy = d[:, 0] - pose[0], d[:, 1] - pose[1]
-    d = d[ox ** 2 + oy ** 2 > d[:, 2] ** 2]
+    dist = np.hypot(d[:, 0] - pose[0], d[:, 1] - pose[1])
+    d = np.concatenate([d[:, :2], np.minimum(d[:, 2:], dist[:, None] - standoff)], 1)[dist > d[:, 2]]
+    d = d[d[:, 2] > 0]
     ox, oy = d[:, 0:1] - pose[0], d[:, 1:2] - pose[1]
     a = pose[2] + laser.angles(len(r))[None, :]
     along = ox * np.cos(a) + oy * np.sin(a)  # (discs, beams): the ray parameter nearest each centre
@@ -161,6 +164,9 @@ class PolicyController(Shielded):
     inference only. `policy`: weights already loaded (shared.policy.Policy), in place of `path`."""
 
     zones_in_scan = True  # it sees constraint zones only as obstacles drawn into its scans
+    # ... no nearer than this (m): a person walking up carries their zone onto the robot, and a
+    # wall drawn at its body stops the policy, which turns on the spot (sixteenth session, the cafe)
+    zone_standoff = 0.9
     # Trained on goals 3-30 m away and, in the worlds, on carrots 2.5 m down a route: a waypoint at
     # 0.6 m reads to it as "almost there" and it dawdles; at 1.2 m it still follows the A* bends.
     waypoint_distance = 1.2

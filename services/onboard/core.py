@@ -195,7 +195,8 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
         layer.set(list(s.discs.values()), now)
-        ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active())
+        ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
+                            standoff=getattr(s.controller, "zone_standoff", 0.0))
     s.scans.append(ranges)
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
     if s.odom is not None:
