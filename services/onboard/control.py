@@ -4,9 +4,8 @@
   scans     (3, beams) float ranges, oldest first (beam 0 at angle_min, counter-clockwise)
   goal      (x, y) of the next A* waypoint in the robot frame (x forward, y left), metres
   velocity  (v, w) now
-The default is `PursuitController`, a small heading controller that slows for what the laser sees
-ahead. `PolicyController` runs the RL policy (shared.policy, numpy only) when its weights exist.
-Both drive behind the laser safety shield (`Shielded`: shared/shield.py), which the navigator feeds
+The default is `PolicyController`, the RL policy (shared.policy, numpy only); `PursuitController`
+is a small heading controller that slows for what the laser sees ahead. Both drive behind the laser safety shield (`Shielded`: shared/shield.py), which the navigator feeds
 every scan.
 """
 
@@ -191,13 +190,13 @@ class PolicyController(Shielded):
         return self.shielded(v, w, velocity)
 
 
-def make_controller(kind: str = "pursuit") -> Controller:
-    """'pursuit', 'policy', or 'auto' (the policy when its weights exist, else pursuit)."""
+def make_controller(kind: str = "policy") -> Controller:
+    """'policy', 'pursuit', or 'auto' (the policy when its weights exist, else pursuit)."""
     if kind == "policy" or (kind == "auto" and POLICY_PATH.exists()):
         return PolicyController()
     if kind in ("pursuit", "auto"):
         return PursuitController()
-    raise ValueError(f"controller {kind!r}: use pursuit, policy or auto")
+    raise ValueError(f"controller {kind!r}: use policy, pursuit or auto")
 
 
 # -- the safety supervisor ---------------------------------------------------------------------

@@ -37,7 +37,7 @@ class NavConfig:
     costmap: CostmapConfig = field(default_factory=CostmapConfig)
     planner: GlobalPlannerConfig = field(default_factory=GlobalPlannerConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
-    controller: str = "pursuit"  # pursuit | policy | auto
+    controller: str = "policy"  # policy | pursuit | auto (docs/system_eval.md compares them)
     lookahead: float = 2.5  # m along the global path: the A* goal
     waypoint_distance: float | None = None  # m along the A* path: the controller's goal (None: its own)
     astar_weight: float = 3.0  # how much inflation cost A* pays (0: shortest path)

@@ -39,8 +39,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--costmap-rate", type=float, default=1.0, metavar="HZ", help="costmap publishing (default 1)")
     parser.add_argument("--heartbeat", type=float, default=2.0, metavar="S", help="status heartbeat period")
     parser.add_argument("--planner", choices=["rrtconnect", "rrtstar"], default="rrtconnect")
-    parser.add_argument("--controller", choices=["pursuit", "policy", "auto"], default="pursuit",
-                        help="pursuit (default), the RL policy, or auto (policy when models/policy/policy.npz exists)")
+    parser.add_argument("--controller", choices=["policy", "pursuit", "auto"], default="policy",
+                        help="the RL policy (default), pure pursuit of the A* path, or auto (the policy when "
+                             "models/policy/policy.npz exists, else pursuit)")
     parser.add_argument("--seed", type=int, default=1, help="OMPL seed (plans are deterministic given it)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
 
