@@ -79,7 +79,10 @@ def test_policy_controller_drops_scans_from_another_laser(campus):
 
 
 @pytest.mark.parametrize("controller", ["policy", "pursuit"])
-def test_the_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campus, controller):
+@pytest.mark.parametrize("zone", [False, True], ids=["", "in-a-zone"])
+def test_the_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campus, controller, zone):
+    """The shield gets each scan as the laser took it: the zone drawn round a person for the policy
+    would hide the person from it."""
     from services.onboard.control import POLICY_PATH
     from services.sim.laser import Laser, LaserConfig
 
@@ -87,14 +90,22 @@ def test_the_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campu
         pytest.skip("models/policy/policy.npz not trained yet")
     laser = Laser(LaserConfig())
     st = core.make_state(campus.static_occupancy, core.NavConfig(controller=controller))
+    if zone:
+        person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+        st, _ = core.step(st, core.Inputs(now=0.0, task=task((20.0, 25.0), [person])))
     robot = (20.0, 18.0, math.pi / 2)  # facing +y; a person walks across 3 m ahead at 1 m/s
     for k in range(12):
         t = 0.1 * k
         person = np.array([[18.5 + 1.0 * t, 21.0, 0.25]])
         scan = m.LaserScan(angle_min=laser.config.angle_min, angle_increment=laser.config.angle_increment,
                            range_max=6.0, ranges=laser.scan(robot, np.zeros((0, 4)), person), stamp=t)
-        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t)))
+        grounded = m.GroundedObjects(task_id="t1", frame_stamp=t, objects=[m.GroundedObject(
+            constraint_id=0, label="person", x=18.5 + t, y=21.0, vx=1.0, radius=0.8, confidence=0.9, track_id=1)])
+        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t),
+                                            constraints=grounded if zone else None))
         assert not out.rejected
+    if zone and controller == "policy":
+        assert st.scans[-1].min() < 2.5  # the policy sees the zone, 2.2 m ahead, and its shield the person:
     tracks = st.controller.shield.tracks[0]
     k = np.argmin(np.hypot(*(tracks.pos - (18.5 + 1.1, 21.0)).T))
     assert np.hypot(*(tracks.pos[k] - (18.5 + 1.1, 21.0))) < 0.15  # in the odometry (here: map) frame

@@ -74,8 +74,8 @@ class Shielded:
 
     def observe_scan(self, ranges: np.ndarray, laser: LaserGeometry, pose: tuple[float, float, float], dt: float,
                      rear: m.LaserScan | None = None) -> None:
-        """Every accepted scan (as the controller sees it) with its geometry and the odometry pose it
-        was taken at, and the rear laser's scan taken with it, if any. The shield starts afresh when
+        """Every accepted scan (the real one, without zones drawn in) with its geometry and the
+        odometry pose it was taken at, and the rear laser's scan taken with it, if any. The shield starts afresh when
         the beams change (a rear laser comes or goes)."""
         if self.shield_config is None:
             return

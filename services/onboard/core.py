@@ -191,15 +191,18 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if mismatch:
         return f"scan: {mismatch}"
     layer = s.costmap.layer("constraints")
+    seen = ranges
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
         layer.set(list(s.discs.values()), now)
-        ranges = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
-                            standoff=getattr(s.controller, "zone_standoff", 0.0))
-    s.scans.append(ranges)
+        seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
+                          standoff=getattr(s.controller, "zone_standoff", 0.0))
+    s.scans.append(seen)
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
     if s.odom is not None:
+        # the shield reads the real scan: a zone drawn round a person hides their body, and its
+        # arc is too wide to track, so it would not see the people it most has to avoid
         s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp)
         _feed_shield(s)
     s.scan_stamp = stamp
