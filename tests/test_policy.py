@@ -347,6 +347,26 @@ def test_eval_controllers_run(name, tmp_path):
     assert 0.0 <= r["close_frac"] <= 1.0
 
 
+def test_eval_laser_noise_reaches_the_simulated_lasers(monkeypatch):
+    from services.policy_eval import eval as ev
+
+    envs = []
+
+    class Recorded(ev.VecEnv):
+        def __init__(self, cfg):
+            super().__init__(cfg)
+            envs.append(self)
+
+    monkeypatch.setattr(ev, "VecEnv", Recorded)
+    ev.evaluate(ev.StopController(), "circle_crossing5", episodes=1, seed=0, max_steps=5, laser_noise=0.03)
+    scene = envs[0].scenes[0]
+    twice = [scene.scan(0), scene.scan(0)]  # the same pose scanned twice: the hits differ by the noise
+    hit = twice[0] < scene.laser.config.range_max
+    assert hit.any() and 0.02 < np.std(twice[0][hit] - twice[1][hit]) / np.sqrt(2) < 0.04
+    rear = [scene.scan(0, rear=True), scene.scan(0, rear=True)]
+    assert not np.array_equal(*rear)
+
+
 def test_oracle_shield_diagnostics_run_and_the_future_needs_own_crowd_streams(tmp_path):
     pytest.importorskip("torch")
     from models.policy.train_ppo import export_policy

@@ -432,17 +432,19 @@ class SensedOrcaController(OrcaController):
 # -- episodes -----------------------------------------------------------------------------------
 def evaluate(controller, scenario: str, episodes: int, seed: int | Sequence[int] = 0, max_steps: int | None = None,
              invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD,
-             own_crowd_streams: bool = False) -> dict:
+             own_crowd_streams: bool = False, laser_noise: float = 0.0) -> dict:
     """seed: one seed, or several: `episodes` on each, pooled (a seed draws the crowd, and seeds differ
     by more than one seed's binomial interval), with each seed's rates under "per_seed".
     invisible: people ignore the robot (CrowdNav's harder protocol; the VecEnv default is that they see it).
     route_lookahead: in campus and lab every controller steers at a carrot this far down the shortest
     path to its goal, as the robot's planners feed it (None: straight at the goal).
-    own_crowd_streams: VecEnvConfig.own_crowd_streams (for shield-true-future)."""
+    own_crowd_streams: VecEnvConfig.own_crowd_streams (for shield-true-future).
+    laser_noise: m, Gaussian noise on every laser return (the policy was trained without)."""
     kw, has_people = SCENARIOS[scenario]
     cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
                        route_lookahead=route_lookahead or None, own_crowd_streams=own_crowd_streams,
-                       laser=LaserConfig(fov=getattr(controller, "fov", math.pi)))  # the policy's own laser
+                       laser=LaserConfig(fov=getattr(controller, "fov", math.pi),  # the policy's own laser
+                                         noise_std=laser_noise))
     seeds = [seed] if isinstance(seed, int) else list(seed)
     t0 = time.time()
     per_seed = {sd: _episodes(controller, cfg, has_people, episodes, sd) for sd in seeds}
@@ -624,6 +626,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="campus and lab: steer at a carrot this far down the shortest path (0: at the goal)")
     parser.add_argument("--invisible", action="store_true",
                         help="people do not see the robot (CrowdNav protocol); by default they avoid it")
+    parser.add_argument("--laser-noise", type=float, default=0.0, metavar="M",
+                        help="Gaussian noise (m, standard deviation) on every laser return, front and rear")
     parser.add_argument("--own-crowd-streams", action="store_true",
                         help="each crowd draws from its own random stream (VecEnvConfig.own_crowd_streams; other "
                              "crowds than the default's), which shield-true-future needs")
@@ -654,7 +658,7 @@ def run(args) -> int:
         ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
         for c in ctrls:
             r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible,
-                         args.route_lookahead, args.own_crowd_streams)
+                         args.route_lookahead, args.own_crowd_streams, args.laser_noise)
             results[s][c] = r
             print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
                   f"collision {fmt(r['collision'], True):>6s} {r['collisions_with']} timeout {fmt(r['timeout'], True):>6s} "
@@ -670,6 +674,7 @@ def run(args) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({"policy": str(args.policy), "meta": meta, "seed": args.seed,
                                                "invisible": args.invisible, "own_crowd_streams": args.own_crowd_streams,
+                                               "laser_noise": args.laser_noise,
                                                "shield_set": args.shield_set,
                                                "route_lookahead": args.route_lookahead, "episodes": args.episodes,
                                                "results": results}, indent=1))
