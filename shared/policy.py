@@ -49,13 +49,17 @@ class ObsLayout:
         a0, da = laser_beams(self.fov, self.beams)
         return a0 + da * np.arange(self.beams)
 
-    def scan_problem(self, angle_min: float, angle_increment: float, beams: int) -> str | None:
-        """Why a scan with this geometry is not what the policy was trained on (None: it is)."""
+    def scan_problem(self, angle_min: float, angle_increment: float, beams: int,
+                     range_max: float | None = None) -> str | None:
+        """Why a scan with this geometry is not what the policy was trained on (None: it is). A laser
+        that reaches less far reports its misses short of range_max: the policy would read them as walls."""
         want = self.beam_angles()
         got = angle_min + angle_increment * np.arange(beams)
         if beams != self.beams or np.abs(got - want).max() > 1e-3:
             return (f"the policy expects {self.beams} beams over {math.degrees(self.fov):.0f} deg, the scan has "
                     f"{beams} over {math.degrees(angle_increment * beams):.0f} deg")
+        if range_max is not None and range_max < self.range_max - 1e-3:
+            return f"the policy expects a laser that reaches {self.range_max:g} m, this one reaches {range_max:g} m"
         return None
 
     def normalise_scan(self, scan) -> np.ndarray:

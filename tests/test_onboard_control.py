@@ -114,6 +114,10 @@ def test_policy_controller_reads_only_the_laser_it_was_trained_with():
     assert c.scan_problem(LaserGeometry(a[0], a[1] - a[0]), len(a)) is None
     problem = c.scan_problem(LaserGeometry(a[0] / 2, (a[1] - a[0]) / 2), len(a))  # half the field of view
     assert problem and problem.startswith(f"the policy expects {len(a)} beams over")
+    # a laser that reaches 4 m reports its misses at 4 m: the policy would see walls all round
+    problem = c.scan_problem(LaserGeometry(a[0], a[1] - a[0], range_max=4.0), len(a))
+    assert problem == "the policy expects a laser that reaches 6 m, this one reaches 4 m"
+    assert c.scan_problem(LaserGeometry(a[0], a[1] - a[0], range_max=8.0), len(a)) is None  # clipped to 6 m
 
 
 def test_constraint_discs_drawn_into_the_scan():
@@ -136,3 +140,6 @@ def test_constraint_discs_drawn_into_the_scan():
     assert draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=1.0)[ahead] == pytest.approx(1.5, abs=0.01)
     assert draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=1.8)[ahead] == pytest.approx(1.8, abs=0.01)
     assert np.array_equal(draw_discs(ranges, pose, laser, [(1.0, 4.0, 0.5)], standoff=2.1), ranges)
+    broken = ranges.copy()
+    broken[ahead] = np.nan  # a beam that read nothing usable still shows the zone
+    assert draw_discs(broken, pose, laser, [(1.0, 4.0, 0.5)])[ahead] == pytest.approx(1.5, abs=0.01)

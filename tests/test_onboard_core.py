@@ -156,6 +156,48 @@ def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round
             ranges=np.full(512, 6.0, np.float32), stamp=t)))
         assert not out.rejected and st.controller.shield.all_round == all_round  # 1.3: waits for its rear scan
 
+    # a rear scan stamped far in the future counts as now: it does not hold the front scans back for ever
+    t0 = 2.0
+    future = m.LaserScan(angle_min=rear_min, angle_increment=front.config.angle_increment, range_max=6.0,
+                         ranges=np.full(510, 6.0, np.float32), stamp=1e9)
+    st, out = core.step(st, core.Inputs(now=t0, rear_scan=future))
+    assert not out.rejected and st.rear_scan.stamp == t0
+    t = t0 + core.REAR_SCAN_TIMEOUT + 0.05
+    st, _ = core.step(st, core.Inputs(now=t, scan=m.LaserScan(
+        angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
+        ranges=np.full(512, 6.0, np.float32), stamp=t)))
+    assert st.observed_stamp == t and not st.controller.shield.all_round
+
+
+def _scan(ranges, t):
+    """A scan from the default 180 deg, 512-beam laser (the policy's)."""
+    return m.LaserScan(angle_min=-math.pi / 2, angle_increment=math.pi / 511, range_max=6.0,
+                       ranges=np.asarray(ranges, np.float32), stamp=t)
+
+
+def test_a_scan_that_comes_with_odometry_is_placed_at_its_pose(campus):
+    """core.step handles the odometry of an Inputs before its scan: the shield tracks, and zones are
+    drawn, from the pose the scan was taken at, not the one before."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=20.0, y=18.0, yaw=0.0, stamp=0.0)))
+    st, _ = core.step(st, core.Inputs(now=0.1, scan=_scan(np.full(512, 6.0), 0.1),
+                                      odom=m.Odometry(x=20.1, y=18.0, yaw=0.2, stamp=0.1)))
+    np.testing.assert_allclose(st.controller.shield.tracks[0].pose, (20.1, 18.0, 0.2))
+
+
+def test_the_policy_stacks_frames_as_far_apart_as_in_training(campus):
+    """A laser faster than the policy's 10 Hz renews the newest frame rather than pushing one more."""
+    from services.onboard.control import POLICY_PATH
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    assert st.scans.maxlen == st.controller.policy.layout.frames == 3
+    for k in range(6):  # 20 Hz, each scan's ranges its number
+        t = 0.05 * k
+        st, _ = core.step(st, core.Inputs(now=t, scan=_scan(np.full(512, float(k)), t)))
+    assert [f[0] for f in st.scans] == [1.0, 3.0, 5.0]  # taken at 0.05, 0.15 and 0.25 s
+
 
 def test_no_task_means_no_motion(campus):
     st = core.make_state(campus.static_occupancy)

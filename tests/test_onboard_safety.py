@@ -130,13 +130,23 @@ def test_unusable_constraint_objects_are_dropped_and_said_why(campus):
     x, y, _ = campus.robot_start
     obj = lambda **kw: m.GroundedObject(**{**dict(constraint_id=0, label="person", x=x + 2, y=y, radius=0.8,
                                                   confidence=0.9, track_id=len(kw)), **kw})
-    bad = [obj(x=float("inf")), obj(vx=float("nan"), track_id=5), obj(radius=0.0, track_id=6)]
+    # non-finite, or finite but absurd: 1e18 m overflows the costmap's cells and would empty it
+    bad = [obj(x=float("inf")), obj(vx=float("nan"), track_id=5), obj(radius=0.0, track_id=6),
+           obj(x=1e18, track_id=8), obj(radius=1e18, track_id=9), obj(vx=1e18, track_id=10)]
     msg = m.GroundedObjects(task_id="t1", frame_stamp=0.0, objects=[*bad, obj(track_id=7)])
     st, out = core.step(st, core.Inputs(now=0.0, constraints=msg))
-    assert out.rejected == ["constraints: 3 object(s) without a finite position, velocity and radius > 0"]
+    assert out.rejected == ["constraints: 6 object(s) without a position within 100000 m, a speed up to "
+                            "20 m/s and a radius in (0, 50] m"]
     assert [k[1] for k in st.discs] == [7]
     st, out = _cycle(st, sim, 0.1)  # the cycle runs, and the walls are still in the costmap
     assert st.mode == m.State.NAVIGATING and (out.costmap.data == LETHAL).sum() > 100
+
+
+def test_a_late_copy_of_an_older_task_revision_is_ignored(campus):
+    sim, st = _constrained(campus)  # revision 1, keep away from people
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((30.0, 13.8), revision=2)))  # revised: no constraint
+    st, _ = core.step(st, core.Inputs(now=0.1, task=task(campus.semantic["fountain"].xy, revision=1)))
+    assert st.task.revision == 2 and st.task.goal_xy == [30.0, 13.8] and not st.task.constraints
 
 
 def test_constraints_with_a_non_finite_stamp_are_dropped(campus):

@@ -146,7 +146,7 @@ def draw_discs(ranges: np.ndarray, pose, laser: LaserGeometry, discs, standoff: 
     disc = along ** 2 - (ox ** 2 + oy ** 2 - d[:, 2:3] ** 2)
     hit = (disc >= 0) & (along > 0)
     t = np.where(hit, along - np.sqrt(np.maximum(disc, 0.0)), np.inf).min(0) if len(d) else np.inf
-    return np.minimum(r, t).astype(np.float32)
+    return np.fmin(r, t).astype(np.float32)  # fmin: a beam that read nan still shows the zone
 
 
 def corridor_clearance(ranges: np.ndarray, laser: LaserGeometry, half_width: float) -> float:
@@ -177,9 +177,14 @@ class PolicyController(Shielded):
         layout = self.policy.layout
         self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max) if shield else None
 
+    @property
+    def frames(self) -> int:
+        """How many scans the policy stacks (the navigator keeps as many)."""
+        return self.policy.layout.frames
+
     def scan_problem(self, laser: LaserGeometry, beams: int) -> str | None:
         """Why this laser is not the one the policy was trained with (None: it is)."""
-        return self.policy.layout.scan_problem(laser.angle_min, laser.angle_increment, beams)
+        return self.policy.layout.scan_problem(laser.angle_min, laser.angle_increment, beams, laser.range_max)
 
     def command(self, scans, goal, velocity):
         # The policy's own layout (from its npz): normalised 3-scan stack, polar goal, scaled velocity.

@@ -17,7 +17,7 @@ from __future__ import annotations
 import collections
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -92,7 +92,9 @@ class State:
     path_index: int = 0
     need_plan: bool = False
     last_plan: float = -math.inf
-    scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))  # as the controller sees them
+    # the controller's last frames (the policy's: as many as it was trained with), about FRAME_PERIOD apart
+    scans: collections.deque = field(default_factory=lambda: collections.deque(maxlen=3))
+    frame_stamp: float | None = None  # when the newest frame began
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
@@ -113,8 +115,10 @@ class State:
 def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
                controller: Controller | None = None) -> State:
     config = config or NavConfig()
+    controller = controller or make_controller(config.controller)
     return State(config, LayeredCostmap(config.costmap, occupancy), GlobalPlanner(occupancy, config.planner),
-                 controller or make_controller(config.controller), SafetySupervisor(config.supervisor))
+                 controller, SafetySupervisor(config.supervisor),
+                 scans=collections.deque(maxlen=getattr(controller, "frames", 3)))
 
 
 # -- inputs ------------------------------------------------------------------------------------
@@ -129,6 +133,8 @@ def _on_task(s: State, task: m.Task) -> None:
         s.mode, s.reason = m.State.FAILED, f"task {task.task_id} has no usable goal {task.goal_xy!r}"
         s.task, s.path, s.plan_for = None, None, None
         return
+    if s.task is not None and task.task_id == s.task.task_id and task.revision < s.task.revision:
+        return  # a late copy of an older revision (a replay, a re-send): the newer one stands
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.discs, s.constraints_stamp = {}, None
@@ -139,6 +145,11 @@ def _on_task(s: State, task: m.Task) -> None:
     if s.plan_for != (task.task_id, task.revision):
         s.mode, s.reason, s.need_plan = m.State.PLANNING, "new task revision", True
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
+
+
+MAX_OBJECT_COORD = 1e5  # m from the map origin: far beyond any map, far below the costmap's overflow
+MAX_OBJECT_SPEED = 20.0  # m/s
+MAX_OBJECT_RADIUS = 50.0  # m
 
 
 def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
@@ -153,13 +164,15 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
     s.constraints_stamp = stamp
     bad = 0
     for i, o in enumerate(msg.objects):
-        if not (_finite(o.x, o.y, o.vx, o.vy, o.radius) and o.radius > 0):
-            bad += 1  # one inf would stretch the costmap window to nothing, one nan breaks the plan
+        if not (_finite(o.x, o.y, o.vx, o.vy, o.radius) and 0 < o.radius <= MAX_OBJECT_RADIUS
+                and max(abs(o.x), abs(o.y)) <= MAX_OBJECT_COORD and math.hypot(o.vx, o.vy) <= MAX_OBJECT_SPEED):
+            bad += 1  # one inf, or 1e18, overflows the costmap's cells and empties it; one nan breaks the plan
             continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
         s.discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
     _forget_old_discs(s, now)
-    return f"constraints: {bad} object(s) without a finite position, velocity and radius > 0" if bad else None
+    return (f"constraints: {bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "
+            f"{MAX_OBJECT_SPEED:.0f} m/s and a radius in (0, {MAX_OBJECT_RADIUS:.0f}] m") if bad else None
 
 
 def _forget_old_discs(s: State, now: float) -> None:
@@ -175,6 +188,9 @@ def _scan_problem(scan: m.LaserScan) -> str | None:
             and scan.angle_increment != 0 and scan.range_max > 0):
         return "scan: its geometry (angles, range_max, stamp) is not usable"
     return None
+
+
+FRAME_PERIOD = 0.1  # s between the scans the policy stacks, as in its training (VecEnvConfig.dt)
 
 
 def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
@@ -198,8 +214,12 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
         layer.set(list(s.discs.values()), now)
         seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
                           standoff=getattr(s.controller, "zone_standoff", 0.0))
-    s.scans.append(seen)
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
+    if s.scans and s.frame_stamp is not None and 0.0 <= stamp - s.frame_stamp < 0.75 * FRAME_PERIOD:
+        s.scans[-1] = seen  # a faster laser: the newest frame is renewed, and the frames stay as far apart
+    else:
+        s.scans.append(seen)
+        s.frame_stamp = stamp
     if s.odom is not None:
         # the shield reads the real scan: a zone drawn round a person hides their body, and its
         # arc is too wide to track, so it would not see the people it most has to avoid
@@ -217,7 +237,7 @@ REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from a front one's sta
 REAR_SCAN_TIMEOUT = 0.5  # s without a rear scan: the robot has none (any more), the shield sees the front only
 
 
-def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
+def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     """A laser looking back: paired with the front scan of its stamp, whichever of the two comes first."""
     problem = _scan_problem(scan)
     if problem:
@@ -228,7 +248,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan) -> str | None:
     mismatch = check(LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max), len(scan.ranges))
     if mismatch:
         return f"scan/rear: {mismatch}"
-    s.rear_scan = scan
+    s.rear_scan = replace(scan, stamp=min(scan.stamp, now))  # a stamp from the future counts as now
     _feed_shield(s)
     return None
 
@@ -242,7 +262,7 @@ def _feed_shield(s: State) -> None:
     ranges, laser, pose, stamp = s.unobserved
     rear = s.rear_scan
     paired = rear is not None and abs(rear.stamp - stamp) <= REAR_SCAN_SKEW
-    if not paired and rear is not None and stamp - rear.stamp < REAR_SCAN_TIMEOUT:
+    if not paired and rear is not None and 0.0 <= stamp - rear.stamp < REAR_SCAN_TIMEOUT:
         return  # its rear scan is on the way (a newer front scan would take this one's place)
     dt = stamp - s.observed_stamp if s.observed_stamp is not None else 0.1
     observe(ranges, laser, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
@@ -382,12 +402,12 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     dx, dy = local[k] - pose[:2]
     c, sn = math.cos(pose[2]), math.sin(pose[2])
     goal_robot = (c * dx + sn * dy, -sn * dx + c * dy)
-    scans = np.stack(list(s.scans)) if s.scans else np.zeros((1, 512), np.float32)
-    while len(scans) < 3:  # the first cycles repeat the oldest scan
-        scans = np.vstack([scans[:1], scans])
-    if len(local) < 2:
-        v, w = 0.0, 0.0  # boxed in: nowhere cheaper to go
+    if len(local) < 2 or not s.scans:
+        v, w = 0.0, 0.0  # boxed in: nowhere cheaper to go (or no scan yet to steer by)
     else:
+        scans = np.stack(list(s.scans))
+        while len(scans) < s.scans.maxlen:  # the first cycles repeat the oldest scan
+            scans = np.vstack([scans[:1], scans])
         v, w = s.controller.command(scans, goal_robot, (s.odom.v, s.odom.w))
     out.timing["control"] = time.perf_counter() - t2
 
@@ -411,17 +431,17 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         _on_task(s, inputs.task)
     if inputs.constraints is not None:
         out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
-    if inputs.rear_scan is not None:
-        out.rejected.append(_on_rear_scan(s, inputs.rear_scan))
-    if inputs.scan is not None:
-        out.rejected.append(_on_scan(s, inputs.scan, inputs.now))
-    if inputs.odom is not None:
+    if inputs.odom is not None:  # first: scans that come with it were taken at its pose
         odom = inputs.odom
         if _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom
         else:
             out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
+    if inputs.rear_scan is not None:
+        out.rejected.append(_on_rear_scan(s, inputs.rear_scan, inputs.now))
+    if inputs.scan is not None:
+        out.rejected.append(_on_scan(s, inputs.scan, inputs.now))
     out.rejected = [r for r in out.rejected if r]
     if inputs.tick:
         now = inputs.now
