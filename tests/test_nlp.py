@@ -161,6 +161,55 @@ def test_every_way_of_saying_stop_stops(parser, text):
     assert parser.parse(text).kind == "stop"
 
 
+@pytest.mark.parametrize("text", ["go to the cafe. no! stop! don't move!", "go to the cafe... actually stop",
+                                  "go to the cafe. wait, cancel that", "head to the cafe, never mind"])
+def test_a_stop_after_the_goal_stops(parser, text):
+    """Only a stop before the goal is replaced by it ("stop, go to the kitchen instead")."""
+    p = parser.parse(text)
+    assert p.kind == "stop"
+    assert not TaskBook().apply(p, messages.Instruction(text=text))[0].active
+
+
+def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
+    p = parser.parse("go to the cafe while avoiding people who stop suddenly")
+    assert p.kind == "task" and [c.label for c in p.constraints] == ["person"]
+
+
+@pytest.mark.parametrize("text", ["do not go to the cafe", "never go to the school", "don't take me to the cafe"])
+def test_a_negated_goal_is_refused_with_the_reason(parser, text):
+    p = parser.parse(text)
+    assert p.kind == "none" and p.goal is None and "negation" in p.reason
+    task, status = TaskBook().apply(p, messages.Instruction(text=text))
+    assert task is None and status.state == messages.State.FAILED
+
+
+def test_a_negation_after_the_goal_verb_is_part_of_a_constraint(parser):
+    assert parser.parse("can you go to the cafe not near the dogs").goal["place"] == "cafe"
+
+
+def test_a_second_goal_is_named_in_the_reply(parser):
+    p = parser.parse("go to the cafe then the lift")
+    _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
+    assert p.goal["place"] == "cafe" and "ignored the goal 'the lift': one goal at a time" in status.reason
+
+
+def test_decimal_distances_are_one_token(parser):
+    assert split_phrases("go to the cafe. keep 1.5 m from people") == ["go to the cafe", "keep 1.5 m from people"]
+    radii = [parser.parse(f"go to the cafe and keep {d} from people").constraints[0].radius for d in ("1.5 m", "0.5 m")]
+    assert radii == [1.5, 0.5]
+
+
+def test_a_constraint_said_again_is_kept_once_with_the_larger_radius(parser):
+    book = TaskBook()
+    ins = lambda t: messages.Instruction(text=t)  # noqa: E731
+    t1, s1 = book.apply(parser.parse("go to the cafe and avoid the dogs and keep away from the dogs"), ins(""))
+    assert [c.label for c in t1.constraints] == ["dog"] and "1 constraint(s)" in s1.reason
+    none, s2 = book.apply(parser.parse("and avoid the dogs"), ins(""))
+    assert none is None and "nothing new" in s2.reason and book.task.revision == 1
+    t3, s3 = book.apply(parser.parse("keep 3 m from the dogs"), ins(""))
+    assert [(c.id, c.radius) for c in t3.constraints] == [(0, 3.0)] and "widened 1" in s3.reason
+
+
 def test_a_place_named_stop_is_a_goal_not_a_stop():
     campus = Parser(load_places("campus"), shared_embedder())
     assert campus.parse("go to the bus stop").goal["place"] == "bus stop"

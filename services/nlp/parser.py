@@ -8,7 +8,7 @@
 from __future__ import annotations
 
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from services.nlp import model
@@ -25,6 +25,21 @@ _STOP_TRIGGERS = {"stop", "cancel", "halt", "abort", "freeze"}
 _STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move")
 
 
+_NEGATIONS = {"not", "never", "don't", "dont"}
+_MOTION = {"go", "head", "take", "drive", "move", "walk", "come", "navigate", "bring", "get", "proceed", "travel",
+           "run", "return", "find", "lead", "roll"}
+
+
+def _negated(phrase: str) -> bool:
+    """A goal said with a negation before its verb is no goal: "don't go to the library", "never head
+    to the lift", "not the kitchen"; one after it belongs to a constraint ("go to the cafe not near the
+    bins")."""
+    ws = words(phrase)
+    verb = next((i for i, w in enumerate(ws) if w in _MOTION), len(ws))
+    return bool(_NEGATIONS & set(ws[:verb]))
+_LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
+
+
 def is_stop(phrase: str, place_forms: list[str] = ()) -> bool:
     """'stop', 'cancel that', 'never mind', 'emergency stop', 'hold on, don't move': end the task.
     A stop word anywhere counts ("stop moving", "please stop here"): stopping is the safe reading;
@@ -33,6 +48,17 @@ def is_stop(phrase: str, place_forms: list[str] = ()) -> bool:
     for form in place_forms:
         low = low.replace(f" {form} ", " ")
     return bool(_STOP_TRIGGERS & set(low.split())) or any(f" {p} " in low for p in _STOP_PHRASES)
+
+
+def _stop_command(p: "PhraseResult", place_forms) -> bool:
+    """Whether a phrase tells the robot to stop. In a phrase the classifier reads as a constraint the
+    stop word must open it: "avoid the people who stop suddenly" describes the people."""
+    if not is_stop(p.text, place_forms):
+        return False
+    if p.label != "constraint":
+        return True
+    opening = [w for w in words(p.text) if w not in _LEAD_INS][:2]
+    return is_stop(" ".join(opening), place_forms)
 
 
 @dataclass
@@ -63,6 +89,7 @@ class Parse:
     reason: str = ""  # why nothing can be done, for the Status reply
     unknown_goal: str | None = None  # the goal words that matched no place
     known_places: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what was said and not acted on, for the reply
 
     def to_json(self) -> dict:
         """The evaluation interface's shape (see the README)."""
@@ -103,14 +130,20 @@ class Parser:
                          known_places=known)
         phrase_texts = split_phrases(text)
         phrases = self.classify(phrase_texts)
-        stop = False
-        for p in phrases:
-            if is_stop(p.text, self.grounder.place_forms):
-                stop, p.label = True, "uninformative"  # a stop word is neither a goal nor a constraint
-        goals = [p for p in phrases if p.label == "goal"]
-        goal, unknown = None, None
+        stops = [i for i, p in enumerate(phrases) if _stop_command(p, self.grounder.place_forms)]
+        for i in stops:
+            phrases[i].label = "uninformative"  # a stop is neither a goal nor a constraint
+        notes = []
+        goals = []
+        for i, p in enumerate(phrases):
+            if p.label == "goal" and _negated(p.text):
+                notes.append(f"ignored {p.text!r}: a goal said with a negation")
+            elif p.label == "goal":
+                goals.append((i, p))
+        goal, unknown, at = None, None, -1
         if goals:
-            g = max(goals, key=lambda p: p.p)
+            at, g = max(goals, key=lambda ip: ip[1].p)
+            notes += [f"ignored the goal {p.text!r}: one goal at a time" for _, p in goals if p is not g]
             m = self.grounder.ground_goal(g.text)
             if m.place is None:
                 unknown = m.said
@@ -124,17 +157,19 @@ class Parser:
             radius = self.grounder.radius(p.text)
             for om in matches:
                 constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))
-        if goal is not None:  # "stop, go to the kitchen instead" is a new task
+        if goal is not None and not any(i > at for i in stops):  # "stop, go to the kitchen instead": a new task
             kind, reason = "task", ""
-        elif stop:  # before an unknown goal: "stop, go to the moon" must still stop
+        elif stops:  # "go to the cafe... no, stop!", and "stop, go to the moon": stop
             kind, reason = "stop", ""
         elif unknown is not None:
             kind, reason = "none", f"unknown goal {unknown!r}: known places are {', '.join(known)}"
         elif constraints:
             kind, reason = "followup", ""
+        elif notes:
+            kind, reason = "none", f"not understood: {'; '.join(notes)}"
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
-        return Parse(text, phrases, goal, constraints, kind, reason, unknown, known)
+        return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
 
 
 def _english_vocabulary() -> set[str]:
@@ -169,6 +204,7 @@ class TaskBook:
         grounded = [c for c in parse.constraints if c.label]
         dropped = [c.object for c in parse.constraints if not c.label]
         note = f"; ignored {', '.join(repr(d) for d in dropped)}: not an object the camera can recognise" if dropped else ""
+        note += "".join(f"; {n}" for n in parse.notes if parse.kind != "none")
         if parse.kind == "stop":
             if self.task is None:  # we may have restarted while the robot drives: cancel whatever runs
                 cancel = messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False,
@@ -179,25 +215,41 @@ class TaskBook:
         if parse.kind == "task":
             self.task = messages.Task(
                 task_id=uuid.uuid4().hex[:8], revision=1, goal_place=parse.goal["place"], goal_xy=parse.goal["xy"],
-                constraints=_constraints(grounded, 0), instruction=parse.text, instruction_id=instruction.id)
-            reason = f"goal {parse.goal['place']}, {len(grounded)} constraint(s){note}"
+                constraints=_merge([], grounded), instruction=parse.text, instruction_id=instruction.id)
+            reason = f"goal {parse.goal['place']}, {len(self.task.constraints)} constraint(s){note}"
             return self.task, status(messages.State.PLANNING, reason, self.task.task_id)
         if parse.kind == "followup":
             if self.task is None or not self.task.active:
                 return None, status(messages.State.FAILED, "no task is running: say where to go first")
             if not grounded:
                 return None, status(messages.State.FAILED, f"no constraint could be grounded{note}", self.task.task_id)
-            self.task = _revise(self.task, instruction=instruction,
-                                constraints=self.task.constraints + _constraints(grounded, len(self.task.constraints)))
-            return self.task, status(messages.State.PLANNING, f"added {len(grounded)} constraint(s){note}", self.task.task_id)
+            merged = _merge(self.task.constraints, grounded)
+            if merged == self.task.constraints:
+                return None, status(messages.State.FAILED, f"nothing new: those constraints are set already{note}; "
+                                    "the current task goes on", self.task.task_id)
+            old = self.task.constraints
+            widened = sum(a != b for a, b in zip(merged, old))
+            said = f"added {len(merged) - len(old)} constraint(s)" + (f", widened {widened}" if widened else "")
+            self.task = _revise(self.task, instruction=instruction, constraints=merged)
+            return self.task, status(messages.State.PLANNING, said + note, self.task.task_id)
         running = self.task is not None and self.task.active
         return None, status(messages.State.FAILED, parse.reason + ("; the current task goes on" if running else ""),
                             self.task.task_id if running else "")
 
 
-def _constraints(results: list[ConstraintResult], first_id: int) -> list[messages.Constraint]:
-    return [messages.Constraint(id=first_id + i, phrase=c.phrase, object=c.object, label=c.label,
-                                relation=c.relation, radius=c.radius) for i, c in enumerate(results)]
+def _merge(constraints: list[messages.Constraint], results: list[ConstraintResult]) -> list[messages.Constraint]:
+    """The constraints with the new ones added; one already set for the same label is kept once, with
+    the larger radius: each becomes one zone round every object of its label, whatever the words
+    ("avoid people", then "keep away from people", is one constraint)."""
+    out = list(constraints)
+    for c in results:
+        same = next((k for k, e in enumerate(out) if e.label == c.label), None)
+        if same is None:
+            out.append(messages.Constraint(id=len(out), phrase=c.phrase, object=c.object, label=c.label,
+                                           relation=c.relation, radius=c.radius))
+        elif c.radius > out[same].radius:
+            out[same] = replace(out[same], phrase=c.phrase, radius=c.radius)
+    return out
 
 
 def _revise(task: messages.Task, instruction: messages.Instruction, **changes) -> messages.Task:

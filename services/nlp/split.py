@@ -17,7 +17,8 @@ import re
 
 from services.nlp.text import CONJUNCTIONS, PUNCTUATION
 
-_TOKEN = re.compile(r"[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
+# a decimal ("1.5 m") is one token: its point is not a full stop
+_TOKEN = re.compile(r"\d+(?:\.\d+)+|[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
 _CONJ = [c.split() for c in sorted(CONJUNCTIONS, key=lambda c: -len(c.split()))]
 
 # Words that start a new clause rather than continue a list of objects.
