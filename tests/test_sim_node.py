@@ -119,9 +119,15 @@ def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
             pump(node, 0.3)
             cmd.put(messages.VelocityCommand(v=float("nan"), w=0.0))
             pump(node, 0.4)
+            # a command stamped an hour ago (delayed, or replayed) moves nothing, and is counted
+            for _ in range(5):
+                cmd.put(messages.VelocityCommand(v=0.3, w=0.0, stamp=time.time() - 3600.0))
+                pump(node, 0.1)
+            assert got["odom"][-1][1].v == 0.0
             counters = sim_stats(node)
             assert counters.get("cmd_vel.watchdog_stops", 0) >= 1, counters
             assert counters.get("cmd_vel.nonfinite", 0) == 1, counters
+            assert counters.get("cmd_vel.stale", 0) >= 1, counters  # latest=True may drop some unread
             assert counters.get("scan.sent", 0) > 10 and counters.get("loop.dropped_steps", 0) == 0, counters
 
             assert wait_until(lambda: (node.spin_once(0.05), bool(got["rgbd"]))[1], 5.0)

@@ -124,6 +124,13 @@ class SimNode:
 
     # -- input -----------------------------------------------------------------------------------
     def on_cmd(self, cmd: messages.VelocityCommand) -> None:
+        # realtime: a command stamped further from now than the watchdog allows is a delayed or replayed
+        # one, and moves nothing (in fast mode the simulated clock runs ahead of the sender's)
+        if not self.fast and not abs(time.time() - cmd.stamp) <= self.args.cmd_timeout:
+            self.node.counters.inc("cmd_vel.stale")
+            self.node.warn_limited("stale", "velocity command stamped too far from now: ignored",
+                                   age=round(time.time() - cmd.stamp, 3) if math.isfinite(cmd.stamp) else None)
+            return
         if math.isfinite(cmd.v) and math.isfinite(cmd.w):
             self.cmd = (cmd.v, cmd.w)
         else:
