@@ -110,6 +110,9 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_rgbd(dataclasses.replace(good, fy=float("nan")))
         p.on_rgbd(dataclasses.replace(good, base_pose=[1.0]))
         p.on_rgbd(dataclasses.replace(good, camera_to_base=np.eye(3)))
+        p.on_rgbd(dataclasses.replace(good, stamp=time.time() + 1e6))  # it would reset the tracker
+        p.on_rgbd(dataclasses.replace(good, stamp=float("nan")))
+        assert sent.get("rgbd.bad_stamp") == 2
         assert sent.get("rgbd.corrupt") == 2
         assert sent.get("rgbd.size_mismatch") == 1
         assert sent.get("rgbd.bad_intrinsics") == 2

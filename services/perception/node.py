@@ -36,6 +36,10 @@ from .grounding import ground
 from .localize import localize
 from .tracking import Tracker
 
+# s a frame's stamp may be ahead of this host's clock: two hosts' clocks agree better than this, and
+# a frame from further ahead would send the tracker's clock forward and reset every track
+FUTURE_STAMP_S = 1.0
+
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     add_zenoh_args(parser)
@@ -94,6 +98,8 @@ class Perception:
                 or not np.isfinite(np.asarray(frame.base_pose[:3], float)).all():
             return self.drop("rgbd.bad_pose")
         cam = cam.reshape(4, 4)
+        if not (np.isfinite(frame.stamp) and frame.stamp <= time.time() + FUTURE_STAMP_S):
+            return self.drop("rgbd.bad_stamp", stamp=frame.stamp)
         try:
             color, depth = decode_rgbd(frame)
         except ValueError as e:
