@@ -50,7 +50,7 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
         key = retarget(sample.key, to_robot)
         pub = publishers.get(key)
         if pub is None:
-            pub = publishers[key] = node.publisher(key)
+            pub = publishers[key] = node.publisher(key, block=True)  # a replay loses nothing
             pub.wait_for_subscribers(max(0.0, deadline - time.monotonic()))
         if not fast:
             if t0_log is None:

@@ -68,9 +68,10 @@ class Counters:
 class Publisher:
     """Publishes records (encoded here) or raw bytes on one key, counting what it sent."""
 
-    def __init__(self, node: "Node", key: str, name: str, express: bool):
+    def __init__(self, node: "Node", key: str, name: str, express: bool, block: bool):
         self.key, self._name, self._node = key, name, node
-        self._pub = node.session.declare_publisher(key, express=express)
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self._pub = node.session.declare_publisher(key, express=express, congestion_control=congestion)
 
     def wait_for_subscribers(self, timeout: float) -> bool:
         """True once some subscriber matches this key (a one-shot put before that is lost)."""
@@ -126,9 +127,11 @@ class Node:
         root = keys.robot_root(self.robot) + "/"
         return key[len(root):] if key.startswith(root) else key
 
-    def publisher(self, topic: keys.Topic | str, *, express: bool = False) -> Publisher:
+    def publisher(self, topic: keys.Topic | str, *, express: bool = False, block: bool = False) -> Publisher:
+        """block: wait when the link's queue is full rather than drop the sample (zenoh's default for
+        a put): for a log replayed as fast as it can be, where nothing may be lost."""
         key = self.key(topic)
-        return Publisher(self, key, self._stream_name(key), express)
+        return Publisher(self, key, self._stream_name(key), express, block)
 
     def subscribe(
         self,
