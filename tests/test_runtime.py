@@ -113,6 +113,31 @@ def test_status_sees_live_nodes_with_counters_and_forgets_dead_ones(router, tmp_
         stop(rec)
 
 
+def test_status_of_all_robots_keeps_each_robots_nodes_apart(router):
+    with router.node("nlp", robot="tb1") as a, router.node("nlp", robot="tb2") as b:
+        pubs = [(n.publisher(keys.STATUS), why) for n, why in ((a, "tb1 is broken"), (b, "tb2 ready"))]
+        done = threading.Event()
+
+        def report():  # statuses keep coming while `snhi status` listens, as heartbeats do
+            while not done.wait(0.1):
+                for pub, why in pubs:
+                    pub.put(messages.Status(node="nlp", state=messages.State.IDLE, reason=why))
+
+        threading.Thread(target=report, daemon=True).start()
+        try:
+            nodes = {}
+
+            def both_seen():
+                nodes.update(_status(router, "--all-robots")["nodes"])
+                return all("status" in nodes.get(k, {}) for k in ("tb1/nlp", "tb2/nlp"))
+
+            assert wait_until(both_seen, 20.0)
+            assert nodes["tb1/nlp"]["status"]["reason"] == "tb1 is broken"
+            assert nodes["tb2/nlp"]["status"]["reason"] == "tb2 ready"
+        finally:
+            done.set()
+
+
 def test_sigterm_shuts_a_node_down_cleanly(router, tmp_path):
     rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
     assert wait_until(lambda: "recording" in output(rec), 20.0), output(rec)

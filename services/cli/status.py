@@ -26,7 +26,7 @@ def gather(node: Node, robot: str, wait: float) -> dict:
 
     Liveliness comes from a subscriber with history (a one-shot liveliness get right after the
     session opens can miss tokens the router has not told it about yet)."""
-    latest: dict[str, messages.Status] = {}
+    latest: dict[str, messages.Status] = {}  # "<robot>/<node>" -> its newest status
     alive: dict[str, dict] = {}
 
     def on_token(sample) -> None:
@@ -37,9 +37,15 @@ def gather(node: Node, robot: str, wait: float) -> dict:
             alive[f"{r}/{name}"] = {"robot": r, "node": name}
 
     tokens = node.session.liveliness().declare_subscriber(keys.alive_all(robot), on_token, history=True)
-    node.subscribe(keys.STATUS.key(robot) if robot != "*" else f"{keys.ROOT}/*/{keys.STATUS.suffix}",
-                   lambda st: latest.__setitem__(st.node, st),
-                   decode=lambda b: messages.decode(b, messages.Status))
+    def on_status(item) -> None:
+        key, payload, _ = item  # the key says whose status it is: two robots each have an "nlp"
+        try:
+            st = messages.decode(payload, messages.Status)
+        except messages.DecodeError:
+            return
+        latest[f"{key.split('/')[1]}/{st.node}"] = st
+
+    node.subscribe(keys.STATUS.key(robot) if robot != "*" else f"{keys.ROOT}/*/{keys.STATUS.suffix}", on_status)
     end = time.monotonic() + wait / 2
     while time.monotonic() < end:
         node.spin_once(0.05)
@@ -56,7 +62,7 @@ def gather(node: Node, robot: str, wait: float) -> dict:
     node.spin_once(0.0)
     tokens.undeclare()
     for entry in alive.values():
-        st = latest.get(entry["node"])
+        st = latest.get(f"{entry['robot']}/{entry['node']}")
         if st is not None:
             entry["status"] = {"state": st.state.value, "reason": st.reason, "task_id": st.task_id}
     return {"nodes": dict(sorted(alive.items()))}
