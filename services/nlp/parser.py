@@ -23,8 +23,7 @@ WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "nlp" / "phrase_class
 
 _STOP_TRIGGERS = {"stop", "cancel", "halt", "abort", "freeze"}
 _STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move")
-
-
+_LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
 _NEGATIONS = {"not", "never", "don't", "dont"}
 _MOTION = {"go", "head", "take", "drive", "move", "walk", "come", "navigate", "bring", "get", "proceed", "travel",
            "run", "return", "find", "lead", "roll"}
@@ -37,7 +36,6 @@ def _negated(phrase: str) -> bool:
     ws = words(phrase)
     verb = next((i for i, w in enumerate(ws) if w in _MOTION), len(ws))
     return bool(_NEGATIONS & set(ws[:verb]))
-_LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
 
 
 def is_stop(phrase: str, place_forms: list[str] = ()) -> bool:
