@@ -37,6 +37,7 @@ def gather(node: Node, robot: str, wait: float) -> dict:
             alive[f"{r}/{name}"] = {"robot": r, "node": name}
 
     tokens = node.session.liveliness().declare_subscriber(keys.alive_all(robot), on_token, history=True)
+
     def on_status(item) -> None:
         key, payload, _ = item  # the key says whose status it is: two robots each have an "nlp"
         try:
