@@ -193,6 +193,13 @@ def test_a_second_goal_is_named_in_the_reply(parser):
     assert p.goal["place"] == "cafe" and "ignored the goal 'the lift': one goal at a time" in status.reason
 
 
+def test_an_object_listed_with_a_known_one_is_named_when_ignored(parser):
+    p = parser.parse("go to the cafe and avoid the people and the puddles")
+    _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
+    assert [c.label for c in p.constraints] == ["person", None]
+    assert "1 constraint(s); ignored 'the puddles'" in status.reason
+
+
 def test_decimal_distances_are_one_token(parser):
     assert split_phrases("go to the cafe. keep 1.5 m from people") == ["go to the cafe", "keep 1.5 m from people"]
     radii = [parser.parse(f"go to the cafe and keep {d} from people").constraints[0].radius for d in ("1.5 m", "0.5 m")]

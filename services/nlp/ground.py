@@ -244,10 +244,15 @@ class Grounder:
         """Relation and grounded objects of one constraint phrase."""
         relation, _ = self.relation(phrase)
         known = self.lexicon_objects(words(phrase))
-        if known:
-            return relation, [ObjectMatch(obj, label, 1.0, "lexicon") for obj, label in known]
         relation, objects = self.relation_and_objects(phrase)
-        return relation, self.ground_objects(objects)
+        if not known:
+            return relation, self.ground_objects(objects)
+        # the lexicon's objects; any other the phrase lists ("the people and the puddles") is named,
+        # ungrounded, so that the reply says it was ignored rather than lose it
+        named = {w for obj, _ in known for w in obj.split()} - _DETERMINERS
+        rest = [o for o in objects if not named & set(o.split())]
+        return relation, [ObjectMatch(obj, label, 1.0, "lexicon") for obj, label in known] + \
+            [ObjectMatch(o, None, 0.0, "none") for o in rest]
 
     def radius(self, phrase: str) -> float:
         low = " " + " ".join(words(phrase)) + " "
