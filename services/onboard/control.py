@@ -5,8 +5,8 @@
   goal      (x, y) of the next A* waypoint in the robot frame (x forward, y left), metres
   velocity  (v, w) now
 The default is `PolicyController`, the RL policy (shared.policy, numpy only); `PursuitController`
-is a small heading controller that slows for what the laser sees ahead. Both drive behind the laser safety shield (`Shielded`: shared/shield.py), which the navigator feeds
-every scan.
+is a small heading controller that slows for what the laser sees ahead. Both drive behind the
+laser safety shield (`Shielded`: shared/shield.py), which the navigator feeds every scan.
 """
 
 from __future__ import annotations
@@ -75,8 +75,8 @@ class Shielded:
     def observe_scan(self, ranges: np.ndarray, laser: LaserGeometry, pose: tuple[float, float, float], dt: float,
                      rear: m.LaserScan | None = None) -> None:
         """Every accepted scan (the real one, without zones drawn in) with its geometry and the
-        odometry pose it was taken at, and the rear laser's scan taken with it, if any. The shield starts afresh when
-        the beams change (a rear laser comes or goes)."""
+        odometry pose it was taken at, and the rear laser's scan taken with it, if any. The shield
+        starts afresh when the beams change (a rear laser comes or goes)."""
         if self.shield_config is None:
             return
         self.front = angles = laser.angles(len(ranges))
@@ -164,7 +164,7 @@ class PolicyController(Shielded):
 
     zones_in_scan = True  # it sees constraint zones only as obstacles drawn into its scans
     # ... no nearer than this (m): a person walking up carries their zone onto the robot, and a
-    # wall drawn at its body stops the policy, which turns on the spot (sixteenth session, the cafe)
+    # wall drawn at its body stops the policy, which turns on the spot (seventeenth session: the cafe)
     zone_standoff = 0.9
     # Trained on goals 3-30 m away and, in the worlds, on carrots 2.5 m down a route: a waypoint at
     # 0.6 m reads to it as "almost there" and it dawdles; at 1.2 m it still follows the A* bends.
