@@ -459,3 +459,27 @@ def test_shield_set_reaches_the_shield_and_rejects_unknown_fields():
     ctrl.reset(env, env.reset(seed=0))
     cfg = ctrl.shield.cfg
     assert (cfg.hesitant_speed, cfg.min_age, cfg.radius) == (0.6, 2, env.config.robot.radius)  # the robot's own fields kept
+
+
+def test_collisions_that_find_the_robot_standing_are_counted_apart():
+    """`collision_still`: the share of episodes that ended with something running into a robot that
+    stood (it cannot back away). A robot parked in the middle of a blind crowd is run into; one that
+    drives straight through never stands."""
+    from services.policy_eval import eval as ev
+
+    class ParkInTheMiddle:
+        def reset(self, env, obs):
+            self.start = obs["goal"][:, 0].copy()
+
+        def act(self, env, obs):
+            v = np.where(obs["goal"][:, 0] > self.start / 2, 0.5, 0.0)
+            return np.stack([v, np.zeros(env.num_envs)], 1)
+
+        def observe(self, env, obs, done):
+            self.start = np.where(done, obs["goal"][:, 0], self.start)
+
+    parked = ev.evaluate(ParkInTheMiddle(), "circle_crossing5", episodes=10, seed=0, max_steps=150, invisible=True)
+    assert 0 < parked["collision_still"] <= parked["collision"]
+    driving = ev.evaluate(ev.StopController(stop_distance=0.0), "circle_crossing5", episodes=10, seed=0,
+                          max_steps=150, invisible=True)
+    assert driving["collision"] > 0 and driving["collision_still"] == 0

@@ -69,6 +69,7 @@ from shared.shield import LaserShield, ShieldConfig, rotation
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_POLICY = ROOT / "models" / "policy" / "policy.npz"
 DISCOMFORT = 0.2  # metres edge to edge
+STILL = 0.05  # m/s: a robot slower than this is standing
 ROUTE_LOOKAHEAD = 2.5  # m, as the onboard navigator's look-ahead on its global path
 
 # name -> (VecEnvConfig kwargs, has pedestrians)
@@ -470,6 +471,7 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
     prev_xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
     hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
     hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
+    hit_still = np.zeros(N, bool)  # the robot stood (under STILL m/s, before and during the step) when hit
     step_cap = quota * cfg.max_steps + 10
     for _ in range(step_cap):
         if (count >= quota).all():
@@ -481,9 +483,11 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
         min_person = np.minimum(min_person, gaps)
         close_steps += gaps < DISCOMFORT
         act = controller.act(env, obs)
+        standing = (np.abs(obs["vel"][:, 0]) < STILL) & (np.abs(act[:, 0]) < STILL)
         obs, _, term, trunc, infos = env.step(act)
         for e in env.events:
             hit_what[e["robot"]] = hit_what[e["robot"]] or e["what"]
+            hit_still[e["robot"]] |= standing[e["robot"]]
             if e["what"] == "person":
                 i, (px, py) = e["robot"], people[e["scene"]][int(e["id"].split("/")[1]), :2]
                 bearing = wrap(math.atan2(py - poses[i, 1], px - poses[i, 0]) - poses[i, 2])
@@ -501,9 +505,11 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
                              "min_person": float(min_person[i]) if has_people else float("nan"),
                              "close_frac": float(close_steps[i] / steps) if has_people else float("nan"),
                              "hit_unseen": bool(hit_unseen[i] and inf["collided"]),
-                             "hit_what": hit_what[i] if inf["collided"] else ""})
+                             "hit_what": hit_what[i] if inf["collided"] else "",
+                             "hit_still": bool(hit_still[i] and inf["collided"])})
             count[i] += 1
             path[i], min_person[i], close_steps[i], hit_unseen[i], hit_what[i] = 0.0, np.inf, 0, False, ""
+            hit_still[i] = False
         controller.observe(env, obs, fresh)
         prev_xy = xy
     return rows[:episodes]
@@ -528,6 +534,8 @@ def summarise(rows: list[dict], seconds: float) -> dict:
             "timeout": sum(r["timeout"] for r in rows) / max(n, 1),
             # collisions with a person who came from outside the laser's field of view (behind the robot)
             "collision_unseen": sum(r["hit_unseen"] for r in rows) / max(n, 1),
+            # collisions that found the robot standing: something ran into it (it cannot back away, v >= 0)
+            "collision_still": sum(r["hit_still"] for r in rows) / max(n, 1),
             "collisions_with": dict(Counter(r["hit_what"] for r in rows if r["hit_what"])),
             "time_to_goal": f("time", ok), "path_length": f("path", ok),
             "min_person_dist": f("min_person", rows), "close_frac": f("close_frac", rows), "seconds": seconds}
