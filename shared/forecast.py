@@ -3,7 +3,7 @@
 The laser shield (shared/shield.py) used to keep every mover at its velocity. In the campus the
 children walk straight to a point, slow down, and set off in a new direction, and that is where
 the robot was hit: the same shield given the people's true future had no collision in 1,200
-episodes (models/policy/REPORT.md, eleventh session). This network (models/forecast/train.py)
+episodes (models/policy/HISTORY.md, eleventh session). This network (models/forecast/train.py)
 maps a mover's last second of positions to K possible paths over the next H steps, each with a
 probability; the shield keeps clear of every path that is likely enough.
 
