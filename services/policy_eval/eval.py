@@ -548,14 +548,15 @@ def fmt(x, pct=False, digits=2):
 
 
 def markdown(results: dict, episodes: int) -> str:
-    header = ("| scenario | controller | episodes | success [95% interval] | collision [95% interval] (unseen) | timeout | "
+    header = ("| scenario | controller | episodes | success [95% interval] | collision [95% interval] (unseen, standing) | timeout | "
               "time to goal (s) | path (m) | min dist to person (m) | time < 0.2 m of a person |")
     lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     ci = lambda lo_hi: f"[{100 * lo_hi[0]:.1f}–{100 * lo_hi[1]:.1f}]"
     for sc, per in results.items():
         for ctrl, r in per.items():
             lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} {ci(r['success_ci95'])} | "
-                         f"{fmt(r['collision'], True)} {ci(r['collision_ci95'])} ({fmt(r['collision_unseen'], True)}) | "
+                         f"{fmt(r['collision'], True)} {ci(r['collision_ci95'])} "
+                         f"({fmt(r['collision_unseen'], True)}, {fmt(r['collision_still'], True)}) | "
                          f"{fmt(r['timeout'], True)} | {fmt(r['time_to_goal'])} | {fmt(r['path_length'])} | "
                          f"{fmt(r['min_person_dist'])} | {fmt(r['close_frac'], True)} |")
     return "\n".join(lines)
