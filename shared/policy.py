@@ -7,6 +7,7 @@
     x = builder.step(scan, goal, vel)         # every later control step (10 Hz)
     v, w = policy.predict(x)                  # deterministic mean action, (v, w) for one robot
     V = policy.predict_batch(x)               # (N, 2) for N robots
+    M = policy.mean(x["scan"], x["other"])    # the network alone (predict adds within_reach)
 
 Observation layout (stored in the npz, so a retrained model with another layout still loads):
 - `scan` (N, 3, 512): the last three 512-beam scans over the layout's `fov` (beam 0 at -fov/2),
@@ -185,12 +186,29 @@ class Policy:
         return (np.stack([v, np.tanh(m[:, 1])], 1) * self.scale).astype(np.float32)
 
     def predict_batch(self, obs: dict) -> np.ndarray:
-        return self.mean(obs["scan"], obs["other"])
+        """(N, 2) actions: the network's mean, slowed where it could not reach a goal close by (within_reach)."""
+        other = np.asarray(obs["other"], np.float32).reshape(-1, 4)
+        dist, bearing = other[:, 0] * self.layout.goal_scale, other[:, 1] * np.pi  # exact below 15 m
+        return within_reach(self.mean(obs["scan"], other), dist, bearing, self.layout.w_max)
 
     def predict(self, obs: dict) -> tuple[float, float]:
         """One robot's (v, w) in m/s and rad/s (the first row of a batch)."""
         scan, other = np.asarray(obs["scan"], np.float32), np.asarray(obs["other"], np.float32)
         if scan.ndim == 2:
             scan = scan[None]
-        a = self.mean(scan[:1], other.reshape(-1, other.shape[-1])[:1])[0]
+        a = self.predict_batch({"scan": scan[:1], "other": other.reshape(-1, other.shape[-1])[:1]})[0]
         return float(a[0]), float(a[1])
+
+
+def within_reach(action: np.ndarray, dist, bearing, w_max: float) -> np.ndarray:
+    """(N, 2) actions with v lowered where the goal (dist, bearing in the robot frame) lies inside the
+    tightest turning circle at that speed (radius v / w_max), from where no forward arc reaches it.
+    The policy met few goals at its side in training: from there it circles them at full speed,
+    0.3-0.5 m out, until time runs out (nineteenth session: from 22% of the free-space states within
+    0.8 m of a goal, and all three circle-crossing timeouts on seed 0). The forward arc through the goal has
+    radius dist / (2 |sin bearing|); v is capped at w_max times it. It binds only within
+    2 v_max / w_max (0.78 m) of the goal."""
+    a = np.array(action, np.float32, copy=True)
+    arc = np.asarray(dist) / (2.0 * np.maximum(np.abs(np.sin(bearing)), 1e-9))
+    a[:, 0] = np.minimum(a[:, 0], np.maximum(w_max * arc, 0.0))
+    return a

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.sim.vec_env import VecEnv, VecEnvConfig, long2018_reward
-from shared.policy import ObservationBuilder, ObsLayout, Policy, goal_in_robot_frame
+from shared.policy import ObservationBuilder, ObsLayout, Policy, goal_in_robot_frame, within_reach
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "models" / "policy" / "policy.npz"
@@ -99,8 +99,10 @@ def test_numpy_matches_torch(tmp_path):
     got = pol.mean(scan, other)
     np.testing.assert_allclose(got, ref, atol=1e-5)
     assert np.ptp(got[:, 0]) > 1e-3 and np.ptp(got[:, 1]) > 1e-3  # the check is not vacuous
-    v, w = pol.predict({"scan": scan[0], "other": other[0]})  # one robot, unbatched
-    assert abs(v - ref[0, 0]) < 1e-5 and abs(w - ref[0, 1]) < 1e-5
+    v, w = pol.predict({"scan": scan[0], "other": other[0]})  # one robot, unbatched, slowed near its goal
+    lay = pol.layout
+    want = within_reach(ref[:1], other[:1, 0] * lay.goal_scale, other[:1, 1] * math.pi, lay.w_max)[0]
+    assert abs(v - want[0]) < 1e-5 and abs(w - want[1]) < 1e-5
     assert pol.meta["note"] == "test" and pol.meta["layers"]["fc1.weight"] == [256, 32 * 126]
 
 
@@ -308,6 +310,50 @@ def test_committed_policy_loads():
         x = b.step(obs["scan"], obs["goal"], obs["vel"])
     v, w = pol.predict({k: x[k][:1] for k in x})
     assert 0.0 <= v <= 0.7 and abs(w) <= 1.8
+
+
+def test_within_reach_slows_only_where_the_goal_is_inside_the_turning_circle():
+    a = np.tile(np.float32([0.7, 1.2]), (4, 1))
+    out = within_reach(a, dist=[0.4, 0.4, 5.0, 0.4], bearing=[math.pi / 2, 0.0, math.pi / 2, -2.5], w_max=1.8)
+    # abeam at 0.4 m the forward arc through the goal has radius 0.2: at most 1.8 * 0.2 m/s
+    np.testing.assert_allclose(out[:, 0], [0.36, 0.7, 0.7, 1.8 * 0.4 / (2 * math.sin(2.5))], rtol=1e-5)
+    np.testing.assert_array_equal(out[:, 1], a[:, 1])  # the turn is the policy's
+
+
+def _free_space_arrivals(act, layout, dist, bearing, v0, seconds=20.0):
+    """Seconds to come within 0.3 m of a goal at (dist, bearing) in free space (nan: never), driving act(x)
+    on the simulator's Turtlebot from forward speed v0."""
+    from services.sim.robot import RobotConfig, accelerate, clip_command, integrate
+
+    n, rc = len(dist), RobotConfig()
+    pose, vel = np.zeros((n, 3)), np.tile([v0, 0.0], (n, 1))
+    goal = np.stack([dist * np.cos(bearing), dist * np.sin(bearing)], 1)
+    scan = np.full((n, layout.beams), layout.range_max, np.float32)  # nothing in sight
+    b = ObservationBuilder(n, layout)
+    x = b.reset(scan, goal_in_robot_frame(pose, goal), vel)
+    arrived = np.full(n, np.nan)
+    for t in range(int(seconds / 0.1)):
+        vel = accelerate(vel, clip_command(act(x), rc), rc, 0.1)
+        pose = integrate(pose, vel, 0.1)
+        polar = goal_in_robot_frame(pose, goal)
+        arrived[np.isnan(arrived) & (polar[:, 0] < 0.3)] = (t + 1) * 0.1
+        x = b.step(scan, polar, vel)
+    return arrived
+
+
+def test_the_committed_policy_reaches_goals_close_at_its_side():
+    """The network alone circles goals within 0.8 m at its side or behind it; with within_reach it
+    reaches every one of them (nineteenth session)."""
+    if not COMMITTED.exists():
+        pytest.skip("models/policy/policy.npz not exported yet")
+    pol = Policy.load(COMMITTED)
+    dist, bearing = (g.ravel() for g in np.meshgrid(np.linspace(0.35, 1.5, 12), np.linspace(-math.pi, math.pi, 24, endpoint=False)))
+    for v0 in (0.0, 0.7):
+        network = _free_space_arrivals(lambda x: pol.mean(x["scan"], x["other"]), pol.layout, dist, bearing, v0)
+        reached = _free_space_arrivals(pol.predict_batch, pol.layout, dist, bearing, v0)
+        assert np.isnan(network).sum() > 20  # the network alone never gets there from these
+        assert not np.isnan(reached).any(), (dist[np.isnan(reached)], bearing[np.isnan(reached)])
+        assert np.nanmedian(reached) < 3.0  # and no dawdling on the way
 
 
 def test_committed_checkpoint_is_the_committed_policy():

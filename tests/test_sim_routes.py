@@ -41,6 +41,17 @@ def test_carrot_is_the_goal_when_close_and_visible():
     assert np.allclose(f.carrot((1.5, 1.2), 2.5), (1.0, 1.0))
 
 
+def test_goals_that_share_a_cell_keep_their_own_carrots():
+    """The distance field is cached per goal cell; the goal is not (nineteenth session: a goal took
+    the end point of an earlier goal in its cell, so one run's carrots hung on another's goals)."""
+    rm = _room([])
+    first, second = rm.field((1.02, 1.02)), rm.field((1.17, 1.17))  # one 0.2 m cell
+    assert first.dist is second.dist  # computed once
+    assert np.allclose(first.carrot((1.6, 1.3), 2.5), (1.02, 1.02))
+    assert np.allclose(second.carrot((1.6, 1.3), 2.5), (1.17, 1.17))
+    assert np.allclose(rm.field((1.02, 1.02)).carrot((1.6, 1.3), 2.5), (1.02, 1.02))
+
+
 @pytest.mark.parametrize("world", ["campus", "lab"])
 def test_following_carrots_reaches_random_goals(world):
     w = load_world(world)

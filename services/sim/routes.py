@@ -8,6 +8,7 @@ carrot a look-ahead distance down that field from the robot. Every controller ge
 
 from __future__ import annotations
 
+import copy
 from collections import OrderedDict
 
 import numpy as np
@@ -47,12 +48,16 @@ class RouteMap:
         return int(cells[j, 0]), int(cells[j, 1])
 
     def field(self, goal_xy) -> "RouteField":
+        """The route to goal_xy. Its distance field is computed once per goal cell and shared, but the
+        goal is each caller's own: goals that share a cell (or snap to the same free one) must not end
+        their carrots at each other's goal, nor make one run's carrots depend on an earlier run's goals."""
+        goal_xy = np.asarray(goal_xy, np.float64)
         key = self.nearest_free(self.to_cell(goal_xy))
-        f = self._cache.pop(key, None) or RouteField(self, key, np.asarray(goal_xy, np.float64))
+        f = self._cache.pop(key, None) or RouteField(self, key, goal_xy)
         self._cache[key] = f
         while len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
-        return f
+        return f.to(goal_xy)
 
 
 class RouteField:
@@ -85,6 +90,12 @@ class RouteField:
         rows, cols = np.indices((h, w))
         self.next_r = np.where(stay, rows, rows + moves[j, 0])
         self.next_c = np.where(stay, cols, cols + moves[j, 1])
+
+    def to(self, goal_xy) -> "RouteField":
+        """The same field (shared arrays) ending at another goal in its goal cell."""
+        f = copy.copy(self)
+        f.goal_xy = np.asarray(goal_xy, np.float64)
+        return f
 
     def _entry(self, xy, reach: int = 3):
         """xy's cell, or the best free cell within `reach` cells (a robot brushing a wall sits on a
