@@ -203,10 +203,10 @@ class Policy:
 def within_reach(action: np.ndarray, dist, bearing, w_max: float) -> np.ndarray:
     """(N, 2) actions with v lowered where the goal (dist, bearing in the robot frame) lies inside the
     tightest turning circle at that speed (radius v / w_max), from where no forward arc reaches it.
-    The policy met few goals at its side in training: from there it circles them at full speed,
-    0.3-0.5 m out, until time runs out (nineteenth session: from 22% of the free-space states within
-    0.8 m of a goal, and all three circle-crossing timeouts on seed 0). The forward arc through the goal has
-    radius dist / (2 |sin bearing|); v is capped at w_max times it. It binds only within
+    The network alone circles such a goal at full speed, 0.3-0.5 m out, until time runs out
+    (nineteenth session: from 22% of the free-space states within 0.8 m of a goal, and in all three
+    circle-crossing timeouts of seed 0). The forward arc through the goal has radius
+    dist / (2 |sin bearing|); v is capped at w_max times that, which binds only within
     2 v_max / w_max (0.78 m) of the goal."""
     a = np.array(action, np.float32, copy=True)
     arc = np.asarray(dist) / (2.0 * np.maximum(np.abs(np.sin(bearing)), 1e-9))

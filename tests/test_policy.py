@@ -347,7 +347,8 @@ def test_the_committed_policy_reaches_goals_close_at_its_side():
     if not COMMITTED.exists():
         pytest.skip("models/policy/policy.npz not exported yet")
     pol = Policy.load(COMMITTED)
-    dist, bearing = (g.ravel() for g in np.meshgrid(np.linspace(0.35, 1.5, 12), np.linspace(-math.pi, math.pi, 24, endpoint=False)))
+    grid = np.meshgrid(np.linspace(0.35, 1.5, 12), np.linspace(-math.pi, math.pi, 24, endpoint=False))
+    dist, bearing = (g.ravel() for g in grid)
     for v0 in (0.0, 0.7):
         network = _free_space_arrivals(lambda x: pol.mean(x["scan"], x["other"]), pol.layout, dist, bearing, v0)
         reached = _free_space_arrivals(pol.predict_batch, pol.layout, dist, bearing, v0)
