@@ -191,7 +191,10 @@ class PolicyController(Shielded):
         layout = self.policy.layout
         scan = layout.normalise_scan(np.asarray(scans, np.float32)[-layout.frames:])[None]
         polar = (math.hypot(*goal), math.atan2(goal[1], goal[0]))
-        v, w = self.policy.predict({"scan": scan, "other": layout.other(polar, velocity)})
+        # the network alone, without shared.policy.within_reach: its goal here is a waypoint to steer
+        # at, not to reach, and slowing for one that swung to the side cost arrivals among the cafe's
+        # crowd (nineteenth session: 24 of 30 against 28); the navigator judges arrival itself
+        v, w = (float(x) for x in self.policy.mean(scan, layout.other(polar, velocity))[0])
         return self.shielded(v, w, velocity)
 
 
