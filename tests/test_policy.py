@@ -511,7 +511,7 @@ def test_shield_set_reaches_the_shield_and_rejects_unknown_fields():
 def test_collisions_that_find_the_robot_standing_are_counted_apart():
     """`collision_still`: the share of episodes that ended with something running into a robot that
     stood (it cannot back away). A robot parked in the middle of a blind crowd is run into; one that
-    drives straight through never stands."""
+    drives straight through never stands. `collision_blind`: those with a person blind to the robot."""
     from services.policy_eval import eval as ev
 
     class ParkInTheMiddle:
@@ -527,6 +527,8 @@ def test_collisions_that_find_the_robot_standing_are_counted_apart():
 
     parked = ev.evaluate(ParkInTheMiddle(), "circle_crossing5", episodes=10, seed=0, max_steps=150, invisible=True)
     assert 0 < parked["collision_still"] <= parked["collision"]
+    # nobody sees the robot here, so every person it met was blind to it
+    assert parked["collision_blind"] == parked["collisions_with"]["person"] / parked["episodes"] > 0
     driving = ev.evaluate(ev.StopController(stop_distance=0.0), "circle_crossing5", episodes=10, seed=0,
                           max_steps=150, invisible=True)
     assert driving["collision"] > 0 and driving["collision_still"] == 0

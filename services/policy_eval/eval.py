@@ -474,6 +474,7 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
     hit_unseen = np.zeros(N, bool)  # the episode ended on a person the laser could not see
     hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
     hit_still = np.zeros(N, bool)  # the robot stood (under STILL m/s, before and during the step) when hit
+    hit_blind = np.zeros(N, bool)  # the person hit does not react to robots (the campus's children, --invisible)
     step_cap = quota * cfg.max_steps + 10
     for _ in range(step_cap):
         if (count >= quota).all():
@@ -491,9 +492,11 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
             hit_what[e["robot"]] = hit_what[e["robot"]] or e["what"]
             hit_still[e["robot"]] |= standing[e["robot"]]
             if e["what"] == "person":
-                i, (px, py) = e["robot"], people[e["scene"]][int(e["id"].split("/")[1]), :2]
+                i, j = e["robot"], int(e["id"].split("/")[1])
+                px, py = people[e["scene"]][j, :2]
                 bearing = wrap(math.atan2(py - poses[i, 1], px - poses[i, 0]) - poses[i, 2])
                 hit_unseen[i] |= abs(bearing) > cfg.laser.fov / 2
+                hit_blind[i] |= not env.scenes[e["scene"]].crowd.reacts[j]
         xy = np.concatenate([s.pose[:, :2] for s in env.scenes])
         done = term | trunc
         fresh = done | env.restarted  # episodes that start this step: with a done, or at a new round
@@ -508,10 +511,11 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
                              "close_frac": float(close_steps[i] / steps) if has_people else float("nan"),
                              "hit_unseen": bool(hit_unseen[i] and inf["collided"]),
                              "hit_what": hit_what[i] if inf["collided"] else "",
-                             "hit_still": bool(hit_still[i] and inf["collided"])})
+                             "hit_still": bool(hit_still[i] and inf["collided"]),
+                             "hit_blind": bool(hit_blind[i] and inf["collided"])})
             count[i] += 1
             path[i], min_person[i], close_steps[i], hit_unseen[i], hit_what[i] = 0.0, np.inf, 0, False, ""
-            hit_still[i] = False
+            hit_still[i] = hit_blind[i] = False
         controller.observe(env, obs, fresh)
         prev_xy = xy
     return rows[:episodes]
@@ -538,6 +542,8 @@ def summarise(rows: list[dict], seconds: float) -> dict:
             "collision_unseen": sum(r["hit_unseen"] for r in rows) / max(n, 1),
             # collisions that found the robot standing: something ran into it (it cannot back away, v >= 0)
             "collision_still": sum(r["hit_still"] for r in rows) / max(n, 1),
+            # collisions with a person who does not see the robot and so does not give way
+            "collision_blind": sum(r["hit_blind"] for r in rows) / max(n, 1),
             "collisions_with": dict(Counter(r["hit_what"] for r in rows if r["hit_what"])),
             "time_to_goal": f("time", ok), "path_length": f("path", ok),
             "min_person_dist": f("min_person", rows), "close_frac": f("close_frac", rows), "seconds": seconds}
@@ -550,7 +556,7 @@ def fmt(x, pct=False, digits=2):
 
 
 def markdown(results: dict, episodes: int) -> str:
-    header = ("| scenario | controller | episodes | success [95% interval] | collision [95% interval] (unseen, standing) | timeout | "
+    header = ("| scenario | controller | episodes | success [95% interval] | collision [95% interval] (unseen, standing, blind) | timeout | "
               "time to goal (s) | path (m) | min dist to person (m) | time < 0.2 m of a person |")
     lines = [header, "|---|---|---|---|---|---|---|---|---|---|"]
     ci = lambda lo_hi: f"[{100 * lo_hi[0]:.1f}–{100 * lo_hi[1]:.1f}]"
@@ -558,7 +564,8 @@ def markdown(results: dict, episodes: int) -> str:
         for ctrl, r in per.items():
             lines.append(f"| {sc} | {ctrl} | {r['episodes']} | {fmt(r['success'], True)} {ci(r['success_ci95'])} | "
                          f"{fmt(r['collision'], True)} {ci(r['collision_ci95'])} "
-                         f"({fmt(r['collision_unseen'], True)}, {fmt(r['collision_still'], True)}) | "
+                         f"({fmt(r['collision_unseen'], True)}, {fmt(r['collision_still'], True)}, "
+                         f"{fmt(r.get('collision_blind'), True)}) | "
                          f"{fmt(r['timeout'], True)} | {fmt(r['time_to_goal'])} | {fmt(r['path_length'])} | "
                          f"{fmt(r['min_person_dist'])} | {fmt(r['close_frac'], True)} |")
     return "\n".join(lines)
