@@ -372,6 +372,17 @@ def test_committed_checkpoint_is_the_committed_policy():
         np.testing.assert_array_equal(shipped.p[k], resumed.p[k])
 
 
+def test_training_checkpoints_load_from_outside_the_repository(tmp_path):
+    """`snhi eval-policy --policy CKPT.pt` rebuilds the network with models.policy.train_ppo, so the
+    installed package must carry models/ too, not only a checkout run from its root."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", "import models.policy.train_ppo"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
 @pytest.mark.parametrize("name", ["stop", "orca", "orca-laser", "orca-laser-360", "policy", "shield", "shield-360"])
 def test_eval_controllers_run(name, tmp_path):
     from services.policy_eval import eval as ev
