@@ -194,6 +194,17 @@ def test_parked_robots_steps_are_left_out_of_the_update(tmp_path):
     assert state["learnt_frac"] == 0.5  # ...but only the two driving robots' are learnt from
 
 
+def test_scene_mix_names_each_scene_by_its_crowd():
+    from models.policy.train_ppo import MixEnv, parse_mix
+
+    assert parse_mix("playground6:16,circle_crossing10-blind:4,campus") == [
+        ("playground", 16, 6, False), ("circle_crossing", 4, 10, True), ("campus", 16, 5, False)]
+    env = MixEnv("playground6:2,circle_crossing10-blind:1", seed=0, max_steps=50)
+    # --anchor-free names scenes by these labels
+    assert env.labels == ["playground6", "playground6", "circle_crossing10-blind"]
+    assert env.envs[0].scenes[0].crowd.n == 6 and env.envs[1].scenes[0].crowd.n == 10
+
+
 def test_anchor_holds_the_policy_to_a_reference_except_on_free_scenes():
     """--anchor: the behaviour-cloning term pulls the action means towards a frozen checkpoint's on
     the scenes it holds, and leaves the scenes in --anchor-free alone."""

@@ -19,7 +19,7 @@ def _check_obs(obs, n):
 
 @pytest.mark.parametrize("scenario,kw", [("random", {}), ("circle_crossing", {"people": 5}),
                                          ("circle_crossing", {"people": 10}), ("robots_circle", {}),
-                                         ("lab", {})])
+                                         ("lab", {}), ("playground", {"people": 6})])
 def test_vec_env_api(scenario, kw):
     n = 8
     env = VecEnv(VecEnvConfig(scenario=scenario, num_robots=n, max_steps=40, **kw))
@@ -41,6 +41,21 @@ def test_vec_env_api(scenario, kw):
             # auto-reset: the new episode starts at step 0
             assert env.steps[i] == 0
     assert finished > 0  # max_steps 40 forces truncations
+
+
+def test_playground_children_wander_the_whole_arena_blind_to_the_robot():
+    env = VecEnv(VecEnvConfig(scenario="playground", num_robots=4, people=6))  # people_see_robot: True
+    assert len(env.scenes) == 2
+    crowd = env.scenes[0].crowd
+    assert crowd.n == 6 and not crowd.reacts.any()  # the campus's children: they never see the robot
+    track = []
+    for _ in range(300):
+        env.step(np.zeros((4, 2)))
+        track.append(crowd.pos.copy())
+    track = np.array(track)
+    assert (track.max(0) - track.min(0)).max(1).min() > 3.0  # every child has gone somewhere
+    assert np.ptp(track[..., 0]) > 7.0 and np.ptp(track[..., 1]) > 7.0  # across the 10 m square
+    assert np.linalg.norm(np.diff(track, axis=0), axis=-1).max() / env.config.dt > 0.9  # some run past the robot's 0.7 m/s
 
 
 def test_vec_env_deterministic():

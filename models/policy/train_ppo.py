@@ -195,16 +195,18 @@ def export_policy(model: ActorCritic, path, meta: dict | None = None) -> Policy:
 
 # -- environments -------------------------------------------------------------------------------
 def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
-    """'random:8,circle_crossing10-blind:4' -> [(scenario, robots, people, blind)]; -blind: people ignore the robot."""
+    """'random:8,circle_crossing10-blind:4' -> [(scenario, robots, people, blind)]; -blind: people ignore the robot
+    (a playground's children always do)."""
     out = []
     for part in spec.split(","):
         name, _, n = part.strip().partition(":")
         blind = name.endswith("-blind")
         name = name.removesuffix("-blind")
         people = 5
-        if name.startswith("circle_crossing") and name != "circle_crossing":
-            people = int(name[len("circle_crossing"):])
-            name = "circle_crossing"
+        for crowded in ("circle_crossing", "playground"):  # circle_crossing10, playground6: the people
+            if name.startswith(crowded) and name != crowded:
+                people = int(name[len(crowded):])
+                name = crowded
         out.append((name, int(n or 16), people, blind))
     return out
 
@@ -222,7 +224,7 @@ class MixEnv:
                                       people_see_robot=not blind, route_lookahead=route_lookahead,
                                       laser=laser, **(options or {})))
             self.envs.append(env)
-            label = (sc if sc != "circle_crossing" else f"circle_crossing{people}") + ("-blind" if blind else "")
+            label = (f"{sc}{people}" if sc in ("circle_crossing", "playground") else sc) + ("-blind" if blind else "")
             self.labels += [label] * n
         self.seed = seed
         self.num_envs = len(self.labels)

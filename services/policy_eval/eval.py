@@ -83,6 +83,8 @@ SCENARIOS = {
     # in rounds (VecEnvConfig.circle_rounds): a robot sent back to its slot at once could land on another
     "robots_circle": ({"scenario": "robots_circle", "num_robots": 12, "circle_rounds": True}, False),
     "random": ({"scenario": "random", "num_robots": 16}, False),  # stage 1's static scenes (not in the default list)
+    # 6 children who ignore the robot in an open 10 m square, 2 robots each (a training scene; not in the default list)
+    "playground": ({"scenario": "playground", "people": 6, "num_robots": 8}, True),
 }
 DEFAULT_SCENARIOS = ("circle_crossing5", "circle_crossing10", "campus", "lab", "robots_circle")
 CONTROLLERS = ("policy", "shield", "shield-360", "orca", "orca-laser", "stop")

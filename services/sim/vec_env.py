@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -45,10 +45,11 @@ def long2018_reward(prev_dist, dist, arrived, collided, w) -> np.ndarray:
 
 @dataclass
 class VecEnvConfig:
-    scenario: str = "random"  # random | circle_crossing | robots_circle | campus | lab
+    scenario: str = "random"  # random | circle_crossing | robots_circle | campus | lab | playground
     num_robots: int = 16
-    robots_per_scene: int | None = None  # None: scenario default (random 4, circle_crossing 1, robots_circle all, worlds 4)
-    people: int = 5  # circle_crossing only: 5 or 10 (any count works)
+    robots_per_scene: int | None = None  # None: scenario default (random 4, circle_crossing 1, robots_circle all,
+    # playground 2, worlds 4)
+    people: int = 5  # circle_crossing: 5 or 10 (any count works); playground: the children
     dt: float = 0.1  # Long et al. control at 10 Hz
     max_steps: int = 400  # truncation
     goal_tolerance: float = 0.3
@@ -66,7 +67,7 @@ class VecEnvConfig:
     # default: with it every seed draws other crowds than those the reports' tables were measured on
     own_crowd_streams: bool = False
     obstacles: int = 6  # random scenario
-    arena: float = 10.0  # random scenario side, metres
+    arena: float = 10.0  # random and playground scenarios' side, metres
     robot: RobotConfig = field(default_factory=RobotConfig)
     laser: LaserConfig = field(default_factory=LaserConfig)
     crowd: CrowdConfig = field(default_factory=CrowdConfig)
@@ -143,6 +144,15 @@ class _SceneSpec:
                     q = self.center - (p - self.center) + rng.uniform(-0.3, 0.3, 2)
                     self.groups.append(PedestrianGroup(f"p{k}", 1, (p[0] - 0.3, p[1] - 0.3, p[0] + 0.3, p[1] + 0.3),
                                                        route=(tuple(q), tuple(p)), speed=(0.8, 1.2), radius=0.25))
+        elif sc == "playground":
+            # the campus's playground children, spread over an open arena: they wander from one random
+            # point to the next and never see the robot, whatever people_see_robot says. All of the
+            # campus's collisions with people are with them, but there a robot meets one seldom
+            a = cfg.arena
+            self.statics = StaticGeometry.build(_open_grid(a, a), [])
+            kids = next(g for g in load_world("campus").pedestrians if g.name == "playground_kids")
+            area = (0.5, 0.5, a - 0.5, a - 0.5)
+            self.groups = [replace(kids, count=cfg.people, spawn=area, goal_region=area)]
         elif sc in ("campus", "lab"):
             world = load_world(sc)
             self.statics = StaticGeometry.build(world.map, world.objects)
@@ -163,7 +173,7 @@ class _SceneSpec:
             g = 2 * self.center - p
             yaw = math.atan2(*(g - p)[::-1]) + rng.uniform(-0.5, 0.5)
             return np.array([p[0], p[1], yaw]), g
-        min_goal = 3.0 if cfg.scenario in ("random", "robots_circle", "circle_crossing") else 5.0
+        min_goal = 3.0 if cfg.scenario in ("random", "robots_circle", "circle_crossing", "playground") else 5.0
         blockers = np.concatenate([others[:, :2], people[:, :2]]) if len(people) else others[:, :2]
         for _ in range(200):
             if cfg.scenario in ("campus", "lab"):
@@ -199,7 +209,8 @@ def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool 
 class VecEnv:
     def __init__(self, config: VecEnvConfig = VecEnvConfig()):
         self.config = cfg = config
-        per = cfg.robots_per_scene or {"random": 4, "circle_crossing": 1, "robots_circle": cfg.num_robots}.get(cfg.scenario, 4)
+        per = cfg.robots_per_scene or {"random": 4, "circle_crossing": 1, "robots_circle": cfg.num_robots,
+                                       "playground": 2}.get(cfg.scenario, 4)
         per = min(per, cfg.num_robots)
         self.num_envs = cfg.num_robots
         self._layout = [min(per, cfg.num_robots - i) for i in range(0, cfg.num_robots, per)]
