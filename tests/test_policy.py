@@ -194,6 +194,15 @@ def test_parked_robots_steps_are_left_out_of_the_update(tmp_path):
     assert state["learnt_frac"] == 0.5  # ...but only the two driving robots' are learnt from
 
 
+def test_minibatches_cover_the_batch_once_without_a_tiny_remainder():
+    from models.policy.train_ppo import minibatches
+
+    for n in (1, 1000, 1025, 8193, 8704):
+        mbs = minibatches(n, 1024, np.random.default_rng(0))
+        assert sorted(int(i) for mb in mbs for i in mb) == list(range(n))
+        assert min(len(mb) for mb in mbs) >= min(n, 682)  # at least 2/3 of the size asked for
+
+
 def test_scene_mix_names_each_scene_by_its_crowd():
     from models.policy.train_ppo import MixEnv, parse_mix
 

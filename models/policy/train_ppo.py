@@ -448,6 +448,12 @@ def train(args: Args, log=print) -> dict:
     return {"state": state, "checkpoint": path, "model": model}
 
 
+def minibatches(n: int, size: int, rng: np.random.Generator) -> list[torch.Tensor]:
+    """A shuffle of range(n) cut into minibatches of about `size` (never a tiny remainder: a minibatch of
+    one step has no advantage std, and its NaN once ended a run)."""
+    return list(torch.from_numpy(rng.permutation(n)).tensor_split(max(1, round(n / size))))
+
+
 def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray) -> np.ndarray:
     """(T, N) the rollout steps the anchor holds: those of robots whose scene is not in anchor_free
     (comma-separated labels), except where the shield replaced the action (shielded, (T, N))."""
@@ -566,9 +572,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "anchor": 0.0, "n": 0}
         stop = False
         for _ in range(args.epochs):
-            perm = torch.from_numpy(rng.permutation(B))
-            for s0 in range(0, B, args.minibatch):
-                mb = perm[s0:s0 + args.minibatch]
+            for mb in minibatches(B, args.minibatch, rng):
                 mean, std, val = model(f_scan[mb], f_other[mb])
                 dist = torch.distributions.Normal(mean, std)
                 logp = dist.log_prob(f_act[mb]).sum(1)
