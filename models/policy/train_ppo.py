@@ -194,6 +194,9 @@ def export_policy(model: ActorCritic, path, meta: dict | None = None) -> Policy:
 
 
 # -- environments -------------------------------------------------------------------------------
+CROWD_SCENES = ("circle_crossing", "playground")  # their mix names carry the people count: circle_crossing10
+
+
 def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
     """'random:8,circle_crossing10-blind:4' -> [(scenario, robots, people, blind)]; -blind: people ignore the robot
     (a playground's children always do)."""
@@ -203,7 +206,7 @@ def parse_mix(spec: str) -> list[tuple[str, int, int, bool]]:
         blind = name.endswith("-blind")
         name = name.removesuffix("-blind")
         people = 5
-        for crowded in ("circle_crossing", "playground"):  # circle_crossing10, playground6: the people
+        for crowded in CROWD_SCENES:
             if name.startswith(crowded) and name != crowded:
                 people = int(name[len(crowded):])
                 name = crowded
@@ -224,7 +227,7 @@ class MixEnv:
                                       people_see_robot=not blind, route_lookahead=route_lookahead,
                                       laser=laser, **(options or {})))
             self.envs.append(env)
-            label = (f"{sc}{people}" if sc in ("circle_crossing", "playground") else sc) + ("-blind" if blind else "")
+            label = (f"{sc}{people}" if sc in CROWD_SCENES else sc) + ("-blind" if blind else "")
             self.labels += [label] * n
         self.seed = seed
         self.num_envs = len(self.labels)
