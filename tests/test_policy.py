@@ -287,6 +287,66 @@ def test_shield_in_the_loop_replaces_actions_and_frees_them_from_the_anchor():
     assert held.tolist() == [[True, False, False], [True, True, False]]
 
 
+def test_teacher_pulls_the_mean_to_the_shields_action_while_the_robots_drive_alone():
+    """--teacher: a shield watches the robots of the named scenes drive alone; where it would replace the
+    policy's mean action, the behaviour-cloning term pulls the mean towards its replacement."""
+    torch = pytest.importorskip("torch")
+    from models.policy.train_ppo import ActorCritic, Args, MixEnv, RunningStd, Teacher, _loop
+
+    layout = ObsLayout()
+    mix = "circle_crossing10-blind:2,random:1"
+
+    def headlong() -> ActorCritic:  # straight into the crowd at 0.57 m/s; a tiny std: it drives its mean
+        torch.manual_seed(0)
+        model = ActorCritic(layout, log_std_init=(-9.0, -9.0))
+        with torch.no_grad():
+            model.mu.bias += torch.tensor([1.5, 0.0])
+        return model
+
+    def start():
+        env = MixEnv(mix, seed=0, max_steps=200)
+        o = env.reset()
+        builder = ObservationBuilder(env.num_envs, layout)
+        return env, builder, builder.reset(o["scan"], o["goal"], o["vel"])
+
+    # what the teacher says along the policy's own path; the random scene's robot is not watched
+    model, (env, builder, obs) = headlong(), start()
+    teacher = Teacher(env, "circle_crossing10-blind", all_round=False)
+    scans, others, labels = [], [], []
+    for _ in range(120):
+        with torch.no_grad():
+            mean = model.act_mean(torch.from_numpy(obs["scan"]), torch.from_numpy(obs["other"])).numpy()
+        label, taught = teacher.label(env, mean)
+        assert not taught[2] and np.array_equal(label[2], mean[2])
+        scans.append(obs["scan"][taught]), others.append(obs["other"][taught]), labels.append(label[taught])
+        o, _, term, trunc, _ = env.step(mean)
+        teacher.reset(term | trunc)
+        obs = builder.step(o["scan"], o["goal"], o["vel"], term | trunc)
+    scan, other, label = (torch.from_numpy(np.concatenate(x)).float() for x in (scans, others, labels))
+    assert len(label) >= 20  # ten people walk through its path: the shield would veto it now and then
+
+    def gap(m) -> float:
+        with torch.no_grad():
+            return float((((m.act_mean(scan, other) - label) / m.scale) ** 2).sum(1).mean())
+
+    def trained(coef: float) -> tuple[ActorCritic, dict]:
+        """One update on the same 120 steps (the robots drive the same path: the teacher changes nothing)."""
+        m = headlong()
+        args = Args(stage1_steps=0, total_steps=120 * 3, n_steps=120, epochs=30, minibatch=360, target_kl=0.0,
+                    max_episode_steps=200, teacher="circle_crossing10-blind", teacher_coef=coef, lr=1e-3,
+                    lr_final=1e-3, checkpoint_every=1e9)
+        state = {"step": 0, "update": 0, "seconds": 0.0, "history": [], "stage": 2, "ret_rms": RunningStd().state()}
+        run = start()
+        _loop(args, m, torch.optim.Adam(m.parameters()), state, RunningStd(), lambda stage: run, lambda s: None,
+              np.random.default_rng(0))
+        return m, state
+
+    taught_model, state = trained(1.0)
+    assert round(state["taught_frac"] * 360) == len(label) and state["shielded_frac"] == 0.0  # drove alone
+    assert gap(taught_model) < 0.4 * gap(model)
+    assert gap(trained(0.0)[0]) > 0.8 * gap(model)  # PPO alone does not go there
+
+
 def test_resume_falls_back_to_a_committed_checkpoint(tmp_path):
     pytest.importorskip("torch")
     from models.policy.train_ppo import latest_checkpoint

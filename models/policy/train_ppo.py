@@ -27,6 +27,10 @@ With --shield every robot drives behind the laser safety shield (shared/shield.p
 process runs the policy: the shield is part of the environment, so PPO learns from the policy's own
 sampled actions and the states the shield's replacements lead to; --shield-penalty charges each step
 the shield had to replace the action, and the anchor leaves those steps free.
+With --teacher SCENES the shield is a teacher instead (DAgger): the robots drive alone, on their own
+sampled actions, while a shield watches those scenes' robots; wherever it would veto the policy's mean
+action, a behaviour-cloning term pulls the mean towards the shield's replacement, so that the network
+learns to see coming what the shield's tracker and 2.5 s check see coming.
 
 Each checkpoint (every --checkpoint-every seconds, under runs/policy/) also rewrites the exported
 numpy policy models/policy/policy.npz (see shared/policy.py) and models/policy/curves.png.
@@ -100,6 +104,13 @@ class Args:
     # action there is the one the shield vetoed)
     shield: bool = False
     shield_penalty: float = 0.0
+    # the shield as a teacher on these scenes (comma-separated labels, "" is off): where it would replace
+    # the policy's mean action, teacher_coef * 0.5 * |(mean - its action) / std|^2 (averaged over those
+    # steps, as the anchor's term) pulls the mean there; those steps are free of the anchor.
+    # teacher_all_round: the teacher also reads the rear laser (shield-360), which the policy never sees
+    teacher: str = ""
+    teacher_coef: float = 1.0
+    teacher_all_round: bool = False
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -248,9 +259,14 @@ class MixEnv:
         infos = [inf for o in out for inf in o[4]]
         return self.obs, cat(1), cat(2), cat(3), infos
 
-    def shield(self):
-        """The laser safety shield for every robot (services.sim.vec_env.laser_shield)."""
-        return laser_shield(self.cfg, self.num_envs)
+    def shield(self, n: int | None = None, all_round: bool = False):
+        """The laser safety shield (services.sim.vec_env.laser_shield) for n robots (None: every robot);
+        all_round: it reads rear_scans() after the front scan."""
+        return laser_shield(self.cfg, self.num_envs if n is None else n, all_round=all_round)
+
+    def rear_scans(self) -> np.ndarray:
+        """(N, beams - 2) each robot's view behind it (VecEnv.rear_scans)."""
+        return np.concatenate([e.rear_scans() for e in self.envs])
 
     @property
     def poses(self) -> np.ndarray:
@@ -464,11 +480,44 @@ def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray) -> np
     return np.array([lab not in free for lab in labels])[None] & ~shielded
 
 
+def cloning_gap(mean: torch.Tensor, target: torch.Tensor, std: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
+    """The behaviour-cloning term of the anchor and the teacher: 0.5 |(mean - target) / std|^2 averaged over
+    the steps held (a 0/1 weight per step; 0 if none is)."""
+    gap = 0.5 * (((mean - target) / std) ** 2).sum(1)
+    return (gap * held).sum() / held.sum().clamp(min=1.0)
+
+
+class Teacher:
+    """The laser shield watching some robots drive alone (--teacher): it tracks their scans and says, each
+    step, which action it would put in place of the policy's mean action."""
+
+    def __init__(self, env: MixEnv, scenes: str, all_round: bool):
+        self.idx = np.nonzero(np.isin(env.labels, scenes.split(",")))[0]
+        self.all_round = all_round
+        self.shield = env.shield(len(self.idx), all_round)
+
+    def label(self, env: MixEnv, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 2) the action each robot is taught (its mean where the shield lets it pass, and for robots
+        it does not watch) and (N,) where that differs from the mean."""
+        i = self.idx
+        scans = env.obs["scan"][i]
+        if self.all_round:
+            scans = np.concatenate([scans, env.rear_scans()[i]], 1)
+        self.shield.observe(scans, env.poses[i], env.cfg.dt)
+        label = mean.astype(np.float64)
+        label[i] = self.shield.filter(label[i], env.obs["vel"][i])
+        return label, (label != mean).any(1)
+
+    def reset(self, done: np.ndarray) -> None:
+        self.shield.reset(done[self.idx])
+
+
 def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCritic | None = None):
     layout = model.layout
     stage = 1 if state["step"] < args.stage1_steps else 2
     env, builder, obs = make_env(stage)
     shield = env.shield() if args.shield else None
+    teacher = Teacher(env, args.teacher, args.teacher_all_round) if args.teacher else None
     N, T = env.num_envs, args.n_steps
     log(f"stage {stage}: {N} robots ({args.stage1 if stage == 1 else args.stage2}), batch {N * T}")
     recent = deque(maxlen=400)
@@ -484,6 +533,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             stage = state["stage"] = 2
             env, builder, obs = make_env(stage)
             shield = env.shield() if args.shield else None
+            teacher = Teacher(env, args.teacher, args.teacher_all_round) if args.teacher else None
             N = env.num_envs
             disc_ret = np.zeros(N)
             recent.clear()
@@ -502,6 +552,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         b_done = np.zeros((T, N), np.float32)
         b_alive = np.ones((T, N), bool)  # False: a parked robot's step, which its actions cannot change
         b_shielded = np.zeros((T, N), bool)  # the shield replaced the policy's action
+        b_taught = np.zeros((T, N), bool)  # the teacher would have replaced the policy's mean action
+        b_label = np.zeros((T, N, 2), np.float32)  # and with this one
         t0 = time.time()
         for t in range(T):
             with torch.no_grad():
@@ -513,6 +565,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             b_act[t], b_logp[t], b_val[t] = act.numpy(), logp.numpy(), val.numpy()
             a = act.numpy().astype(np.float64)
             b_alive[t] = alive = ~env.parked
+            if teacher is not None:
+                b_label[t], b_taught[t] = teacher.label(env, mean.numpy())
             if shield is not None:  # part of the environment: PPO learns from the sampled action a
                 shield.observe(env.obs["scan"], env.poses, env.cfg.dt)
                 executed = shield.filter(a, env.obs["vel"])
@@ -523,6 +577,8 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             rew = rew.astype(np.float64) - args.shield_penalty * b_shielded[t]
             if shield is not None:
                 shield.reset(done | env.restarted)
+            if teacher is not None:
+                teacher.reset(done | env.restarted)
             if args.norm_reward:
                 disc_ret = disc_ret * args.gamma + rew
                 ret_rms.update(disc_ret[alive])
@@ -567,12 +623,14 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         f_act, f_logp = torch.from_numpy(b_act.reshape(T * N, 2)[keep]), torch.from_numpy(b_logp.reshape(T * N)[keep])
         f_adv, f_ret = torch.from_numpy(adv.reshape(T * N)[keep]), torch.from_numpy(ret.reshape(T * N)[keep])
         if anchor is not None:
-            held = anchor_held(env.labels, args.anchor_free, b_shielded).reshape(T * N)[keep]
+            held = anchor_held(env.labels, args.anchor_free, b_shielded | b_taught).reshape(T * N)[keep]
             f_held = torch.from_numpy(held.astype(np.float32))
             with torch.no_grad():
                 f_ref = torch.cat([anchor.act_mean(sc, ot) for sc, ot in zip(f_scan.split(2048), f_other.split(2048))])
                 ref_std = torch.exp(anchor.log_std) * anchor.scale
-        stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "anchor": 0.0, "n": 0}
+        f_taught = torch.from_numpy(b_taught.reshape(T * N)[keep].astype(np.float32))
+        f_label = torch.from_numpy(b_label.reshape(T * N, 2)[keep])
+        stats = {"pg": 0.0, "vf": 0.0, "kl": 0.0, "clipfrac": 0.0, "anchor": 0.0, "teacher": 0.0, "n": 0}
         stop = False
         for _ in range(args.epochs):
             for mb in minibatches(B, args.minibatch, rng):
@@ -587,10 +645,13 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
                 ent = dist.entropy().sum(1).mean()
                 loss = pg + args.vf_coef * vf - args.ent_coef * ent
                 if anchor is not None:
-                    gap = 0.5 * (((mean - f_ref[mb]) / ref_std) ** 2).sum(1)
-                    bc = (gap * f_held[mb]).sum() / f_held[mb].sum().clamp(min=1.0)
+                    bc = cloning_gap(mean, f_ref[mb], ref_std, f_held[mb])
                     loss = loss + args.anchor_coef * bc
                     stats["anchor"] += float(bc.detach())
+                if teacher is not None:
+                    bc = cloning_gap(mean, f_label[mb], std.detach(), f_taught[mb])
+                    loss = loss + args.teacher_coef * bc
+                    stats["teacher"] += float(bc.detach())
                 opt.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(model.parameters(), args.max_grad_norm)
@@ -611,6 +672,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         state["step"] += T * N
         state["learnt_frac"] = B / (T * N)  # below 1 while robots wait parked (circle_rounds)
         state["shielded_frac"] = float(b_shielded[b_alive].mean())
+        state["taught_frac"] = float(b_taught[b_alive].mean())
         state["update"] += 1
         now = time.time()
         state["seconds"] = seconds0 + now - t_start
@@ -626,16 +688,16 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
                  "timeout": float(r[:, 2].mean()), "return": float(r[:, 3].mean()), "length": float(r[:, 4].mean()),
                  "steps_per_s": sps, "env_frac": env_time / max(env_time + learn_time, 1e-9),
                  "lr": opt.param_groups[0]["lr"], "learnt_frac": state["learnt_frac"],
-                 "shielded_frac": state["shielded_frac"],
+                 "shielded_frac": state["shielded_frac"], "taught_frac": state["taught_frac"],
                  "kl": stats["kl"] / n, "vf_loss": stats["vf"] / n, "clipfrac": stats["clipfrac"] / n,
-                 "anchor": stats["anchor"] / n,
+                 "anchor": stats["anchor"] / n, "teacher": stats["teacher"] / n,
                  "std": [float(x) for x in (torch.exp(model.log_std) * model.scale).detach()],
                  "by_scenario": {k: float(np.mean([e[0] for e in d])) for k, d in sorted(by_label.items())}}
             state["history"].append(h)
             per = " ".join(f"{k}={v:.2f}" for k, v in h["by_scenario"].items())
             log(f"[{h['minutes']:6.1f} min] step {state['step']:>10,} stage {stage} | success {h['success']:.2f} "
                 f"coll {h['collision']:.2f} timeout {h['timeout']:.2f} return {h['return']:6.2f} | {sps:5.0f} steps/s "
-                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} anchor {h['anchor']:.4f} shielded {h['shielded_frac']:.3f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
+                f"(env {h['env_frac']:.0%}) lr {h['lr']:.1e} kl {h['kl']:.4f} anchor {h['anchor']:.4f} teacher {h['teacher']:.3f} shielded {h['shielded_frac']:.3f} taught {h['taught_frac']:.3f} std {h['std'][0]:.2f},{h['std'][1]:.2f} | {per}")
         if now - t_ck >= args.checkpoint_every:
             path = save_checkpoint(args, model, opt, state)
             log(f"checkpoint {path} (+ {args.export}, {args.curves})")
