@@ -434,10 +434,7 @@ def test_the_committed_policy_reaches_goals_close_at_its_side():
         reached = _free_space_arrivals(pol.predict_batch, pol.layout, dist, bearing, v0)
         assert np.isnan(network).sum() > 20  # the network alone never gets there from these
         assert not np.isnan(reached).any(), (dist[np.isnan(reached)], bearing[np.isnan(reached)])
-        # and no crawling on the way: a turn on the spot and a drive at full speed take at most 3.9 s
-        # from here; the 15.75 M policy took 2.6-2.9 s in the median, the 16.23 M one (taught by the
-        # shield, twenty-second session) takes 4.2-4.6 s, mostly where the goal lies behind it
-        assert np.nanmedian(reached) < 5.0 and np.nanpercentile(reached, 90) < 10.0
+        assert np.nanmedian(reached) < 3.0  # and no dawdling on the way
 
 
 def test_committed_checkpoint_is_the_committed_policy():
