@@ -312,15 +312,18 @@ def test_teacher_pulls_the_mean_to_the_shields_action_while_the_robots_drive_alo
     # what the teacher says along the policy's own path; the random scene's robot is not watched
     model, (env, builder, obs) = headlong(), start()
     teacher = Teacher(env, "circle_crossing10-blind", all_round=False)
+    speed_teacher = Teacher(env, "circle_crossing10-blind", all_round=False, speed_only=True)
     scans, others, labels = [], [], []
     for _ in range(120):
         with torch.no_grad():
             mean = model.act_mean(torch.from_numpy(obs["scan"]), torch.from_numpy(obs["other"])).numpy()
         label, taught = teacher.label(env, mean)
         assert not taught[2] and np.array_equal(label[2], mean[2])
+        speed_label, _ = speed_teacher.label(env, mean)  # the same shield's speed, the policy's turn
+        assert np.array_equal(speed_label[:, 0], label[:, 0]) and np.array_equal(speed_label[:, 1], mean[:, 1])
         scans.append(obs["scan"][taught]), others.append(obs["other"][taught]), labels.append(label[taught])
         o, _, term, trunc, _ = env.step(mean)
-        teacher.reset(term | trunc)
+        teacher.reset(term | trunc), speed_teacher.reset(term | trunc)
         obs = builder.step(o["scan"], o["goal"], o["vel"], term | trunc)
     scan, other, label = (torch.from_numpy(np.concatenate(x)).float() for x in (scans, others, labels))
     assert len(label) >= 20  # ten people walk through its path: the shield would veto it now and then

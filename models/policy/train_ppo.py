@@ -111,6 +111,8 @@ class Args:
     teacher: str = ""
     teacher_coef: float = 1.0
     teacher_all_round: bool = False
+    # teacher_speed_only: teach the linear velocity only (the label keeps the policy's angular velocity)
+    teacher_speed_only: bool = False
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -491,9 +493,9 @@ class Teacher:
     """The laser shield watching some robots drive alone (--teacher): it tracks their scans and says, each
     step, which action it would put in place of the policy's mean action."""
 
-    def __init__(self, env: MixEnv, scenes: str, all_round: bool):
+    def __init__(self, env: MixEnv, scenes: str, all_round: bool, speed_only: bool = False):
         self.idx = np.nonzero(np.isin(env.labels, scenes.split(",")))[0]
-        self.all_round = all_round
+        self.all_round, self.speed_only = all_round, speed_only
         self.shield = env.shield(len(self.idx), all_round)
 
     def label(self, env: MixEnv, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -506,6 +508,8 @@ class Teacher:
         self.shield.observe(scans, env.poses[i], env.cfg.dt)
         label = mean.astype(np.float64)
         label[i] = self.shield.filter(label[i], env.obs["vel"][i])
+        if self.speed_only:
+            label[:, 1] = mean[:, 1]
         return label, (label != mean).any(1)
 
     def reset(self, done: np.ndarray) -> None:
@@ -517,7 +521,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
     stage = 1 if state["step"] < args.stage1_steps else 2
     env, builder, obs = make_env(stage)
     shield = env.shield() if args.shield else None
-    teacher = Teacher(env, args.teacher, args.teacher_all_round) if args.teacher else None
+    teacher = Teacher(env, args.teacher, args.teacher_all_round, args.teacher_speed_only) if args.teacher else None
     N, T = env.num_envs, args.n_steps
     log(f"stage {stage}: {N} robots ({args.stage1 if stage == 1 else args.stage2}), batch {N * T}")
     recent = deque(maxlen=400)
@@ -533,7 +537,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             stage = state["stage"] = 2
             env, builder, obs = make_env(stage)
             shield = env.shield() if args.shield else None
-            teacher = Teacher(env, args.teacher, args.teacher_all_round) if args.teacher else None
+            teacher = Teacher(env, args.teacher, args.teacher_all_round, args.teacher_speed_only) if args.teacher else None
             N = env.num_envs
             disc_ret = np.zeros(N)
             recent.clear()

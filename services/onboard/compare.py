@@ -33,6 +33,7 @@ seed) triples that arrived under every setting), which is the paper's comparison
     python -m services.onboard.compare --seeds 1 --controllers pursuit --worlds lab --places laboratory
     python -m services.onboard.compare --constraints none person 'person+chair' --radius 1.0
     python -m services.onboard.compare --json eval.json --markdown eval.md
+    python -m services.onboard.compare --worlds campus --places playground --controllers policy --policy runs/x/ckpt.pt
 """
 
 from __future__ import annotations
@@ -385,9 +386,14 @@ def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
 # -- the whole evaluation ------------------------------------------------------------------------
 
 
-def policy_snapshot(controllers) -> Policy | None:
-    """Load the policy once, so every run evaluates the same weights while training rewrites the file."""
-    return Policy.load(str(POLICY_PATH)) if "policy" in controllers else None
+def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
+    """Load the policy once, so every run evaluates the same weights while training rewrites the file
+    (an .npz, or a training checkpoint .pt, which needs torch)."""
+    if "policy" not in controllers:
+        return None
+    from services.policy_eval.eval import load_policy  # the one loader of both kinds
+
+    return load_policy(path)
 
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
@@ -430,6 +436,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-seconds", type=float, default=90.0, help="episode limit (simulated seconds)")
     p.add_argument("--worlds", nargs="+", default=list(ROUTES), choices=list(ROUTES))
     p.add_argument("--places", nargs="+", help="only these places of ROUTES")
+    p.add_argument("--policy", default=str(POLICY_PATH), help="policy .npz (or a training checkpoint .pt)")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -443,7 +450,7 @@ def main(argv=None) -> int:
     routes = {w: pls for w, pls in routes.items() if pls}
     if not routes:
         p.error("no route left: --places names none of ROUTES' places in --worlds")
-    policy = policy_snapshot(args.controllers)
+    policy = policy_snapshot(args.controllers, args.policy)
     policy_step = policy.meta.get("step") if policy else None
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
