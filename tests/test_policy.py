@@ -313,7 +313,9 @@ def test_teacher_pulls_the_mean_to_the_shields_action_while_the_robots_drive_alo
     model, (env, builder, obs) = headlong(), start()
     teacher = Teacher(env, "circle_crossing10-blind", all_round=False)
     speed_teacher = Teacher(env, "circle_crossing10-blind", all_round=False, speed_only=True)
+    far_teacher = Teacher(env, "circle_crossing10-blind", all_round=False, min_goal=5.5)
     scans, others, labels = [], [], []
+    n_near = 0  # taught steps within 5.5 m of the goal
     for _ in range(120):
         with torch.no_grad():
             mean = model.act_mean(torch.from_numpy(obs["scan"]), torch.from_numpy(obs["other"])).numpy()
@@ -321,12 +323,18 @@ def test_teacher_pulls_the_mean_to_the_shields_action_while_the_robots_drive_alo
         assert not taught[2] and np.array_equal(label[2], mean[2])
         speed_label, _ = speed_teacher.label(env, mean)  # the same shield's speed, the policy's turn
         assert np.array_equal(speed_label[:, 0], label[:, 0]) and np.array_equal(speed_label[:, 1], mean[:, 1])
+        far_label, far_taught = far_teacher.label(env, mean)  # the same shield, silent near the goal
+        near = env.obs["goal"][:, 0] < 5.5
+        assert np.array_equal(far_label[~near], label[~near]) and not far_taught[near].any()
+        n_near += int((near & taught).sum())
         scans.append(obs["scan"][taught]), others.append(obs["other"][taught]), labels.append(label[taught])
         o, _, term, trunc, _ = env.step(mean)
-        teacher.reset(term | trunc), speed_teacher.reset(term | trunc)
+        for t in (teacher, speed_teacher, far_teacher):
+            t.reset(term | trunc)
         obs = builder.step(o["scan"], o["goal"], o["vel"], term | trunc)
     scan, other, label = (torch.from_numpy(np.concatenate(x)).float() for x in (scans, others, labels))
     assert len(label) >= 20  # ten people walk through its path: the shield would veto it now and then
+    assert 0 < n_near < len(label)  # and the far-goal teacher keeps out of some of it
 
     def gap(m) -> float:
         with torch.no_grad():

@@ -113,6 +113,9 @@ class Args:
     teacher_all_round: bool = False
     # teacher_speed_only: teach the linear velocity only (the label keeps the policy's angular velocity)
     teacher_speed_only: bool = False
+    # teacher_min_goal: teach only where the goal is at least this far (m): near goals, the navigator's
+    # 1.2 m waypoints among them, keep the policy's own turns (twenty-third session)
+    teacher_min_goal: float = 0.0
     # PPO
     n_steps: int = 128  # rollout length per robot; batch = n_steps * robots
     epochs: int = 3
@@ -493,9 +496,9 @@ class Teacher:
     """The laser shield watching some robots drive alone (--teacher): it tracks their scans and says, each
     step, which action it would put in place of the policy's mean action."""
 
-    def __init__(self, env: MixEnv, scenes: str, all_round: bool, speed_only: bool = False):
+    def __init__(self, env: MixEnv, scenes: str, all_round: bool, speed_only: bool = False, min_goal: float = 0.0):
         self.idx = np.nonzero(np.isin(env.labels, scenes.split(",")))[0]
-        self.all_round, self.speed_only = all_round, speed_only
+        self.all_round, self.speed_only, self.min_goal = all_round, speed_only, min_goal
         self.shield = env.shield(len(self.idx), all_round)
 
     def label(self, env: MixEnv, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -510,10 +513,18 @@ class Teacher:
         label[i] = self.shield.filter(label[i], env.obs["vel"][i])
         if self.speed_only:
             label[:, 1] = mean[:, 1]
+        near = env.obs["goal"][:, 0] < self.min_goal
+        label[near] = mean[near]
         return label, (label != mean).any(1)
 
     def reset(self, done: np.ndarray) -> None:
         self.shield.reset(done[self.idx])
+
+
+def make_teacher(env: MixEnv, args: Args) -> Teacher | None:
+    if not args.teacher:
+        return None
+    return Teacher(env, args.teacher, args.teacher_all_round, args.teacher_speed_only, args.teacher_min_goal)
 
 
 def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCritic | None = None):
@@ -521,7 +532,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
     stage = 1 if state["step"] < args.stage1_steps else 2
     env, builder, obs = make_env(stage)
     shield = env.shield() if args.shield else None
-    teacher = Teacher(env, args.teacher, args.teacher_all_round, args.teacher_speed_only) if args.teacher else None
+    teacher = make_teacher(env, args)
     N, T = env.num_envs, args.n_steps
     log(f"stage {stage}: {N} robots ({args.stage1 if stage == 1 else args.stage2}), batch {N * T}")
     recent = deque(maxlen=400)
@@ -537,7 +548,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             stage = state["stage"] = 2
             env, builder, obs = make_env(stage)
             shield = env.shield() if args.shield else None
-            teacher = Teacher(env, args.teacher, args.teacher_all_round, args.teacher_speed_only) if args.teacher else None
+            teacher = make_teacher(env, args)
             N = env.num_envs
             disc_ret = np.zeros(N)
             recent.clear()
