@@ -285,6 +285,9 @@ def test_shield_in_the_loop_replaces_actions_and_frees_them_from_the_anchor():
     shielded = np.array([[False, True, False], [False, False, False]])
     held = anchor_held(["campus", "campus", "robots_circle"], "robots_circle", shielded)
     assert held.tolist() == [[True, False, False], [True, True, False]]
+    near = np.array([[False, True, True], [False, False, True]])  # --anchor-near-goal: a near goal is held too
+    held = anchor_held(["campus", "campus", "robots_circle"], "robots_circle", shielded, near)
+    assert held.tolist() == [[True, False, True], [True, True, True]]
 
 
 def test_teacher_pulls_the_mean_to_the_shields_action_while_the_robots_drive_alone():

@@ -99,6 +99,9 @@ class Args:
     anchor: str = ""
     anchor_coef: float = 1.0
     anchor_free: str = "robots_circle"  # comma-separated scene labels (as in by_scenario) left free
+    # anchor_near_goal: in those free scenes too, the anchor holds where the goal is nearer than this (m),
+    # so a teacher's far-goal lessons leave the committed turns onto near goals alone (0 is off)
+    anchor_near_goal: float = 0.0
     # drive behind the laser safety shield (shared.shield), as onboard; the reward loses shield_penalty
     # each step the shield replaced the policy's action, and those steps are free of the anchor (its
     # action there is the one the shield vetoed)
@@ -478,11 +481,15 @@ def minibatches(n: int, size: int, rng: np.random.Generator) -> list[torch.Tenso
     return list(torch.from_numpy(rng.permutation(n)).tensor_split(max(1, round(n / size))))
 
 
-def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray) -> np.ndarray:
+def anchor_held(labels: list[str], anchor_free: str, shielded: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
     """(T, N) the rollout steps the anchor holds: those of robots whose scene is not in anchor_free
-    (comma-separated labels), except where the shield replaced the action (shielded, (T, N))."""
+    (comma-separated labels), and any step with a near goal (near, (T, N)), except where the shield
+    replaced the action (shielded, (T, N))."""
     free = set(anchor_free.split(","))
-    return np.array([lab not in free for lab in labels])[None] & ~shielded
+    held = np.array([lab not in free for lab in labels])[None]
+    if near is not None:
+        held = held | near
+    return held & ~shielded
 
 
 def cloning_gap(mean: torch.Tensor, target: torch.Tensor, std: torch.Tensor, held: torch.Tensor) -> torch.Tensor:
@@ -569,6 +576,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         b_shielded = np.zeros((T, N), bool)  # the shield replaced the policy's action
         b_taught = np.zeros((T, N), bool)  # the teacher would have replaced the policy's mean action
         b_label = np.zeros((T, N, 2), np.float32)  # and with this one
+        b_near = np.zeros((T, N), bool)  # the goal is within anchor_near_goal
         t0 = time.time()
         for t in range(T):
             with torch.no_grad():
@@ -580,6 +588,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
             b_act[t], b_logp[t], b_val[t] = act.numpy(), logp.numpy(), val.numpy()
             a = act.numpy().astype(np.float64)
             b_alive[t] = alive = ~env.parked
+            b_near[t] = env.obs["goal"][:, 0] < args.anchor_near_goal
             if teacher is not None:
                 b_label[t], b_taught[t] = teacher.label(env, mean.numpy())
             if shield is not None:  # part of the environment: PPO learns from the sampled action a
@@ -638,7 +647,7 @@ def _loop(args, model, opt, state, ret_rms, make_env, log, rng, anchor: ActorCri
         f_act, f_logp = torch.from_numpy(b_act.reshape(T * N, 2)[keep]), torch.from_numpy(b_logp.reshape(T * N)[keep])
         f_adv, f_ret = torch.from_numpy(adv.reshape(T * N)[keep]), torch.from_numpy(ret.reshape(T * N)[keep])
         if anchor is not None:
-            held = anchor_held(env.labels, args.anchor_free, b_shielded | b_taught).reshape(T * N)[keep]
+            held = anchor_held(env.labels, args.anchor_free, b_shielded | b_taught, b_near).reshape(T * N)[keep]
             f_held = torch.from_numpy(held.astype(np.float32))
             with torch.no_grad():
                 f_ref = torch.cat([anchor.act_mean(sc, ot) for sc, ot in zip(f_scan.split(2048), f_other.split(2048))])
