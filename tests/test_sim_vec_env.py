@@ -19,7 +19,7 @@ def _check_obs(obs, n):
 
 @pytest.mark.parametrize("scenario,kw", [("random", {}), ("circle_crossing", {"people": 5}),
                                          ("circle_crossing", {"people": 10}), ("robots_circle", {}),
-                                         ("lab", {}), ("playground", {"people": 6})])
+                                         ("lab", {}), ("playground", {"people": 6}), ("near_goals", {})])
 def test_vec_env_api(scenario, kw):
     n = 8
     env = VecEnv(VecEnvConfig(scenario=scenario, num_robots=n, max_steps=40, **kw))
@@ -56,6 +56,30 @@ def test_playground_children_wander_the_whole_arena_blind_to_the_robot():
     assert (track.max(0) - track.min(0)).max(1).min() > 3.0  # every child has gone somewhere
     assert np.ptp(track[..., 0]) > 7.0 and np.ptp(track[..., 1]) > 7.0  # across the 10 m square
     assert np.linalg.norm(np.diff(track, axis=0), axis=-1).max() / env.config.dt > 0.9  # some run past the robot's 0.7 m/s
+
+
+def test_near_goals_chain_the_next_goal_from_where_the_robot_arrived_still_moving():
+    env = VecEnv(VecEnvConfig(scenario="near_goals", num_robots=3))
+    obs = env.reset(seed=0)
+    lo, hi = env.config.near_goal_range
+    assert len(env.scenes) == 3 and not any(s.crowd.n for s in env.scenes)  # one robot alone in each
+    assert ((obs["goal"][:, 0] >= lo - 1e-6) & (obs["goal"][:, 0] <= hi + 1e-6)).all()
+    chained = 0
+    for _ in range(300):
+        g = obs["goal"]  # drive at the goal, turning on the move
+        a = np.stack([np.full(3, 0.5), np.clip(3 * g[:, 1], -1.8, 1.8)], 1)
+        poses = env.poses.copy()
+        obs, rew, term, trunc, infos = env.step(a)
+        for i in np.nonzero(term)[0]:
+            if not infos[i]["is_success"]:
+                continue
+            chained += 1
+            end = infos[i]["terminal_observation"]
+            assert np.array_equal(obs["vel"][i], end["vel"]) and obs["vel"][i, 0] > 0.3  # still moving
+            assert np.array_equal(obs["scan"][i], end["scan"])  # from the same place
+            assert np.hypot(*(env.poses[i, :2] - poses[i, :2])) < 0.1  # it was not teleported
+            assert lo - 1e-6 <= obs["goal"][i, 0] <= hi + 1e-6 and env.steps[i] == 0
+    assert chained >= 6
 
 
 def test_vec_env_deterministic():

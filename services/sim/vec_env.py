@@ -45,10 +45,10 @@ def long2018_reward(prev_dist, dist, arrived, collided, w) -> np.ndarray:
 
 @dataclass
 class VecEnvConfig:
-    scenario: str = "random"  # random | circle_crossing | robots_circle | campus | lab | playground
+    scenario: str = "random"  # random | circle_crossing | robots_circle | campus | lab | playground | near_goals
     num_robots: int = 16
     robots_per_scene: int | None = None  # None: scenario default (random 4, circle_crossing 1, robots_circle all,
-    # playground 2, worlds 4)
+    # playground 2, near_goals 1, worlds 4)
     people: int = 5  # circle_crossing: 5 or 10 (any count works); playground: the children
     dt: float = 0.1  # Long et al. control at 10 Hz
     max_steps: int = 400  # truncation
@@ -67,7 +67,8 @@ class VecEnvConfig:
     # default: with it every seed draws other crowds than those the reports' tables were measured on
     own_crowd_streams: bool = False
     obstacles: int = 6  # random scenario
-    arena: float = 10.0  # random and playground scenarios' side, metres
+    arena: float = 10.0  # random, playground and near_goals scenarios' side, metres
+    near_goal_range: tuple[float, float] = (0.4, 2.0)  # near_goals: how far each goal is, metres
     robot: RobotConfig = field(default_factory=RobotConfig)
     laser: LaserConfig = field(default_factory=LaserConfig)
     crowd: CrowdConfig = field(default_factory=CrowdConfig)
@@ -153,6 +154,11 @@ class _SceneSpec:
             kids = next(g for g in load_world("campus").pedestrians if g.name == "playground_kids")
             area = (0.5, 0.5, a - 0.5, a - 0.5)
             self.groups = [replace(kids, count=cfg.people, spawn=area, goal_region=area)]
+        elif sc == "near_goals":
+            # an empty arena where every goal is near, at any bearing, and a robot that arrives is given
+            # the next one where it stands, still moving: the navigator's waypoints, without the crowd
+            self.statics = StaticGeometry.build(_open_grid(cfg.arena, cfg.arena), [])
+            self.groups = []
         elif sc in ("campus", "lab"):
             world = load_world(sc)
             self.statics = StaticGeometry.build(world.map, world.objects)
@@ -176,6 +182,13 @@ class _SceneSpec:
         min_goal = 3.0 if cfg.scenario in ("random", "robots_circle", "circle_crossing", "playground") else 5.0
         blockers = np.concatenate([others[:, :2], people[:, :2]]) if len(people) else others[:, :2]
         for _ in range(200):
+            if cfg.scenario == "near_goals":
+                lo, hi = np.array(self.statics.grid.bounds[:2]) + 0.5, np.array(self.statics.grid.bounds[2:]) - 0.5
+                start = lo + (hi - lo) * rng.random(2)
+                if len(blockers) and (np.linalg.norm(blockers - start, axis=1) < 1.0).any():
+                    continue
+                pose = np.array([start[0], start[1], rng.uniform(-np.pi, np.pi)])
+                return pose, self.near_goal(rng, pose)
             if cfg.scenario in ("campus", "lab"):
                 pts = self.free_cells[rng.integers(len(self.free_cells), size=2)] + rng.uniform(-0.02, 0.02, (2, 2))
             else:
@@ -189,6 +202,15 @@ class _SceneSpec:
                 continue
             return np.array([pts[0, 0], pts[0, 1], rng.uniform(-np.pi, np.pi)]), pts[1]
         raise RuntimeError("could not sample a robot start and goal")
+
+    def near_goal(self, rng, pose) -> np.ndarray:
+        """near_goals: a goal near_goal_range away from pose, at any bearing, clear of the arena's edge."""
+        for _ in range(200):
+            d, ang = rng.uniform(*self.cfg.near_goal_range), rng.uniform(-np.pi, np.pi)
+            g = pose[:2] + d * np.array([np.cos(ang), np.sin(ang)])
+            if self.statics.clearance(g[None])[0] >= self.cfg.robot.radius + 0.1:
+                return g
+        raise RuntimeError("could not sample a near goal")
 
 
 def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool = False, static_map=None,
@@ -210,7 +232,7 @@ class VecEnv:
     def __init__(self, config: VecEnvConfig = VecEnvConfig()):
         self.config = cfg = config
         per = cfg.robots_per_scene or {"random": 4, "circle_crossing": 1, "robots_circle": cfg.num_robots,
-                                       "playground": 2}.get(cfg.scenario, 4)
+                                       "playground": 2, "near_goals": 1}.get(cfg.scenario, 4)
         per = min(per, cfg.num_robots)
         self.num_envs = cfg.num_robots
         self._layout = [min(per, cfg.num_robots - i) for i in range(0, cfg.num_robots, per)]
@@ -360,7 +382,7 @@ class VecEnv:
             if self._rounds:
                 self._park(done)
             else:
-                self._reset_robots(done)
+                self._reset_robots(done, arrived)
                 fresh = self._obs()  # auto-reset robots report their new episode's first observation
                 for k in obs:
                     obs[k][done] = fresh[k][done]
@@ -412,13 +434,16 @@ class VecEnv:
         """agent_gaps capped at approach_dist, so only the closing inside that distance is penalised."""
         return np.minimum(self.agent_gaps(), self.config.approach_dist)
 
-    def _reset_robots(self, idx):
+    def _reset_robots(self, idx, arrived: np.ndarray | None = None):
+        """New episodes for robots idx; in near_goals, those that arrived go on from where they are."""
         idx = set(int(i) for i in idx)
         for i, s, k in self._iter():
             if i not in idx:
                 continue
             scene, spec = self.scenes[s], self.specs[s]
-            if spec.circle is not None and (scene.n_robots == 1 or self.config.scenario == "robots_circle"):
+            if self.config.scenario == "near_goals" and arrived is not None and arrived[i]:
+                goal = spec.near_goal(self._rng, scene.pose[k])  # pose and velocity kept
+            elif spec.circle is not None and (scene.n_robots == 1 or self.config.scenario == "robots_circle"):
                 if scene.n_robots == 1:  # circle crossing: fresh people too
                     pose, goal = spec.sample_pose_goal(self._rng, np.zeros((0, 3)), np.zeros((0, 2)), slot=0)
                     self._reset_scene(scene, pose[None])
