@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from services.sim.routes import RouteMap
+from services.sim.routes import _MOVES, RouteMap, _path_lengths
 from services.sim.vec_env import VecEnv, VecEnvConfig
 from shared.world import distance_field, load_world
 
@@ -50,6 +50,35 @@ def test_goals_that_share_a_cell_keep_their_own_carrots():
     assert np.allclose(first.carrot((1.6, 1.3), 2.5), (1.02, 1.02))
     assert np.allclose(second.carrot((1.6, 1.3), 2.5), (1.17, 1.17))
     assert np.allclose(rm.field((1.02, 1.02)).carrot((1.6, 1.3), 2.5), (1.02, 1.02))
+
+
+def _sweep_every_cell(free, goal_cell):
+    """The reference: Bellman-Ford relaxing every cell in each sweep until nothing changes."""
+    h, w = free.shape
+    dist = np.full((h, w), np.inf)
+    dist[goal_cell] = 0.0
+    while True:
+        pad = np.pad(dist, 1, constant_values=np.inf)
+        best = dist.copy()
+        for dr, dc, step in _MOVES:
+            np.minimum(best, pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] + step, out=best)
+        best[~free] = np.inf
+        if np.array_equal(best, dist):
+            return dist
+        dist = best
+
+
+def test_frontier_path_lengths_equal_every_cell_sweeps_to_the_last_bit():
+    """Relaxing only the frontier must give the very lengths of the full sweeps, not merely close ones:
+    a last-bit change moves a carrot, and one moved carrot redraws every later episode of its scene."""
+    occ = load_world("campus").static_occupancy
+    free = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.28).free
+    free[40:60, 100] = False  # and a region cut off from the rest
+    free[40, 100:120] = free[60, 100:121] = free[40:60, 120] = False
+    cells = np.argwhere(free)
+    for goal in cells[np.random.default_rng(3).integers(len(cells), size=3)].tolist() + [[50, 110]]:
+        expected = _sweep_every_cell(free, tuple(goal))
+        assert np.array_equal(_path_lengths(free, tuple(goal)), expected)
 
 
 @pytest.mark.parametrize("world", ["campus", "lab"])

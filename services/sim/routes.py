@@ -30,6 +30,9 @@ class RouteMap:
         self.free = centre >= clearance
         self.cell = k * resolution
         self.origin = np.asarray(origin[:2], np.float64)
+        # cell-centre coordinates as Python floats, for the carrot's walk (the same arithmetic as to_xy)
+        self.col_x = (self.origin[0] + (np.arange(w, dtype=np.float64) + 0.5) * self.cell).tolist()
+        self.row_y = (self.origin[1] + (np.arange(h, dtype=np.float64) + 0.5) * self.cell).tolist()
         self._cache: OrderedDict[tuple[int, int], "RouteField"] = OrderedDict()
         self._cache_size = cache
 
@@ -60,26 +63,39 @@ class RouteMap:
         return f.to(goal_xy)
 
 
+def _path_lengths(free: np.ndarray, goal_cell: tuple[int, int]) -> np.ndarray:
+    """8-connected path lengths (cells) from every cell of `free` to goal_cell; inf where blocked or cut off.
+
+    Bellman-Ford relaxation from a frontier: each sweep relaxes only the neighbours of the cells the
+    last sweep improved. The lengths are the unique fixed point of d = min(d, d[neighbour] + step), so
+    they are the same, to the last bit, in whatever order the cells are relaxed."""
+    h, w = free.shape
+    pw = w + 2  # a blocked border, so that a neighbour's flat index never wraps to another row
+    open_ = np.zeros((h + 2, pw), bool)
+    open_[1:-1, 1:-1] = free
+    open_ = open_.ravel()
+    dist = np.full(open_.size, np.inf)
+    front = np.array([(goal_cell[0] + 1) * pw + goal_cell[1] + 1])
+    dist[front] = 0.0
+    offsets = np.array([dr * pw + dc for dr, dc, _ in _MOVES])[:, None]
+    steps = np.array([step for _, _, step in _MOVES])[:, None]
+    while len(front):
+        to = (front[None] + offsets).ravel()
+        length = (dist[front][None] + steps).ravel()
+        better = open_[to] & (length < dist[to])
+        to, length = to[better], length[better]
+        np.minimum.at(dist, to, length)
+        front = np.unique(to)
+    return dist.reshape(h + 2, pw)[1:-1, 1:-1].copy()
+
+
 class RouteField:
     """Path lengths (metres) from every free coarse cell to one goal, and each cell's next cell."""
 
     def __init__(self, route_map: RouteMap, goal_cell: tuple[int, int], goal_xy: np.ndarray):
         self.map, self.goal_xy = route_map, goal_xy
-        free = route_map.free
-        h, w = free.shape
-        dist = np.full((h, w), np.inf)
-        dist[goal_cell] = 0.0
-        # Bellman-Ford relaxation, all cells at once; converges in about (longest path in cells) sweeps
-        while True:
-            pad = np.pad(dist, 1, constant_values=np.inf)
-            best = dist.copy()
-            for dr, dc, step in _MOVES:
-                np.minimum(best, pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] + step, out=best)
-            best[~free] = np.inf
-            if np.array_equal(best, dist):
-                break
-            dist = best
-        self.dist = dist * route_map.cell
+        h, w = route_map.free.shape
+        self.dist = _path_lengths(route_map.free, goal_cell) * route_map.cell
         # each cell's neighbour with the shortest remaining path (itself at the goal or off the map)
         pad = np.pad(self.dist, 1, constant_values=np.inf)
         nbr = np.stack([pad[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] for dr, dc, _ in _MOVES])
@@ -90,6 +106,8 @@ class RouteField:
         rows, cols = np.indices((h, w))
         self.next_r = np.where(stay, rows, rows + moves[j, 0])
         self.next_c = np.where(stay, cols, cols + moves[j, 1])
+        # as nested lists: the carrot walks them cell by cell, where numpy's per-element access is slow
+        self._next_rows, self._next_cols = self.next_r.tolist(), self.next_c.tolist()
 
     def to(self, goal_xy) -> "RouteField":
         """The same field (shared arrays) ending at another goal in its goal cell."""
@@ -123,11 +141,13 @@ class RouteField:
         if r is None:  # nowhere near the free grid: aim at the goal
             return self.goal_xy.copy()
         cells = [(r, c)]
+        x0, y0 = float(xy[0]), float(xy[1])
+        col_x, row_y, next_rows, next_cols = self.map.col_x, self.map.row_y, self._next_rows, self._next_cols
         for _ in range(int(2 * lookahead / self.map.cell) + 2):
-            nr, nc = self.next_r[r, c], self.next_c[r, c]
-            if (nr, nc) == (r, c) or np.hypot(*(self.map.to_xy((nr, nc)) - xy)) > lookahead:
+            nr, nc = next_rows[r][c], next_cols[r][c]
+            if (nr, nc) == (r, c) or np.hypot(col_x[nc] - x0, row_y[nr] - y0) > lookahead:
                 break
-            r, c = int(nr), int(nc)
+            r, c = nr, nc
             cells.append((r, c))
         points = self.map.to_xy(np.array(cells))
         if self.dist[r, c] <= 1.5 * self.map.cell:  # the path ends here: aim at the goal itself

@@ -3,6 +3,7 @@
 - sim steps/s: campus, 20 people (its shipped crowd trimmed to 20), one laser scan per step
 - RGB-D frames/s at 320x240: colour + depth + instance ids together, campus, 20 people
 - vectorised RL env robot-steps/s with 16 robots (random scenes, and campus)
+- the campus route guidance: one goal's distance field, against relaxing every cell in each sweep
 """
 
 from __future__ import annotations
@@ -74,6 +75,23 @@ def bench_sim_steps_no_laser(seconds: float = 2.0) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def bench_route_field(goals: int) -> tuple[float, float]:
+    """Seconds per campus route field (a new goal), frontier relaxation and every-cell sweeps."""
+    from services.sim.routes import RouteMap, _path_lengths
+    from shared.world import load_world
+    from tests.test_sim_routes import _sweep_every_cell
+    occ = load_world("campus").static_occupancy
+    free = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.28).free
+    cells = [tuple(c) for c in np.argwhere(free)[np.random.default_rng(0).integers(free.sum(), size=goals)]]
+    times = []
+    for fn in (_path_lengths, _sweep_every_cell):
+        t0 = time.perf_counter()
+        for c in cells:
+            fn(free, c)
+        times.append((time.perf_counter() - t0) / goals)
+    return times[0], times[1]
+
+
 def run(quick: bool = False) -> dict:
     seconds, frames, steps = (1.0, 15, 50) if quick else (3.0, 60, 200)
     with_laser, without = bench_sim_steps(seconds), bench_sim_steps_no_laser(seconds / 2)
@@ -90,6 +108,10 @@ def run(quick: bool = False) -> dict:
         rate = bench_vec_env(scenario, steps, **kw)
         rows.append({"metric": f"RL env robot-steps/s, 16 robots, {scenario}", "value": f"{rate:,.0f}",
                      "baseline": "", "target": "", "ok": None})
+    frontier, sweeps = bench_route_field(3 if quick else 10)
+    rows.append({"metric": "campus route field, one goal (180 x 250 cells of 0.2 m)", "value": f"{frontier * 1e3:.0f} ms",
+                 "baseline": f"relaxing every cell in each sweep: {sweeps * 1e3:.0f} ms (ratio {sweeps / frontier:.1f})",
+                 "target": "", "ok": None})
     return {"title": "Simulator: physics + laser, camera, RL environment (CPU, software GL)", "rows": rows,
             "notes": "Rendering is MuJoCo 4 on EGL with llvmpipe (no GPU); shadows and anti-aliasing are off "
                      "(18 fps with MuJoCo's defaults, measured when the renderer was written)."}
