@@ -6,7 +6,9 @@ and `flush()` closes the open chunk, so a recorder that flushes every second and
 with SIGKILL leaves a file that reads back up to its last complete chunk.
 
 Reading: `read_raw(path)` yields every sample in file order and stops quietly at a truncated end;
-`read_messages(path)` decodes them to records (for tests and tools); `summarize(path)` counts.
+`read_messages(path)` decodes them to records (for tests and tools), passing over the samples that
+are not records (the dataflow drops and counts those too, and the recorder keeps what it was sent);
+`summarize(path)` counts.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from __future__ import annotations
 import fnmatch
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +111,7 @@ class ReadResult:
     truncated: bool = False
     error: str = ""
     channels: dict[int, str] = field(default_factory=dict)
+    undecodable: list[tuple[str, str]] = field(default_factory=list)  # read_messages: (key, why) passed over
 
 
 def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
@@ -132,14 +135,23 @@ def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
             result.truncated, result.error = True, f"{type(e).__name__}: {e}"
 
 
-def read_messages(path: str | Path, keys_filter: Iterable[str] | None = None) -> Iterator[LoggedMessage]:
-    """Samples decoded to records; raises messages.DecodeError on one that is not a record."""
-    for s in read_raw(path, keys_filter):
+def read_messages(path: str | Path, keys_filter: Iterable[str] | None = None,
+                  result: ReadResult | None = None) -> Iterator[LoggedMessage]:
+    """Samples decoded to records. One that is not a record is passed over; pass a ReadResult to
+    learn which (`undecodable`) and whether the file was cut short."""
+    result = result if result is not None else ReadResult()
+    for s in read_raw(path, keys_filter, result):
         topic = keys.topic_for_key(s.key)
-        if topic is keys.INSTRUCTION:
-            msg = messages.decode_instruction(s.payload)
-        else:
-            msg = messages.decode(s.payload, topic.type if topic else None)
+        try:
+            if topic is keys.INSTRUCTION:
+                msg = messages.decode_instruction(s.payload)
+                if msg.source == "text":  # plain text carries no stamp: it was said when it was recorded
+                    msg = replace(msg, stamp=s.log_time)
+            else:
+                msg = messages.decode(s.payload, topic.type if topic else None)
+        except messages.DecodeError as e:
+            result.undecodable.append((s.key, str(e)))
+            continue
         yield LoggedMessage(s.key, s.log_time, s.publish_time, msg)
 
 

@@ -7,6 +7,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 
 from shared import keys, mcaplog, messages
 from tests.conftest import ROOT, output, snhi_cmd, stop, wait_until
@@ -114,3 +115,70 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_file(router, tmp_path):
     assert got == sent[:len(got)]  # whole and in order
     info = subprocess.run(snhi_cmd("info", str(path)), cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert info.returncode == 0 and "truncated" in info.stdout
+
+
+def test_restamp_moves_stamps_to_now_and_keeps_their_age():
+    from services.replay.node import restamp
+    frame = messages.GroundedObjects(task_id="t1", frame_stamp=999.5, stamp=999.8)
+    moved = messages.decode(restamp(messages.encode(frame), log_time=1000.0, now=5000.0, rate=2.0))
+    assert moved.frame_stamp == pytest.approx(5000.0 - 0.25) and moved.stamp == pytest.approx(5000.0 - 0.1)  # halved
+    for payload in (b"go to the cafe", b"\x81\xa2_t\xa3Bad"):  # plain text, a malformed record: unchanged
+        assert restamp(payload, 1000.0, 5000.0) == payload
+
+
+def _old_drive_log(path, seconds: float = 5.0):
+    """A robot standing at the campus start with a task to the fountain, recorded an hour ago at 20 Hz."""
+    from services.sim.simulation import SimConfig, Simulation
+    from shared.world import load_world
+    world = load_world("campus")
+    sim = Simulation(world, 0, SimConfig(camera_enabled=False))
+    lz, (x, y, yaw) = sim.laser, sim.robot_pose
+    t0 = time.time() - 3600.0
+    task = messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(world.semantic["fountain"].xy),
+                         stamp=t0)
+    with mcaplog.LogWriter(path) as w:
+        w.write(keys.TASK.key("tb1"), messages.encode(task), log_time=t0)
+        for i in range(int(seconds * 20)):
+            t = t0 + 0.05 * (i + 1)
+            w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=x, y=y, yaw=yaw, stamp=t)), log_time=t)
+            w.write(keys.SCAN.key("tb1"), messages.encode(messages.LaserScan(
+                angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
+                ranges=sim.scan(), stamp=t)), log_time=t)
+
+
+def test_a_restamped_replay_re_drives_the_navigator_and_a_plain_one_finds_its_scans_stale(router, tmp_path):
+    """README: with a router and `snhi onboard`, replaying scan, odom and task re-drives the navigator.
+    It needs --restamp: the supervisor judges a scan by its stamp, and a recorded one is old."""
+    log = tmp_path / "old.mcap"
+    _old_drive_log(log)
+    onboard = router.spawn("onboard", "--world", "campus", "--controller", "pursuit", "--no-record")
+    try:
+        with router.node("watcher") as node:
+            cmds, states = [], []
+            node.subscribe(keys.CMD_VEL, lambda c: cmds.append((c.v, c.w)))
+            node.subscribe(keys.STATUS, lambda s: states.append(s.reason))
+            assert wait_until(lambda: (node.spin_once(0.05), bool(states))[1], 60.0), output(onboard)
+            for extra, moves in (([], False), (["--restamp"], True)):
+                cmds.clear(), states.clear()
+                replay = router.spawn("replay", str(log), "--keys", "*/scan", "*/odom", "*/task", "--wait", "5", *extra)
+                wait_until(lambda: (node.spin_once(0.05), replay.poll() is not None)[1], 60.0)
+                assert replay.returncode == 0, output(replay)
+                assert cmds, output(onboard)
+                assert any(v > 0 or w != 0 for v, w in cmds) == moves, (extra, states[-5:])  # it may turn first
+                if not moves:
+                    assert any("scan stale" in d for d in states), states[-5:]
+    finally:
+        stop(onboard)
+
+
+def test_read_messages_passes_over_a_malformed_sample_and_dates_plain_text(tmp_path):
+    path = tmp_path / "mixed.mcap"
+    with mcaplog.LogWriter(path) as w:
+        w.write(keys.INSTRUCTION.key("tb1"), b"go to the cafe", log_time=100.0)
+        w.write(keys.INSTRUCTION.key("tb1"), b"\xff\xfe not text", log_time=101.0)
+        w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=1.0, y=0.0, yaw=0.0, stamp=102.0)), log_time=102.0)
+    result = mcaplog.ReadResult()
+    got = list(mcaplog.read_messages(path, result=result))
+    assert [type(g.message).__name__ for g in got] == ["Instruction", "Odometry"]
+    assert got[0].message.text == "go to the cafe" and got[0].message.stamp == 100.0
+    assert [k for k, _ in result.undecodable] == [keys.INSTRUCTION.key("tb1")]

@@ -1,15 +1,19 @@
 """The replayer: publishes an MCAP log back onto zenoh, so any node runs unchanged on recorded input.
 
 `--keys` picks which recorded keys to publish (leave out the ones the node under test produces,
-as dora's `replay --replace` does); `--robot` moves a log onto another robot's keys.
+as dora's `replay --replace` does); `--to-robot` moves a log onto another robot's keys. Payloads go
+out exactly as recorded, unless `--restamp` moves their stamps to the time of the replay: a node
+that judges its inputs by their age (the onboard safety supervisor stops on a scan older than
+0.5 s) would otherwise find every recorded scan stale.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
-from shared import keys
+from shared import keys, messages
 from shared.mcaplog import ReadResult, read_raw
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
@@ -22,6 +26,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     timing.add_argument("--fast", action="store_true", help="as fast as possible, in recorded order")
     parser.add_argument("--keys", nargs="+", metavar="PATTERN", help="only keys matching these shell patterns")
     parser.add_argument("--to-robot", metavar="NAME", help="publish snhi/<NAME>/... instead of the recorded robot")
+    parser.add_argument("--restamp", action="store_true",
+                        help="give each record the stamps of now, keeping its recorded age (scaled by --rate): "
+                             "for a node that judges its inputs by their age, such as snhi onboard")
     parser.add_argument("--wait", type=float, default=1.0, metavar="S",
                         help="wait up to this long for subscribers to each key (default 1 s, in all)")
 
@@ -33,8 +40,23 @@ def retarget(key: str, robot: str | None) -> str:
     return f"{keys.robot_root(robot)}/{parts[2]}" if len(parts) == 3 and parts[0] == keys.ROOT else key
 
 
+_STAMP_FIELDS = ("stamp", "frame_stamp")  # wall-clock times in a record (sim_time is the simulator's own)
+
+
+def restamp(payload: bytes, log_time: float, now: float, rate: float = 1.0) -> bytes:
+    """The payload with its stamps moved so that each is as old at `now` as it was when the sample
+    was recorded (log_time), divided by rate. What is not a record (plain-text instructions, a
+    malformed sample kept in the log) goes out unchanged."""
+    try:
+        msg = messages.decode(payload)
+    except messages.DecodeError:
+        return payload
+    moved = {f: now - (log_time - getattr(msg, f)) / rate for f in _STAMP_FIELDS if hasattr(msg, f)}
+    return messages.encode(dataclasses.replace(msg, **moved))
+
+
 def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patterns=None,
-           to_robot: str | None = None, wait: float = 0.0) -> int:
+           to_robot: str | None = None, wait: float = 0.0, restamped: bool = False) -> int:
     """Publish the file's samples; returns how many. Stops early if the node is stopping.
     Each new key first waits for a subscriber (a put before the subscription has reached this
     session is lost), until `wait` s after the start at the most."""
@@ -58,7 +80,10 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
             delay = t0_wall + (sample.log_time - t0_log) / rate - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-        pub.put(sample.payload)
+        payload = sample.payload
+        if restamped:
+            payload = restamp(payload, sample.log_time, time.time(), 1.0 if fast else rate)
+        pub.put(payload)
         sent += 1
     if result.truncated:
         node.log.warning("log ends early (truncated)", path=path, error=result.error)
@@ -69,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
         sent = replay(node, args.file, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
-                      wait=args.wait)
+                      wait=args.wait, restamped=args.restamp)
         node.log.info("replayed", path=args.file, messages=sent)
         time.sleep(0.2)  # let the last samples leave before the session closes
     return 0
