@@ -51,7 +51,9 @@ train-perception *ARGS:
 parse MAP TEXT:
     snhi parse --map {{MAP}} "{{TEXT}}"
 
+# exit code 3 when the instruction is not acted on; the reply says why, so just adds no error line
 # send an instruction and follow its replies, e.g. just say "go to the cafe"
+[no-exit-message]
 say TEXT:
     snhi say "{{TEXT}}"
 
