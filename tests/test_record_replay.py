@@ -159,7 +159,8 @@ def test_a_restamped_replay_re_drives_the_navigator_and_a_plain_one_finds_its_sc
             node.subscribe(keys.STATUS, lambda s: states.append(s.reason))
             assert wait_until(lambda: (node.spin_once(0.05), bool(states))[1], 60.0), output(onboard)
             for extra, moves in (([], False), (["--restamp"], True)):
-                cmds.clear(), states.clear()
+                cmds.clear()
+                states.clear()
                 replay = router.spawn("replay", str(log), "--keys", "*/scan", "*/odom", "*/task", "--wait", "5", *extra)
                 wait_until(lambda: (node.spin_once(0.05), replay.poll() is not None)[1], 60.0)
                 assert replay.returncode == 0, output(replay)
