@@ -4,6 +4,7 @@ run, the committed policy file, and the evaluation's controllers (fast: a few se
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from pathlib import Path
 
@@ -579,6 +580,28 @@ def test_eval_cli_markdown(tmp_path):
                          "--max-steps", "40", "--markdown", str(tmp_path / "t.md"), "--json", str(tmp_path / "t.json")])
     assert ev.run(args) == 0
     assert "| circle_crossing5 | stop |" in (tmp_path / "t.md").read_text()
+
+
+def test_eval_jobs_give_the_results_of_one_process(tmp_path):
+    """--jobs N runs each (scenario, controller, seed) in a worker process: the same episodes, so the
+    same figures as one process, to the last bit (only the seconds differ)."""
+    from services.policy_eval import eval as ev
+
+    p = argparse.ArgumentParser()
+    ev.add_args(p)
+    out = {}
+    for jobs in (1, 2):
+        args = p.parse_args(["--controllers", "stop,orca", "--scenarios", "circle_crossing5,lab", "--seed", "0,1",
+                             "--episodes", "10", "--max-steps", "150", "--world-max-steps", "60", "--jobs", str(jobs),
+                             "--json", str(tmp_path / f"{jobs}.json")])
+        assert ev.run(args) == 0
+        out[jobs] = json.loads((tmp_path / f"{jobs}.json").read_text())
+        for per in out[jobs]["results"].values():
+            for r in per.values():
+                assert r.pop("seconds") > 0
+    assert out[1]["results"]["lab"]["stop"]["per_seed"].keys() == {"0", "1"}
+    assert out[1]["results"]["circle_crossing5"]["orca"]["success"] > 0.5  # episodes that end, with times and paths
+    assert out[1] == out[2]
 
 
 def test_rates_come_with_wilson_intervals():

@@ -4,6 +4,7 @@
     snhi eval-policy --scenarios campus --episodes 400 --seed 0,2,3   # 400 on each seed, pooled
     snhi eval-policy --episodes 500 --markdown models/policy/eval.md --json eval.json
     snhi eval-policy --policy runs/policy/ckpt_0001234567.pt   # a training checkpoint (needs torch)
+    snhi eval-policy --scenarios campus --seed 0,2,3 --jobs 2  # each seed and controller in its own process
 
 Controllers, all run on the same scenarios and seeds:
 - `policy`: the exported network (shared/policy.py, numpy), deterministic mean action, slowed
@@ -47,14 +48,19 @@ ceil(episodes / robots) episodes, so short episodes are not over-represented.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import dataclasses
+import functools
 import json
 import math
+import multiprocessing
 import os
 import time
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Sequence
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -445,18 +451,33 @@ def evaluate(controller, scenario: str, episodes: int, seed: int | Sequence[int]
     path to its goal, as the robot's planners feed it (None: straight at the goal).
     own_crowd_streams: VecEnvConfig.own_crowd_streams (for shield-true-future).
     laser_noise: m, Gaussian noise on every laser return (the policy was trained without)."""
+    seeds = [seed] if isinstance(seed, int) else list(seed)
+    return pooled([seed_rows(controller, scenario, episodes, sd, max_steps, invisible, route_lookahead,
+                             own_crowd_streams, laser_noise) for sd in seeds], seeds)
+
+
+def seed_rows(controller, scenario: str, episodes: int, seed: int, max_steps: int | None = None,
+              invisible: bool = False, route_lookahead: float | None = ROUTE_LOOKAHEAD,
+              own_crowd_streams: bool = False, laser_noise: float = 0.0) -> tuple[list[dict], float]:
+    """The episodes of one seed (evaluate's arguments), one row each, and the seconds they took."""
     kw, has_people = SCENARIOS[scenario]
     cfg = VecEnvConfig(**kw, max_steps=max_steps or 400, people_see_robot=not invisible,
                        route_lookahead=route_lookahead or None, own_crowd_streams=own_crowd_streams,
                        laser=LaserConfig(fov=getattr(controller, "fov", math.pi),  # the policy's own laser
                                          noise_std=laser_noise))
-    seeds = [seed] if isinstance(seed, int) else list(seed)
     t0 = time.time()
-    per_seed = {sd: _episodes(controller, cfg, has_people, episodes, sd) for sd in seeds}
-    out = summarise([r for rows in per_seed.values() for r in rows], time.time() - t0)
+    rows = _episodes(controller, cfg, has_people, episodes, seed)
+    return rows, time.time() - t0
+
+
+def pooled(per_seed: list[tuple[list[dict], float]], seeds: Sequence[int]) -> dict:
+    """The summary of several seeds' episodes pooled, with each seed's rates under "per_seed" when
+    there are several; "seconds" is the time the seeds took, added up (run side by side, more than
+    the wall clock's)."""
+    out = summarise([r for rows, _ in per_seed for r in rows], sum(sec for _, sec in per_seed))
     if len(seeds) > 1:
         out["per_seed"] = {sd: {k: v for k, v in summarise(rows, 0.0).items() if k in ("success", "collision", "timeout")}
-                           for sd, rows in per_seed.items()}
+                           for sd, (rows, _) in zip(seeds, per_seed)}
     return out
 
 
@@ -652,8 +673,36 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="each crowd draws from its own random stream (VecEnvConfig.own_crowd_streams; other "
                              "crowds than the default's), which shield-true-future needs")
     parser.add_argument("--stop-distance", type=float, default=0.5, help="stop baseline: front laser threshold (m)")
+    parser.add_argument("--jobs", type=int, default=1, metavar="N",
+                        help="run the (scenario, controller, seed) units in N processes side by side; "
+                             "the results are those of one process")
     parser.add_argument("--json", help="write the results here as JSON")
     parser.add_argument("--markdown", help="write the table here as Markdown")
+
+
+def _unit(args, scenario: str, controller: str, seed: int) -> tuple[list[dict], float]:
+    """One seed of one controller in one scenario, as `run` asks for it (in a worker process with --jobs)."""
+    ms = args.world_max_steps if scenario in ("campus", "lab") else args.max_steps
+    return seed_rows(make_controller(controller, args), scenario, args.episodes, seed, ms, args.invisible,
+                     args.route_lookahead, args.own_crowd_streams, args.laser_noise)
+
+
+class _InProcess:
+    """ProcessPoolExecutor's submit for --jobs 1: each unit runs here when its result is asked for."""
+
+    def submit(self, fn, *fn_args):
+        return SimpleNamespace(result=functools.partial(fn, *fn_args))
+
+
+def _print_row(s: str, c: str, r: dict) -> None:
+    print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
+          f"collision {fmt(r['collision'], True):>6s} {r['collisions_with']} timeout {fmt(r['timeout'], True):>6s} "
+          f"time {fmt(r['time_to_goal'])} s path {fmt(r['path_length'])} m "
+          f"min-person {fmt(r['min_person_dist'])} m close {fmt(r['close_frac'], True)} ({r['seconds']:.0f} s)",
+          flush=True)
+    for sd, q in r.get("per_seed", {}).items():
+        print(f"{'':18s} {'':7s} seed {sd}: success {fmt(q['success'], True)} collision "
+              f"{fmt(q['collision'], True)} timeout {fmt(q['timeout'], True)}", flush=True)
 
 
 def run(args) -> int:
@@ -673,21 +722,17 @@ def run(args) -> int:
         print(f"policy {args.policy}: {meta}", flush=True)
     if args.shield_set:
         print(f"shield settings: {args.shield_set}", flush=True)
-    for s in scen:
-        results[s] = {}
-        ms = args.world_max_steps if s in ("campus", "lab") else args.max_steps
-        for c in ctrls:
-            r = evaluate(make_controller(c, args), s, args.episodes, args.seed, ms, args.invisible,
-                         args.route_lookahead, args.own_crowd_streams, args.laser_noise)
-            results[s][c] = r
-            print(f"{s:18s} {c:7s} n={r['episodes']:4d} success {fmt(r['success'], True):>6s} "
-                  f"collision {fmt(r['collision'], True):>6s} {r['collisions_with']} timeout {fmt(r['timeout'], True):>6s} "
-                  f"time {fmt(r['time_to_goal'])} s path {fmt(r['path_length'])} m "
-                  f"min-person {fmt(r['min_person_dist'])} m close {fmt(r['close_frac'], True)} ({r['seconds']:.0f} s)",
-                  flush=True)
-            for sd, q in r.get("per_seed", {}).items():
-                print(f"{'':18s} {'':7s} seed {sd}: success {fmt(q['success'], True)} collision "
-                      f"{fmt(q['collision'], True)} timeout {fmt(q['timeout'], True)}", flush=True)
+    # every (scenario, controller, seed) is a unit of its own: the same episodes in one process or in many
+    units = [(s, c, sd) for s in scen for c in ctrls for sd in args.seed]
+    # spawn: each worker a fresh interpreter, not a fork of this one (which may hold torch's threads)
+    with (ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) if args.jobs > 1
+          else contextlib.nullcontext(_InProcess())) as pool:
+        pending = {u: pool.submit(_unit, args, *u) for u in units}
+        for s in scen:
+            results[s] = {}
+            for c in ctrls:
+                results[s][c] = r = pooled([pending[s, c, sd].result() for sd in args.seed], args.seed)
+                _print_row(s, c, r)
     table = markdown(results, args.episodes)
     print()
     print(table)
