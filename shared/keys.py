@@ -18,11 +18,13 @@ _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 @dataclass(frozen=True)
 class Topic:
-    """A published key: its suffix under snhi/<robot>/ and the record it carries."""
+    """A published key: its suffix under snhi/<robot>/, the record it carries, and the nodes that
+    publish it (a replay onto a key that a live node publishes would mix the two)."""
 
     suffix: str
     type: type
     doc: str
+    producers: tuple[str, ...] = ()
 
     def key(self, robot: str) -> str:
         return f"{robot_root(robot)}/{self.suffix}"
@@ -34,23 +36,24 @@ def robot_root(robot: str) -> str:
     return f"{ROOT}/{robot}"
 
 
-# The dataflow's topics. Instruction also accepts plain UTF-8 text.
+# The dataflow's topics. Instruction also accepts plain UTF-8 text; people say it, no node publishes it.
 INSTRUCTION = Topic("instruction", m.Instruction, "what a person said")
-TASK = Topic("task", m.Task, "nlp: the grounded goal and constraint list")
-CONSTRAINTS = Topic("constraints", m.GroundedObjects, "perception: constraint objects in the map")
-DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection, for display")
-SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser")
-SCAN_REAR = Topic("scan/rear", m.LaserScan, "driver: a second laser looking back (optional: the shield sees all round)")
-ODOM = Topic("odom", m.Odometry, "driver: pose and velocity")
-RGBD = Topic("rgbd", m.RGBDFrame, "driver: colour + depth camera")
-CMD_VEL = Topic("cmd_vel", m.VelocityCommand, "onboard: velocity command to the base")
-STATUS = Topic("status", m.Status, "every node: state changes with a reason")
-GLOBAL_PATH = Topic("path/global", m.Path, "onboard: RRT plan on the static map")
-LOCAL_PATH = Topic("path/local", m.Path, "onboard: A* plan on the local costmap")
-COSTMAP = Topic("costmap", m.Costmap, "onboard: downsampled local costmap")
+TASK = Topic("task", m.Task, "nlp: the grounded goal and constraint list", ("nlp",))
+CONSTRAINTS = Topic("constraints", m.GroundedObjects, "perception: constraint objects in the map", ("perception",))
+DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection, for display", ("perception",))
+SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser", ("sim",))
+SCAN_REAR = Topic("scan/rear", m.LaserScan, "driver: a second laser looking back (optional: the shield sees all round)",
+                  ("sim",))
+ODOM = Topic("odom", m.Odometry, "driver: pose and velocity", ("sim",))
+RGBD = Topic("rgbd", m.RGBDFrame, "driver: colour + depth camera", ("sim",))
+CMD_VEL = Topic("cmd_vel", m.VelocityCommand, "onboard: velocity command to the base", ("onboard",))
+STATUS = Topic("status", m.Status, "every node: state changes with a reason", ("nlp", "onboard", "sim"))
+GLOBAL_PATH = Topic("path/global", m.Path, "onboard: RRT plan on the static map", ("onboard",))
+LOCAL_PATH = Topic("path/local", m.Path, "onboard: A* plan on the local costmap", ("onboard",))
+COSTMAP = Topic("costmap", m.Costmap, "onboard: downsampled local costmap", ("onboard",))
 # Ground truth from the simulator, read only by evaluation.
-SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, collision count")
-SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision")
+SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, collision count", ("sim",))
+SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision", ("sim",))
 
 TOPICS = [
     INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, SCAN_REAR, ODOM, RGBD, CMD_VEL, STATUS,

@@ -281,6 +281,7 @@ class NodeStats:
     uptime: float
     counters: dict[str, int] = field(default_factory=dict)
     rates: dict[str, float] = field(default_factory=dict)
+    status: Status | None = None  # the last Status it published (heartbeats come only every few seconds)
     stamp: float = field(default_factory=now)
 
 

@@ -65,11 +65,39 @@ def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
     assert "onboard: arrived (within 0.3 m of cafe)" in text
 
 
-def test_say_without_anyone_listening_times_out_with_a_reason(router):
-    out = subprocess.run(snhi_cmd("say", "go to the lab", "--timeout", "1", *router.args()),
-                         cwd=ROOT, capture_output=True, text=True, timeout=30)
-    assert out.returncode == 1
-    assert "nothing subscribes to snhi/tb1/instruction" in out.stderr and "no final reply" in out.stderr
+def test_say_with_no_nlp_node_says_nothing_and_says_why(router):
+    """Another subscriber to the instruction (the recorder, under `just up`) is not an nlp node: an
+    instruction said before the nlp node is up would be lost, so none is said."""
+    with router.node("recorder") as rec:
+        heard = []
+        rec.subscribe(keys.INSTRUCTION, heard.append)
+        out = subprocess.run(snhi_cmd("say", "go to the lab", "--startup-wait", "1", *router.args()),
+                             cwd=ROOT, capture_output=True, text=True, timeout=30)
+        rec.spin_once(0.5)
+    assert out.returncode == 2, out.stderr
+    assert "the nlp node of robot 'tb1' is not running: nothing was said" in out.stderr
+    assert heard == []
+
+
+def test_say_waits_for_the_nlp_node_and_a_stop_obeyed_ends_it_with_0(router):
+    """Said right after `just up`, while nlp still loads: the instruction goes out once nlp is up."""
+    say = router.spawn("say", "go to the cafe... no, stop!", "--timeout", "20")
+    try:
+        assert wait_until(lambda: "waiting up to 60 s for the nlp node" in output(say), 20.0), output(say)
+        with router.node("nlp") as nlp:
+            status_pub = nlp.publisher(keys.STATUS)
+
+            def answer(ins: messages.Instruction) -> None:
+                status_pub.wait_for_subscribers(5.0)
+                status_pub.put(messages.Status(node="nlp", state=messages.State.IDLE, reason="task cancelled",
+                                               instruction_id=ins.id))
+
+            nlp.subscribe(keys.INSTRUCTION, answer)
+            assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+    finally:
+        stop(say)
+    assert say.returncode == 0, output(say)
+    assert "nlp: idle (task cancelled)" in output(say)
 
 
 def _small_dataflow(tmp_path) -> int:
@@ -98,6 +126,14 @@ def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
                                     cwd=tmp_path, capture_output=True, text=True, timeout=30)
             return set(json.loads(status.stdout)["nodes"]) if status.returncode == 0 else set()
         assert wait_until(lambda: {"tb1/router", "tb1/recorder"} <= nodes(), 60.0, 0.5), nodes()
+        assert wait_until(lambda: "snhi up: ready, every node is up" in output(up), 30.0), output(up)
+        # a second dataflow on the same keys would mix with this one: refused, and this one is kept
+        again = subprocess.run(snhi_cmd("up"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert again.returncode == 1 and "snhi up: already running" in again.stderr, again.stderr
+        (tmp_path / "run/up.json").rename(tmp_path / "up.json")  # a dataflow this checkout did not start
+        again = subprocess.run(snhi_cmd("up"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert again.returncode == 1 and f"port {port} is in use" in again.stderr, again.stderr
+        (tmp_path / "up.json").rename(tmp_path / "run/up.json")
         down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
         assert down.returncode == 0 and "stopped" in down.stdout
         assert up.wait(30) == 0
@@ -131,6 +167,8 @@ def test_the_shipped_dataflow_is_valid(profile):
         assert n.cmd[0] == "snhi" and n.cmd[1] in COMMANDS, n
         assert (ROOT / n.zenoh).is_file()
     assert {n.host for n in flow.nodes} == {"robot", "gpu"}
+    # the nodes a replay checks for before it publishes a key (shared/keys.py) are the dataflow's
+    assert {p for t in keys.TOPICS for p in t.producers} <= {n.id for n in flow.nodes}
 
 
 def test_info_prints_channels(tmp_path):

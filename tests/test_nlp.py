@@ -175,7 +175,8 @@ def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
     assert p.kind == "task" and [c.label for c in p.constraints] == ["person"]
 
 
-@pytest.mark.parametrize("text", ["do not go to the cafe", "never go to the school", "don't take me to the cafe"])
+@pytest.mark.parametrize("text", ["do not go to the cafe", "never go to the school", "don't take me to the cafe",
+                                  "don't go to the library"])
 def test_a_negated_goal_is_refused_with_the_reason(parser, text):
     p = parser.parse(text)
     assert p.kind == "none" and p.goal is None and "negation" in p.reason
@@ -185,6 +186,11 @@ def test_a_negated_goal_is_refused_with_the_reason(parser, text):
 
 def test_a_negation_after_the_goal_verb_is_part_of_a_constraint(parser):
     assert parser.parse("can you go to the cafe not near the dogs").goal["place"] == "cafe"
+
+
+def test_a_negated_motion_towards_an_object_is_a_constraint(parser):
+    p = parser.parse("don't go near the people")
+    assert p.kind == "followup" and [c.label for c in p.constraints] == ["person"]
 
 
 def test_a_second_goal_is_named_in_the_reply(parser):

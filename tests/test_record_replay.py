@@ -94,6 +94,30 @@ def test_replay_keeps_recorded_timing_and_filters_keys(router, tmp_path):
     assert 0.3 < span < 0.8  # 0.8 s recorded at rate 2 is 0.4 s
 
 
+def test_replay_refuses_keys_a_live_node_publishes(router, tmp_path):
+    """Replayed into a running dataflow, a log's cmd_vel would drive the robot beside the live
+    navigator's: nothing goes out, and the reply names the key and its node."""
+    path = tmp_path / "run.mcap"
+    with mcaplog.LogWriter(path) as w:
+        w.write(keys.CMD_VEL.key("tb1"), messages.encode(messages.VelocityCommand(v=0.3, w=0.0)), log_time=100.0)
+        w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=0.0, y=0.0, yaw=0.0)), log_time=100.1)
+    with router.node("onboard"), router.node("listener") as node:
+        got = []
+        node.subscribe(keys.all_keys("tb1"), got.append)
+        refused = subprocess.run(snhi_cmd("replay", str(path), "--fast", *router.args()),
+                                 cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert refused.returncode == 1
+        assert "snhi/tb1/cmd_vel (live: onboard)" in refused.stderr
+        assert "odom" not in refused.stderr  # no live node publishes it
+        node.spin_once(0.3)
+        assert got == []
+        rest = subprocess.run(snhi_cmd("replay", str(path), "--fast", "--keys", "*/odom", "--wait", "5", *router.args()),
+                              cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert rest.returncode == 0, rest.stderr
+        assert wait_until(lambda: (node.spin_once(0.05), len(got) == 1)[1])
+    assert got[0][0] == keys.ODOM.key("tb1")
+
+
 def test_recorder_killed_with_sigkill_leaves_a_readable_file(router, tmp_path):
     path = tmp_path / "killed.mcap"
     rec = _record(router, path, "--flush-every", "0.3")

@@ -114,28 +114,22 @@ def test_status_sees_live_nodes_with_counters_and_forgets_dead_ones(router, tmp_
 
 
 def test_status_of_all_robots_keeps_each_robots_nodes_apart(router):
+    """Each node's last Status comes with its stats, so `snhi status` shows it however long ago it
+    was published (the navigator's heartbeat comes only every 2 s)."""
     with router.node("nlp", robot="tb1") as a, router.node("nlp", robot="tb2") as b:
-        pubs = [(n.publisher(keys.STATUS), why) for n, why in ((a, "tb1 is broken"), (b, "tb2 ready"))]
-        done = threading.Event()
+        a.publisher(keys.STATUS).put(messages.Status(node="nlp", state=messages.State.IDLE, reason="tb1 is broken"))
+        # as the navigator sends it: encoded once, for its log and for zenoh
+        b.publisher(keys.STATUS).put(messages.encode(messages.Status(node="nlp", state=messages.State.IDLE,
+                                                                     reason="tb2 ready")))
+        nodes = {}
 
-        def report():  # statuses keep coming while `snhi status` listens, as heartbeats do
-            while not done.wait(0.1):
-                for pub, why in pubs:
-                    pub.put(messages.Status(node="nlp", state=messages.State.IDLE, reason=why))
+        def both_seen():
+            nodes.update(_status(router, "--all-robots")["nodes"])
+            return all("status" in nodes.get(k, {}) for k in ("tb1/nlp", "tb2/nlp"))
 
-        threading.Thread(target=report, daemon=True).start()
-        try:
-            nodes = {}
-
-            def both_seen():
-                nodes.update(_status(router, "--all-robots")["nodes"])
-                return all("status" in nodes.get(k, {}) for k in ("tb1/nlp", "tb2/nlp"))
-
-            assert wait_until(both_seen, 20.0)
-            assert nodes["tb1/nlp"]["status"]["reason"] == "tb1 is broken"
-            assert nodes["tb2/nlp"]["status"]["reason"] == "tb2 ready"
-        finally:
-            done.set()
+        assert wait_until(both_seen, 20.0)
+        assert nodes["tb1/nlp"]["status"]["reason"] == "tb1 is broken"
+        assert nodes["tb2/nlp"]["status"]["reason"] == "tb2 ready"
 
 
 def test_sigterm_shuts_a_node_down_cleanly(router, tmp_path):

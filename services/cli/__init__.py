@@ -44,7 +44,11 @@ def run_command(name: str, argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"snhi {name}", description=help_)
     add_args(parser)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    return run(args) or 0
+    try:
+        return run(args) or 0
+    except FileNotFoundError as e:  # a path given on the command line, most often: say which
+        print(f"snhi {name}: {e.strerror}: {e.filename}", file=sys.stderr)
+        return 2
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,5 +1,8 @@
 """`snhi say "TEXT"`: publish an instruction, then print the task and status replies until the task
-ends (arrived, failed, cancelled) or the timeout passes."""
+ends (arrived, failed, cancelled) or the timeout passes.
+
+Exit codes: 0 acted on (arrived, or stopped as asked), 3 not acted on (the reply says why), 1 no
+final reply in time, 2 no nlp node to say it to (nothing is published)."""
 
 from __future__ import annotations
 
@@ -15,7 +18,10 @@ from shared.runtime import Node, add_zenoh_args, config_from_args
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("text", help='what to say, e.g. "go to the cafe and keep away from people"')
     add_zenoh_args(parser)
-    parser.add_argument("--timeout", type=float, default=60.0, metavar="S", help="give up after S seconds (default 60)")
+    parser.add_argument("--timeout", type=float, default=180.0, metavar="S",
+                        help="give up after S seconds without a final reply (default 180: a drive across the campus)")
+    parser.add_argument("--startup-wait", type=float, default=60.0, metavar="S",
+                        help="wait this long for the nlp node to come up (it loads its models for about 20 s)")
     parser.add_argument("--no-wait", action="store_true", help="publish and exit")
 
 
@@ -57,12 +63,22 @@ def run(args: argparse.Namespace) -> int:
             if st.final:
                 done["final"] = st
 
+        # an instruction said before the nlp node is up is lost (other nodes, the recorder, may
+        # already subscribe to it): wait for the nlp node's liveliness token, declared once it is ready
+        def nlp_up(live):
+            return (args.robot, "nlp") in live
+
+        if not nlp_up(node.live_nodes(wait=1.0, until=nlp_up)):
+            print(f"waiting up to {args.startup_wait:g} s for the nlp node of robot {args.robot!r} "
+                  "(it loads its models for about 20 s after `just up`)", file=sys.stderr, flush=True)
+            if not nlp_up(node.live_nodes(wait=args.startup_wait, until=nlp_up)):
+                print(f"the nlp node of robot {args.robot!r} is not running: nothing was said "
+                      "(`snhi status` lists the live nodes)", file=sys.stderr)
+                return 2
         node.subscribe(keys.TASK, on_task)
         node.subscribe(keys.STATUS, on_status)
         pub = node.publisher(keys.INSTRUCTION)
-        if not pub.wait_for_subscribers(min(3.0, args.timeout)):
-            print(f"warning: nothing subscribes to {pub.key}: is the nlp node running? (see `snhi status`)",
-                  file=sys.stderr)
+        pub.wait_for_subscribers(3.0)
         time.sleep(0.3)  # our own task/status subscriptions reach the repliers too (declarations travel)
         pub.put(ins)
         print(f"said: {args.text!r} (instruction {ins.id})", flush=True)
@@ -75,4 +91,5 @@ def run(args: argparse.Namespace) -> int:
         if done["final"] is None:
             print(f"no final reply within {args.timeout:g} s", file=sys.stderr)
             return 1
-        return 0 if done["final"].state == messages.State.ARRIVED else 3
+        # idle is the end of a task stopped as asked ("go to the cafe... no, stop!")
+        return 0 if done["final"].state in (messages.State.ARRIVED, messages.State.IDLE) else 3

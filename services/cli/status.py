@@ -1,13 +1,10 @@
-"""`snhi status`: who is alive (liveliness tokens), their counters (stats queryables), and the latest
-Status each node published."""
+"""`snhi status`: who is alive (liveliness tokens), their counters and the latest Status each node
+published (stats queryables)."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import time
-
-import zenoh
 
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -17,39 +14,14 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     add_zenoh_args(parser)
     parser.add_argument("--all-robots", action="store_true", help="every robot on the network")
     parser.add_argument("--listen-for", type=float, default=1.0, metavar="S",
-                        help="how long to gather replies and status messages (default 1 s)")
+                        help="how long to gather the nodes and their replies (default 1 s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def gather(node: Node, robot: str, wait: float) -> dict:
-    """{"nodes": {"<robot>/<node>": {...stats, "status": ...}}} for every live node.
-
-    Liveliness comes from a subscriber with history (a one-shot liveliness get right after the
-    session opens can miss tokens the router has not told it about yet)."""
-    latest: dict[str, messages.Status] = {}  # "<robot>/<node>" -> its newest status
-    alive: dict[str, dict] = {}
-
-    def on_token(sample) -> None:
-        _, r, _, name = str(sample.key_expr).split("/", 3)
-        if sample.kind == zenoh.SampleKind.DELETE:
-            alive.pop(f"{r}/{name}", None)
-        elif name != node.name:
-            alive[f"{r}/{name}"] = {"robot": r, "node": name}
-
-    tokens = node.session.liveliness().declare_subscriber(keys.alive_all(robot), on_token, history=True)
-
-    def on_status(item) -> None:
-        key, payload, _ = item  # the key says whose status it is: two robots each have an "nlp"
-        try:
-            st = messages.decode(payload, messages.Status)
-        except messages.DecodeError:
-            return
-        latest[f"{key.split('/')[1]}/{st.node}"] = st
-
-    node.subscribe(keys.STATUS.key(robot) if robot != "*" else f"{keys.ROOT}/*/{keys.STATUS.suffix}", on_status)
-    end = time.monotonic() + wait / 2
-    while time.monotonic() < end:
-        node.spin_once(0.05)
+    """{"nodes": {"<robot>/<node>": {...stats, "status": ...}}} for every live node: who is alive
+    from the liveliness tokens, then each one's counters and last Status from its stats queryable."""
+    alive = {f"{r}/{name}": {"robot": r, "node": name} for r, name in node.live_nodes(robot, wait / 2)}
     for reply in node.session.get(keys.stats_all(robot), timeout=wait / 2):
         if not reply.ok:
             continue
@@ -60,12 +32,9 @@ def gather(node: Node, robot: str, wait: float) -> dict:
         entry = alive.get(f"{st.robot}/{st.node}")
         if entry is not None:
             entry.update(pid=st.pid, uptime=round(st.uptime, 1), counters=st.counters, rates=st.rates)
-    node.spin_once(0.0)
-    tokens.undeclare()
-    for entry in alive.values():
-        st = latest.get(f"{entry['robot']}/{entry['node']}")
-        if st is not None:
-            entry["status"] = {"state": st.state.value, "reason": st.reason, "task_id": st.task_id}
+            if st.status is not None:
+                entry["status"] = {"state": st.status.state.value, "reason": st.status.reason,
+                                   "task_id": st.status.task_id}
     return {"nodes": dict(sorted(alive.items()))}
 
 

@@ -13,7 +13,11 @@ import sys
 import time
 from pathlib import Path
 
+import zenoh
+
 from services.launcher.dataflow import DEFAULT_DATAFLOW, load_dataflow
+from shared.runtime import Node
+from shared.runtime.config import make_config
 
 PIDFILE = Path("run/up.json")
 
@@ -40,11 +44,31 @@ def _router_port(config_file: str) -> int | None:
 def _wait_port(port: int, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
+        if _port_open(port):
+            return True
         time.sleep(0.1)
     return False
+
+
+def running() -> dict | None:
+    """The state file of a `snhi up` still running here, or None."""
+    if not PIDFILE.exists():
+        return None
+    state = json.loads(PIDFILE.read_text())
+    return state if is_alive(state["pid"]) else None
+
+
+def is_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def _stop(children: list[tuple[str, subprocess.Popen]], grace: float = 5.0) -> None:
@@ -59,6 +83,41 @@ def _stop(children: list[tuple[str, subprocess.Popen]], grace: float = 5.0) -> N
                 p.wait()
 
 
+class _ReadyWatch:
+    """Prints "ready" once every node started has come up on the network (nlp and perception load
+    their models first). Its session opens when it can: on the GPU host, a client of the robot's
+    router, which may not be up yet."""
+
+    def __init__(self, robot: str, specs):
+        self.robot, self.started = robot, time.monotonic()
+        self.waiting = {spec.id for spec in specs}
+        self.config = next((spec.zenoh for spec in specs if spec.id != "router"), None)
+        self.node: Node | None = None
+        self.next_try = 0.0
+
+    def poll(self, wait: float) -> None:
+        """Look for `wait` s (or sleep it, once all are up)."""
+        if self.node is None and self.waiting and self.config and time.monotonic() >= self.next_try:
+            try:
+                self.node = Node("up", self.robot, make_config(self.config), log_level="warning")
+            except zenoh.ZError:
+                self.next_try = time.monotonic() + 2.0
+        if self.node is None or not self.waiting:
+            time.sleep(wait)
+            return
+        self.waiting -= {name for _, name in self.node.live_nodes(
+            wait=wait, until=lambda live: self.waiting <= {name for _, name in live})}
+        if not self.waiting:
+            print(f"snhi up: ready, every node is up ({time.monotonic() - self.started:.0f} s); "
+                  'try `just say "go to the cafe"`', flush=True)
+            self.close()  # its work is done: `snhi status` lists the dataflow's nodes only
+
+    def close(self) -> None:
+        if self.node is not None:
+            self.node.close()
+            self.node = None
+
+
 def run(args: argparse.Namespace) -> int:
     flow = load_dataflow(args.dataflow, args.profile)
     robot = args.robot or flow.robot
@@ -66,6 +125,17 @@ def run(args: argparse.Namespace) -> int:
     if not specs:
         print(f"snhi up: no nodes for host {args.host!r} in {args.dataflow}", file=sys.stderr)
         return 2
+    # a second dataflow on the same keys would mix with the first (two simulators, two navigators)
+    if (other := running()) is not None:
+        print(f"snhi up: already running (pid {other['pid']}, logs in {other['logdir']}/); "
+              "`just down` stops it", file=sys.stderr)
+        return 1
+    for spec in specs:
+        port = _router_port(spec.zenoh) if spec.id == "router" else None
+        if port and _port_open(port):
+            print(f"snhi up: port {port} is in use: another zenoh router, or a dataflow not started here, "
+                  "is running (`snhi status` lists its nodes)", file=sys.stderr)
+            return 1
     logdir = Path(args.logs) / time.strftime("%Y%m%d-%H%M%S")
     logdir.mkdir(parents=True, exist_ok=True)
     latest = Path(args.logs) / "latest"
@@ -78,18 +148,19 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stopping.__setitem__("flag", True))
 
     children: list[tuple[str, subprocess.Popen]] = []
+    watcher = None
     print(f"snhi up: robot {robot}, profile {args.profile}, host {args.host}; logs in {logdir}/", flush=True)
     try:
         for spec in specs:
-            cmd = [a.format(logdir=logdir, robot=robot) for a in spec.cmd]
-            if cmd[0] == "snhi":  # the snhi of this very install, wherever PATH points
-                cmd = [sys.executable, "-m", "services.cli"] + cmd[1:]
+            shown = [a.format(logdir=logdir, robot=robot) for a in spec.cmd]
+            # "snhi": the snhi of this very install, wherever PATH points
+            cmd = [sys.executable, "-m", "services.cli"] + shown[1:] if shown[0] == "snhi" else list(shown)
             cmd += ["--robot", robot, "--zenoh-config", spec.zenoh]
             log = open(logdir / f"{spec.id}.log", "ab")
             p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                  start_new_session=True)  # Ctrl-C reaches us, and we stop them in order
             children.append((spec.id, p))
-            print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(spec.cmd)}", flush=True)
+            print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(shown)}", flush=True)
             port = _router_port(spec.zenoh) if spec.id == "router" else None
             if port and not _wait_port(port, 10.0):
                 print(f"snhi up: the router did not open port {port}; see {logdir}/router.log", file=sys.stderr)
@@ -98,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         PIDFILE.write_text(json.dumps({"pid": os.getpid(), "logdir": str(logdir),
                                        "children": {n: p.pid for n, p in children}}))
         print("snhi up: running; Ctrl-C or `just down` stops everything", flush=True)
+        watcher = _ReadyWatch(robot, specs)
         exited: set[str] = set()
         while not stopping["flag"]:
             for name, p in children:
@@ -106,9 +178,11 @@ def run(args: argparse.Namespace) -> int:
                     print(f"snhi up: {name} exited with code {p.returncode}; see {logdir}/{name}.log", flush=True)
             if len(exited) == len(children):
                 return 1
-            time.sleep(0.2)
+            watcher.poll(0.2)
         return 0
     finally:
+        if watcher is not None:
+            watcher.close()
         _stop(children)
         if PIDFILE.exists() and json.loads(PIDFILE.read_text()).get("pid") == os.getpid():
             PIDFILE.unlink()

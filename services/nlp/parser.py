@@ -152,6 +152,11 @@ class Parser:
             if p.label != "constraint":
                 continue
             relation, matches = self.grounder.constraint_objects(p.text)
+            if not any(om.label for om in matches) and _negated(p.text) and _MOTION & set(words(p.text)):
+                # "don't go to the library", read as a constraint: no object of it is one the camera
+                # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
+                notes.append(f"ignored {p.text!r}: a goal said with a negation")
+                continue
             radius = self.grounder.radius(p.text)
             for om in matches:
                 constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))

@@ -727,7 +727,9 @@ def run(args) -> int:
     # spawn: each worker a fresh interpreter, not a fork of this one (which may hold torch's threads)
     with (ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) if args.jobs > 1
           else contextlib.nullcontext(_InProcess())) as pool:
-        pending = {u: pool.submit(_unit, args, *u) for u in units}
+        # the shield controllers' units take 2-3 times as long as the others: started first, none of them
+        # is left to run alone at the end while the other workers idle
+        pending = {u: pool.submit(_unit, args, *u) for u in sorted(units, key=lambda u: not u[1].startswith("shield"))}
         for s in scen:
             results[s] = {}
             for c in ctrls:

@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 
 from shared import keys, messages
-from shared.mcaplog import ReadResult, read_raw
+from shared.mcaplog import ReadResult, key_matches, read_raw, summarize
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
@@ -55,6 +56,21 @@ def restamp(payload: bytes, log_time: float, now: float, rate: float = 1.0) -> b
     return messages.encode(dataclasses.replace(msg, **moved))
 
 
+def mixed_keys(path: str, live: set[tuple[str, str]], patterns=None, to_robot: str | None = None) -> list[str]:
+    """The keys the replay would publish that a live node publishes as well, each with that node:
+    replayed, they would mix with its own (a live robot could move on a recorded command)."""
+    mixed = []
+    for key in summarize(path)["channels"]:
+        topic = keys.topic_for_key(key)
+        if topic is None or not key_matches(key, patterns):
+            continue
+        target = retarget(key, to_robot)
+        robot = target.split("/")[1]
+        if publishers := [p for p in topic.producers if (robot, p) in live]:
+            mixed.append(f"{target} (live: {', '.join(publishers)})")
+    return mixed
+
+
 def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patterns=None,
            to_robot: str | None = None, wait: float = 0.0, restamped: bool = False) -> int:
     """Publish the file's samples; returns how many. Stops early if the node is stopping.
@@ -93,6 +109,12 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
 def run(args: argparse.Namespace) -> int:
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
+        mixed = mixed_keys(args.file, node.live_nodes("*", wait=1.0), args.keys, args.to_robot)
+        if mixed:
+            print("snhi replay: nothing replayed: live nodes publish keys of this log, and the replay would mix "
+                  "with them:\n  " + "\n  ".join(mixed) + "\nstop them (`just down`), or leave their keys out "
+                  "with --keys", file=sys.stderr)
+            return 1
         sent = replay(node, args.file, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
                       wait=args.wait, restamped=args.restamp)
         node.log.info("replayed", path=args.file, messages=sent)

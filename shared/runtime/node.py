@@ -70,6 +70,7 @@ class Publisher:
 
     def __init__(self, node: "Node", key: str, name: str, express: bool, block: bool):
         self.key, self._name, self._node = key, name, node
+        self._status = keys.topic_for_key(key) is keys.STATUS
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._pub = node.session.declare_publisher(key, express=express, congestion_control=congestion)
 
@@ -86,6 +87,12 @@ class Publisher:
         payload = msg if isinstance(msg, (bytes, bytearray, memoryview)) else messages.encode(msg)
         self._pub.put(bytes(payload))
         self._node.counters.inc(f"{self._name}.sent")
+        if self._status:  # answered with the node's stats, for `snhi status`
+            try:
+                self._node.last_status = msg if isinstance(msg, messages.Status) else \
+                    messages.decode(bytes(payload), messages.Status)
+            except messages.DecodeError:
+                pass
 
 
 class _Subscription:
@@ -113,6 +120,7 @@ class Node:
         self._timers: list[list] = []  # [next_due, period, fn]
         self._declared: list = []
         self._last_warning: dict[str, float] = {}
+        self.last_status: messages.Status | None = None  # answered with the stats
         self.session = zenoh.open(config if config is not None else make_config())
         self._declared.append(self.session.liveliness().declare_token(keys.alive(robot, name)))
         self.queryable(keys.stats(robot, name), lambda _payload: self.stats())
@@ -293,7 +301,39 @@ class Node:
     def stats(self) -> messages.NodeStats:
         counts, rates = self.counters.snapshot()
         return messages.NodeStats(node=self.name, robot=self.robot, pid=os.getpid(),
-                                  uptime=time.time() - self.started, counters=counts, rates=rates)
+                                  uptime=time.time() - self.started, counters=counts, rates=rates,
+                                  status=self.last_status)
+
+    def live_nodes(self, robot: str | None = None, wait: float = 0.5, until=None) -> set[tuple[str, str]]:
+        """(robot, node) of every other live node of `robot` ("*": every robot; default: this node's),
+        from their liveliness tokens, gathered for `wait` s or until `until(live)` is true.
+
+        A subscriber with history rather than a one-shot get: a get right after the session opens
+        can miss tokens the router has not told it about yet."""
+        live: set[tuple[str, str]] = set()
+        lock = threading.Lock()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            _, r, _, name = str(sample.key_expr).split("/", 3)
+            with lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    live.discard((r, name))
+                elif (r, name) != (self.robot, self.name):
+                    live.add((r, name))
+
+        tokens = self.session.liveliness().declare_subscriber(keys.alive_all(robot or self.robot), on_token,
+                                                              history=True)
+        try:
+            end = time.monotonic() + wait
+            while time.monotonic() < end:
+                with lock:
+                    if until is not None and until(live):
+                        break
+                time.sleep(0.05)
+        finally:
+            tokens.undeclare()
+        with lock:
+            return set(live)
 
     def warn_limited(self, what: str, event: str, **fields) -> None:
         """A warning at most once a second per `what`, so a flood of bad input cannot flood the log."""
