@@ -80,14 +80,41 @@ def encode_rgbd(rgbd, frame_id: int, stamp: float, *, quality: int = JPEG_QUALIT
         base_pose=[float(v) for v in rgbd.robot_pose], depth_scale=float(depth_scale), stamp=float(stamp))
 
 
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def declared_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) a PNG or JPEG says it has, from its header, without decoding it (None: not
+    found). A few hundred kB of PNG can decode to gigabytes: check the size first."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR" and len(data) >= 24:
+        return int.from_bytes(data[20:24], "big"), int.from_bytes(data[16:20], "big")
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 <= len(data) and data[i] == 0xFF:
+        marker = data[i + 1]
+        if marker in _JPEG_SOF:  # start of frame: length, precision, height, width
+            return int.from_bytes(data[i + 5:i + 7], "big"), int.from_bytes(data[i + 7:i + 9], "big")
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        i += 2 + int.from_bytes(data[i + 2:i + 4], "big")  # any other segment: skip it by its length
+    return None
+
+
 def decode_rgbd(frame: messages.RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
     """An RGBDFrame -> (colour (H, W, 3) uint8 RGB, depth (H, W) float32 metres, 0 = no return).
 
-    Raises ValueError when an image does not decode or its size is not the frame's width x height.
+    Raises ValueError when an image does not decode or its size is not the frame's width x height
+    (checked on the headers before decoding, and again after).
     """
+    want = (frame.height, frame.width)
+    for name, data in (("colour", frame.color_jpeg), ("depth", frame.depth_png)):
+        size = declared_size(bytes(data[:65536]))
+        if size is not None and size != want:
+            raise ValueError(f"the {name} image is {size}, the frame says {want}")
     color = decode_color(frame.color_jpeg)
     depth = decode_depth(frame.depth_png, frame.depth_scale)
-    want = (frame.height, frame.width)
     if color.shape[:2] != want or depth.shape != want:
         raise ValueError(f"images are {color.shape[:2]} / {depth.shape}, the frame says {want}")
     return color, depth

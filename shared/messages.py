@@ -96,6 +96,19 @@ class Task:
     active: bool = True  # False: the task was cancelled ("stop")
     stamp: float = field(default_factory=now)
 
+    MAX_RADIUS = 50.0  # m: a constraint's a beyond this is no zone round an object but a typo
+
+    def problem(self) -> str | None:
+        """Why the robot cannot act on this task (None: it can): every node that acts on it checks."""
+        if not self.active:
+            return None  # a cancel needs no goal
+        if len(self.goal_xy) != 2 or not all(math.isfinite(v) for v in self.goal_xy):
+            return f"task {self.task_id} has no usable goal {self.goal_xy!r}"
+        for c in self.constraints:
+            if not (math.isfinite(c.radius) and 0 < c.radius <= self.MAX_RADIUS):
+                return f"task {self.task_id}: constraint {c.id} ({c.label}) has radius {c.radius}, not in (0, {self.MAX_RADIUS:g}] m"
+        return None
+
 
 @dataclass
 class GroundedObject:

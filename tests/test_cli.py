@@ -50,6 +50,9 @@ def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
             if not status_first:
                 task_pub.put(task)
             status_pub.put(messages.Status(node="onboard", state=messages.State.NAVIGATING, task_id="t7"))
+            # someone else says something that is refused while our task goes on: not our end
+            status_pub.put(messages.Status(node="nlp", state=messages.State.FAILED, task_id="t7",
+                                           instruction_id="other", reason="unknown goal 'moon'"))
             status_pub.put(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t7",
                                            reason="within 0.3 m of cafe"))
             if status_first:

@@ -29,8 +29,8 @@ def test_supervisor_lets_a_healthy_robot_drive():
     (dict(scan=None, scan_stamp=None), "no scan yet", False),
     (dict(odom_stamp=9.0), "odometry stale", False),
     (dict(odom_stamp=None), "no odometry yet", False),
-    (dict(has_constraints=True, constraints_stamp=None), "constraints stale: stopped", True),
-    (dict(has_constraints=True, constraints_stamp=2.0), "constraints stale: stopped", True),
+    (dict(has_constraints=True, constraints_stamp=None), "constraints stale: turning in place only", True),
+    (dict(has_constraints=True, constraints_stamp=2.0), "constraints stale: turning in place only", True),
 ])
 def test_supervisor_stops(over, reason, turn):
     v = check(SafetySupervisor(), **over)

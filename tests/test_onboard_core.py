@@ -252,7 +252,7 @@ def test_missing_constraints_stop_then_block(campus):
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         assert out.cmd.v == 0.0  # perception never answered: no driving blind
         reasons += [out.status.reason] if out.status else []
-    assert "constraints stale: stopped" in reasons[0]
+    assert "constraints stale: turning in place only" in reasons[0]
     assert st.mode == m.State.BLOCKED and "no progress" in st.reason
 
 

@@ -81,11 +81,33 @@ def test_odometry_outside_the_map_frame_is_not_navigated_on(campus):
     assert out.cmd.v == 0.0 and "map-frame pose" in st.reason
 
 
+def test_odometry_absurdly_far_from_the_map_is_rejected(campus):
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy)))
+    st, out = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=1e18, y=1e18, yaw=0.0, stamp=0.0)))
+    assert out.rejected == ["odom: a pose more than 100000 m from the map origin"] and st.odom is None
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))  # and the cycle runs (it used to raise)
+    assert out.cmd.v == 0.0
+
+
 def test_a_task_without_a_usable_goal_fails_and_does_not_move(campus):
     st = core.make_state(campus.static_occupancy)
     bad = m.Task(task_id="t9", revision=1, goal_place="", goal_xy=[float("nan"), 1.0], stamp=0.0)
     st, _ = core.step(st, core.Inputs(now=0.0, task=bad))
     assert st.mode == m.State.FAILED and st.task is None
+
+
+@pytest.mark.parametrize("radius", [float("nan"), float("inf"), 0.0, -1.0, 1e6])
+def test_a_task_with_an_unusable_constraint_radius_fails_and_does_not_move(campus, radius):
+    """A zone of radius nan would be dropped object by object while the robot drives (found in review)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
+    st = core.make_state(campus.static_occupancy)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=radius)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy, [person])))
+    assert st.mode == m.State.FAILED and st.task is None and "constraint 0 (person) has radius" in st.reason
+    for k in range(20):
+        st, out = _cycle(st, sim, 0.1 * k)
+        assert out.cmd.v == 0.0 and out.cmd.w == 0.0
 
 
 def test_astar_escape_never_crosses_a_wall():
@@ -207,3 +229,25 @@ def test_a_start_with_no_free_cell_nearby_is_blocked_not_failed():
     st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=1.0, y=2.5, yaw=0.0, stamp=0.0)))
     st, out = core.step(st, core.Inputs(now=0.0, tick=True))
     assert st.mode == m.State.BLOCKED and out.cmd.v == 0.0  # retried after blocked_retry, not given up
+
+
+@pytest.mark.parametrize("message", ["all objects unusable", "no task id"])
+def test_perception_words_the_navigator_cannot_use_do_not_release_it(campus, message):
+    """Constraints whose every object is rejected, or that name no task, are not perception's word
+    on this task: the robot waits as if perception were silent (found in review)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
+    st = core.make_state(campus.static_occupancy)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy, [person])))
+    x, y, _ = campus.robot_start
+    for k in range(40):
+        t = 0.1 * k
+        if message == "all objects unusable":
+            objects = [m.GroundedObject(constraint_id=0, label="person", x=float("nan"), y=y, radius=0.8, confidence=0.9)]
+            msg = m.GroundedObjects(task_id="t1", frame_stamp=t, objects=objects)
+        else:
+            msg = m.GroundedObjects(task_id="", frame_stamp=t)
+        st, _ = core.step(st, core.Inputs(now=t, constraints=msg))
+        st, out = _cycle(st, sim, t)
+        assert out.cmd.v == 0.0, (k, st.reason)
+    assert st.constraints_stamp is None and "constraints stale" in st.reason

@@ -32,9 +32,9 @@ def views():
     return v
 
 
-def task(constraints=True, task_id="t1"):
+def task(constraints=True, task_id="t1", radius=1.0):
     cs = [messages.Constraint(id=0, phrase="keep away from the people", object="the people", label="person",
-                              radius=1.0)] if constraints else []
+                              radius=radius)] if constraints else []
     return messages.Task(task_id=task_id, revision=0, goal_place="cafe", goal_xy=[31.1, 26.0], constraints=cs)
 
 
@@ -112,12 +112,24 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_rgbd(dataclasses.replace(good, camera_to_base=np.eye(3)))
         p.on_rgbd(dataclasses.replace(good, stamp=time.time() + 1e6))  # it would reset the tracker
         p.on_rgbd(dataclasses.replace(good, stamp=float("nan")))
-        assert sent.get("rgbd.bad_stamp") == 2
+        p.on_rgbd(dataclasses.replace(good, stamp=time.time() - 60.0))  # says nothing of where people are now
+        for scale in (float("nan"), 0.0, -1.0, float("inf")):  # every depth would read 0: "nobody seen"
+            p.on_rgbd(dataclasses.replace(good, depth_scale=scale))
+        # a PNG whose header says 20000 x 20000 (a few hundred kB can decode to gigabytes): refused on
+        # the header, before decoding
+        bomb = bytearray(good.depth_png)
+        bomb[16:24] = (20000).to_bytes(4, "big") * 2
+        p.on_rgbd(dataclasses.replace(good, depth_png=bytes(bomb)))
+        assert sent.get("rgbd.bad_stamp") == 3
+        assert sent.get("rgbd.bad_depth_scale") == 4
         assert sent.get("rgbd.corrupt") == 2
-        assert sent.get("rgbd.size_mismatch") == 1
+        assert sent.get("rgbd.size_mismatch") == 2
         assert sent.get("rgbd.bad_intrinsics") == 2
         assert sent.get("rgbd.bad_pose") == 2
         assert sent.get("frames.processed") == 0
+        # a task no node can act on (a zone of radius nan): refused, nothing is grounded for it
+        p.on_task(task(radius=float("nan")))
+        assert sent.get("task.rejected") == 1 and p.task is None
         # an empty task: counted, and nothing goes out on constraints
         p.on_task(task(constraints=False))
         assert sent.get("task.empty") == 1

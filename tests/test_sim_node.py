@@ -69,6 +69,15 @@ def test_images_round_trip():
         images.decode_rgbd(messages.RGBDFrame(**{**frame.__dict__, "width": w + 1}))
 
 
+@pytest.mark.parametrize("ext, shape", [(".png", (37, 53)), (".jpg", (41, 29, 3)), (".jpg", (480, 640, 3))])
+def test_image_headers_give_their_size_without_decoding(ext, shape):
+    import cv2
+
+    data = cv2.imencode(ext, np.zeros(shape, np.uint16 if ext == ".png" else np.uint8))[1].tobytes()
+    assert images.declared_size(data) == shape[:2]
+    assert images.declared_size(data[:10]) is None and images.declared_size(b"not an image at all") is None
+
+
 def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
     sim = router.spawn("sim", "--world", world, "--rgbd-rate", "2", "--truth-rate", "5", "--cmd-timeout", "0.5")
     try:

@@ -51,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
                     on_status(st)
 
         def on_status(st: messages.Status) -> None:
+            if st.instruction_id and st.instruction_id != ins.id:
+                return  # a reply to someone else's instruction, even about our task ("go to the moon": refused)
             if st.instruction_id != ins.id and st.task_id not in task_ids:
                 if st.task_id and len(early) < 64:
                     kept = early.setdefault(st.task_id, [])

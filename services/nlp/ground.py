@@ -153,6 +153,16 @@ class Grounder:
                 out.append(text)
         return out or [phrase.lower()]
 
+    def places_named(self, phrase: str) -> list[str]:
+        """The places of this map a phrase names word for word, in the order of their longest forms."""
+        low = " " + " ".join(words(phrase)) + " "
+        named = []
+        for i, form in sorted(self._forms, key=lambda f: -len(f[1])):
+            if f" {form} " in low:
+                low = low.replace(f" {form} ", " | ")  # "post office" is not also an "office"
+                named += [self.places[i].name] if self.places[i].name not in named else []
+        return named
+
     def ground_goal(self, phrase: str) -> GoalMatch:
         if not self.places:
             return GoalMatch(None, None, 0.0, phrase)

@@ -25,6 +25,8 @@ _STOP_TRIGGERS = {"stop", "cancel", "halt", "abort", "freeze"}
 _STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move")
 _LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
 _NEGATIONS = {"not", "never", "don't", "dont"}
+# said after a goal, these take the whole instruction back: "go to the cafe, just kidding"
+_RETRACTIONS = ("just kidding", "only kidding", "kidding", "scratch that", "ignore that", "don't", "dont", "do not")
 _MOTION = {"go", "head", "take", "drive", "move", "walk", "come", "navigate", "bring", "get", "proceed", "travel",
            "run", "return", "find", "lead", "roll"}
 
@@ -35,7 +37,12 @@ def _negated(phrase: str) -> bool:
     bins")."""
     ws = words(phrase)
     verb = next((i for i, w in enumerate(ws) if w in _MOTION), len(ws))
-    return bool(_NEGATIONS & set(ws[:verb]))
+    return bool(_NEGATIONS & set(ws[:verb + 2]))  # also straight after it: "go not to the library"
+
+
+def _retraction(phrase: str) -> bool:
+    """A phrase that is only a take-back: "just kidding", "no, don't", "scratch that"."""
+    return " ".join(w for w in words(phrase) if w not in _LEAD_INS) in _RETRACTIONS
 
 
 def is_stop(phrase: str, place_forms: list[str] = ()) -> bool:
@@ -138,12 +145,17 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "goal":
                 goals.append((i, p))
-        goal, unknown, at = None, None, -1
+        goal, unknown, at, doubt = None, None, -1, ""
         if goals:
             at, g = max(goals, key=lambda ip: ip[1].p)
             notes += [f"ignored the goal {p.text!r}: one goal at a time" for _, p in goals if p is not g]
+            named = self.grounder.places_named(g.text)
             m = self.grounder.ground_goal(g.text)
-            if m.place is None:
+            if len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
+                doubt = f"which place? {g.text!r} names {' and '.join(named)}: say one"
+            elif any(_retraction(p.text) for p in phrases[at + 1:]):
+                doubt = f"taken back: {next(p.text for p in phrases[at + 1:] if _retraction(p.text))!r}"
+            elif m.place is None:
                 unknown = m.said
             else:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
@@ -164,6 +176,8 @@ class Parser:
             kind, reason = "task", ""
         elif stops:  # "go to the cafe... no, stop!", and "stop, go to the moon": stop
             kind, reason = "stop", ""
+        elif doubt:
+            kind, reason = "none", f"not acted on: {doubt}"
         elif unknown is not None:
             kind, reason = "none", f"unknown goal {unknown!r}: known places are {', '.join(known)}"
         elif constraints:

@@ -251,7 +251,7 @@ class SafetySupervisor:
         if has_constraints:
             age = math.inf if constraints_stamp is None else now - constraints_stamp
             if age > cfg.constraints_stop_after:
-                return Verdict(0.0, True, "constraints stale: stopped")
+                return Verdict(0.0, True, "constraints stale: turning in place only")
             if age > cfg.constraints_slow_after:
                 return Verdict(cfg.slow_factor, True, "constraints stale: slowing")
         r = np.asarray(scan, np.float64)

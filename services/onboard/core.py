@@ -129,8 +129,8 @@ def _finite(*values) -> bool:
 
 
 def _on_task(s: State, task: m.Task) -> None:
-    if task.active and (len(task.goal_xy) != 2 or not _finite(*task.goal_xy)):
-        s.mode, s.reason = m.State.FAILED, f"task {task.task_id} has no usable goal {task.goal_xy!r}"
+    if (problem := task.problem()) is not None:
+        s.mode, s.reason = m.State.FAILED, problem
         s.task, s.path, s.plan_for = None, None, None
         return
     if s.task is not None and task.task_id == s.task.task_id and task.revision < s.task.revision:
@@ -149,19 +149,24 @@ def _on_task(s: State, task: m.Task) -> None:
 
 MAX_OBJECT_COORD = 1e5  # m from the map origin: far beyond any map, far below the costmap's overflow
 MAX_OBJECT_SPEED = 20.0  # m/s
-MAX_OBJECT_RADIUS = 50.0  # m
+MAX_OBJECT_RADIUS = m.Task.MAX_RADIUS  # m
+MAX_OBJECTS = 500  # in one frame: the detectors keep at most 100 detections
 
 
 def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
-    """Returns why (part of) the message was dropped, if it was."""
-    if s.task is not None and msg.task_id and msg.task_id != s.task.task_id:
-        return None  # perception still answering an older task
+    """Returns why (part of) the message was dropped, if it was.
+
+    Only a message about the current task with every object usable counts as perception's fresh
+    word (the supervisor's "constraints fresh"): one with a rejected object may hide a person."""
+    if s.task is None or msg.task_id != s.task.task_id:
+        return None  # perception still answering an older task (or a message for no task at all)
     if msg.frame != "map":
         return None  # the planner works in the map frame only
     if not _finite(msg.frame_stamp):
         return "constraints: frame_stamp is not a finite number"
+    if len(msg.objects) > MAX_OBJECTS:
+        return f"constraints: {len(msg.objects)} objects in one frame, more than {MAX_OBJECTS}"
     stamp = min(msg.frame_stamp, now)  # a stamp from the future counts as now (or it would never expire)
-    s.constraints_stamp = stamp
     bad = 0
     for i, o in enumerate(msg.objects):
         if not (_finite(o.x, o.y, o.vx, o.vy, o.radius) and 0 < o.radius <= MAX_OBJECT_RADIUS
@@ -170,6 +175,8 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
             continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
         s.discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
+    if not bad:
+        s.constraints_stamp = stamp
     _forget_old_discs(s, now)
     return (f"constraints: {bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "
             f"{MAX_OBJECT_SPEED:.0f} m/s and a radius in (0, {MAX_OBJECT_RADIUS:.0f}] m") if bad else None
@@ -433,11 +440,13 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
     if inputs.odom is not None:  # first: scans that come with it were taken at its pose
         odom = inputs.odom
-        if _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
+        if not _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
+            out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
+        elif max(abs(odom.x), abs(odom.y)) > MAX_OBJECT_COORD:  # 1e18 m: no cell of any grid, planning fails
+            out.rejected.append(f"odom: a pose more than {MAX_OBJECT_COORD:.0f} m from the map origin")
+        else:
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom
-        else:
-            out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
     if inputs.rear_scan is not None:
         out.rejected.append(_on_rear_scan(s, inputs.rear_scan, inputs.now))
     if inputs.scan is not None:

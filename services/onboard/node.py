@@ -28,6 +28,7 @@ from shared.world import load_world
 
 INPUTS = {keys.TASK: "task", keys.CONSTRAINTS: "constraints", keys.SCAN: "scan", keys.SCAN_REAR: "rear_scan",
           keys.ODOM: "odom"}
+MAX_INPUT_BYTES = 1 << 20  # each input is a few kB; decoding 13 MB would hold the control loop for seconds
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -79,6 +80,11 @@ class Onboard:
     def on_input(self, item) -> None:
         key, payload, received = item
         topic = keys.topic_for_key(key)
+        if len(payload) > MAX_INPUT_BYTES:
+            self.node.counters.inc(f"{topic.suffix}.oversized")
+            self.node.warn_limited(f"{topic.suffix}.oversized", "dropped an oversized sample", key=key,
+                                   size=len(payload))
+            return
         try:
             msg = messages.decode(payload, topic.type)
         except messages.DecodeError as e:

@@ -39,6 +39,8 @@ from .tracking import Tracker
 # s a frame's stamp may be ahead of this host's clock: two hosts' clocks agree better than this, and
 # a frame from further ahead would send the tracker's clock forward and reset every track
 FUTURE_STAMP_S = 1.0
+MAX_FRAME_AGE_S = 10.0  # an older frame says nothing of where people are now (the navigator stops after 6 s)
+MAX_DEPTH_SCALE = 1.0  # m per depth unit (1 mm is usual)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -75,9 +77,12 @@ class Perception:
 
     def drop(self, what: str, **fields) -> None:
         self.node.counters.inc(what)
-        self.node.warn_limited(what, "dropped frame", reason=what, **fields)
+        self.node.warn_limited(what, "dropped", reason=what, **fields)
 
     def on_task(self, task: messages.Task) -> None:
+        if (problem := task.problem()) is not None:  # the navigator refuses it too: ground nothing for it
+            self.task = None
+            return self.drop("task.rejected", problem=problem)
         if not task.active:
             self.task = None
             self.node.log.info("task cancelled", task_id=task.task_id)
@@ -98,7 +103,10 @@ class Perception:
                 or not np.isfinite(np.asarray(frame.base_pose[:3], float)).all():
             return self.drop("rgbd.bad_pose")
         cam = cam.reshape(4, 4)
-        if not (np.isfinite(frame.stamp) and frame.stamp <= time.time() + FUTURE_STAMP_S):
+        if not (np.isfinite(frame.depth_scale) and 0 < frame.depth_scale <= MAX_DEPTH_SCALE):
+            return self.drop("rgbd.bad_depth_scale", depth_scale=frame.depth_scale)  # or every depth reads 0: "nobody"
+        age = time.time() - frame.stamp
+        if not (np.isfinite(frame.stamp) and -FUTURE_STAMP_S <= age <= MAX_FRAME_AGE_S):
             return self.drop("rgbd.bad_stamp", stamp=frame.stamp)
         try:
             color, depth = decode_rgbd(frame)
