@@ -195,6 +195,13 @@ def test_a_goal_taken_back_or_left_open_is_not_acted_on(parser, text, why):
     assert task is None and status.state == messages.State.FAILED
 
 
+def test_a_zone_radius_out_of_range_is_kept_in_range_and_the_reply_says_so(parser):
+    p = parser.parse("go to the cafe and keep 100 m away from people")
+    assert p.kind == "task" and [c.radius for c in p.constraints] == [5.0]
+    _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
+    assert "100 m said, 5 m kept (a zone is 0.3 to 5 m)" in status.reason
+
+
 def test_a_negation_after_the_goal_verb_is_part_of_a_constraint(parser):
     assert parser.parse("can you go to the cafe not near the dogs").goal["place"] == "cafe"
 

@@ -110,6 +110,7 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_rgbd(dataclasses.replace(good, fy=float("nan")))
         p.on_rgbd(dataclasses.replace(good, base_pose=[1.0]))
         p.on_rgbd(dataclasses.replace(good, camera_to_base=np.eye(3)))
+        p.on_rgbd(dataclasses.replace(good, camera_to_base=np.full((4, 4), "x")))
         p.on_rgbd(dataclasses.replace(good, stamp=time.time() + 1e6))  # it would reset the tracker
         p.on_rgbd(dataclasses.replace(good, stamp=float("nan")))
         p.on_rgbd(dataclasses.replace(good, stamp=time.time() - 60.0))  # says nothing of where people are now
@@ -125,7 +126,7 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         assert sent.get("rgbd.corrupt") == 2
         assert sent.get("rgbd.size_mismatch") == 2
         assert sent.get("rgbd.bad_intrinsics") == 2
-        assert sent.get("rgbd.bad_pose") == 2
+        assert sent.get("rgbd.bad_pose") == 3
         assert sent.get("frames.processed") == 0
         # a task no node can act on (a zone of radius nan): refused, nothing is grounded for it
         p.on_task(task(radius=float("nan")))

@@ -71,6 +71,7 @@ _OBJECT_STOP = {"in", "on", "at", "near", "by", "with", "over", "under", "behind
 _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange pink purple big small large little tiny
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
+MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
 _DISTANCE = re.compile(r"(\d+(?:\.\d+)?)\s*(m|metres|meters|metre|meter|feet|foot|ft)\b")
 
 
@@ -264,13 +265,15 @@ class Grounder:
         return relation, [ObjectMatch(obj, label, 1.0, "lexicon") for obj, label in known] + \
             [ObjectMatch(o, None, 0.0, "none") for o in rest]
 
-    def radius(self, phrase: str) -> float:
+    def radius(self, phrase: str) -> tuple[float, float | None]:
+        """(the zone's radius a in m, the distance said when a had to be brought into 0.3-5 m)."""
         low = " " + " ".join(words(phrase)) + " "
         m = _DISTANCE.search(phrase.lower())
         if m:
             value = float(m.group(1)) * (0.3048 if m.group(2) in ("feet", "foot", "ft") else 1.0)
-            return float(np.clip(value, 0.3, 5.0))
-        return FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS
+            a = float(np.clip(value, MIN_RADIUS, MAX_RADIUS))
+            return a, (value if a != value else None)
+        return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None
 
     def ground_objects(self, objects: list[str]) -> list[ObjectMatch]:
         out: list[ObjectMatch | None] = []

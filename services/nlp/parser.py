@@ -169,7 +169,9 @@ class Parser:
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
                 continue
-            radius = self.grounder.radius(p.text)
+            radius, said = self.grounder.radius(p.text)
+            if said is not None:
+                notes.append(f"{said:g} m said, {radius:g} m kept (a zone is 0.3 to 5 m)")
             for om in matches:
                 constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))
         if goal is not None and not any(i > at for i in stops):  # "stop, go to the kitchen instead": a new task

@@ -98,9 +98,11 @@ class Perception:
         t0 = time.time()
         if not (np.isfinite([frame.fx, frame.fy, frame.cx, frame.cy]).all() and frame.fx > 0 and frame.fy > 0):
             return self.drop("rgbd.bad_intrinsics", fx=frame.fx, fy=frame.fy)
-        cam = np.asarray(frame.camera_to_base, np.float64)
-        if cam.size != 16 or len(frame.base_pose) < 3 or not np.isfinite(cam).all() \
-                or not np.isfinite(np.asarray(frame.base_pose[:3], float)).all():
+        try:
+            cam, base = np.asarray(frame.camera_to_base, np.float64), np.asarray(frame.base_pose[:3], np.float64)
+        except (TypeError, ValueError):  # an array of strings, say
+            return self.drop("rgbd.bad_pose")
+        if cam.size != 16 or base.size < 3 or not np.isfinite(cam).all() or not np.isfinite(base).all():
             return self.drop("rgbd.bad_pose")
         cam = cam.reshape(4, 4)
         if not (np.isfinite(frame.depth_scale) and 0 < frame.depth_scale <= MAX_DEPTH_SCALE):
