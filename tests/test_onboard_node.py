@@ -70,3 +70,22 @@ def test_node_records_and_replays_to_the_same_commands(router, tmp_path):
     assert len(pairs) >= 20
     assert [(a.v, a.w) for a, _ in pairs] == [(b.v, b.w) for _, b in pairs]
     assert any(a.v > 0 for a, _ in pairs)
+
+
+def test_every_malformed_or_oversized_input_is_counted_also_on_keep_newest_keys(router):
+    """Decoded on zenoh's thread: a bad sample a newer one replaces is still counted, and one of
+    13 MB never reaches the control loop (found in review)."""
+    world = load_world("campus")
+    args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3)
+    with router.node("onboard") as nav, router.node("driver") as drv:
+        onboard_node.Onboard(nav, core.make_state(world.static_occupancy, onboard_node.nav_config(args)), None)
+        pubs = {t: drv.publisher(t) for t in (keys.ODOM, keys.CONSTRAINTS)}
+        assert all(p.wait_for_subscribers(10.0) for p in pubs.values())
+        for _ in range(3):  # back to back: the keep-newest queue keeps only the last
+            pubs[keys.ODOM].put(b"\x00 not msgpack")
+        pubs[keys.CONSTRAINTS].put(b"\x00" * (onboard_node.MAX_INPUT_BYTES + 1))
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and nav.counters.get("odom.malformed") + nav.counters.get(
+                "constraints.malformed") < 4:
+            time.sleep(0.05)
+        assert nav.counters.get("odom.malformed") == 3 and nav.counters.get("constraints.malformed") == 1

@@ -14,6 +14,7 @@ Every sample it handles and every record it sends goes into one MCAP file, in th
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
@@ -29,6 +30,14 @@ from shared.world import load_world
 INPUTS = {keys.TASK: "task", keys.CONSTRAINTS: "constraints", keys.SCAN: "scan", keys.SCAN_REAR: "rear_scan",
           keys.ODOM: "odom"}
 MAX_INPUT_BYTES = 1 << 20  # each input is a few kB; decoding 13 MB would hold the control loop for seconds
+
+
+def decode_input(topic: keys.Topic, payload: bytes) -> tuple[bytes, object]:
+    """(the payload, to record, and its record). Runs on zenoh's thread, before a keep-newest
+    subscription drops a sample: every malformed one is counted, and a huge one never reaches the loop."""
+    if len(payload) > MAX_INPUT_BYTES:
+        raise messages.DecodeError(f"{len(payload)} bytes, more than the {MAX_INPUT_BYTES} an input may have")
+    return payload, messages.decode(payload, topic.type)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -61,8 +70,8 @@ class Onboard:
         self.last_status: messages.Status | None = None
         self.last_grid = None
         for topic in INPUTS:
-            node.subscribe(node.key(topic), self.on_input, latest=topic in (keys.SCAN, keys.SCAN_REAR, keys.ODOM),
-                           name=topic.suffix)
+            node.subscribe(topic, functools.partial(self.on_input, topic), decode=functools.partial(decode_input, topic),
+                           latest=topic in (keys.SCAN, keys.SCAN_REAR, keys.ODOM), name=topic.suffix)
 
     def _record(self, key: str, payload: bytes, t: float) -> None:
         if self.writer is not None:
@@ -77,20 +86,9 @@ class Onboard:
         self._record(self.node.key(topic), payload, t)
         self.pubs[topic].put(payload)
 
-    def on_input(self, item) -> None:
-        key, payload, received = item
-        topic = keys.topic_for_key(key)
-        if len(payload) > MAX_INPUT_BYTES:
-            self.node.counters.inc(f"{topic.suffix}.oversized")
-            self.node.warn_limited(f"{topic.suffix}.oversized", "dropped an oversized sample", key=key,
-                                   size=len(payload))
-            return
-        try:
-            msg = messages.decode(payload, topic.type)
-        except messages.DecodeError as e:
-            self.node.counters.inc(f"{topic.suffix}.malformed")
-            self.node.warn_limited(topic.suffix, "dropped malformed sample", key=key, error=str(e))
-            return
+    def on_input(self, topic: keys.Topic, item: tuple[bytes, object]) -> None:
+        payload, msg = item
+        key = self.node.key(topic)
         now = time.time()
         self._record(key, payload, now)  # before the step: replay must see an input even if it fails
         self.state, out = core.step(self.state, core.Inputs(now=now, **{INPUTS[topic]: msg}))
