@@ -266,7 +266,7 @@ class Grounder:
             [ObjectMatch(o, None, 0.0, "none") for o in rest]
 
     def radius(self, phrase: str) -> tuple[float, float | None]:
-        """(the zone's radius a in m, the distance said when a had to be brought into 0.3-5 m)."""
+        """(the zone's radius a in m, the distance said when a had to be brought into MIN-MAX_RADIUS)."""
         low = " " + " ".join(words(phrase)) + " "
         m = _DISTANCE.search(phrase.lower())
         if m:

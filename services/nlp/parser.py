@@ -13,7 +13,7 @@ from pathlib import Path
 
 from services.nlp import model
 from services.nlp.embed import Embedder
-from services.nlp.ground import Grounder
+from services.nlp.ground import MAX_RADIUS, MIN_RADIUS, Grounder
 from services.nlp.split import split_phrases
 from services.nlp.text import words
 from shared import messages
@@ -171,7 +171,7 @@ class Parser:
                 continue
             radius, said = self.grounder.radius(p.text)
             if said is not None:
-                notes.append(f"{said:g} m said, {radius:g} m kept (a zone is 0.3 to 5 m)")
+                notes.append(f"{said:g} m said, {radius:g} m kept (a zone is {MIN_RADIUS:g} to {MAX_RADIUS:g} m)")
             for om in matches:
                 constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))
         if goal is not None and not any(i > at for i in stops):  # "stop, go to the kitchen instead": a new task
