@@ -11,6 +11,7 @@ default:
     @just --list
 
 # start every node of deploy/dataflow.yaml on this machine (Ctrl-C or `just down` stops them)
+[no-exit-message]
 up *ARGS:
     snhi up "$@"
 

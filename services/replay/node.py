@@ -89,7 +89,8 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
         pub = publishers.get(key)
         if pub is None:
             pub = publishers[key] = node.publisher(key, block=True)  # a replay loses nothing
-            pub.wait_for_subscribers(max(0.0, deadline - time.monotonic()))
+            if not pub.wait_for_subscribers(max(0.0, deadline - time.monotonic())):
+                node.log.warning("nothing subscribes to this key (yet): its samples may reach no one", key=key)
         if not fast:
             if t0_log is None:
                 t0_log, t0_wall = sample.log_time, time.monotonic()
