@@ -195,6 +195,15 @@ def test_a_goal_taken_back_or_left_open_is_not_acted_on(parser, text, why):
     assert task is None and status.state == messages.State.FAILED
 
 
+@pytest.mark.parametrize("text, place", [("go to the cafe, no, the school", "school"),
+                                         ("take me to the cafe, sorry, I mean the lift", "lift"),
+                                         ("go to the school no wait the lift", "lift"),
+                                         ("go to the cafe or rather the school", "school")])
+def test_a_correction_names_the_place_meant(parser, text, place):
+    p = parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == place, (p.kind, p.goal, p.reason)
+
+
 def test_a_zone_radius_out_of_range_is_kept_in_range_and_the_reply_says_so(parser):
     p = parser.parse("go to the cafe and keep 100 m away from people")
     assert p.kind == "task" and [c.radius for c in p.constraints] == [5.0]

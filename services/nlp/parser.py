@@ -40,6 +40,17 @@ def _negated(phrase: str) -> bool:
     return bool(_NEGATIONS & set(ws[:verb + 2]))  # also straight after it: "go not to the library"
 
 
+_CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "or rather")
+
+
+def _after_correction(phrase: str) -> str | None:
+    """The words after the last correction cue of a phrase ("go to the garden no wait the fountain":
+    "the fountain"), or None if it has none."""
+    ws = words(phrase)
+    ends = [i + len(c.split()) for i in range(len(ws)) for c in _CORRECTIONS if ws[i:i + len(c.split())] == c.split()]
+    return " ".join(ws[max(ends):]) if ends else None
+
+
 def _retraction(phrase: str) -> bool:
     """A phrase that is only a take-back: "just kidding", "no, don't", "scratch that"."""
     return " ".join(w for w in words(phrase) if w not in _LEAD_INS) in _RETRACTIONS
@@ -150,7 +161,13 @@ class Parser:
             at, g = max(goals, key=lambda ip: ip[1].p)
             notes += [f"ignored the goal {p.text!r}: one goal at a time" for _, p in goals if p is not g]
             named = self.grounder.places_named(g.text)
-            m = self.grounder.ground_goal(g.text)
+            # a correction names the place meant: "go to the cafe, no, the library", "the garden no wait the fountain"
+            said = g.text
+            for p in [g] + phrases[at + 1:]:
+                rest = _after_correction(p.text) if p is g or p.label == "uninformative" else None
+                if rest and len(self.grounder.places_named(rest)) == 1:
+                    said, named = rest, self.grounder.places_named(rest)
+            m = self.grounder.ground_goal(said)
             if len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
                 doubt = f"which place? {g.text!r} names {' and '.join(named)}: say one"
             elif any(_retraction(p.text) for p in phrases[at + 1:]):
