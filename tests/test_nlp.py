@@ -175,20 +175,14 @@ def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
     assert p.kind == "task" and [c.label for c in p.constraints] == ["person"]
 
 
-@pytest.mark.parametrize("text", ["do not go to the cafe", "never go to the school", "don't take me to the cafe",
-                                  "don't go to the library", "go not to the library"])
-def test_a_negated_goal_is_refused_with_the_reason(parser, text):
-    p = parser.parse(text)
-    assert p.kind == "none" and p.goal is None and "negation" in p.reason
-    task, status = TaskBook().apply(p, messages.Instruction(text=text))
-    assert task is None and status.state == messages.State.FAILED
-
-
-@pytest.mark.parametrize("text, why", [("go to the cafe, just kidding", "taken back: 'just kidding'"),
-                                       ("go to the cafe? no, don't", "taken back: \"don't\""),
-                                       ("go to the cafe or the school", "which place?"),
-                                       ("go to the school and the cafe", "which place?")])
-def test_a_goal_taken_back_or_left_open_is_not_acted_on(parser, text, why):
+@pytest.mark.parametrize("text, why", [(t, "negation") for t in ("do not go to the cafe", "never go to the school",
+                                                                  "don't take me to the cafe", "don't go to the library",
+                                                                  "go not to the library")] +
+                         [("go to the cafe, just kidding", "taken back: 'just kidding'"),
+                          ("go to the cafe? no, don't", "taken back: \"don't\""),
+                          ("go to the cafe or the school", "which place?"),
+                          ("go to the school and the cafe", "which place?")])
+def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parser, text, why):
     p = parser.parse(text)
     assert p.kind == "none" and p.goal is None and why in p.reason, p.reason
     task, status = TaskBook().apply(p, messages.Instruction(text=text))
