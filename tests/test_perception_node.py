@@ -155,7 +155,8 @@ def test_latest_only_drops_stale_frames(router, views):
         for k in range(6):  # a burst while the loop is busy: only the newest survives
             pub.put(dataclasses.replace(frames[k % 3][0], frame_id=k))
         # zenoh may itself drop a sample of a burst (congestion control "drop"): count what arrived
-        wait_until(lambda: pnode.counters.get("rgbd.received") == 6, 10)
+        # (waiting less than perception's 10 s frame age limit, past which the frames would be stale)
+        wait_until(lambda: pnode.counters.get("rgbd.received") == 6, 4)
         received = pnode.counters.get("rgbd.received")
         assert received >= 3, pnode.counters.snapshot()
         pnode.spin_once(0.1)
