@@ -214,10 +214,41 @@ def test_a_negated_motion_towards_an_object_is_a_constraint(parser):
     assert p.kind == "followup" and [c.label for c in p.constraints] == ["person"]
 
 
-def test_a_second_goal_is_named_in_the_reply(parser):
-    p = parser.parse("go to the cafe then the lift")
-    _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
-    assert p.goal["place"] == "cafe" and "ignored the goal 'the lift': one goal at a time" in status.reason
+@pytest.mark.parametrize("text", ["go to the cafe then the lift", "head to the school, and then go to the lift"])
+def test_two_goals_for_two_places_are_refused(parser, text):
+    p = parser.parse(text)
+    task, status = TaskBook().apply(p, messages.Instruction(text=text))
+    assert task is None and p.kind == "none" and "two goals" in status.reason and "one at a time" in status.reason
+
+
+@pytest.mark.parametrize("text, place", [("Destination: the lift.", "lift"),  # "Destination" names no place
+                                         ("go to the cafe, no, go to the lift", "lift"),  # a correction
+                                         ("go to the cafe, yes, the cafe", "cafe"),
+                                         ("You can pass close to the tables but go to the cafe.", "cafe")])
+def test_the_goal_phrase_that_names_a_place_is_the_goal(parser, text, place):
+    p = parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == place, p.reason
+
+
+def test_a_hyphen_or_an_apostrophe_does_not_split_a_place_name(parser, lab_parser):
+    assert split_phrases("Head to the second-hand shop - avoid the bikes") == ["Head to the second-hand shop", "avoid the bikes"]
+    assert parser.parse("Head to the second-hand shop").goal["place"] == "thrift shop"
+    assert lab_parser.parse("find the ladies' room").goal["place"] == "toilet"
+
+
+def test_a_place_name_before_an_object_noun_names_the_object(parser):
+    """"the school bus" is a bus: the robot does not drive to the school."""
+    p = parser.parse("go to the school bus")
+    assert p.kind == "none" and p.goal is None and "unknown goal 'school bus'" in p.reason
+
+
+def test_words_with_no_place_and_nothing_to_avoid_are_not_understood(parser):
+    book = TaskBook()
+    book.apply(parser.parse("go to the cafe"), messages.Instruction(text="go to the cafe"))
+    p = parser.parse("vai al bar")
+    task, status = book.apply(p, messages.Instruction(text="vai al bar"))
+    assert task is None and p.kind == "none"
+    assert "names no place and nothing to avoid" in status.reason and "camera" not in status.reason
 
 
 def test_an_object_listed_with_a_known_one_is_named_when_ignored(parser):

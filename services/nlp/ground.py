@@ -79,7 +79,7 @@ _DISTANCE = re.compile(r"(\d+(?:\.\d+)?)\s*(m|metres|meters|metre|meter|feet|foo
 class Place:
     name: str
     xy: tuple[float, float]
-    forms: list[str] = field(default_factory=list)  # name, aliases and synonyms, lower case
+    forms: list[str] = field(default_factory=list)  # name, aliases and synonyms, as words (`_form`)
 
 
 @dataclass
@@ -99,6 +99,12 @@ class ObjectMatch:
     how: str  # "lexicon" | "similarity" | "none"
 
 
+def _form(name: str) -> str:
+    """A name as the words of a phrase read: "Ladies' room" and "second-hand shop" -> "ladies room",
+    "second hand shop"."""
+    return " ".join(words(name))
+
+
 def _load_json(name: str) -> dict:
     return json.loads((DATA / name).read_text())
 
@@ -115,12 +121,12 @@ class Grounder:
         here = {p["name"].lower() for p in places}
         # Words that name a place this map does not have ("kitchen" on a campus): refused outright,
         # rather than grounded to the nearest-sounding place that is here.
-        self.absent_forms = sorted({f.lower() for name, forms in synonyms.items() if name not in here
+        self.absent_forms = sorted({_form(f) for name, forms in synonyms.items() if name not in here
                                     for f in [name, *forms]}, key=len, reverse=True)
         self.places = []
         for p in places:
             forms = [p["name"], *p.get("aliases", []), *synonyms.get(p["name"].lower(), [])]
-            self.places.append(Place(p["name"], tuple(p["xy"]), list(dict.fromkeys(f.lower() for f in forms))))
+            self.places.append(Place(p["name"], tuple(p["xy"]), list(dict.fromkeys(map(_form, forms)))))
         self._forms = [(i, f) for i, p in enumerate(self.places) for f in p.forms]
         # Every way of naming a place, here or not, longest first: "bus stop" is not a "stop".
         self.place_forms = sorted({f for _, f in self._forms} | set(self.absent_forms), key=len, reverse=True)
@@ -129,11 +135,11 @@ class Grounder:
         self.lexicon = {}  # word or phrase -> label
         for label in coco.LABELS:
             for form in [label, *labels.get(label, [])]:
-                self.lexicon.setdefault(form.lower(), label)
+                self.lexicon.setdefault(_form(form), label)
         self._label_forms = [(lab, f) for f, lab in self.lexicon.items()] or [(lab, lab) for lab in coco.LABELS]
         self._label_vecs = embedder.encode([f for _, f in self._label_forms])
         radius = _load_json("radius_words.json") if use_lexicons else {"far": ["far", "well clear", "wide berth"]}
-        self.far_words = sorted((w.lower() for w in radius["far"]), key=len, reverse=True)
+        self.far_words = sorted(map(_form, radius["far"]), key=len, reverse=True)
 
     # -- goals -------------------------------------------------------------------------------------
 
@@ -170,7 +176,11 @@ class Grounder:
         low = " " + " ".join(words(phrase)) + " "
         verbatim = [(len(f), i) for i, f in self._forms if f" {f} " in low]
         if verbatim:
-            _, i = max(verbatim)
+            n, i = max(verbatim)
+            form = next(f for k, f in self._forms if k == i and len(f) == n and f" {f} " in low)
+            after = low.split(f" {form} ", 1)[1].split()[:1]
+            if after and after[0] in self.lexicon:  # "the school bus" is a bus, not the school
+                return GoalMatch(None, None, 0.0, f"{form} {after[0]}")
             p = self.places[i]
             return GoalMatch(p.name, p.xy, 1.0, p.name)
         absent = next((f for f in self.absent_forms if f" {f} " in low), None)

@@ -158,8 +158,7 @@ class Parser:
                 goals.append((i, p))
         goal, unknown, at, doubt = None, None, -1, ""
         if goals:
-            at, g = max(goals, key=lambda ip: ip[1].p)
-            notes += [f"ignored the goal {p.text!r}: one goal at a time" for _, p in goals if p is not g]
+            at, g, doubt = self._goal_phrase(goals, phrases)
             named = self.grounder.places_named(g.text)
             # a correction names the place meant: "go to the cafe, no, the library", "the garden no wait the fountain"
             said = g.text
@@ -168,7 +167,9 @@ class Parser:
                 if rest and len(self.grounder.places_named(rest)) == 1:
                     said, named = rest, self.grounder.places_named(rest)
             m = self.grounder.ground_goal(said)
-            if len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
+            if doubt:
+                pass
+            elif len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
                 doubt = f"which place? {g.text!r} names {' and '.join(named)}: say one"
             elif any(_retraction(p.text) for p in phrases[at + 1:]):
                 doubt = f"taken back: {next(p.text for p in phrases[at + 1:] if _retraction(p.text))!r}"
@@ -185,6 +186,10 @@ class Parser:
                 # "don't go to the library", read as a constraint: no object of it is one the camera
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
+                continue
+            if not any(om.label for om in matches) and not self.grounder.relation(p.text)[1]:
+                # no "avoid" or "keep away" and nothing the camera knows: "vai al bar" is no constraint
+                notes.append(f"{p.text!r} names no place and nothing to avoid")
                 continue
             radius, said = self.grounder.radius(p.text)
             if said is not None:
@@ -206,6 +211,34 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
+
+
+    def _goal_phrase(self, goals: list[tuple[int, PhraseResult]], phrases: list[PhraseResult]
+                     ) -> tuple[int, PhraseResult, str]:
+        """The goal phrase to act on, its index, and a doubt that keeps the robot still ("" if none).
+        Phrases read as goals that name no place give way to one that does ("Destination: the lift"),
+        and those that only resemble a place to one that names it ("pass close to the tables but go to
+        the cafe"); a goal after a correction replaces the one before ("go to the cafe, no, go to the
+        library"); two goals for two places otherwise are one too many."""
+        match = {i: self.grounder.ground_goal(p.text) for i, p in goals}
+        place = {i: m.place for i, m in match.items()}
+        rank = {i: 0 if m.place is None else 1 if m.score < 1.0 else 2 for i, m in match.items()}
+        best = max(rank.values())
+        placed = [(i, p) for i, p in goals if best and rank[i] == best] or [max(goals, key=lambda ip: ip[1].p)]
+        at, g = placed[0]
+        for i, p in placed[1:]:
+            if place[i] == place[at]:  # said twice
+                continue
+            if not _starts_with_correction(p.text) and not (
+                    phrases[i - 1].label == "uninformative" and _after_correction(phrases[i - 1].text) == ""):
+                return at, g, f"two goals, {g.text!r} and {p.text!r}: one at a time"
+            at, g = i, p
+        return at, g, ""
+
+
+def _starts_with_correction(phrase: str) -> bool:
+    ws = words(phrase)
+    return any(ws[:len(c.split())] == c.split() for c in _CORRECTIONS)
 
 
 def _english_vocabulary() -> set[str]:

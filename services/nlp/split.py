@@ -37,6 +37,21 @@ def _tokens(text: str) -> list[tuple[str, int, int]]:
     return [(m.group(0), m.start(), m.end()) for m in _TOKEN.finditer(text)]
 
 
+def _separates(toks: list[tuple[str, int, int]], i: int) -> bool:
+    """Whether token i is a break between phrases: punctuation, or a symbol with a space on a side
+    (" - ", "(", "/"); a hyphen or an apostrophe inside or at the end of a word is not."""
+    tok, start, end = toks[i]
+    if tok in PUNCTUATION:
+        return True
+    if tok[0].isalnum():
+        return False
+    if tok in "'’":
+        return False
+    joined_before = i > 0 and toks[i - 1][2] == start
+    joined_after = i + 1 < len(toks) and toks[i + 1][1] == end
+    return not (tok in "-‐" and joined_before and joined_after)
+
+
 def _is_object_continuation(piece: list[str]) -> bool:
     """A piece like "chairs" or "the red bikes": no verb or filler at its start, and short."""
     return 0 < len(piece) <= 4 and piece[0] not in _CLAUSE_STARTERS
@@ -73,8 +88,11 @@ def split_phrases(text: str) -> list[str]:
     pieces: list[tuple[str, list[int]]] = [("", [])]  # (separator before it, token indices)
     i = 0
     while i < len(toks):
-        if lower[i] in PUNCTUATION or not lower[i][0].isalnum():
+        if _separates(toks, i):
             sep, i = lower[i], i + 1
+        elif not lower[i][0].isalnum():  # "second-hand", "ladies' room": part of the words
+            i += 1
+            continue
         else:
             match = next((c for c in _CONJ if lower[i:i + len(c)] == c), None)
             if match is None:
