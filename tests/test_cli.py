@@ -148,15 +148,26 @@ def test_up_starts_the_dataflow_and_down_stops_it(tmp_path):
     assert not mcaplog.summarize(tmp_path / "logs/latest/all.mcap")["truncated"]
 
 
-def test_up_stops_everything_on_ctrl_c(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_up_stops_everything_on_ctrl_c_and_leaves_nothing_when_killed(tmp_path, sig):
     _small_dataflow(tmp_path)
     up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
-    assert wait_until(lambda: "running" in output(up), 30.0), output(up)
+    assert wait_until(lambda: "snhi up: ready" in output(up), 60.0), output(up)  # the nodes handle SIGTERM
     pids = json.loads((tmp_path / "run/up.json").read_text())["children"].values()
-    up.send_signal(signal.SIGINT)
-    assert up.wait(30) == 0
-    for pid in pids:
-        assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+    up.send_signal(sig)
+    assert up.wait(30) == (0 if sig == signal.SIGINT else -signal.SIGKILL)
+
+    def gone(pid: int) -> bool:
+        return not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text().lower()
+    assert wait_until(lambda: all(gone(pid) for pid in pids), 30.0), [pid for pid in pids if not gone(pid)]
+    if sig == signal.SIGKILL:  # the nodes were stopped, not killed: the log is whole, and `up` starts again
+        assert wait_until(lambda: '"event": "closed"' in (tmp_path / "logs/latest/recorder.log").read_text(), 10.0)
+        assert not mcaplog.summarize(tmp_path / "logs/latest/all.mcap")["truncated"]
+        again = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+        try:
+            assert wait_until(lambda: "running" in output(again), 30.0), output(again)
+        finally:
+            stop(again)
 
 
 @pytest.mark.parametrize("profile", ["local", "two-host"])

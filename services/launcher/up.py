@@ -4,6 +4,7 @@ stop them all on Ctrl-C, SIGTERM or `snhi down`."""
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import signal
@@ -20,6 +21,7 @@ from shared.runtime import Node
 from shared.runtime.config import make_config
 
 PIDFILE = Path("run/up.json")
+PR_SET_PDEATHSIG = 1  # prctl(2)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -69,6 +71,17 @@ def is_alive(pid: int) -> bool:
 def _port_open(port: int) -> bool:
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _die_with(parent: int):
+    """A preexec_fn that has the kernel SIGTERM the child when `snhi up` dies, SIGKILL included, so
+    that no node outlives it (Linux; elsewhere `snhi down` still stops them)."""
+    def arm() -> None:
+        if sys.platform.startswith("linux"):
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # it died before the line above
+            os.kill(os.getpid(), signal.SIGTERM)
+    return arm
 
 
 def _stop(children: list[tuple[str, subprocess.Popen]], grace: float = 5.0) -> None:
@@ -158,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
             cmd += ["--robot", robot, "--zenoh-config", spec.zenoh]
             log = open(logdir / f"{spec.id}.log", "ab")
             p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 start_new_session=True)  # Ctrl-C reaches us, and we stop them in order
+                                 start_new_session=True,  # Ctrl-C reaches us, and we stop them in order
+                                 preexec_fn=_die_with(os.getpid()))
             children.append((spec.id, p))
             print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(shown)}", flush=True)
             port = _router_port(spec.zenoh) if spec.id == "router" else None
