@@ -5,17 +5,24 @@
 Data: models/nlp/data/instructions.jsonl (see its README). Training phrases are the annotated
 phrases of the train split plus the phrases our own splitter makes of the same instructions,
 labelled by the annotation they cover, so the network learns the phrases it will really see.
-The test split is never trained on. Writes models/nlp/phrase_classifier.pt, models/nlp/REPORT.md and
-models/nlp/loss_curves.png.
+A fixed sixth of the train split's instructions is held out for validation: each network is
+trained from several seeds, each run keeps its epoch of best validation accuracy, and the seed of
+best validation accuracy is the one kept. The test split is never trained on nor chosen on; it
+is measured once per run, and the report gives the spread over seeds. The same command on the same
+machine gives the same weights to the bit. Writes models/nlp/phrase_classifier.pt,
+models/nlp/REPORT.md and models/nlp/loss_curves.png.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import random
+import statistics
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,6 +54,9 @@ class Args:
     dropout: float = 0.3
     weight_decay: float = 1e-5
     seed: int = 0
+    """the first seed"""
+    seeds: int = 5
+    """networks trained per kind (seeds seed, seed+1, ...); the best on validation is kept"""
     threads: int = 2
     kinds: str = "lstm,bilstm,att-bilstm"
     """which networks to train (the last one listed is not special: att-bilstm is what is saved)"""
@@ -81,17 +91,32 @@ def _labelled_splits(row: dict) -> list[tuple[str, str]]:
     return out
 
 
-def load_phrases(path: str) -> tuple[list[tuple[str, str]], list[tuple[str, str]], list[dict]]:
+def held_out_for_validation(row: dict) -> bool:
+    """A fixed sixth of the train split, by instruction id (the same on every machine)."""
+    return row["split"] != "test" and zlib.crc32(row["id"].encode()) % 6 == 0
+
+
+@dataclass
+class Phrases:
+    train: list[tuple[str, str]]
+    val: list[tuple[str, str]]
+    test: list[tuple[str, str]]
+    test_rows: list[dict]
+
+
+def load_phrases(path: str) -> Phrases:
     rows = [json.loads(line) for line in open(path)]
-    train, test = [], []
+    train, val, test = [], [], []
     for r in rows:
         annotated = [(p, lab) for p, lab in r["phrases"]]
         if r["split"] == "test":
             test += annotated
+        elif held_out_for_validation(r):
+            val += annotated
         else:
             train += annotated + _labelled_splits(r)
     train = list(dict.fromkeys(train))  # the same phrase twice teaches nothing new
-    return train, test, [r for r in rows if r["split"] == "test"]
+    return Phrases(train, val, test, [r for r in rows if r["split"] == "test"])
 
 
 def batches(items, size, rng):
@@ -113,17 +138,18 @@ def evaluate(net, data, embedder, max_words) -> tuple[float, np.ndarray]:
     return float((pred == truth).mean()), confusion
 
 
-def train_one(kind: str, args: Args, train, test, embedder) -> tuple[model.PhraseClassifier, dict]:
-    torch.manual_seed(args.seed)
-    rng = random.Random(args.seed)
+def train_one(kind: str, seed: int, args: Args, data: Phrases, embedder) -> tuple[model.PhraseClassifier, dict]:
+    """One network from one seed, at its epoch of best validation accuracy."""
+    torch.manual_seed(seed)
+    rng = random.Random(seed)
     cfg = model.ClassifierConfig(kind=kind, embed_dim=args.embed_dim, hidden=args.hidden, dropout=args.dropout)
     net = model.PhraseClassifier(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     loss_fn = nn.CrossEntropyLoss()
-    losses, accs = [], []
+    losses, val_accs, best = [], [], (-1.0, 0, None)
     for epoch in range(args.epochs):
         total, n = 0.0, 0
-        for batch in batches(train, args.batch_size, rng):
+        for batch in batches(data.train, args.batch_size, rng):
             x, lengths = model.phrase_tensors([p for p, _ in batch], embedder, cfg.max_words)
             y = torch.tensor([model.LABELS.index(lab) for _, lab in batch])
             loss = loss_fn(net(x, lengths)[0], y)
@@ -132,10 +158,15 @@ def train_one(kind: str, args: Args, train, test, embedder) -> tuple[model.Phras
             opt.step()
             total, n = total + loss.item() * len(batch), n + len(batch)
         losses.append(total / n)
-        accs.append(evaluate(net, test, embedder, cfg.max_words)[0])
-        print(f"  {kind:<10} epoch {epoch + 1:>2}/{args.epochs}  loss {losses[-1]:.4f}  test acc {accs[-1]:.3f}", flush=True)
-    acc, confusion = evaluate(net, test, embedder, cfg.max_words)
-    return net, {"kind": kind, "loss": losses, "test_acc": accs, "final_acc": acc, "confusion": confusion.tolist()}
+        val_accs.append(evaluate(net, data.val, embedder, cfg.max_words)[0])
+        if val_accs[-1] > best[0]:
+            best = (val_accs[-1], epoch + 1, copy.deepcopy(net.state_dict()))
+        print(f"  {kind:<10} seed {seed} epoch {epoch + 1:>2}/{args.epochs}  loss {losses[-1]:.4f}  "
+              f"validation acc {val_accs[-1]:.3f}", flush=True)
+    net.load_state_dict(best[2])
+    acc, confusion = evaluate(net, data.test, embedder, cfg.max_words)
+    return net, {"kind": kind, "seed": seed, "loss": losses, "val_acc": val_accs, "best_val": best[0],
+                 "best_epoch": best[1], "final_acc": acc, "confusion": confusion.tolist()}
 
 
 def end_to_end(rows: list[dict], all_rows: list[dict], classifier: model.Classifier, embedder: Embedder) -> dict:
@@ -197,35 +228,45 @@ def plot(results: list[dict], path: Path) -> None:
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for r in results:
         a.semilogy(range(1, len(r["loss"]) + 1), r["loss"], label=r["kind"])
-        b.plot(range(1, len(r["test_acc"]) + 1), r["test_acc"], label=r["kind"])
-    a.set(xlabel="epoch", ylabel="training loss (cross-entropy)", title="Training loss")
-    b.set(xlabel="epoch", ylabel="test phrase accuracy", title="Held-out accuracy")
+        b.plot(range(1, len(r["val_acc"]) + 1), r["val_acc"], label=r["kind"])
+        b.plot([r["best_epoch"]], [r["best_val"]], "k.")
+    a.set(xlabel="epoch", ylabel="training loss (cross-entropy)", title="Training loss (kept seed)")
+    b.set(xlabel="epoch", ylabel="validation phrase accuracy", title="Validation accuracy (dot: epoch kept)")
     a.legend(), b.legend(), a.grid(alpha=0.3), b.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
-def report(args: Args, results, e2e, goals, n_train, n_test, seconds) -> str:
+def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals, data: Phrases, seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
-             f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads, seed {args.seed}, {args.epochs} epochs, "
-             f"Adam lr {args.lr}, batch {args.batch_size}, embedding {args.embed_dim}, hidden {args.hidden}, "
-             f"dropout {args.dropout}).", "",
-             f"Training phrases: {n_train} (train split, annotated + our splitter's); test phrases: {n_test} "
-             "(annotated phrases of the held-out test split, whose instructions are never trained on; short "
-             "phrases such as \"go to the library\" also occur, word for word, in train).", "",
-             "| network | test accuracy | final training loss | paper accuracy | paper loss |", "|---|---|---|---|---|"]
+             f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads; seeds {args.seed}–{args.seed + args.seeds - 1} "
+             f"for each network, {args.epochs} epochs, Adam lr {args.lr}, batch {args.batch_size}, embedding "
+             f"{args.embed_dim}, hidden {args.hidden}, dropout {args.dropout}). Run again on the same machine, "
+             "it gives the same weights to the bit.", "",
+             f"Training phrases: {len(data.train)} (train split, annotated + our splitter's); validation phrases: "
+             f"{len(data.val)} (the annotated phrases of a fixed sixth of the train split's instructions, held out); "
+             f"test phrases: {len(data.test)} (annotated phrases of the test split, whose instructions are never "
+             "trained on; short phrases such as \"go to the library\" also occur, word for word, in train).", "",
+             "Each network is trained from every seed; each run keeps its epoch of best validation accuracy, and the "
+             "seed of best validation accuracy is the one kept. The test split takes no part in either choice.", "",
+             f"| network | test accuracy, kept seed | test accuracy over the {args.seeds} seeds: mean ± sd (min–max) | "
+             "validation accuracy, kept seed | epoch kept | training loss there | paper accuracy | paper loss |",
+             "|---|---|---|---|---|---|---|---|"]
     paper = {"lstm": ("82%", "~0.15"), "bilstm": ("88%", "~0.05"), "att-bilstm": ("96%", "~0.006")}
-    for r in results:
-        lines.append(f"| {r['kind']} | {r['final_acc']:.1%} | {r['loss'][-1]:.4f} | {paper[r['kind']][0]} | {paper[r['kind']][1]} |")
+    for r in kept:
+        accs = [x["final_acc"] for x in runs[r["kind"]]]
+        spread = f"{statistics.mean(accs):.1%} ± {statistics.pstdev(accs):.1%} ({min(accs):.1%}–{max(accs):.1%})"
+        lines.append(f"| {r['kind']} | {r['final_acc']:.1%} | {spread} | {r['best_val']:.1%} | {r['best_epoch']} | "
+                     f"{r['loss'][r['best_epoch'] - 1]:.4f} | {paper[r['kind']][0]} | {paper[r['kind']][1]} |")
     lines += ["", "![loss curves](loss_curves.png)", ""]
-    for r in results:
-        lines += [f"Confusion matrix, {r['kind']} (rows: truth, columns: prediction):", "",
+    for r in kept:
+        lines += [f"Confusion matrix, {r['kind']}, kept seed (rows: truth, columns: prediction):", "",
                   "| | " + " | ".join(model.LABELS) + " |", "|---|---|---|---|"]
         for lab, row in zip(model.LABELS, r["confusion"]):
             lines.append(f"| {lab} | " + " | ".join(str(v) for v in row) + " |")
         lines.append("")
     lines += ["## Whole instructions (test split)", "",
-              f"Parsed with the Att-Bi-LSTM, grounded against one map of all {e2e['places']} places named in the data:", "",
+              f"Parsed with the kept Att-Bi-LSTM, grounded against one map of all {e2e['places']} places named in the data:", "",
               f"- goal place right (or correctly no goal): {e2e['goal_acc']:.1%} of {e2e['instructions']}",
               f"- constraint labels right (as a set): {e2e['constraint_acc']:.1%}",
               f"- both right: {e2e['both_acc']:.1%}", "",
@@ -249,25 +290,32 @@ def main() -> None:
     random.seed(args.seed)
     np.random.seed(args.seed)
     t0 = time.time()
-    train, test, test_rows = load_phrases(args.data)
-    print(f"{len(train)} training phrases, {len(test)} test phrases", flush=True)
+    data = load_phrases(args.data)
+    print(f"{len(data.train)} training, {len(data.val)} validation, {len(data.test)} test phrases", flush=True)
     embedder = Embedder()
-    embedder.encode(sorted({w for p, _ in train + test for w in words(p)}))  # every word vector once
-    results, nets = [], {}
+    embedder.encode(sorted({w for p, _ in data.train + data.val + data.test for w in words(p)}))  # every word once
+    runs: dict[str, list[dict]] = {}
+    kept, nets = [], {}
     for kind in args.kinds.split(","):
-        net, r = train_one(kind, args, train, test, embedder)
-        results.append(r)
-        nets[kind] = net
-        print(f"{kind}: test accuracy {r['final_acc']:.3f}", flush=True)
+        best = None
+        for seed in range(args.seed, args.seed + args.seeds):
+            net, r = train_one(kind, seed, args, data, embedder)
+            runs.setdefault(kind, []).append(r)
+            print(f"{kind} seed {seed}: validation {r['best_val']:.3f} (epoch {r['best_epoch']}), "
+                  f"test {r['final_acc']:.3f}", flush=True)
+            if best is None or r["best_val"] > best[1]["best_val"]:
+                best = (net, r)
+        nets[kind] = best[0]
+        kept.append(best[1])
     out = Path(args.out)
-    best = nets["att-bilstm"]
+    chosen = nets["att-bilstm"]
     all_rows = [json.loads(line) for line in open(args.data)]
-    e2e = end_to_end(test_rows, all_rows, model.Classifier(best, embedder), embedder)
+    e2e = end_to_end(data.test_rows, all_rows, model.Classifier(chosen, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
     goals = goal_grounding_check(all_rows, embedder)
-    model.save(best, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in results})
-    plot(results, out / "loss_curves.png")
-    (out / "REPORT.md").write_text(report(args, results, e2e, goals, len(train), len(test), time.time() - t0))
+    model.save(chosen, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in kept})
+    plot(kept, out / "loss_curves.png")
+    (out / "REPORT.md").write_text(report(args, kept, runs, e2e, goals, data, time.time() - t0))
     print(f"wrote {out / 'phrase_classifier.pt'}, {out / 'REPORT.md'}, {out / 'loss_curves.png'}")
 
 

@@ -40,6 +40,11 @@ def _negated(phrase: str) -> bool:
     return bool(_NEGATIONS & set(ws[:verb + 2]))  # also straight after it: "go not to the library"
 
 
+def _negated_motion(phrase: str) -> bool:
+    """A motion said with a negation: "don't go to the library", "never head anywhere"."""
+    return _negated(phrase) and bool(_MOTION & set(words(phrase)))
+
+
 _CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "or rather")
 
 
@@ -152,7 +157,8 @@ class Parser:
         notes = []
         goals = []
         for i, p in enumerate(phrases):
-            if p.label == "goal" and _negated(p.text):
+            if p.label == "goal" and _negated(p.text) or (
+                    p.label == "uninformative" and i not in stops and _negated_motion(p.text)):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "goal":
                 goals.append((i, p))
@@ -182,7 +188,7 @@ class Parser:
             if p.label != "constraint":
                 continue
             relation, matches = self.grounder.constraint_objects(p.text)
-            if not any(om.label for om in matches) and _negated(p.text) and _MOTION & set(words(p.text)):
+            if not any(om.label for om in matches) and _negated_motion(p.text):
                 # "don't go to the library", read as a constraint: no object of it is one the camera
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
