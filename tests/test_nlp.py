@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 import uuid
 
 import pytest
@@ -84,6 +85,30 @@ def test_committed_weights_load_and_classify(parser):
     out = parser.classify(["go to the kitchen", "keep away from the dogs", "you know", "thanks a lot"])
     assert [p.label for p in out] == ["goal", "constraint", "uninformative", "uninformative"]
     assert all(abs(sum(p.probs.values()) - 1) < 1e-5 for p in out)
+
+
+def test_the_committed_weights_are_the_ones_the_report_describes():
+    blob = torch.load(ROOT / "models/nlp/phrase_classifier.pt", weights_only=True)
+    row = next(line for line in (ROOT / "models/nlp/REPORT.md").read_text().splitlines() if line.startswith("| att-bilstm |"))
+    assert row.split("|")[2].strip() == f"{blob['metrics']['att-bilstm']:.1%}"
+
+
+def test_training_keeps_the_seed_best_on_validation_and_never_looks_at_test(tmp_path):
+    from models.nlp import train
+
+    data = train.load_phrases(train.Args.data)
+    rows = [json.loads(line) for line in open(train.Args.data)]
+    held = [r for r in rows if train.held_out_for_validation(r)]
+    assert 0.12 < len(held) / sum(r["split"] == "train" for r in rows) < 0.22
+    assert not {p for r in held for p, _ in r["phrases"]} - {p for p, _ in data.val}  # all of theirs are held out
+    run = subprocess.run([sys.executable, "-m", "models.nlp.train", "--threads", "1", "--epochs", "2", "--seeds", "2",
+                          "--kinds", "att-bilstm", "--out", str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert run.returncode == 0, run.stderr[-2000:]
+    vals = [float(line.split("validation ")[1].split()[0]) for line in run.stdout.splitlines() if ": validation " in line]
+    assert len(vals) == 2 and (tmp_path / "loss_curves.png").stat().st_size > 0
+    row = next(line for line in (tmp_path / "REPORT.md").read_text().splitlines() if line.startswith("| att-bilstm |"))
+    assert row.split("|")[4].strip() == f"{max(vals):.1%}"  # the kept seed's validation accuracy is the best
+    assert torch.load(tmp_path / "phrase_classifier.pt", weights_only=True)["metrics"]["att-bilstm"] > 0.5
 
 
 @pytest.mark.parametrize("said, place", [
