@@ -93,7 +93,7 @@ def test_the_committed_weights_are_the_ones_the_report_describes():
     assert row.split("|")[2].strip() == f"{blob['metrics']['att-bilstm']:.1%}"
 
 
-def test_training_keeps_the_seed_best_on_validation_and_never_looks_at_test(tmp_path):
+def test_training_holds_out_validation_and_keeps_the_seed_best_on_it(tmp_path):
     from models.nlp import train
 
     data = train.load_phrases(train.Args.data)
