@@ -174,10 +174,9 @@ class Grounder:
         if not self.places:
             return GoalMatch(None, None, 0.0, phrase)
         low = " " + " ".join(words(phrase)) + " "
-        verbatim = [(len(f), i) for i, f in self._forms if f" {f} " in low]
+        verbatim = [(len(f), i, f) for i, f in self._forms if f" {f} " in low]
         if verbatim:
-            n, i = max(verbatim)
-            form = next(f for k, f in self._forms if k == i and len(f) == n and f" {f} " in low)
+            _, i, form = max(verbatim)
             after = low.split(f" {form} ", 1)[1].split()[:1]
             if after and after[0] in self.lexicon:  # "the school bus" is a bus, not the school
                 return GoalMatch(None, None, 0.0, f"{form} {after[0]}")

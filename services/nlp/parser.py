@@ -173,15 +173,13 @@ class Parser:
                 if rest and len(self.grounder.places_named(rest)) == 1:
                     said, named = rest, self.grounder.places_named(rest)
             m = self.grounder.ground_goal(said)
-            if doubt:
-                pass
-            elif len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
+            if not doubt and len(named) > 1 and {"or", "and"} & set(words(g.text)):  # "the cafe or the library"
                 doubt = f"which place? {g.text!r} names {' and '.join(named)}: say one"
-            elif any(_retraction(p.text) for p in phrases[at + 1:]):
+            if not doubt and any(_retraction(p.text) for p in phrases[at + 1:]):
                 doubt = f"taken back: {next(p.text for p in phrases[at + 1:] if _retraction(p.text))!r}"
-            elif m.place is None:
+            if not doubt and m.place is None:
                 unknown = m.said
-            else:
+            elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
         for p in phrases:
@@ -217,7 +215,6 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
-
 
     def _goal_phrase(self, goals: list[tuple[int, PhraseResult]], phrases: list[PhraseResult]
                      ) -> tuple[int, PhraseResult, str]:

@@ -38,18 +38,13 @@ def _tokens(text: str) -> list[tuple[str, int, int]]:
 
 
 def _separates(toks: list[tuple[str, int, int]], i: int) -> bool:
-    """Whether token i is a break between phrases: punctuation, or a symbol with a space on a side
-    (" - ", "(", "/"); a hyphen or an apostrophe inside or at the end of a word is not."""
+    """Whether token i breaks phrases: punctuation and other symbols do ("(", "/", a spaced " - "); an
+    apostrophe does not ("ladies' room"), nor a hyphen inside a word ("second-hand")."""
     tok, start, end = toks[i]
-    if tok in PUNCTUATION:
-        return True
-    if tok[0].isalnum():
+    if tok[0].isalnum() or tok in "'’":
         return False
-    if tok in "'’":
-        return False
-    joined_before = i > 0 and toks[i - 1][2] == start
-    joined_after = i + 1 < len(toks) and toks[i + 1][1] == end
-    return not (tok in "-‐" and joined_before and joined_after)
+    in_word = 0 < i < len(toks) - 1 and toks[i - 1][2] == start and toks[i + 1][1] == end
+    return not (tok in "-‐" and in_word)
 
 
 def _is_object_continuation(piece: list[str]) -> bool:
