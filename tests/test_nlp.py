@@ -204,7 +204,7 @@ def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
                                                                   "don't take me to the cafe", "don't go to the library",
                                                                   "go not to the library")] +
                          [("go to the cafe, just kidding", "taken back: 'just kidding'"),
-                          ("go to the cafe? no, don't", "taken back: \"don't\""),
+                          ("go to the cafe? no, don't", "taken back: \"no don't\""),
                           ("go to the cafe or the school", "which place?"),
                           ("go to the school and the cafe", "which place?")])
 def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parser, text, why):
@@ -366,3 +366,63 @@ def test_the_service_over_zenoh(router):
             assert len(tasks) == 1  # a query does not change the task
     finally:
         stop(nlp)
+
+
+# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 726 instructions.
+
+@pytest.mark.parametrize("text", ["wait", "wait!", "robot, hold on", "hang on a sec", "pause please", "stay here",
+                                  "stand still", "that's far enough", "don't go any further", "emergency!", "abort"])
+def test_every_way_of_saying_stop_stops(parser, text):
+    assert parser.parse(text).kind == "stop"
+
+
+@pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])
+def test_wait_after_a_goal_is_part_of_it(parser, text):
+    p = parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == "cafe", p.reason
+
+
+@pytest.mark.parametrize("text, why", [
+    ("go to the cafe, nah", "taken back"), ("go to the lift, no", "taken back"), ("go to the cafe just kidding", "taken back"),
+    ("go to the school, scratch that", "taken back"), ("go to the cafe, I changed my mind", "taken back"),
+    ("go to the lift no wait", "taken back"), ("you shouldn't go to the cafe", "negation"),
+    ("don't ever go to the lift", "negation"), ("you can't go to the school", "negation"),
+    ("no need to go to the lift", "negation"), ("go anywhere but the cafe", ""),
+    ("should I go to the lift?", "a question"), ("did you go to the school?", "a question"),
+    ("how do I get to the cafe?", "a question"), ("is it safe to go to the school?", "a question"),
+    ("go to the cafe and wait at the lift", "two goals"), ("cafe, school", "which place?"),
+    ("the cafe is next to the school, go there", "which place?")])
+def test_what_is_not_a_request_to_go_moves_nothing(parser, text, why):
+    p = parser.parse(text)
+    assert p.kind == "none" and p.goal is None and why in p.reason, p.reason
+
+
+@pytest.mark.parametrize("text, place", [
+    ("could you go to the cafe?", "cafe"), ("is it possible to go to the cafe?", "cafe"),
+    ("how about going to the school?", "school"), ("go to the cafe next to the thrift shop", "cafe"),
+    ("go from the school to the cafe", "cafe"), ("go to the lift via the information desk", "lift"),
+    ("go to the cafe instead of the school", "cafe"), ("go to the cafe rather than the lift", "cafe"),
+    ("never mind the school, head to the cafe", "cafe")])
+def test_the_place_gone_to_is_the_goal(parser, text, place):
+    p = parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == place, p.reason
+
+
+@pytest.mark.parametrize("text, label, radius", [
+    ("go to the cafe avoiding people", "person", 0.8), ("go to the cafe away from people", "person", 0.8),
+    ("go to the cafe and keep two metres from people", "person", 2.0),
+    ("go to the cafe and keep five feet from the dogs", "dog", 1.524),
+    ("go to the cafe and keep 200 cm from the bikes", "bicycle", 2.0),
+    ("go to the cafe and stay a couple of meters from people", "person", 2.0),
+    ("go to the cafe and avoid the peopel", "person", 0.8)])
+def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
+    p = parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == "cafe", p.reason
+    assert [(c.label, round(c.radius, 3)) for c in p.constraints] == [(label, radius)]
+
+
+def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser):
+    p = parser.parse("stay away from the library")  # a place, whose name the label lexicon reads as books
+    assert p.kind == "none" and "a place, not an object the camera can see" in p.reason
+    p = lab_parser.parse("go to the hall and don't hit the toilet")  # a toilet is an object, and a place
+    assert p.kind == "task" and [c.label for c in p.constraints] == ["toilet"]

@@ -15,6 +15,7 @@ rest (the paper's rule is a fixed threshold; DESIGN.md shows one alone misground
 
 from __future__ import annotations
 
+import difflib
 import json
 import re
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from services.nlp.embed import Embedder
-from services.nlp.text import words
+from services.nlp.text import english_vocabulary, words
 from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
@@ -42,7 +43,9 @@ _GOAL_NOISE = set("""
     to 2 towards toward into at in for the a an this that to be need want like would you're right away
     quickly quick fast slowly asap immediately straight directly back reach visit let's lets
     """.split())
-_DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
+_TO = {"to", "2", "towards", "toward", "into", "reach", "find", "visit", "for", "at"}  # before the place gone to
+_BESIDE = {"next", "close", "near", "up", "due", "according"}  # "next to the thrift shop" is no destination
+DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
                 "each", "other", "its", "their", "his", "her", "our", "of"}
 
 # Relation triggers, longest first; each maps to a canonical relation.
@@ -72,7 +75,12 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
-_DISTANCE = re.compile(r"(\d+(?:\.\d+)?)\s*(m|metres|meters|metre|meter|feet|foot|ft)\b")
+_NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7,
+                 "eight": 8, "nine": 9, "ten": 10}
+_DISTANCE = re.compile(r"\b(?:(\d+(?:\.\d+)?)\s*|(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + r")\s+)"
+                       r"(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
+_UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
+           "yards": 0.9144, "yard": 0.9144, "yd": 0.9144}
 
 
 @dataclass
@@ -96,7 +104,13 @@ class ObjectMatch:
     object: str  # the words as spoken
     label: str | None  # COCO label, None if nothing matches
     score: float
-    how: str  # "lexicon" | "similarity" | "none"
+    how: str  # "lexicon" | "spelling" | "similarity" | "none"
+
+
+def _no_distance(phrase: str) -> str:
+    """A spoken distance said as the word "distance": "keep 2 m from people" -> "keep distance from
+    people", so that it is read as a relation and not as an object."""
+    return _DISTANCE.sub("distance", phrase.lower())
 
 
 def _form(name: str) -> str:
@@ -136,6 +150,7 @@ class Grounder:
         for label in coco.LABELS:
             for form in [label, *labels.get(label, [])]:
                 self.lexicon.setdefault(_form(form), label)
+        self._lexicon_words = [f for f in self.lexicon if " " not in f]
         self._label_forms = [(lab, f) for f, lab in self.lexicon.items()] or [(lab, lab) for lab in coco.LABELS]
         self._label_vecs = embedder.encode([f for _, f in self._label_forms])
         radius = _load_json("radius_words.json") if use_lexicons else {"far": ["far", "well clear", "wide berth"]}
@@ -154,7 +169,7 @@ class Grounder:
         cands.append([w for w in toks if w not in _GOAL_NOISE])
         out = []
         for c in cands:
-            c = [w for w in c if w not in _DETERMINERS]
+            c = [w for w in c if w not in DETERMINERS]
             text = " ".join(c)
             if text and text not in out:
                 out.append(text)
@@ -170,13 +185,70 @@ class Grounder:
                 named += [self.places[i].name] if self.places[i].name not in named else []
         return named
 
+    @staticmethod
+    def _spans(ws: list[str], forms: list[str]) -> list[tuple[int, int, str]]:
+        """(start, end, form) of each place form said, longest forms first, none overlapping."""
+        spans: list[tuple[int, int, str]] = []
+        for form in sorted(set(forms), key=len, reverse=True):
+            fw = form.split()
+            for k in range(len(ws) - len(fw) + 1):
+                if ws[k:k + len(fw)] == fw and not any(a < k + len(fw) and k < b for a, b, _ in spans):
+                    spans.append((k, k + len(fw), form))
+        return sorted(spans)
+
+    def _gone_to(self, ws: list[str], spans: list[tuple[int, int, str]]) -> list[tuple[int, int, str]]:
+        """The spans said right after "to" ("from the library to the cafe"), not "next to" one."""
+        out = []
+        for k, end, form in spans:
+            j = k - 1
+            while j >= 0 and ws[j] in DETERMINERS:
+                j -= 1
+            if j >= 0 and ws[j] in _TO and not (j > 0 and ws[j - 1] in _BESIDE):
+                out.append((k, end, form))
+        return out
+
+    def _destination(self, low: str, verbatim: list[tuple[int, int, str]]) -> tuple[int, int, str]:
+        """Of the places a phrase names, the one it goes to: the first said after "to" ("from the
+        library to the cafe", "the cafe next to the thrift shop", "the library via the fountain"),
+        else the longest name ("the post office" is not the "office")."""
+        ws = low.split()
+        gone_to = self._gone_to(ws, self._spans(ws, [f for _, _, f in verbatim]))
+        return next((v for v in verbatim if v[2] == gone_to[0][2]), max(verbatim)) if gone_to else max(verbatim)
+
+    def names_destination(self, phrase: str) -> bool:
+        """Whether a phrase names a place of this map after "to": "go to the cafe away from people"."""
+        ws = words(phrase)
+        return bool(self._gone_to(ws, self._spans(ws, [f for _, f in self._forms])))
+
+    def names_a_place(self, phrase: str, obj: ObjectMatch) -> bool:
+        """Whether an object of a constraint is a place's name, of this map or not: "stay away from the
+        library" (no zone round books), "mind the information desk". A label's own name is the object
+        ("don't hit the toilet"), and so is one said apart from the place ("the desk at the information desk")."""
+        ws, ow = words(phrase), [w for w in words(obj.object) if w not in DETERMINERS]
+        if not ow or obj.label is None or any(w in (obj.label, obj.label + "s") for w in ow):
+            return False
+        spans = self._spans(ws, self.place_forms)
+        said = [k for k in range(len(ws) - len(ow) + 1) if ws[k:k + len(ow)] == ow]
+        return bool(said) and all(any(a <= k and k + len(ow) <= b for a, b, _ in spans) for k in said)
+
+    def left_open(self, phrase: str) -> bool:
+        """Whether a phrase that names several places leaves open which: "the cafe or the library",
+        "cafe, library", "the cafe is next to the library", "the school library"."""
+        ws = words(phrase)
+        spans = self._spans(ws, [f for _, f in self._forms])
+        if len({self.places[i].name for _, _, f in spans for i, g in self._forms if g == f}) < 2:
+            return False
+        between = [ws[a:b] for (_, a, _), (b, _, _) in zip(spans, spans[1:])]
+        return (not self._gone_to(ws, spans) or "," in phrase
+                or any(not w or {"or", "and"} & set(w) for w in between))
+
     def ground_goal(self, phrase: str) -> GoalMatch:
         if not self.places:
             return GoalMatch(None, None, 0.0, phrase)
         low = " " + " ".join(words(phrase)) + " "
         verbatim = [(len(f), i, f) for i, f in self._forms if f" {f} " in low]
         if verbatim:
-            _, i, form = max(verbatim)
+            _, i, form = self._destination(low, verbatim)
             after = low.split(f" {form} ", 1)[1].split()[:1]
             if after and after[0] in self.lexicon:  # "the school bus" is a bus, not the school
                 return GoalMatch(None, None, 0.0, f"{form} {after[0]}")
@@ -204,8 +276,9 @@ class Grounder:
     # -- constraints -------------------------------------------------------------------------------
 
     def relation(self, phrase: str) -> tuple[str, int]:
-        """The canonical relation and the index of the first word after its trigger."""
-        low = " ".join(words(phrase))
+        """The canonical relation and the index of the first word after its trigger (in the words
+        of `_no_distance(phrase)`)."""
+        low = " ".join(words(_no_distance(phrase)))
         for trigger, canonical in _RELATIONS:
             m = re.search(rf"(?:^| ){re.escape(trigger)}(?: |$)", low)
             if m:
@@ -224,7 +297,7 @@ class Grounder:
                     for k in range(i, i + n):
                         taken[k] = True
                     start = i
-                    while start > 0 and (toks[start - 1] in _SIZE_COLOUR or toks[start - 1] in _DETERMINERS) \
+                    while start > 0 and (toks[start - 1] in _SIZE_COLOUR or toks[start - 1] in DETERMINERS) \
                             and not taken[start - 1] and toks[start - 1] != "of":
                         start -= 1
                     found.append((i, " ".join(toks[start:i + n]), self.lexicon[span]))
@@ -233,7 +306,7 @@ class Grounder:
     def relation_and_objects(self, phrase: str) -> tuple[str, list[str]]:
         """The relation and the object words of a constraint phrase, for objects the label lexicon
         does not know: the noun phrases after the relation's trigger."""
-        toks = words(phrase)
+        toks = words(_no_distance(phrase))
         relation, start = self.relation(phrase)
         rest = toks[start:]
         for far in self.far_words:  # "stay far away from the kids": drop the distance words
@@ -258,7 +331,7 @@ class Grounder:
                 cur.append(w)
         if cur:
             objects.append(cur)
-        return relation, [" ".join(o) for o in objects if any(w not in _DETERMINERS for w in o)]
+        return relation, [" ".join(o) for o in objects if any(w not in DETERMINERS for w in o)]
 
     def constraint_objects(self, phrase: str) -> tuple[str, list[ObjectMatch]]:
         """Relation and grounded objects of one constraint phrase."""
@@ -269,7 +342,7 @@ class Grounder:
             return relation, self.ground_objects(objects)
         # the lexicon's objects; any other the phrase lists ("the people and the puddles") is named,
         # ungrounded, so that the reply says it was ignored rather than lose it
-        named = {w for obj, _ in known for w in obj.split()} - _DETERMINERS
+        named = {w for obj, _ in known for w in obj.split()} - DETERMINERS
         rest = [o for o in objects if not named & set(o.split())]
         return relation, [ObjectMatch(obj, label, 1.0, "lexicon") for obj, label in known] + \
             [ObjectMatch(o, None, 0.0, "none") for o in rest]
@@ -279,7 +352,8 @@ class Grounder:
         low = " " + " ".join(words(phrase)) + " "
         m = _DISTANCE.search(phrase.lower())
         if m:
-            value = float(m.group(1)) * (0.3048 if m.group(2) in ("feet", "foot", "ft") else 1.0)
+            number = float(m.group(1)) if m.group(1) else _NUMBER_WORDS[m.group(2)]
+            value = number * _UNIT_M.get(m.group(3), 1.0)
             a = float(np.clip(value, MIN_RADIUS, MAX_RADIUS))
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None
@@ -288,7 +362,7 @@ class Grounder:
         out: list[ObjectMatch | None] = []
         pending = []
         for obj in objects:
-            toks = [w for w in obj.split() if w not in _DETERMINERS]
+            toks = [w for w in obj.split() if w not in DETERMINERS]
             label = None
             for n in (3, 2, 1):  # the longest lexicon entry, preferring the head (rightmost) noun
                 for i in range(len(toks) - n, -1, -1):
@@ -297,8 +371,13 @@ class Grounder:
                         break
                 if label:
                     break
+            how = "lexicon" if label else "spelling"
+            if not label:  # "peopel", "pedestrains": a lexicon word misspelt, before any similarity
+                close = [difflib.get_close_matches(w, self._lexicon_words, n=1, cutoff=0.8) for w in toks
+                         if len(w) >= 5 and w not in english_vocabulary()]
+                label = next((self.lexicon[c[0]] for c in reversed(close) if c), None)  # the head noun first
             if label:
-                out.append(ObjectMatch(obj, label, 1.0, "lexicon"))
+                out.append(ObjectMatch(obj, label, 1.0, how))
             else:
                 out.append(None)
                 pending.append((len(out) - 1, " ".join(w for w in toks if w not in _SIZE_COLOUR) or obj))

@@ -57,6 +57,7 @@ def _is_object_continuation(piece: list[str]) -> bool:
 _IMPERATIVES = {
     "avoid", "stay", "keep", "watch", "mind", "don't", "dont", "never", "steer", "give", "go", "head",
     "walk", "take", "move", "drive", "navigate", "proceed", "ignore", "leave", "roll", "be",
+    "avoiding", "keeping", "staying", "steering", "watching", "minding", "without",  # "go to the cafe avoiding people"
 }
 _SAME_CLAUSE_BEFORE = {
     "to", "and", "or", "please", "pls", "plz", "kindly", "you", "you'd", "you'll", "i", "i'd", "we", "robot",

@@ -1,0 +1,155 @@
+"""What a phrase does beyond its label: stops, negations, take-backs, corrections and questions.
+
+The classifier says goal / constraint / uninformative; these rules read the words round it, so
+that the robot never moves on an instruction that was stopped ("wait!"), negated ("you shouldn't go
+to the cafe"), taken back ("go to the cafe, nah"), corrected ("the cafe, no, the library") or only
+asked about ("should I go to the library?"). Each is a word list and a few lines, on purpose: they
+are the cases a person can check by reading.
+"""
+
+from __future__ import annotations
+
+from services.nlp.text import words
+
+STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
+STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move",
+                "hold on", "hold it", "hold up", "hang on", "stay here", "stay put", "stay where you are",
+                "stand still", "far enough", "any further", "don't go anywhere", "dont go anywhere", "end task")
+_STOP_ALONE = {"wait", "enough"}  # a stop only said on its own: "wait!", "robot, wait a second"
+_PAUSE_WORDS = {"a", "second", "sec", "moment", "minute", "here", "up", "please"}
+LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
+MOTION = {"go", "head", "take", "drive", "move", "walk", "come", "navigate", "bring", "get", "proceed", "travel",
+          "run", "return", "find", "lead", "roll"}
+_NEGATIONS = {"not", "never", "don't", "dont", "shouldn't", "shouldnt", "can't", "cant", "cannot", "won't", "wont",
+              "wouldn't", "wouldnt", "mustn't", "mustnt", "didn't", "didnt", "avoid"}
+_NO_GOAL = ("no need", "no reason", "no point", "no going", "anywhere except", "anywhere but", "anything but",
+            "anything except", "anywhere other than")  # "no need to go to the library", "anywhere but the cafe"
+# said after the goal, these take the whole instruction back: "go to the cafe, just kidding"
+_RETRACTIONS = ("just kidding", "only kidding", "kidding", "joking", "jk", "scratch that", "ignore that",
+                "forget that", "disregard that", "take that back", "changed my mind", "second thought", "or not",
+                "not really", "don't go there", "dont go there", "do not go there")
+_HESITATIONS = {"no", "nah", "nope", "wait", "don't", "dont", "not"}  # ending an instruction: "go to the cafe, no"
+_FILLERS = {"um", "uh", "hmm", "hm", "er", "erm", "oh", "well", "lol", "haha", "ok", "okay", "so", "please", "robot"}
+CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "or rather")
+# a cue followed by these is no correction: "instead of the library", "wait at the fountain", "sorry to ask"
+_NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "here", "there", "me", "need", "reason"}
+# a sentence opened by these asks, it does not ask for: "should I go to the library?" ("could you ...?" asks for)
+_ASKING = {"should", "did", "does", "why", "how", "when", "have", "has", "was", "were", "am"}
+_ASKING_WITH_MARK = {"what", "where", "who", "is", "are"}  # ... only with a question mark ("what I want is ...")
+_PRONOUNS = {"i", "you", "we", "they"}  # "do you know where the post office is"
+# ... unless it asks for something: "is it possible to go to ...?", "how about going to ...?"
+_REQUESTS = ("could", "can", "would", "will", "possible", "how about", "what about", "why don't you", "why not",
+             "mind")
+
+
+def is_stop(phrase: str, place_forms: list[str] = (), *, alone: bool = True) -> bool:
+    """'stop', 'cancel that', 'never mind', 'hold on', 'wait!': end the task. A stop word anywhere
+    counts ("stop moving", "please stop here"): stopping is the safe reading; only a place's own name
+    does not ("go to the bus stop"). `alone`: whether "wait" said on its own stops (not after a goal:
+    "go to the toilet and wait")."""
+    low = " " + " ".join(words(phrase)) + " "
+    for form in place_forms:
+        low = low.replace(f" {form} ", " ")
+    said = [w for w in low.split() if w not in (LEAD_INS - _STOP_ALONE) | _PAUSE_WORDS]
+    return bool(STOP_WORDS & set(low.split())) or any(f" {p} " in low for p in STOP_PHRASES) or (
+        alone and bool(said) and set(said) <= _STOP_ALONE)
+
+
+def stop_command(phrase: str, label: str, place_forms: list[str], *, alone: bool) -> bool:
+    """Whether a phrase tells the robot to stop. In a phrase the classifier reads as a constraint the
+    stop word must open it: "avoid the people who stop suddenly" describes the people."""
+    if not is_stop(phrase, place_forms, alone=alone):
+        return False
+    opening = [w for w in words(phrase) if w not in LEAD_INS][:2]
+    return label != "constraint" or is_stop(" ".join(opening), place_forms, alone=alone)
+
+
+def negated(phrase: str) -> bool:
+    """A goal said with a negation before its verb is no goal: "don't go to the library", "you
+    shouldn't head to the lift", "no need to go to the kitchen"; one after it belongs to a constraint
+    ("go to the cafe not near the bins")."""
+    ws = words(phrase)
+    verb = next((i for i, w in enumerate(ws) if w in MOTION), len(ws))
+    low = " " + " ".join(ws) + " "
+    return bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL)  # also "go not to"
+
+
+
+def negated_motion(phrase: str) -> bool:
+    """A motion said with a negation: "don't go to the library", "never head anywhere"."""
+    return negated(phrase) and bool(MOTION & set(words(phrase)))
+
+
+def opens_with_motion(phrase: str) -> bool:
+    """"go to ...", "please head for ...": a phrase that opens with a verb of going."""
+    ws = [w for w in words(phrase) if w not in LEAD_INS]
+    return ws[:1] and ws[0] in MOTION
+
+
+def negates_next(text: str, before: str, label: str, phrase: str) -> bool:
+    """Whether the phrase said before a goal negates it: "don't you dare, go to the fountain", "do not,
+    under any circumstances, go ...", "go anywhere but the cafe". A constraint does not ("don't hit
+    anyone, go to the cafe"), nor a stop ("never mind the library, head to the cafe")."""
+    end = text.find(before) + len(before)
+    gap = words(text[end:text.find(phrase, end)])
+    if words(before)[-1:] in (["anywhere"], ["anything"]) and gap in (["but"], ["except"]):
+        return True
+    ws = words(before)
+    return label == "uninformative" and bool(_NEGATIONS & set(ws)) and not MOTION & set(ws) and not is_stop(before)
+
+
+def _cue_ends(ws: list[str]) -> list[int]:
+    """Where each correction cue of the words ends."""
+    ends = []
+    for i in range(len(ws)):
+        for c in CORRECTIONS:
+            n = len(c.split())
+            if ws[i:i + n] == c.split() and not (i + n < len(ws) and ws[i + n] in _NOT_AFTER_CUE):
+                ends.append(i + n)
+    return ends
+
+
+def after_correction(phrase: str) -> str | None:
+    """The words after the last correction cue of a phrase ("go to the garden no wait the fountain":
+    "the fountain"), or None if it has none."""
+    ws = words(phrase)
+    ends = _cue_ends(ws)
+    return " ".join(ws[max(ends):]) if ends else None
+
+
+def starts_with_correction(phrase: str) -> bool:
+    """A phrase that opens with a correction cue: "no, the library", "actually go to the lift"."""
+    ws = words(phrase)
+    return any(end == len(c.split()) and ws[:end] == c.split() for end in _cue_ends(ws) for c in CORRECTIONS)
+
+
+def taken_back(tail: list[str]) -> str | None:
+    """The take-back in the words said after the goal's place, or None: "just kidding", "I changed my
+    mind", or a last word that says no ("go to the cafe, no", "... no wait", "... uh nah")."""
+    low = " " + " ".join(tail) + " "
+    said = next((r for r in _RETRACTIONS if f" {r} " in low), None)
+    if said:
+        return said
+    rest = [w for w in tail if w not in _FILLERS]
+    if rest and rest[-1] in _HESITATIONS and not (rest[-1] == "wait" and rest[-2:-1] == ["and"]):  # "and wait"
+        return " ".join(rest[-2:]) if len(rest) > 1 and rest[-2] in _HESITATIONS else rest[-1]
+    return None
+
+
+def question(text: str, phrase: str) -> bool:
+    """Whether the phrase lies in a sentence that asks rather than requests: "should I go to the
+    library?", "how do I get to the bus stop", "is anyone at the playground?"; "could you go to the
+    cafe?" is a request."""
+    start = text.find(phrase)
+    begin = max(text.rfind(c, 0, max(start, 0)) for c in ".!?") + 1
+    ends = [e for e in (text.find(c, start + len(phrase)) for c in ".!?") if e >= 0]
+    sentence = text[begin:min(ends) + 1 if ends else len(text)]
+    ws = [w for w in words(sentence) if w not in LEAD_INS]
+    if not ws:
+        return False
+    low = " " + " ".join(ws) + " "
+    if any(f" {r} " in low for r in _REQUESTS):
+        return False
+    asks = ws[0] in _ASKING or (ws[0] == "do" and ws[1:2] and ws[1] in _PRONOUNS)
+    return asks or (ws[0] in _ASKING_WITH_MARK and sentence.rstrip().endswith("?"))
+
