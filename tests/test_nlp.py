@@ -426,3 +426,17 @@ def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser):
     assert p.kind == "none" and "a place, not an object the camera can see" in p.reason
     p = lab_parser.parse("go to the hall and don't hit the toilet")  # a toilet is an object, and a place
     assert p.kind == "task" and [c.label for c in p.constraints] == ["toilet"]
+
+
+def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():
+    """models/nlp/data/spoken.jsonl: 726 instructions written to break the parser, on the campus and lab
+    maps. Stops, take-backs, questions and corrections must all come out right; the rest no worse."""
+    from models.nlp import spoken
+
+    results = spoken.score()
+    by = spoken.counts(results)
+    report = (ROOT / "models/nlp/REPORT.md").read_text()
+    reported = int(next(line for line in report.splitlines() if line.startswith("| all |")).split("|")[4])
+    assert by["all"]["wrong move"] <= reported, [r["text"] for r in results if r["verdict"] == "wrong move"]
+    for group in ("stop", "takeback", "question", "correction", "two", "typo", "distance", "plain", "lab"):
+        assert by[group]["wrong move"] == 0, [r["text"] for r in results if r["group"] == group and r["verdict"] == "wrong move"]

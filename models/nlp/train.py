@@ -30,6 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from models.nlp.spoken import counts as spoken_counts
+from models.nlp.spoken import score as spoken_score
 from services.nlp import model
 from services.nlp.embed import Embedder
 from services.nlp.split import split_phrases
@@ -237,7 +239,8 @@ def plot(results: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals, data: Phrases, seconds) -> str:
+def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals, spoken, data: Phrases,
+           seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
              f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads; seeds {args.seed}–{args.seed + args.seeds - 1} "
              f"for each network, {args.epochs} epochs, Adam lr {args.lr}, batch {args.batch_size}, embedding "
@@ -281,6 +284,21 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
     lines += ["", "With the lexicons on, a place named by one of its listed synonyms is matched verbatim; a word that "
               "names a listed place missing from the map is refused outright.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
+    by = spoken_counts(spoken)
+    verdicts = ["ok", "wrong move", "refused", "other"]
+    lines += ["", "## Spoken instructions written to break the parser (`python -m models.nlp.spoken`)", "",
+              f"{len(spoken)} instructions in data/spoken.jsonl, each with what must come of it (a stop, a refusal, a "
+              "place, the zones), on the campus or lab map, parsed with the kept Att-Bi-LSTM. A wrong move: the robot "
+              "would move where it must not, go elsewhere, lose or shrink a zone asked for, or drive on after a stop. "
+              "This is a development set: the rules of services/nlp/speech.py were written against it, so these "
+              "figures are optimistic.", "",
+              "| group | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
+    for group, c in sorted(by.items(), key=lambda kv: (kv[0] == "all", -kv[1]["wrong move"], kv[0])):
+        lines.append(f"| {group} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
+    lines += ["", "Wrong moves left:", ""]
+    lines += [f"- `{r['text']}` ({r['map']}): expected {r['expect']}, got {r['got']['kind']}"
+              f"{' ' + r['got']['place'] if r['got']['place'] else ''} {sorted(r['got']['labels'])}"
+              for r in spoken if r["verdict"] == "wrong move"]
     return "\n".join(lines) + "\n"
 
 
@@ -313,9 +331,11 @@ def main() -> None:
     e2e = end_to_end(data.test_rows, all_rows, model.Classifier(chosen, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
     goals = goal_grounding_check(all_rows, embedder)
+    spoken = spoken_score(model.Classifier(chosen, embedder), embedder)
+    print(f"spoken instructions: {spoken_counts(spoken)['all']}", flush=True)
     model.save(chosen, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in kept})
     plot(kept, out / "loss_curves.png")
-    (out / "REPORT.md").write_text(report(args, kept, runs, e2e, goals, data, time.time() - t0))
+    (out / "REPORT.md").write_text(report(args, kept, runs, e2e, goals, spoken, data, time.time() - t0))
     print(f"wrote {out / 'phrase_classifier.pt'}, {out / 'REPORT.md'}, {out / 'loss_curves.png'}")
 
 

@@ -43,6 +43,10 @@ _GOAL_NOISE = set("""
     to 2 towards toward into at in for the a an this that to be need want like would you're right away
     quickly quick fast slowly asap immediately straight directly back reach visit let's lets
     """.split())
+# nouns that, said after a place's name, name another thing: "the school gym", "the post box", "the toilet paper"
+_HEAD_NOUNS = set("""room box machine meter paper depot gym station shop store house hall building centre center desk
+    door entrance lobby yard field court club bar park garage roof floor corner wall sign stand counter window gate
+    tower supply truck van""".split())
 _TO = {"to", "2", "towards", "toward", "into", "reach", "find", "visit", "for", "at"}  # before the place gone to
 _BESIDE = {"next", "close", "near", "up", "due", "according"}  # "next to the thrift shop" is no destination
 DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
@@ -64,7 +68,7 @@ _RELATIONS = [
     ("don't get close to", "keep away"), ("too close to", "keep away"), ("close to", "keep away"),
     ("watch out for", "watch out"), ("watch out", "watch out"), ("look out for", "watch out"),
     ("careful around", "be careful around"), ("careful with", "be careful around"), ("careful of", "be careful around"),
-    ("care around", "be careful around"), ("mind the", "mind"), ("mind", "mind"), ("avoiding", "avoid"),
+    ("care around", "be careful around"), ("mind the", "mind"), ("mind", "mind"), ("minding", "mind"), ("avoiding", "avoid"),
     ("avoid", "avoid"), ("around", "be careful around"), ("berth", "keep away"), ("room for", "keep away"),
     ("space", "keep away"), ("past", "avoid"), ("without", "avoid"), ("ignore", "avoid"), ("watch", "watch out"),
 ]
@@ -75,8 +79,8 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
-_NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7,
-                 "eight": 8, "nine": 9, "ten": 10}
+_NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4,
+                 "five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9, "ten": 10}
 _DISTANCE = re.compile(r"\b(?:(\d+(?:\.\d+)?)\s*|(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + r")\s+)"
                        r"(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
 _UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
@@ -250,7 +254,7 @@ class Grounder:
         if verbatim:
             _, i, form = self._destination(low, verbatim)
             after = low.split(f" {form} ", 1)[1].split()[:1]
-            if after and after[0] in self.lexicon:  # "the school bus" is a bus, not the school
+            if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS):  # "the school bus" is no school
                 return GoalMatch(None, None, 0.0, f"{form} {after[0]}")
             p = self.places[i]
             return GoalMatch(p.name, p.xy, 1.0, p.name)

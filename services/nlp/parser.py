@@ -98,11 +98,13 @@ class Parser:
         notes = []
         goals = []
         for i, p in enumerate(phrases):
+            if p.label == "goal" and self._reads_as_constraint(p):
+                p.label = "constraint"  # "minding the coffee tables as you go": no place, an object to mind
             if p.label in ("goal", "constraint") and speech.question(text, p.text):
                 notes.append(f"ignored {p.text!r}: a question, not a request")
                 p.label = "uninformative"
             elif p.label == "goal" and (speech.negated(p.text) or i > 0 and speech.negates_next(
-                    text, phrases[i - 1].text, phrases[i - 1].label, p.text)):
+                    text, phrases[i - 1].text, self._says_more(phrases[i - 1]), p.text)):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "uninformative" and i not in stops and speech.negated_motion(p.text):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
@@ -110,15 +112,18 @@ class Parser:
                                         and self.grounder.names_destination(p.text)):
                 goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
         goal, unknown, at, doubt = None, None, -1, ""
+        corrections: set[int] = set()  # the phrases that name the place meant
         if goals:
             at, g, doubt = self._goal_phrase(goals, phrases)
             named = self.grounder.places_named(g.text)
             # a correction names the place meant: "go to the cafe, no, the library", "the garden no wait the fountain"
             said = g.text
             for p in [g] + phrases[at + 1:]:
-                rest = speech.after_correction(p.text) if p is g or p.label == "uninformative" else None
+                rest = speech.after_correction(p.text) if p is g or p.label == "uninformative" or (
+                    p.label == "constraint" and speech.starts_with_correction(p.text)) else None  # "I mean the lift"
                 if rest and len(self.grounder.places_named(rest)) == 1:
                     said, named = rest, self.grounder.places_named(rest)
+                    corrections.add(id(p))
             m = self.grounder.ground_goal(said)
             if not doubt and len(named) > 1 and self.grounder.left_open(said):  # "the cafe or the library"
                 doubt = f"which place? {g.text!r} names {' and '.join(named)}: say one"
@@ -131,7 +136,7 @@ class Parser:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
         for p in phrases:
-            if p.label != "constraint":
+            if p.label != "constraint" or id(p) in corrections:
                 continue
             relation, matches = self.grounder.constraint_objects(p.text)
             if not any(om.label for om in matches) and speech.negated_motion(p.text):
@@ -166,6 +171,18 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
+
+    def _reads_as_constraint(self, p: PhraseResult) -> bool:
+        """A goal phrase that names no place but an object, after a relation: a constraint."""
+        g = self.grounder
+        return (not g.places_named(p.text) and not g.names_destination(p.text) and bool(g.relation(p.text)[1])
+                and bool(g.lexicon_objects(words(p.text))))
+
+    def _says_more(self, p: PhraseResult) -> bool:
+        """A goal, a constraint with its relation ("don't hit anyone") or a phrase naming a place: more than
+        a bare negation."""
+        return (p.label == "goal" or p.label == "constraint" and bool(self.grounder.relation(p.text)[1])
+                or bool(self.grounder.places_named(p.text)))  # "don't cut through the playground, head to ..."
 
     def _goal_phrase(self, goals: list[tuple[int, PhraseResult]], phrases: list[PhraseResult]
                      ) -> tuple[int, PhraseResult, str]:

@@ -14,10 +14,16 @@ from services.nlp.text import words
 STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
 STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move",
                 "hold on", "hold it", "hold up", "hang on", "stay here", "stay put", "stay where you are",
-                "stand still", "far enough", "any further", "don't go anywhere", "dont go anywhere", "end task")
-_STOP_ALONE = {"wait", "enough"}  # a stop only said on its own: "wait!", "robot, wait a second"
+                "stand still", "far enough", "any further", "no further", "don't go any further",
+                "dont go any further", "end task", "hold your horses")
+# stops only said on their own: "wait!", "robot, wait a second", "no more" (not "no more than 2 m from them")
+_STOP_ALONE = {"wait", "enough"}
+_STOP_ALONE_PHRASES = ("no more", "don't go anywhere", "dont go anywhere")
 _PAUSE_WORDS = {"a", "second", "sec", "moment", "minute", "here", "up", "please"}
 LEAD_INS = {"please", "now", "just", "hey", "oh", "ok", "okay", "robot", "and", "so", "then", "no", "wait", "actually"}
+# may come before the verb of a goal: "can you go to ...", "I'd like you to head to ..."
+_PREAMBLE = {"can", "could", "would", "will", "you", "u", "kindly", "pls", "i", "i'd", "we", "want", "need", "to",
+             "like", "let's", "lets"}
 MOTION = {"go", "head", "take", "drive", "move", "walk", "come", "navigate", "bring", "get", "proceed", "travel",
           "run", "return", "find", "lead", "roll"}
 _NEGATIONS = {"not", "never", "don't", "dont", "shouldn't", "shouldnt", "can't", "cant", "cannot", "won't", "wont",
@@ -32,7 +38,8 @@ _HESITATIONS = {"no", "nah", "nope", "wait", "don't", "dont", "not"}  # ending a
 _FILLERS = {"um", "uh", "hmm", "hm", "er", "erm", "oh", "well", "lol", "haha", "ok", "okay", "so", "please", "robot"}
 CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "or rather")
 # a cue followed by these is no correction: "instead of the library", "wait at the fountain", "sorry to ask"
-_NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "here", "there", "me", "need", "reason"}
+_NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "here", "there", "me", "need", "reason",
+                  "one", "longer", "matter"}  # "no one at the cafe"
 # a sentence opened by these asks, it does not ask for: "should I go to the library?" ("could you ...?" asks for)
 _ASKING = {"should", "did", "does", "why", "how", "when", "have", "has", "was", "were", "am"}
 _ASKING_WITH_MARK = {"what", "where", "who", "is", "are"}  # ... only with a question mark ("what I want is ...")
@@ -50,18 +57,21 @@ def is_stop(phrase: str, place_forms: list[str] = (), *, alone: bool = True) -> 
     low = " " + " ".join(words(phrase)) + " "
     for form in place_forms:
         low = low.replace(f" {form} ", " ")
-    said = [w for w in low.split() if w not in (LEAD_INS - _STOP_ALONE) | _PAUSE_WORDS]
-    return bool(STOP_WORDS & set(low.split())) or any(f" {p} " in low for p in STOP_PHRASES) or (
-        alone and bool(said) and set(said) <= _STOP_ALONE)
+    bare = [w for w in low.split() if w not in (LEAD_INS - {"no", "wait"}) | _PAUSE_WORDS]  # "robot, wait a sec"
+    alone_words = set(bare) - {"no"}
+    return (bool(STOP_WORDS & set(low.split())) or any(f" {p} " in low for p in STOP_PHRASES)
+            or " ".join(bare) in _STOP_ALONE_PHRASES or alone and bool(alone_words) and alone_words <= _STOP_ALONE)
 
 
 def stop_command(phrase: str, label: str, place_forms: list[str], *, alone: bool) -> bool:
     """Whether a phrase tells the robot to stop. In a phrase the classifier reads as a constraint the
-    stop word must open it: "avoid the people who stop suddenly" describes the people."""
+    stop must open it ("don't go any further"): "avoid the people who stop suddenly" describes them."""
     if not is_stop(phrase, place_forms, alone=alone):
         return False
-    opening = [w for w in words(phrase) if w not in LEAD_INS][:2]
-    return label != "constraint" or is_stop(" ".join(opening), place_forms, alone=alone)
+    ws = [w for w in words(phrase) if w not in LEAD_INS - {"wait"}]
+    opens = any(ws[i] in STOP_WORDS or any(ws[i:i + len(p.split())] == p.split() for p in STOP_PHRASES)
+                for i in range(min(2, len(ws))))
+    return label != "constraint" or opens or set(ws) <= _STOP_ALONE | _PAUSE_WORDS | {"no"}
 
 
 def negated(phrase: str) -> bool:
@@ -74,28 +84,28 @@ def negated(phrase: str) -> bool:
     return bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL)  # also "go not to"
 
 
-
 def negated_motion(phrase: str) -> bool:
     """A motion said with a negation: "don't go to the library", "never head anywhere"."""
     return negated(phrase) and bool(MOTION & set(words(phrase)))
 
 
 def opens_with_motion(phrase: str) -> bool:
-    """"go to ...", "please head for ...": a phrase that opens with a verb of going."""
-    ws = [w for w in words(phrase) if w not in LEAD_INS]
-    return ws[:1] and ws[0] in MOTION
+    """"go to ...", "please head for ...", "can you go to ...": a phrase that opens with a verb of going."""
+    ws = [w for w in words(phrase) if w not in LEAD_INS | _PREAMBLE]
+    return bool(ws) and ws[0] in MOTION
 
 
-def negates_next(text: str, before: str, label: str, phrase: str) -> bool:
+def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     """Whether the phrase said before a goal negates it: "don't you dare, go to the fountain", "do not,
-    under any circumstances, go ...", "go anywhere but the cafe". A constraint does not ("don't hit
-    anyone, go to the cafe"), nor a stop ("never mind the library, head to the cafe")."""
+    under any circumstances, go ...", "go anywhere but the cafe". One that `says_more` (a constraint
+    with its relation, "don't hit anyone, go to the cafe", or a goal) does not, nor a stop ("never mind
+    the library, head to the cafe")."""
     end = text.find(before) + len(before)
     gap = words(text[end:text.find(phrase, end)])
     if words(before)[-1:] in (["anywhere"], ["anything"]) and gap in (["but"], ["except"]):
         return True
     ws = words(before)
-    return label == "uninformative" and bool(_NEGATIONS & set(ws)) and not MOTION & set(ws) and not is_stop(before)
+    return not says_more and bool(_NEGATIONS & set(ws)) and not MOTION & set(ws) and not is_stop(before)
 
 
 def _cue_ends(ws: list[str]) -> list[int]:
