@@ -440,3 +440,6 @@ def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says
     assert by["all"]["wrong move"] <= reported, [r["text"] for r in results if r["verdict"] == "wrong move"]
     for group in ("stop", "takeback", "question", "correction", "two", "typo", "distance", "plain", "lab"):
         assert by[group]["wrong move"] == 0, [r["text"] for r in results if r["group"] == group and r["verdict"] == "wrong move"]
+    held_out = spoken.counts(spoken.score(path=spoken.HELD_OUT))["all"]  # by a second writer, never tuned on
+    row = next(line for line in report.splitlines() if line.startswith("| spoken_heldout.jsonl"))
+    assert held_out["wrong move"] <= int(row.split("|")[4])

@@ -10,7 +10,10 @@ or "none"; LABELS is a comma list of COCO labels, each with "@radius" where a di
 "*" for any. A verdict is "wrong move" where the robot would move when it must not, go to another
 place, drop or shrink a constraint that was asked for, or drive on after a stop; "refused" where a
 clear instruction moves nothing; "other" for a differing extra zone or radius. It is a development
-set: the rules of services/nlp/speech.py were written against it (models/nlp/REPORT.md).
+set: the rules of services/nlp/speech.py were written against it. `--held-out` scores
+spoken_heldout.jsonl (250 instructions by a second writer, who saw neither the rules nor the first
+set, and disagrees with it on one point: "from the library to the cafe" and "the cafe next to the
+fountain" are refused there, gone to here). Keep it held out: do not tune the rules on it.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import json
 from pathlib import Path
 
 DATA = Path(__file__).parent / "data" / "spoken.jsonl"
+# written afterwards by another writer who saw neither the rules nor spoken.jsonl; never tuned on
+HELD_OUT = Path(__file__).parent / "data" / "spoken_heldout.jsonl"
 
 
 def _expected(spec: str) -> tuple[str, str | None, dict | str]:
@@ -73,13 +78,13 @@ def run(parsers: dict, cases: list[dict]) -> list[dict]:
     return out
 
 
-def score(classifier=None, embedder=None) -> list[dict]:
-    """Every case of spoken.jsonl, parsed on its world's map, with its verdict."""
+def score(classifier=None, embedder=None, path: Path = DATA) -> list[dict]:
+    """Every case of a file (spoken.jsonl), parsed on its world's map, with its verdict."""
     from services.nlp.embed import shared_embedder
     from services.nlp.parser import Parser, load_places
 
     embedder = embedder or shared_embedder()
-    cases = [json.loads(line) for line in open(DATA)]
+    cases = [json.loads(line) for line in open(path)]
     parsers = {m: Parser(load_places(m), embedder, classifier=classifier) for m in {c["map"] for c in cases}}
     return run(parsers, cases)
 
@@ -95,8 +100,9 @@ def counts(results: list[dict]) -> dict[str, collections.Counter]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--show", choices=["wrong-move", "refused", "other"], help="list the cases of a verdict")
+    ap.add_argument("--held-out", action="store_true", help=f"score {HELD_OUT.name} instead")
     args = ap.parse_args()
-    results = score()
+    results = score(path=HELD_OUT if args.held_out else DATA)
     for group, c in sorted(counts(results).items(), key=lambda kv: kv[0] == "all"):
         print(f"{group:<12} {sum(c.values()):>4} cases: " + ", ".join(f"{v} {k}" for k, v in sorted(c.items())))
     show = (args.show or "").replace("-", " ")

@@ -30,6 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from models.nlp.spoken import DATA as SPOKEN
+from models.nlp.spoken import HELD_OUT as SPOKEN_HELD_OUT
 from models.nlp.spoken import counts as spoken_counts
 from models.nlp.spoken import score as spoken_score
 from services.nlp import model
@@ -284,21 +286,27 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
     lines += ["", "With the lexicons on, a place named by one of its listed synonyms is matched verbatim; a word that "
               "names a listed place missing from the map is refused outright.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
-    by = spoken_counts(spoken)
+    spoken, held_out = spoken
+    by, by_held = spoken_counts(spoken), spoken_counts(held_out)
     verdicts = ["ok", "wrong move", "refused", "other"]
     lines += ["", "## Spoken instructions written to break the parser (`python -m models.nlp.spoken`)", "",
-              f"{len(spoken)} instructions in data/spoken.jsonl, each with what must come of it (a stop, a refusal, a "
-              "place, the zones), on the campus or lab map, parsed with the kept Att-Bi-LSTM. A wrong move: the robot "
-              "would move where it must not, go elsewhere, lose or shrink a zone asked for, or drive on after a stop. "
-              "This is a development set: the rules of services/nlp/speech.py were written against it, so these "
-              "figures are optimistic.", "",
+              "Instructions each with what must come of it (a stop, a refusal, a place, the zones), on the campus or lab "
+              "map, parsed with the kept Att-Bi-LSTM. A wrong move: the robot would move where it must not, go "
+              "elsewhere, lose or shrink a zone asked for, or drive on after a stop. data/spoken.jsonl is a development "
+              "set: the rules of services/nlp/speech.py were written against it, so its figures are optimistic. "
+              "data/spoken_heldout.jsonl was written afterwards by a second writer who saw neither (`--held-out`).", "",
+              "| set | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
+    for name, c in (("spoken.jsonl (development)", by["all"]), ("spoken_heldout.jsonl (held out)", by_held["all"])):
+        lines.append(f"| {name} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
+    lines += ["", "The development set by group:", "",
               "| group | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
     for group, c in sorted(by.items(), key=lambda kv: (kv[0] == "all", -kv[1]["wrong move"], kv[0])):
         lines.append(f"| {group} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
-    lines += ["", "Wrong moves left:", ""]
-    lines += [f"- `{r['text']}` ({r['map']}): expected {r['expect']}, got {r['got']['kind']}"
-              f"{' ' + r['got']['place'] if r['got']['place'] else ''} {sorted(r['got']['labels'])}"
-              for r in spoken if r["verdict"] == "wrong move"]
+    for title, results in (("Wrong moves left, development set:", spoken), ("Wrong moves, held-out set:", held_out)):
+        lines += ["", title, ""]
+        lines += [f"- `{r['text']}` ({r['map']}): expected {r['expect']}, got {r['got']['kind']}"
+                  f"{' ' + r['got']['place'] if r['got']['place'] else ''} {sorted(r['got']['labels'])}"
+                  for r in results if r["verdict"] == "wrong move"]
     return "\n".join(lines) + "\n"
 
 
@@ -331,8 +339,8 @@ def main() -> None:
     e2e = end_to_end(data.test_rows, all_rows, model.Classifier(chosen, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
     goals = goal_grounding_check(all_rows, embedder)
-    spoken = spoken_score(model.Classifier(chosen, embedder), embedder)
-    print(f"spoken instructions: {spoken_counts(spoken)['all']}", flush=True)
+    spoken = [spoken_score(model.Classifier(chosen, embedder), embedder, path) for path in (SPOKEN, SPOKEN_HELD_OUT)]
+    print(f"spoken instructions: {[spoken_counts(s)['all'] for s in spoken]}", flush=True)
     model.save(chosen, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in kept})
     plot(kept, out / "loss_curves.png")
     (out / "REPORT.md").write_text(report(args, kept, runs, e2e, goals, spoken, data, time.time() - t0))

@@ -49,7 +49,7 @@ _HEAD_NOUNS = set("""room box machine meter paper depot gym station shop store h
     tower supply truck van""".split())
 _TO = {"to", "2", "towards", "toward", "into", "reach", "find", "visit", "for", "at"}  # before the place gone to
 _BESIDE = {"next", "close", "near", "up", "due", "according"}  # "next to the thrift shop" is no destination
-DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
+_DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
                 "each", "other", "its", "their", "his", "her", "our", "of"}
 
 # Relation triggers, longest first; each maps to a canonical relation.
@@ -173,7 +173,7 @@ class Grounder:
         cands.append([w for w in toks if w not in _GOAL_NOISE])
         out = []
         for c in cands:
-            c = [w for w in c if w not in DETERMINERS]
+            c = [w for w in c if w not in _DETERMINERS]
             text = " ".join(c)
             if text and text not in out:
                 out.append(text)
@@ -205,7 +205,7 @@ class Grounder:
         out = []
         for k, end, form in spans:
             j = k - 1
-            while j >= 0 and ws[j] in DETERMINERS:
+            while j >= 0 and ws[j] in _DETERMINERS:
                 j -= 1
             if j >= 0 and ws[j] in _TO and not (j > 0 and ws[j - 1] in _BESIDE):
                 out.append((k, end, form))
@@ -228,7 +228,7 @@ class Grounder:
         """Whether an object of a constraint is a place's name, of this map or not: "stay away from the
         library" (no zone round books), "mind the information desk". A label's own name is the object
         ("don't hit the toilet"), and so is one said apart from the place ("the desk at the information desk")."""
-        ws, ow = words(phrase), [w for w in words(obj.object) if w not in DETERMINERS]
+        ws, ow = words(phrase), [w for w in words(obj.object) if w not in _DETERMINERS]
         if not ow or obj.label is None or any(w in (obj.label, obj.label + "s") for w in ow):
             return False
         spans = self._spans(ws, self.place_forms)
@@ -301,7 +301,7 @@ class Grounder:
                     for k in range(i, i + n):
                         taken[k] = True
                     start = i
-                    while start > 0 and (toks[start - 1] in _SIZE_COLOUR or toks[start - 1] in DETERMINERS) \
+                    while start > 0 and (toks[start - 1] in _SIZE_COLOUR or toks[start - 1] in _DETERMINERS) \
                             and not taken[start - 1] and toks[start - 1] != "of":
                         start -= 1
                     found.append((i, " ".join(toks[start:i + n]), self.lexicon[span]))
@@ -335,7 +335,7 @@ class Grounder:
                 cur.append(w)
         if cur:
             objects.append(cur)
-        return relation, [" ".join(o) for o in objects if any(w not in DETERMINERS for w in o)]
+        return relation, [" ".join(o) for o in objects if any(w not in _DETERMINERS for w in o)]
 
     def constraint_objects(self, phrase: str) -> tuple[str, list[ObjectMatch]]:
         """Relation and grounded objects of one constraint phrase."""
@@ -346,7 +346,7 @@ class Grounder:
             return relation, self.ground_objects(objects)
         # the lexicon's objects; any other the phrase lists ("the people and the puddles") is named,
         # ungrounded, so that the reply says it was ignored rather than lose it
-        named = {w for obj, _ in known for w in obj.split()} - DETERMINERS
+        named = {w for obj, _ in known for w in obj.split()} - _DETERMINERS
         rest = [o for o in objects if not named & set(o.split())]
         return relation, [ObjectMatch(obj, label, 1.0, "lexicon") for obj, label in known] + \
             [ObjectMatch(o, None, 0.0, "none") for o in rest]
@@ -366,7 +366,7 @@ class Grounder:
         out: list[ObjectMatch | None] = []
         pending = []
         for obj in objects:
-            toks = [w for w in obj.split() if w not in DETERMINERS]
+            toks = [w for w in obj.split() if w not in _DETERMINERS]
             label = None
             for n in (3, 2, 1):  # the longest lexicon entry, preferring the head (rightmost) noun
                 for i in range(len(toks) - n, -1, -1):

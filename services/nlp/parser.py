@@ -1,4 +1,5 @@
-"""Instruction -> Parse: split, classify each phrase, ground the goal, parse the constraints.
+"""Instruction -> Parse: split, classify each phrase, read what it does (speech.py: a stop, a negation,
+a take-back, a correction, a question), ground the goal, parse the constraints.
 
 `Parser.parse(text)` is pure (no zenoh, no task state): the service, `snhi parse` and the tests call it.
 `TaskBook` turns parses into Task revisions: a goal starts a task, constraints alone add to it,
@@ -11,9 +12,8 @@ import uuid
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from services.nlp import model
+from services.nlp import model, speech
 from services.nlp.embed import Embedder
-from services.nlp import speech
 from services.nlp.ground import MAX_RADIUS, MIN_RADIUS, Grounder
 from services.nlp.split import split_phrases
 from services.nlp.text import english_vocabulary, words
