@@ -68,6 +68,27 @@ def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
     assert "onboard: arrived (within 0.3 m of cafe)" in text
 
 
+def test_say_ends_when_someone_else_cancels_its_task(router):
+    with router.node("nlp") as nlp:
+        task_pub = nlp.publisher(keys.TASK)
+
+        def answer(ins: messages.Instruction) -> None:
+            task_pub.wait_for_subscribers(5.0)
+            task = messages.Task(task_id="t8", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                 instruction=ins.text, instruction_id=ins.id)
+            task_pub.put(task)
+            time.sleep(0.3)
+            task_pub.put(messages.Task(task_id="t8", revision=2, goal_place="cafe", goal_xy=[3.0, 4.0], active=False,
+                                       instruction="hold on", instruction_id="other"))
+
+        nlp.subscribe(keys.INSTRUCTION, answer)
+        say = router.spawn("say", "go to the cafe", "--timeout", "20")
+        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+    assert say.returncode == 3, output(say)
+    assert "task t8 r2: cancelled; constraints: none (said: 'hold on')" in output(say)
+    assert "cancelled by another instruction: 'hold on'" in output(say)
+
+
 def test_say_with_no_nlp_node_says_nothing_and_says_why(router):
     """Another subscriber to the instruction (the recorder, under `just up`) is not an nlp node: an
     instruction said before the nlp node is up would be lost, so none is said."""

@@ -181,7 +181,9 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
 
 
 @pytest.mark.parametrize("text", ["stop", "stop moving", "please stop here", "emergency stop", "hold on, don't move",
-                                  "never mind", "cancel that", "stop, go to the moon", "halt!"])
+                                  "never mind", "cancel that", "stop, go to the moon", "halt!", "wait", "wait!",
+                                  "robot, hold on", "hang on a sec", "pause please", "stay here", "stand still",
+                                  "that's far enough", "don't go any further", "emergency!", "abort"])
 def test_every_way_of_saying_stop_stops(parser, text):
     assert parser.parse(text).kind == "stop"
 
@@ -369,12 +371,6 @@ def test_the_service_over_zenoh(router):
 
 
 # What a phrase does beyond its label (services/nlp/speech.py), from an audit of 726 instructions.
-
-@pytest.mark.parametrize("text", ["wait", "wait!", "robot, hold on", "hang on a sec", "pause please", "stay here",
-                                  "stand still", "that's far enough", "don't go any further", "emergency!", "abort"])
-def test_every_way_of_saying_stop_stops(parser, text):
-    assert parser.parse(text).kind == "stop"
-
 
 @pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])
 def test_wait_after_a_goal_is_part_of_it(parser, text):

@@ -1,8 +1,9 @@
 """`snhi say "TEXT"`: publish an instruction, then print the task and status replies until the task
 ends (arrived, failed, cancelled) or the timeout passes.
 
-Exit codes: 0 acted on (arrived, or stopped as asked), 3 not acted on (the reply says why), 1 no
-final reply in time, 2 no nlp node to say it to (nothing is published)."""
+Exit codes: 0 acted on (arrived, or stopped as asked), 3 not acted on (the reply says why) or
+cancelled by someone else's instruction, 1 no final reply in time, 2 no nlp node to say it to
+(nothing is published)."""
 
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     ins = messages.Instruction(text=args.text, source="snhi say", id=uuid.uuid4().hex[:12])
     with Node("say-" + ins.id[:6], args.robot, config_from_args(args), log_level="warning") as node:
         task_ids: set[str] = set()
-        done = {"final": None}
+        done: dict = {"final": None, "cancelled": None}
         last_said: dict[str, str] = {}  # per node: heartbeats repeat their status, print changes only
         # The task (from nlp) and the statuses (from onboard) come on different keys, from different
         # processes, so a status can overtake its task: keep it until we know whether the task is ours.
@@ -49,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
                 print(describe(task), flush=True)
                 for st in early.pop(task.task_id, []):
                     on_status(st)
+            elif task.task_id in task_ids:  # our task, revised or cancelled by someone else ("hold on")
+                print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
+                if not task.active:
+                    done["cancelled"] = task.instruction
 
         def on_status(st: messages.Status) -> None:
             if st.instruction_id and st.instruction_id != ins.id:
@@ -88,8 +93,11 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
             return 0
         end = time.monotonic() + args.timeout
-        while done["final"] is None and time.monotonic() < end:
+        while done["final"] is None and done["cancelled"] is None and time.monotonic() < end:
             node.spin_once(0.1)
+        if done["cancelled"] is not None:
+            print(f"cancelled by another instruction: {done['cancelled']!r}", file=sys.stderr)
+            return 3
         if done["final"] is None:
             print(f"no final reply within {args.timeout:g} s", file=sys.stderr)
             return 1
