@@ -111,6 +111,13 @@ class ObjectMatch:
     how: str  # "lexicon" | "spelling" | "similarity" | "none"
 
 
+def _alike(span: str, form: str) -> bool:
+    """Whether a span found only by similarity shares a word with the place's form, whole, misspelt or
+    cut short ("the libary", "the caf"): "the university" is like "school" in meaning and is not it."""
+    return any(w == f or len(w) >= 3 and (f.startswith(w) or difflib.SequenceMatcher(None, w, f).ratio() >= 0.75)
+               for w in span.split() for f in form.split())
+
+
 def _no_distance(phrase: str) -> str:
     """A spoken distance said as the word "distance": "keep 2 m from people" -> "keep distance from
     people", so that it is read as a relation and not as an object."""
@@ -264,16 +271,16 @@ class Grounder:
         cands = self.goal_candidates(phrase)
         sims = self.embedder.encode(cands) @ self._form_vecs.T  # (cands, forms)
         per_place = np.full(len(self.places), -1.0)
-        best_span = [""] * len(self.places)
-        for k, (i, _) in enumerate(self._forms):
+        best_span, best_form = [""] * len(self.places), [""] * len(self.places)
+        for k, (i, form) in enumerate(self._forms):
             c = int(sims[:, k].argmax())
             if sims[c, k] > per_place[i]:
-                per_place[i], best_span[i] = sims[c, k], cands[c]
+                per_place[i], best_span[i], best_form[i] = sims[c, k], cands[c], form
         order = np.argsort(-per_place)
         top = int(order[0])
         runner = self.places[int(order[1])].name if len(order) > 1 else None
         score = float(per_place[top])
-        if score < GOAL_THRESHOLD:
+        if score < GOAL_THRESHOLD or not _alike(best_span[top], best_form[top]):
             return GoalMatch(None, None, score, best_span[top], self.places[top].name)
         return GoalMatch(self.places[top].name, self.places[top].xy, score, best_span[top], runner)
 
