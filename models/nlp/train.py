@@ -241,8 +241,8 @@ def plot(results: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals, spoken, data: Phrases,
-           seconds) -> str:
+def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals,
+           spoken_sets: tuple[list[dict], list[dict]], data: Phrases, seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
              f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads; seeds {args.seed}–{args.seed + args.seeds - 1} "
              f"for each network, {args.epochs} epochs, Adam lr {args.lr}, batch {args.batch_size}, embedding "
@@ -286,7 +286,7 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
     lines += ["", "With the lexicons on, a place named by one of its listed synonyms is matched verbatim; a word that "
               "names a listed place missing from the map is refused outright.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
-    spoken, held_out = spoken
+    spoken, held_out = spoken_sets  # the development set and the held-out one, scored
     by, by_held = spoken_counts(spoken), spoken_counts(held_out)
     verdicts = ["ok", "wrong move", "refused", "other"]
     lines += ["", "## Spoken instructions written to break the parser (`python -m models.nlp.spoken`)", "",
