@@ -118,6 +118,14 @@ def _alike(span: str, form: str) -> bool:
                for w in span.split() for f in form.split())
 
 
+def _by_first_word(forms) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for form in set(forms):
+        if form:
+            out.setdefault(form.split()[0], []).append(form)
+    return out
+
+
 def _no_distance(phrase: str) -> str:
     """A spoken distance said as the word "distance": "keep 2 m from people" -> "keep distance from
     people", so that it is read as a relation and not as an object."""
@@ -155,6 +163,8 @@ class Grounder:
         self._forms = [(i, f) for i, p in enumerate(self.places) for f in p.forms]
         # Every way of naming a place, here or not, longest first: "bus stop" is not a "stop".
         self.place_forms = sorted({f for _, f in self._forms} | set(self.absent_forms), key=len, reverse=True)
+        self._here_by_first = _by_first_word(f for _, f in self._forms)
+        self._any_by_first = _by_first_word(self.place_forms)
         self._form_vecs = embedder.encode([f for _, f in self._forms]) if self._forms else np.zeros((0, 384))
         labels = _load_json("coco_synonyms.json") if use_lexicons else {}
         self.lexicon = {}  # word or phrase -> label
@@ -197,15 +207,20 @@ class Grounder:
         return named
 
     @staticmethod
-    def _spans(ws: list[str], forms: list[str]) -> list[tuple[int, int, str]]:
-        """(start, end, form) of each place form said, longest forms first, none overlapping."""
+    def _spans(ws: list[str], forms: dict[str, list[str]]) -> list[tuple[int, int, str]]:
+        """(start, end, form) of each place form said, longest forms first, none overlapping; `forms`
+        by their first word (`_by_first_word`), so that one pass over the words finds them."""
+        found = [(k, k + len(f.split()), f) for k, w in enumerate(ws) for f in forms.get(w, ())
+                 if ws[k:k + len(f.split())] == f.split()]
         spans: list[tuple[int, int, str]] = []
-        for form in sorted(set(forms), key=len, reverse=True):
-            fw = form.split()
-            for k in range(len(ws) - len(fw) + 1):
-                if ws[k:k + len(fw)] == fw and not any(a < k + len(fw) and k < b for a, b, _ in spans):
-                    spans.append((k, k + len(fw), form))
+        for k, end, form in sorted(found, key=lambda s: -len(s[2])):
+            if not any(a < end and k < b for a, b, _ in spans):
+                spans.append((k, end, form))
         return sorted(spans)
+
+    def place_spans(self, ws: list[str]) -> list[tuple[int, int, str]]:
+        """Where the words name a place, of this map or not."""
+        return self._spans(ws, self._any_by_first)
 
     def _gone_to(self, ws: list[str], spans: list[tuple[int, int, str]]) -> list[tuple[int, int, str]]:
         """The spans said right after "to" ("from the library to the cafe"), not "next to" one."""
@@ -223,13 +238,13 @@ class Grounder:
         library to the cafe", "the cafe next to the thrift shop", "the library via the fountain"),
         else the longest name ("the post office" is not the "office")."""
         ws = low.split()
-        gone_to = self._gone_to(ws, self._spans(ws, [f for _, _, f in verbatim]))
+        gone_to = self._gone_to(ws, self._spans(ws, _by_first_word(f for _, _, f in verbatim)))
         return next((v for v in verbatim if v[2] == gone_to[0][2]), max(verbatim)) if gone_to else max(verbatim)
 
     def names_destination(self, phrase: str) -> bool:
         """Whether a phrase names a place of this map after "to": "go to the cafe away from people"."""
         ws = words(phrase)
-        return bool(self._gone_to(ws, self._spans(ws, [f for _, f in self._forms])))
+        return bool(self._gone_to(ws, self._spans(ws, self._here_by_first)))
 
     def names_a_place(self, phrase: str, obj: ObjectMatch) -> bool:
         """Whether an object of a constraint is a place's name, of this map or not: "stay away from the
@@ -238,7 +253,7 @@ class Grounder:
         ws, ow = words(phrase), [w for w in words(obj.object) if w not in _DETERMINERS]
         if not ow or obj.label is None or any(w in (obj.label, obj.label + "s") for w in ow):
             return False
-        spans = self._spans(ws, self.place_forms)
+        spans = self.place_spans(ws)
         said = [k for k in range(len(ws) - len(ow) + 1) if ws[k:k + len(ow)] == ow]
         return bool(said) and all(any(a <= k and k + len(ow) <= b for a, b, _ in spans) for k in said)
 
@@ -246,7 +261,7 @@ class Grounder:
         """Whether a phrase that names several places leaves open which: "the cafe or the library",
         "cafe, library", "the cafe is next to the library", "the school library"."""
         ws = words(phrase)
-        spans = self._spans(ws, [f for _, f in self._forms])
+        spans = self._spans(ws, self._here_by_first)
         if len({self.places[i].name for _, _, f in spans for i, g in self._forms if g == f}) < 2:
             return False
         between = [ws[a:b] for (_, a, _), (b, _, _) in zip(spans, spans[1:])]

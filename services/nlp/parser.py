@@ -211,8 +211,9 @@ class Parser:
         for a take-back: "go to the cafe just kidding", "go to the library, no wait"."""
         start = text.find(phrases[at].text)
         ws = words(text[start:])  # the words between the phrases too: "go to the toilet and wait"
-        spoken = [f.split() for f in [*self.grounder.place_forms, said] if f]
-        ends = [i + len(f) for f in spoken for i in range(len(ws)) if ws[i:i + len(f)] == f]
+        sw = words(said)
+        ends = [end for _, end, _ in self.grounder.place_spans(ws)]
+        ends += [i + len(sw) for i in range(len(ws)) if sw and ws[i:i + len(sw)] == sw]
         return ws[max(ends):] if ends else words(text[start + len(phrases[at].text):])
 
 

@@ -55,8 +55,9 @@ def is_stop(phrase: str, place_forms: list[str] = (), *, alone: bool = True) -> 
     does not ("go to the bus stop"). `alone`: whether "wait" said on its own stops (not after a goal:
     "go to the toilet and wait")."""
     low = " " + " ".join(words(phrase)) + " "
-    for form in place_forms:
-        low = low.replace(f" {form} ", " ")
+    if place_forms and is_stop(low, alone=alone):  # only then can a place's name be what looked like a stop
+        for form in place_forms:
+            low = low.replace(f" {form} ", " ")
     bare = [w for w in low.split() if w not in (LEAD_INS - {"no", "wait"}) | _PAUSE_WORDS]  # "robot, wait a sec"
     alone_words = set(bare) - {"no"}
     return (bool(STOP_WORDS & set(low.split())) or any(f" {p} " in low for p in STOP_PHRASES)

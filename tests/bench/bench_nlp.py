@@ -52,4 +52,6 @@ def run(quick: bool = False) -> dict:
     return {"title": "NLP: parse + ground on the CPU (2 threads)", "rows": rows,
             "notes": "Repeated instructions hit the embedding cache for words and goal spans: this is the steady "
                      "state of a service that hears similar sentences; a never-seen goal phrase adds one MiniLM "
-                     "encode (~5-8 ms)."}
+                     "encode (~5-8 ms). Parse + ground includes the rules of services/nlp/speech.py (stops, "
+                     "take-backs, negations, questions) and the place spans of ground.py: on 2026-12-23 they took the "
+                     "ratio to split + classify from 1.3 to 1.8 (first written without an index by first word: 3.1)."}
