@@ -54,4 +54,5 @@ def run(quick: bool = False) -> dict:
                      "state of a service that hears similar sentences; a never-seen goal phrase adds one MiniLM "
                      "encode (~5-8 ms). Parse + ground includes the rules of services/nlp/speech.py (stops, "
                      "take-backs, negations, questions) and the place spans of ground.py: on 2026-12-23 they took the "
-                     "ratio to split + classify from 1.3 to 1.8 (first written without an index by first word: 3.1)."}
+                     "ratio to split + classify from 1.3 to 1.8-2.4 over two runs (written first without an index by first "
+                     "word: 3.1)."}
