@@ -155,6 +155,20 @@ def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_pars
     assert lab_parser.parse("go to the kitchen").goal["place"] == "kitchen"
 
 
+@pytest.mark.parametrize("text, place", [
+    ("go to the tea shop", None), ("go to my house", None), ("go to the bar", None), ("go to the bus", None),
+    ("go to the flower shop", None), ("go to the pizza place", None), ("go to the office 204", None),
+    ("go to the main libary", "library"), ("head to the caf", "cafe"),
+])
+def test_a_place_close_in_meaning_is_not_the_place(text, place):
+    """Found by similarity alone, a match must say the place's name word for word, if misspelt: the
+    campus's cafe is also a "coffee shop", "coffee house" and "coffee bar", and none of these is it."""
+    campus = Parser(load_places("campus"), shared_embedder())
+    p = campus.parse(text)
+    assert (p.goal or {}).get("place") == place, (text, p.goal)
+    assert place or "unknown goal" in p.reason
+
+
 @pytest.mark.parametrize("text, reason", [
     ("", "empty"), ("   ", "empty"), ("go to the cafe " * 60, "too long"), ("asdf qwer zxcv", "English"),
     ("hello there, thanks", "no goal or constraint"),
@@ -197,6 +211,24 @@ def test_a_stop_after_the_goal_stops(parser, text):
     assert not TaskBook().apply(p, messages.Instruction(text=text))[0].active
 
 
+@pytest.mark.parametrize("text, labels", [
+    ("there are dogs at the garden, avoid them and go to the cafe", ["dog"]),
+    ("see the bikes? keep away from it. go to the cafe", ["bicycle"]),
+    ("go to the cafe and avoid them", []),
+    ("go to the bus stop and avoid them", []),  # the bus of the bus stop is no object said
+])
+def test_them_is_the_object_said_before_it_or_nothing(text, labels):
+    campus = Parser(load_places("campus"), shared_embedder())
+    p = campus.parse(text)
+    assert p.kind == "task" and sorted({c.label for c in p.constraints}) == labels, p.constraints
+    assert labels or "names nothing said before it" in p.notes[0]
+
+
+def test_them_alone_is_not_understood(parser):
+    p = parser.parse("avoid them")
+    assert p.kind == "none" and "names nothing said before it" in p.reason
+
+
 def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
     p = parser.parse("go to the cafe while avoiding people who stop suddenly")
     assert p.kind == "task" and [c.label for c in p.constraints] == ["person"]
@@ -206,6 +238,7 @@ def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
                                                                   "don't take me to the cafe", "don't go to the library",
                                                                   "go not to the library")] +
                          [("go to the cafe, just kidding", "taken back: 'just kidding'"),
+                          ("go to the cafe, just kidding, and keep away from the school", "taken back: 'just kidding'"),
                           ("go to the cafe? no, don't", "taken back: \"no don't\""),
                           ("go to the cafe or the school", "which place?"),
                           ("go to the school and the cafe", "which place?")])
@@ -339,6 +372,15 @@ def test_parse_cli_prints_the_evaluation_interface(tmp_path):
     assert row["label"] == "constraint" and set(row["p"]) == {"goal", "constraint", "uninformative"}
 
 
+def test_parse_cli_why_says_what_the_service_makes_of_it():
+    out = subprocess.run(snhi_cmd("parse", "--map", "campus", "--why", "go to the cafe, just kidding, and avoid the library"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    result = json.loads(out.stdout)
+    assert result["kind"] == "none" and result["goal"] is None and "taken back" in result["reason"]
+    assert result["notes"] == ["ignored 'the library': a place, not an object the camera can see"]
+    assert "Loading weights" not in out.stderr  # no progress bar on every start
+
+
 def test_the_service_over_zenoh(router):
     nlp = router.spawn("nlp", "--map", "lab")
     try:
@@ -410,7 +452,8 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and keep five feet from the dogs", "dog", 1.524),
     ("go to the cafe and keep 200 cm from the bikes", "bicycle", 2.0),
     ("go to the cafe and stay a couple of meters from people", "person", 2.0),
-    ("go to the cafe and avoid the peopel", "person", 0.8)])
+    ("go to the cafe and avoid the peopel", "person", 0.8),
+    ("go to the cafe making sure you don't hit anyone", "person", 0.8)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

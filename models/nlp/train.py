@@ -284,7 +284,11 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
         g = goals[split]
         lines.append(f"| {split} | {g['n']} | {g['embedding_right']:.1%} | {g['embedding_wrong']:.1%} | {g['absent_refused']:.1%} |")
     lines += ["", "With the lexicons on, a place named by one of its listed synonyms is matched verbatim; a word that "
-              "names a listed place missing from the map is refused outright.", "", "Some errors:", ""]
+              "names a listed place missing from the map is refused outright. A place found by similarity alone must "
+              "also be said word for word, if misspelt or cut short, with its head noun last (`ground._fits`): close "
+              "in meaning is not the same place (\"the tea shop\" is not the \"coffee shop\", \"the bus\" not the "
+              "\"bus station\"). With the lexicons off this refuses synonyms too (\"the rest area\" for the rest "
+              "region), which is the column's cost.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
     spoken, held_out = spoken_sets  # the development set and the held-out one, scored
     by, by_held = spoken_counts(spoken), spoken_counts(held_out)

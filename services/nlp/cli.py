@@ -2,6 +2,7 @@
 
     snhi parse --map MAP.json "go to the cafe and keep away from people"
     snhi parse --map MAP.json --jsonl < instructions.txt      # one JSON object per input line
+    snhi parse --map campus --why "go to the cafe, just kidding"   # and what the service makes of it
     snhi classify < phrases.txt                               # one phrase per line
 """
 
@@ -16,6 +17,9 @@ def add_parse_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("text", nargs="?", help="the instruction (or use --jsonl)")
     parser.add_argument("--map", required=True, help="semantic map JSON ({name, places: [{name, xy}]}) or a world name")
     parser.add_argument("--jsonl", action="store_true", help="read one instruction per stdin line")
+    parser.add_argument("--why", action="store_true",
+                        help="also print what the service makes of it: kind (task, followup, stop, none), the "
+                             "reason nothing is done, what was said and not acted on, constraints not grounded")
 
 
 def run_parse(args: argparse.Namespace) -> int:
@@ -28,7 +32,8 @@ def run_parse(args: argparse.Namespace) -> int:
     parser = Parser(load_places(args.map), shared_embedder())
     texts = (line.rstrip("\n") for line in sys.stdin) if args.jsonl else [args.text]
     for text in texts:
-        print(json.dumps(evaluation_view(parser.parse(text).to_json())), flush=True)
+        result = parser.parse(text).to_json()
+        print(json.dumps(result if args.why else evaluation_view(result)), flush=True)
     return 0
 
 

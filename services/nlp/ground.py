@@ -111,11 +111,20 @@ class ObjectMatch:
     how: str  # "lexicon" | "spelling" | "similarity" | "none"
 
 
-def _alike(span: str, form: str) -> bool:
-    """Whether a span found only by similarity shares a word with the place's form, whole, misspelt or
-    cut short ("the libary", "the caf"): "the university" is like "school" in meaning and is not it."""
-    return any(w == f or len(w) >= 3 and (f.startswith(w) or difflib.SequenceMatcher(None, w, f).ratio() >= 0.75)
-               for w in span.split() for f in form.split())
+def _same_word(w: str, f: str) -> bool:
+    """Whether a spoken word is a form's word, whole, misspelt or cut short ("libary", "caf")."""
+    return w == f or len(w) >= 3 and (f.startswith(w) or difflib.SequenceMatcher(None, w, f).ratio() >= 0.75)
+
+
+def _fits(span: str, form: str) -> bool:
+    """Whether a span found only by similarity says the place's form: every word of the form, and
+    the span's head (its last word) is one of them. Close in meaning is not the same place: "the
+    university" is not the "school", "the tea shop" not the "coffee shop", "the bus" not the "bus
+    station", "office 204" not the "office"; "the main libary" is the library."""
+    said = [w for w in span.split() if w not in _DETERMINERS]
+    needed = [f for f in form.split() if f not in _DETERMINERS]
+    return bool(said) and all(any(_same_word(w, f) for w in said) for f in needed) \
+        and any(_same_word(said[-1], f) for f in needed)
 
 
 def _by_first_word(forms) -> dict[str, list[str]]:
@@ -276,7 +285,8 @@ class Grounder:
         if verbatim:
             _, i, form = self._destination(low, verbatim)
             after = low.split(f" {form} ", 1)[1].split()[:1]
-            if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS):  # "the school bus" is no school
+            if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS or after[0].isdigit()):
+                # "the school bus" is no school, "office 204" no office building
                 return GoalMatch(None, None, 0.0, f"{form} {after[0]}")
             p = self.places[i]
             return GoalMatch(p.name, p.xy, 1.0, p.name)
@@ -295,7 +305,7 @@ class Grounder:
         top = int(order[0])
         runner = self.places[int(order[1])].name if len(order) > 1 else None
         score = float(per_place[top])
-        if score < GOAL_THRESHOLD or not _alike(best_span[top], best_form[top]):
+        if score < GOAL_THRESHOLD or not _fits(best_span[top], best_form[top]):
             return GoalMatch(None, None, score, best_span[top], self.places[top].name)
         return GoalMatch(self.places[top].name, self.places[top].xy, score, best_span[top], runner)
 

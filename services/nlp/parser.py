@@ -14,11 +14,12 @@ from pathlib import Path
 
 from services.nlp import model, speech
 from services.nlp.embed import Embedder
-from services.nlp.ground import MAX_RADIUS, MIN_RADIUS, Grounder
+from services.nlp.ground import MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch
 from services.nlp.split import split_phrases
 from services.nlp.text import english_vocabulary, words
 from shared import messages
 
+PRONOUNS = {"them", "it", "they", "em", "'em"}  # an object that stands for one said before (`_referent`)
 MAX_CHARS = 500  # longer input is refused, not truncated: a cut instruction could change its meaning
 WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "nlp" / "phrase_classifier.pt"
 
@@ -53,7 +54,8 @@ class Parse:
     notes: list[str] = field(default_factory=list)  # what was said and not acted on, for the reply
 
     def to_json(self) -> dict:
-        """The evaluation interface's shape (see the README)."""
+        """The evaluation interface's shape (see the README), with what the service makes of it: the
+        kind, why nothing can be done, and what was said and not acted on."""
         return {
             "phrases": [{"text": p.text, "label": p.label, "p": round(p.p, 4)} for p in self.phrases],
             "goal": self.goal,
@@ -61,6 +63,7 @@ class Parse:
                              "radius": c.radius} for c in self.constraints],
             "kind": self.kind,
             "reason": self.reason,
+            "notes": self.notes,
         }
 
 
@@ -135,27 +138,37 @@ class Parser:
             elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
-        for p in phrases:
-            if p.label != "constraint" or id(p) in corrections:
+        for i, p in enumerate(phrases):
+            if p.label == "constraint" and id(p) not in corrections:
+                phrase = p.text
+            elif goal is not None and i == at and (tail := self._constraint_after_place(p.text)):
+                phrase = tail  # "go to the fountain making sure you don't hit anyone"
+            else:
                 continue
-            relation, matches = self.grounder.constraint_objects(p.text)
-            if not any(om.label for om in matches) and speech.negated_motion(p.text):
+            relation, matches = self.grounder.constraint_objects(phrase)
+            for k, om in enumerate(matches):
+                if om.object in PRONOUNS:
+                    matches[k] = self._referent(text, phrase, om)
+                    if matches[k].label is None:
+                        notes.append(f"ignored {om.object!r}: it names nothing said before it")
+            matches = [om for om in matches if om.label or om.object not in PRONOUNS]
+            if not any(om.label for om in matches) and speech.negated_motion(phrase):
                 # "don't go to the library", read as a constraint: no object of it is one the camera
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
-                notes.append(f"ignored {p.text!r}: a goal said with a negation")
+                notes.append(f"ignored {phrase!r}: a goal said with a negation")
                 continue
-            if not any(om.label for om in matches) and not self.grounder.relation(p.text)[1]:
+            if not any(om.label for om in matches) and not self.grounder.relation(phrase)[1]:
                 # no "avoid" or "keep away" and nothing the camera knows: "vai al bar" is no constraint
-                notes.append(f"{p.text!r} names no place and nothing to avoid")
+                notes.append(f"{phrase!r} names no place and nothing to avoid")
                 continue
-            for om in [om for om in matches if self.grounder.names_a_place(p.text, om)]:
+            for om in [om for om in matches if self.grounder.names_a_place(phrase, om)]:
                 notes.append(f"ignored {om.object!r}: a place, not an object the camera can see")
                 matches.remove(om)  # "stay away from the library" is no zone round books
-            radius, said = self.grounder.radius(p.text)
+            radius, said = self.grounder.radius(phrase)
             if said is not None:
                 notes.append(f"{said:g} m said, {radius:g} m kept (a zone is {MIN_RADIUS:g} to {MAX_RADIUS:g} m)")
             for om in matches:
-                constraints.append(ConstraintResult(p.text, om.object, om.label, relation, radius, om.how))
+                constraints.append(ConstraintResult(phrase, om.object, om.label, relation, radius, om.how))
         if goal is not None and not any(i > at for i in stops):  # "stop, go to the kitchen instead": a new task
             kind, reason = "task", ""
         elif stops:  # "go to the cafe... no, stop!", and "stop, go to the moon": stop
@@ -171,6 +184,28 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
+
+    def _referent(self, text: str, phrase: str, pronoun: ObjectMatch) -> ObjectMatch:
+        """What "them" or "it" stands for: the last object the instruction named before it, outside
+        the places' names ("there are dogs at the garden, avoid them", "see the dog? keep away from
+        it"); with none, nothing ("avoid them" alone is not "people")."""
+        ws = words(phrase)
+        at = len(ws) - 1 - ws[::-1].index(pronoun.object)
+        before = words(text[:max(text.find(phrase), 0)]) + ws[:at]
+        spans = self.grounder.place_spans(before)
+        outside = [w for k, w in enumerate(before) if not any(a <= k < b for a, b, _ in spans)]
+        named = self.grounder.lexicon_objects(outside)
+        return ObjectMatch(pronoun.object, named[-1][1], 1.0, "referent") if named else \
+            ObjectMatch(pronoun.object, None, 0.0, "none")
+
+    def _constraint_after_place(self, phrase: str) -> str | None:
+        """The words after the place of a goal phrase, where they say what to avoid: "go to the
+        fountain making sure you don't hit anyone" -> "making sure you don't hit anyone"."""
+        ws = words(phrase)
+        spans = self.grounder.place_spans(ws)
+        tail = " ".join(ws[spans[-1][1]:]) if spans else ""
+        g = self.grounder
+        return tail if tail and g.relation(tail)[1] and g.lexicon_objects(words(tail)) else None
 
     def _reads_as_constraint(self, p: PhraseResult) -> bool:
         """A goal phrase that names no place but an object, after a relation: a constraint."""
@@ -208,13 +243,14 @@ class Parser:
 
     def _after_goal(self, text: str, phrases: list[PhraseResult], at: int, said: str) -> list[str]:
         """The words said after the goal's place (or after the goal phrase, if no place is named in it),
-        for a take-back: "go to the cafe just kidding", "go to the library, no wait"."""
+        for a take-back: "go to the cafe just kidding", "go to the library, no wait", and "go to the
+        cafe, just kidding, and avoid the library" (after the first place said, not the last)."""
         start = text.find(phrases[at].text)
         ws = words(text[start:])  # the words between the phrases too: "go to the toilet and wait"
         sw = words(said)
         ends = [end for _, end, _ in self.grounder.place_spans(ws)]
         ends += [i + len(sw) for i in range(len(ws)) if sw and ws[i:i + len(sw)] == sw]
-        return ws[max(ends):] if ends else words(text[start + len(phrases[at].text):])
+        return ws[min(ends):] if ends else words(text[start + len(phrases[at].text):])
 
 
 def load_places(map_arg: str) -> list[dict]:
