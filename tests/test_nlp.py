@@ -169,6 +169,12 @@ def test_a_place_close_in_meaning_is_not_the_place(text, place):
     assert place or "unknown goal" in p.reason
 
 
+def test_a_goal_close_in_meaning_to_a_place_gets_a_hint_and_no_move():
+    p = Parser(load_places("campus"), shared_embedder()).parse("go to the tea shop")
+    assert p.kind == "none" and p.reason.startswith(
+        "unknown goal 'tea shop' (the nearest in meaning is the cafe: say its name to go there): known places are")
+
+
 @pytest.mark.parametrize("text, reason", [
     ("", "empty"), ("   ", "empty"), ("go to the cafe " * 60, "too long"), ("asdf qwer zxcv", "English"),
     ("hello there, thanks", "no goal or constraint"),

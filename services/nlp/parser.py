@@ -14,7 +14,7 @@ from pathlib import Path
 
 from services.nlp import model, speech
 from services.nlp.embed import Embedder
-from services.nlp.ground import MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch
+from services.nlp.ground import GOAL_THRESHOLD, MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch
 from services.nlp.split import split_phrases
 from services.nlp.text import english_vocabulary, words
 from shared import messages
@@ -114,7 +114,7 @@ class Parser:
             elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)
                                         and self.grounder.names_destination(p.text)):
                 goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
-        goal, unknown, at, doubt = None, None, -1, ""
+        goal, unknown, hint, at, doubt = None, None, "", -1, ""
         corrections: set[int] = set()  # the phrases that name the place meant
         if goals:
             at, g, doubt = self._goal_phrase(goals, phrases)
@@ -135,6 +135,8 @@ class Parser:
                 doubt = f"taken back: {back!r}"
             if not doubt and m.place is None:
                 unknown = m.said
+                if m.score >= GOAL_THRESHOLD and m.runner_up:  # close in meaning, and not said: a hint, no move
+                    hint = f" (the nearest in meaning is the {m.runner_up}: say its name to go there)"
             elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
@@ -176,7 +178,7 @@ class Parser:
         elif doubt:
             kind, reason = "none", f"not acted on: {doubt}"
         elif unknown is not None:
-            kind, reason = "none", f"unknown goal {unknown!r}: known places are {', '.join(known)}"
+            kind, reason = "none", f"unknown goal {unknown!r}{hint}: known places are {', '.join(known)}"
         elif constraints:
             kind, reason = "followup", ""
         elif notes:
