@@ -418,6 +418,34 @@ def test_the_service_over_zenoh(router):
         stop(nlp)
 
 
+def test_a_stop_at_the_end_of_a_burst_is_read_and_every_instruction_answered(router):
+    """More instructions than the queue holds: the oldest are dropped, each with a reply, and the
+    newest, a stop, cancels the task (dropping the newest lost it, and the robot drove on)."""
+    nlp = router.spawn("nlp", "--map", "lab")
+    try:
+        with router.node("tester") as node:
+            tasks, statuses = [], []
+            node.subscribe(keys.TASK, tasks.append, queue_size=1000)
+            node.subscribe(keys.STATUS, statuses.append, queue_size=2000)
+            assert wait_until(lambda: (node.spin_once(0.05), any(s.reason.startswith("ready") for s in statuses))[1],
+                              90.0), output(nlp)
+            pub = node.publisher(keys.INSTRUCTION)
+            assert pub.wait_for_subscribers(10.0)
+            burst = [f"b{i}" for i in range(300)]
+            for i in burst[:-1]:
+                pub.put(messages.Instruction(text="go to the laboratory", id=i))
+            pub.put(messages.Instruction(text="stop", id=burst[-1]))
+            final = lambda s: s.state != messages.State.PARSING  # noqa: E731
+            assert wait_until(lambda: (node.spin_once(0.05), {s.instruction_id for s in statuses if final(s)}
+                                       >= set(burst))[1], 60.0), output(nlp)
+            dropped = [s for s in statuses if s.reason.startswith("dropped 'go to the laboratory'")]
+            assert dropped and all(s.state == messages.State.FAILED for s in dropped)
+            stop_reply = next(s for s in statuses if s.instruction_id == burst[-1] and final(s))
+            assert stop_reply.state == messages.State.IDLE and not tasks[-1].active
+    finally:
+        stop(nlp)
+
+
 # What a phrase does beyond its label (services/nlp/speech.py), from an audit of 726 instructions.
 
 @pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])

@@ -10,6 +10,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from shared import keys, messages
 from tests.conftest import ROOT, output, snhi_cmd, spawn_logged, stop, wait_until
@@ -78,6 +79,24 @@ def test_latest_subscription_keeps_only_the_newest(router):
         rx.spin_once(0.0)
         assert [o.x for o in got] == [19.0]
         assert rx.counters.get("odom.dropped") == 19
+
+
+@pytest.mark.parametrize("drop_oldest", [False, True])
+def test_a_full_queue_drops_the_newest_or_the_oldest_and_says_which(router, drop_oldest):
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        got, dropped = [], []
+        rx.subscribe(keys.ODOM, got.append, queue_size=5, drop_oldest=drop_oldest,
+                     on_drop=lambda o: dropped.append(o.x))
+        pub = tx.publisher(keys.ODOM)
+        assert pub.wait_for_subscribers(10.0)
+        for i in range(12):  # nothing is read while they arrive: the loop does not spin
+            pub.put(messages.Odometry(x=float(i), y=0.0, yaw=0.0))
+        assert wait_until(lambda: rx.counters.get("odom.received") == 12)
+        rx.spin_once(0.0)
+        kept = [7.0, 8.0, 9.0, 10.0, 11.0] if drop_oldest else [0.0, 1.0, 2.0, 3.0, 4.0]
+        assert [o.x for o in got] == kept
+        assert sorted(dropped) == sorted(set(map(float, range(12))) - set(kept))
+        assert rx.counters.get("odom.dropped") == 7
 
 
 def test_timers_run_on_the_loop(router):

@@ -12,6 +12,8 @@ from services.nlp.parser import Parser, TaskBook, load_places
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
+QUEUE = 100  # instructions waiting to be read
+
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     add_zenoh_args(parser)
@@ -53,7 +55,17 @@ def run(args: argparse.Namespace) -> int:
         text = messages.decode_instruction(payload).text
         return messages.ParseResult(text=text, result_json=json.dumps(parser.parse(text).to_json()))
 
-    node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b)  # decoded in the handler, to reply
+    def on_dropped(payload: bytes) -> None:  # on zenoh's thread: a reply only
+        try:
+            ins = messages.decode_instruction(payload)
+        except messages.DecodeError:
+            return  # counted as malformed had it been read; the drop is counted already
+        reply(messages.State.FAILED, f"dropped {ins.text[:80]!r}: over {QUEUE} instructions were waiting, and the oldest "
+                                     "go so that the newest (a stop, maybe) is read", ins.id)
+
+    # decoded in the handler, to reply; when too many wait, the oldest go: the newest may be "stop"
+    node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b, queue_size=QUEUE, drop_oldest=True,
+                   on_drop=on_dropped)
     node.queryable(keys.service(args.robot, "nlp/parse"), on_parse_query)
     # A put right after the session opens is lost until the router has told it of the subscribers
     # (seen in CI: a listener that subscribed first never got "ready"); give them a moment.

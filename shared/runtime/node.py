@@ -95,9 +95,14 @@ class Publisher:
                 pass
 
 
+_NOTHING = object()  # no sample was dropped
+
+
 class _Subscription:
-    def __init__(self, name: str, handler: Handler, latest: bool, queue_size: int):
+    def __init__(self, name: str, handler: Handler, latest: bool, queue_size: int,
+                 drop_oldest: bool = False, on_drop: Callable[[Any], None] | None = None):
         self.name, self.handler, self.latest, self.queue_size = name, handler, latest, queue_size
+        self.drop_oldest, self.on_drop = drop_oldest, on_drop
         self.pending: collections.deque = collections.deque()
 
 
@@ -149,6 +154,8 @@ class Node:
         decode: Callable[[bytes], Any] | None = None,
         latest: bool = False,
         queue_size: int = 100,
+        drop_oldest: bool = False,
+        on_drop: Callable[[Any], None] | None = None,
         name: str | None = None,
     ) -> None:
         """Call `handler(record)` on the loop thread for each sample on `topic`.
@@ -157,12 +164,15 @@ class Node:
         key string hands over `(key, payload bytes, receive time)` unless `decode` is given.
         `name` labels its counters (default: the key under snhi/<robot>/). Samples keep their order
         within one key only: each subscription's callback runs on its own zenoh thread.
+        A full queue drops the sample that arrives, or with `drop_oldest` the oldest one waiting (an
+        instruction: the newest, maybe "stop", must be read); `on_drop(item)` is told of each, on
+        zenoh's thread, so keep it to a reply.
         """
         key = self.key(topic)
         if decode is None and isinstance(topic, keys.Topic):
             decode = (messages.decode_instruction if topic is keys.INSTRUCTION
                       else lambda b, t=topic.type: messages.decode(b, t))
-        sub = _Subscription(name or self._stream_name(key), handler, latest, queue_size)
+        sub = _Subscription(name or self._stream_name(key), handler, latest, queue_size, drop_oldest, on_drop)
 
         def on_sample(sample: zenoh.Sample) -> None:
             t = time.time()
@@ -213,6 +223,7 @@ class Node:
     # -- the loop ------------------------------------------------------------------------------
 
     def _offer(self, sub: _Subscription, item: Any) -> None:
+        dropped = _NOTHING
         with self._wake:
             if sub.latest:
                 if sub.pending:
@@ -223,11 +234,19 @@ class Node:
                 sub.pending.append(item)
             elif len(sub.pending) >= sub.queue_size:
                 self.counters.inc(f"{sub.name}.dropped")
-                return
+                dropped = item
+                if sub.drop_oldest:  # the queue keeps its length, so `_ready` keeps one entry per item
+                    dropped = sub.pending.popleft()
+                    sub.pending.append(item)
             else:
                 sub.pending.append(item)
                 self._ready.append(sub)
             self._wake.notify()
+        if dropped is not _NOTHING and sub.on_drop is not None:
+            try:
+                sub.on_drop(dropped)
+            except Exception as e:  # a failed reply must not take the subscriber down
+                self.warn_limited(f"{sub.name}.on_drop", "drop callback failed", error=repr(e))
 
     def _next_timer_wait(self) -> float:
         if not self._timers:
