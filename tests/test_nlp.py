@@ -487,7 +487,12 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and keep 200 cm from the bikes", "bicycle", 2.0),
     ("go to the cafe and stay a couple of meters from people", "person", 2.0),
     ("go to the cafe and avoid the peopel", "person", 0.8),
-    ("go to the cafe making sure you don't hit anyone", "person", 0.8)])
+    ("go to the cafe making sure you don't hit anyone", "person", 0.8),
+    ("go to the cafe and keep a 2-metre gap from the bikes", "bicycle", 2.0),
+    ("go to the cafe and keep 1,5 m from people", "person", 1.5),
+    ("go to the cafe and keep 1,000 meters away from people", "person", 5.0),  # was "000 m": 0.3 m
+    ("go to the cafe and keep 2.5e1 meters away from people", "person", 5.0),
+    ("go to the cafe and keep -5 meters away from people", "person", 0.8)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

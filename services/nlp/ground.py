@@ -61,6 +61,7 @@ _RELATIONS = [
     ("run over", "don't hit"), ("don't touch", "don't hit"),
     ("keep your distance from", "keep distance"), ("keep a safe distance from", "keep distance"),
     ("keep distance from", "keep distance"), ("safe distance from", "keep distance"), ("distance from", "keep distance"),
+    ("gap from", "keep distance"), ("gap to", "keep distance"),
     ("steer clear of", "stay clear"), ("stay clear of", "stay clear"), ("keep clear of", "stay clear"),
     ("clear of", "stay clear"), ("stay away from", "keep away"), ("keep away from", "keep away"),
     ("keeping away from", "keep away"), ("staying away from", "keep away"), ("away from", "keep away"),
@@ -81,8 +82,11 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
 _NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4,
                  "five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9, "ten": 10}
-_DISTANCE = re.compile(r"\b(?:(\d+(?:\.\d+)?)\s*|(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + r")\s+)"
-                       r"(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
+# a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read, and
+# refused as no distance); then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap")
+_NUMBER = r"(-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?(?:e[+-]?\d+)?)"
+_DISTANCE = re.compile(r"(?<![\w.,])(?:" + _NUMBER + r"(?:\s*|-)|\b(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True))
+                       + r")[\s-]+)(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
 _UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
            "yards": 0.9144, "yard": 0.9144, "yd": 0.9144}
 
@@ -386,13 +390,16 @@ class Grounder:
     def radius(self, phrase: str) -> tuple[float, float | None]:
         """(the zone's radius a in m, the distance said when a had to be brought into MIN-MAX_RADIUS)."""
         low = " " + " ".join(words(phrase)) + " "
+        unspoken = FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS
         m = _DISTANCE.search(phrase.lower())
         if m:
-            number = float(m.group(1)) if m.group(1) else _NUMBER_WORDS[m.group(2)]
+            said = m.group(1) or ""
+            comma = said.replace(",", ".") if re.fullmatch(r"-?\d+,\d{1,2}", said) else said.replace(",", "")
+            number = float(comma) if said else _NUMBER_WORDS[m.group(2)]
             value = number * _UNIT_M.get(m.group(3), 1.0)
-            a = float(np.clip(value, MIN_RADIUS, MAX_RADIUS))
+            a = unspoken if value < 0 else float(np.clip(value, MIN_RADIUS, MAX_RADIUS))  # "-5 m" is no distance
             return a, (value if a != value else None)
-        return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None
+        return unspoken, None
 
     def ground_objects(self, objects: list[str]) -> list[ObjectMatch]:
         out: list[ObjectMatch | None] = []

@@ -17,8 +17,8 @@ import re
 
 from services.nlp.text import CONJUNCTIONS, PUNCTUATION
 
-# a decimal ("1.5 m") is one token: its point is not a full stop
-_TOKEN = re.compile(r"\d+(?:\.\d+)+|[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
+# a number ("1.5 m", "1,000 m", "-5 m") is one token: its point is no full stop, its comma no pause
+_TOKEN = re.compile(r"(?<![A-Za-z0-9])-?\d+(?:[.,]\d+)+|(?<![A-Za-z0-9])-\d+|[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
 _CONJ = [c.split() for c in sorted(CONJUNCTIONS, key=lambda c: -len(c.split()))]
 
 # Words that start a new clause rather than continue a list of objects.
@@ -37,11 +37,15 @@ def _tokens(text: str) -> list[tuple[str, int, int]]:
     return [(m.group(0), m.start(), m.end()) for m in _TOKEN.finditer(text)]
 
 
+def _is_word(tok: str) -> bool:
+    return tok[0].isalnum() or tok[0] == "-" and tok[1:2].isdigit()
+
+
 def _separates(toks: list[tuple[str, int, int]], i: int) -> bool:
     """Whether token i breaks phrases: punctuation and other symbols do ("(", "/", a spaced " - "); an
     apostrophe does not ("ladies' room"), nor a hyphen inside a word ("second-hand")."""
     tok, start, end = toks[i]
-    if tok[0].isalnum() or tok in "'’":
+    if _is_word(tok) or tok in "'’":
         return False
     in_word = 0 < i < len(toks) - 1 and toks[i - 1][2] == start and toks[i + 1][1] == end
     return not (tok in "-‐" and in_word)
@@ -86,7 +90,7 @@ def split_phrases(text: str) -> list[str]:
     while i < len(toks):
         if _separates(toks, i):
             sep, i = lower[i], i + 1
-        elif not lower[i][0].isalnum():  # "second-hand", "ladies' room": part of the words
+        elif not _is_word(lower[i]):  # "second-hand", "ladies' room": part of the words
             i += 1
             continue
         else:
