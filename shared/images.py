@@ -24,6 +24,17 @@ from shared import messages
 JPEG_QUALITY = 90
 PNG_COMPRESSION = 1  # zlib level: 1 is ~as small as 9 on rendered depth and several times faster
 DEPTH_SCALE = 0.001  # metres per depth unit
+# The most pixels a frame may have. RGB-D cameras top out near 4096 x 3072 (Azure Kinect colour), so
+# this leaves margin; decoding takes ~12 bytes a pixel (BGR + RGB, uint16 + float32 depth), ~200 MB
+# here, where a 1 MB JPEG of 8000 x 8000 made perception take 3.5 GB and 16000 x 16000 stalled it 12 s.
+MAX_PIXELS = 4096 * 4096
+# How far into an image its size is looked for: encoders write it in the first few hundred bytes;
+# an image whose size is not there is refused rather than decoded blind.
+HEADER_BYTES = 65536
+
+
+class ImageTooLarge(ValueError):
+    """A frame, or an image in it, with more than MAX_PIXELS pixels: refused before decoding."""
 
 
 def encode_color(color_rgb: np.ndarray, quality: int = JPEG_QUALITY) -> bytes:
@@ -105,13 +116,20 @@ def declared_size(data: bytes) -> tuple[int, int] | None:
 def decode_rgbd(frame: messages.RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
     """An RGBDFrame -> (colour (H, W, 3) uint8 RGB, depth (H, W) float32 metres, 0 = no return).
 
-    Raises ValueError when an image does not decode or its size is not the frame's width x height
-    (checked on the headers before decoding, and again after).
+    Raises ImageTooLarge when the frame or an image header says more than MAX_PIXELS pixels, and
+    ValueError when an image has no JPEG/PNG size in its header, does not decode, or its size is not
+    the frame's width x height (checked on the headers before decoding, and again after).
     """
     want = (frame.height, frame.width)
+    if frame.width * frame.height > MAX_PIXELS:
+        raise ImageTooLarge(f"the frame says {frame.width} x {frame.height} pixels, more than {MAX_PIXELS}")
     for name, data in (("colour", frame.color_jpeg), ("depth", frame.depth_png)):
-        size = declared_size(bytes(data[:65536]))
-        if size is not None and size != want:
+        size = declared_size(bytes(data[:HEADER_BYTES]))
+        if size is None:
+            raise ValueError(f"the {name} image has no JPEG or PNG size in its first {HEADER_BYTES} bytes")
+        if size[0] * size[1] > MAX_PIXELS:
+            raise ImageTooLarge(f"the {name} image says {size[1]} x {size[0]} pixels, more than {MAX_PIXELS}")
+        if size != want:
             raise ValueError(f"the {name} image is {size}, the frame says {want}")
     color = decode_color(frame.color_jpeg)
     depth = decode_depth(frame.depth_png, frame.depth_scale)

@@ -17,7 +17,7 @@ from services.perception.segmenter import LIGHT_WEIGHTS
 from services.perception.testing import TruthSegmenter, person_views
 from services.perception.tracking import Tracker
 from shared import keys, messages
-from shared.images import decode_rgbd, encode_rgbd
+from shared.images import MAX_PIXELS, ImageTooLarge, declared_size, decode_rgbd, encode_rgbd
 from tests.conftest import output, spawn_logged, stop, wait_until
 
 
@@ -47,6 +47,18 @@ def frames_of(views, seg=None, t0=None):
             seg.register(decode_rgbd(msg)[0], f.instances, f.instance_labels)
         out.append((msg, truth))
     return out
+
+
+def with_size(data: bytes, height: int, width: int) -> bytes:
+    """A JPEG or PNG whose header says (height, width); the pixel data is left as it was."""
+    out = bytearray(data)
+    if out[:4] == b"\x89PNG":
+        out[16:24] = width.to_bytes(4, "big") + height.to_bytes(4, "big")
+    else:
+        i = out.index(b"\xff\xc0")  # baseline start of frame, as OpenCV writes it
+        out[i + 5:i + 9] = height.to_bytes(2, "big") + width.to_bytes(2, "big")
+    assert declared_size(bytes(out)) == (height, width)
+    return bytes(out)
 
 
 class Collector:
@@ -118,13 +130,12 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
             p.on_rgbd(dataclasses.replace(good, depth_scale=scale))
         # a PNG whose header says 20000 x 20000 (a few hundred kB can decode to gigabytes): refused on
         # the header, before decoding
-        bomb = bytearray(good.depth_png)
-        bomb[16:24] = (20000).to_bytes(4, "big") * 2
-        p.on_rgbd(dataclasses.replace(good, depth_png=bytes(bomb)))
+        p.on_rgbd(dataclasses.replace(good, depth_png=with_size(good.depth_png, 20000, 20000)))
         assert sent.get("rgbd.bad_stamp") == 3
         assert sent.get("rgbd.bad_depth_scale") == 4
         assert sent.get("rgbd.corrupt") == 2
-        assert sent.get("rgbd.size_mismatch") == 2
+        assert sent.get("rgbd.size_mismatch") == 1
+        assert sent.get("rgbd.too_large") == 1
         assert sent.get("rgbd.bad_intrinsics") == 2
         assert sent.get("rgbd.bad_pose") == 3
         assert sent.get("frames.processed") == 0
@@ -143,6 +154,68 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_task(dataclasses.replace(task(), active=False))  # "stop": back to publishing nothing
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.4))
         assert sent.get("constraints.sent") == 1
+
+
+def test_frames_larger_than_a_camera_are_refused_before_decoding(router, views):
+    seg = TruthSegmenter()
+    (good, _), = frames_of(views[:1], seg)
+    big = (4096, 4097)  # one column more than MAX_PIXELS allows
+    assert big[0] * big[1] > MAX_PIXELS >= 4096 * 4096
+    # frame and headers agree on the size (as in the audit's 1 MB JPEG of 8000 x 8000): only the limit
+    # stops the decoder allocating the whole image
+    huge = dataclasses.replace(good, height=big[0], width=big[1], color_jpeg=with_size(good.color_jpeg, *big),
+                               depth_png=with_size(good.depth_png, *big))
+    with pytest.raises(ImageTooLarge):
+        decode_rgbd(huge)
+    # the frame alone says too much (its images are small): refused before their headers are read
+    with pytest.raises(ImageTooLarge):
+        decode_rgbd(dataclasses.replace(good, height=20000, width=20000))
+    # the limit itself is a plausible camera: 4096 x 4096 is checked against the images, not refused
+    with pytest.raises(ValueError, match="the frame says") as e:
+        decode_rgbd(dataclasses.replace(good, height=4096, width=4096))
+    assert not isinstance(e.value, ImageTooLarge)
+    # a size the header hides past the first 64 kB (behind a padding segment) cannot be checked: refused
+    pad = b"\xff\xef" + (65533).to_bytes(2, "big") + bytes(65531)
+    hidden = good.color_jpeg[:2] + pad + pad + good.color_jpeg[2:]
+    with pytest.raises(ValueError, match="no JPEG or PNG size"):
+        decode_rgbd(dataclasses.replace(good, color_jpeg=hidden))
+    with router.node("perception") as pnode:
+        p = Perception(pnode, seg, Tracker())
+        p.on_task(task())
+        p.on_rgbd(huge)
+        p.on_rgbd(dataclasses.replace(huge, color_jpeg=good.color_jpeg, depth_png=good.depth_png))
+        p.on_rgbd(dataclasses.replace(good, color_jpeg=hidden))
+        assert pnode.counters.get("rgbd.too_large") == 2 and pnode.counters.get("rgbd.corrupt") == 1
+        assert pnode.counters.get("frames.processed") == 0
+        p.on_rgbd(good)  # the node goes on with the next good frame
+        assert pnode.counters.get("frames.processed") == 1 and pnode.counters.get("constraints.sent") == 1
+
+
+def test_an_unusable_task_leaves_the_current_task(router, views):
+    seg = TruthSegmenter()
+    (good, _), = frames_of(views[:1], seg)
+    with router.node("perception") as pnode:
+        p = Perception(pnode, seg, Tracker())
+        current = task(task_id="good")
+        p.on_task(current)
+        p.on_rgbd(good)
+        assert pnode.counters.get("constraints.sent") == 1
+        nan = float("nan")
+        bad = [dataclasses.replace(task(task_id="other"), goal_xy=[nan, 0.0]),
+               dataclasses.replace(task(task_id="good"), goal_xy=[1.0, 2.0, 3.0], revision=1),
+               task(task_id="other", radius=nan),
+               task(task_id="other", radius=1e6)]
+        for t in bad:
+            p.on_task(messages.decode(messages.encode(t), messages.Task))  # as it comes off the wire
+        assert pnode.counters.get("task.rejected") == len(bad)
+        assert p.task is current
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.2))  # still grounding the good task
+        assert pnode.counters.get("constraints.sent") == 2
+        # a cancel needs no goal: it still ends the task
+        p.on_task(dataclasses.replace(current, goal_xy=[nan, nan], active=False))
+        assert pnode.counters.get("task.rejected") == len(bad) and p.task is None
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.4))
+        assert pnode.counters.get("constraints.sent") == 2
 
 
 def test_latest_only_drops_stale_frames(router, views):

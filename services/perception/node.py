@@ -14,8 +14,10 @@ one GroundedObjects, possibly with an empty list ("none seen in this frame").
 
 Bad input never stops the node; each is counted and logged (at most once a second per kind):
 `rgbd.corrupt` (an image that does not decode), `rgbd.size_mismatch` (colour/depth not the frame's
-size), `rgbd.bad_intrinsics` (fx or fy <= 0 or not finite), `rgbd.bad_pose` (camera_to_base or
-base_pose malformed), `task.empty` (a task with no constraints). Counters also hold
+size), `rgbd.too_large` (a frame or image header saying more than shared.images.MAX_PIXELS pixels,
+refused before decoding), `rgbd.bad_intrinsics` (fx or fy <= 0 or not finite), `rgbd.bad_pose`
+(camera_to_base or base_pose malformed), `task.rejected` (a task no node can act on: the current task
+stands), `task.empty` (a task with no constraints). Counters also hold
 `frames.processed`, `latency_ms.total` (decode to publish), `age_ms.total` (frame stamp to publish),
 `detections.total`, `detections.no_depth`, and the stats rates include `processed` (frames/s).
 """
@@ -29,7 +31,7 @@ import time
 import numpy as np
 
 from shared import keys, messages
-from shared.images import decode_rgbd
+from shared.images import ImageTooLarge, decode_rgbd
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 from .grounding import ground
@@ -80,9 +82,8 @@ class Perception:
         self.node.warn_limited(what, "dropped", reason=what, **fields)
 
     def on_task(self, task: messages.Task) -> None:
-        if (problem := task.problem()) is not None:  # the navigator refuses it too: ground nothing for it
-            self.task = None
-            return self.drop("task.rejected", problem=problem)
+        if (problem := task.problem()) is not None:  # dropped: the task we have stands
+            return self.drop("task.rejected", task_id=task.task_id, problem=problem)
         if not task.active:
             self.task = None
             self.node.log.info("task cancelled", task_id=task.task_id)
@@ -112,6 +113,8 @@ class Perception:
             return self.drop("rgbd.bad_stamp", stamp=frame.stamp)
         try:
             color, depth = decode_rgbd(frame)
+        except ImageTooLarge as e:
+            return self.drop("rgbd.too_large", error=str(e))
         except ValueError as e:
             kind = "rgbd.size_mismatch" if "the frame says" in str(e) else "rgbd.corrupt"
             return self.drop(kind, error=str(e))
