@@ -193,10 +193,10 @@ def test_the_policy_stacks_frames_as_far_apart_as_in_training(campus):
         pytest.skip("models/policy/policy.npz not trained yet")
     st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
     assert st.scans.maxlen == st.controller.policy.layout.frames == 3
-    for k in range(6):  # 20 Hz, each scan's ranges its number
+    for k in range(6):  # 20 Hz, each scan's ranges its number + 1 (an all-zero scan is none)
         t = 0.05 * k
-        st, _ = core.step(st, core.Inputs(now=t, scan=_scan(np.full(512, float(k)), t)))
-    assert [f[0] for f in st.scans] == [1.0, 3.0, 5.0]  # taken at 0.05, 0.15 and 0.25 s
+        st, _ = core.step(st, core.Inputs(now=t, scan=_scan(np.full(512, float(k + 1)), t)))
+    assert [f[0] for f in st.scans] == [2.0, 4.0, 6.0]  # taken at 0.05, 0.15 and 0.25 s
 
 
 def test_no_task_means_no_motion(campus):

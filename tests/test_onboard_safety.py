@@ -90,24 +90,43 @@ def test_odometry_absurdly_far_from_the_map_is_rejected(campus):
     assert out.cmd.v == 0.0
 
 
-def test_a_task_without_a_usable_goal_fails_and_does_not_move(campus):
+def test_a_task_without_a_usable_goal_is_dropped_with_a_reply_and_does_not_move(campus):
     st = core.make_state(campus.static_occupancy)
-    bad = m.Task(task_id="t9", revision=1, goal_place="", goal_xy=[float("nan"), 1.0], stamp=0.0)
-    st, _ = core.step(st, core.Inputs(now=0.0, task=bad))
-    assert st.mode == m.State.FAILED and st.task is None
+    bad = m.Task(task_id="t9", revision=1, goal_place="", goal_xy=[float("nan"), 1.0], instruction_id="i9", stamp=0.0)
+    st, out = core.step(st, core.Inputs(now=0.0, task=bad))
+    assert st.mode == m.State.IDLE and st.task is None and out.rejected == ["task t9 has no usable goal [nan, 1.0]"]
+    assert (out.reply.state, out.reply.task_id, out.reply.instruction_id) == (m.State.FAILED, "t9", "i9")
+    assert out.status is None  # the robot's own state did not change
 
 
 @pytest.mark.parametrize("radius", [float("nan"), float("inf"), 0.0, -1.0, 1e6])
-def test_a_task_with_an_unusable_constraint_radius_fails_and_does_not_move(campus, radius):
+def test_a_task_with_an_unusable_constraint_radius_is_dropped_and_does_not_move(campus, radius):
     """A zone of radius nan would be dropped object by object while the robot drives (found in review)."""
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
     st = core.make_state(campus.static_occupancy)
     person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=radius)
-    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy, [person])))
-    assert st.mode == m.State.FAILED and st.task is None and "constraint 0 (person) has radius" in st.reason
+    st, out = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy, [person])))
+    assert st.task is None and "constraint 0 (person) has radius" in out.reply.reason
     for k in range(20):
         st, out = _cycle(st, sim, 0.1 * k)
         assert out.cmd.v == 0.0 and out.cmd.w == 0.0
+
+
+def test_an_unusable_task_leaves_the_current_task_running(campus):
+    """One bad Task, whatever its id, used to cancel the task the robot was on, and told no one why."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
+    st = core.make_state(campus.static_occupancy)
+    good = task(campus.semantic["fountain"].xy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=good))
+    for k in range(10):
+        st, out = _cycle(st, sim, 0.1 * k)
+    assert st.mode == m.State.NAVIGATING and out.cmd.v > 0
+    bad = m.Task(task_id="other", revision=1, goal_place="", goal_xy=[float("nan"), 0.0], stamp=1.0)
+    st, out = core.step(st, core.Inputs(now=1.0, task=bad))
+    assert st.task is good and out.reply.task_id == "other" and "the current task goes on" in out.reply.reason
+    for k in range(10, 20):
+        st, out = _cycle(st, sim, 0.1 * k)
+    assert st.mode == m.State.NAVIGATING and out.cmd.v > 0
 
 
 def test_astar_escape_never_crosses_a_wall():
@@ -192,12 +211,15 @@ def test_a_constraint_stamped_in_the_future_still_expires(campus):
 
 @pytest.mark.parametrize("bad", [dict(ranges=np.zeros(0, np.float32)), dict(ranges=np.zeros((3, 4), np.float32)),
                                  dict(ranges=np.array(["a"] * 512)), dict(angle_increment=float("nan")),
-                                 dict(angle_increment=0.0), dict(stamp=float("nan")), dict(range_max=-1.0)])
+                                 dict(angle_increment=0.0), dict(stamp=float("nan")), dict(range_max=-1.0),
+                                 dict(ranges=np.full(512, 255, np.uint8)), dict(range_min=10.0),
+                                 dict(range_min=float("nan")), dict(ranges=np.full(512, np.nan, np.float32)),
+                                 dict(ranges=np.zeros(512, np.float32))])
 def test_unusable_scans_are_dropped(campus, bad):
     sim, st = _constrained(campus)
     good = sensor_inputs(sim, 0.0)
     st, _ = core.step(st, good)
-    scan = m.LaserScan(**{**{k: getattr(good.scan, k) for k in ("angle_min", "angle_increment", "range_max",
+    scan = m.LaserScan(**{**{k: getattr(good.scan, k) for k in ("angle_min", "angle_increment", "range_min", "range_max",
                                                                  "ranges", "stamp")}, **bad})
     st, out = core.step(st, core.Inputs(now=0.05, scan=scan))
     assert out.rejected and out.rejected[0].startswith("scan:") and st.last_scan is good.scan
@@ -211,10 +233,11 @@ def test_no_beam_ahead_means_stop():
     assert verdict.scale == 0.0 and verdict.reason == "no laser beam ahead"
 
 
-def test_odometry_with_a_non_finite_velocity_is_dropped(campus):
+@pytest.mark.parametrize("v, w", [(float("nan"), 0.0), (1e30, 0.0), (0.0, -1e30)])
+def test_odometry_with_a_non_finite_or_impossible_velocity_is_dropped(campus, v, w):
     st = core.make_state(campus.static_occupancy)
     x, y, yaw = campus.robot_start
-    st, out = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=x, y=y, yaw=yaw, v=float("nan"), stamp=0.0)))
+    st, out = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=0.0)))
     assert out.rejected and st.odom is None
 
 

@@ -71,6 +71,7 @@ class Outputs:
     global_path: m.Path | None = None
     local_path: m.Path | None = None
     status: m.Status | None = None
+    reply: m.Status | None = None  # to the sender of a dropped task: not the robot's state, no heartbeat repeats it
     costmap: Grid | None = None  # the full-resolution local costmap of this cycle (the node downsamples)
     timing: dict[str, float] = field(default_factory=dict)  # seconds per stage of this cycle
     rejected: list[str] = field(default_factory=list)  # why (part of) an input was dropped: the node counts it
@@ -128,29 +129,31 @@ def _finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def _on_task(s: State, task: m.Task) -> None:
+def _on_task(s: State, task: m.Task) -> str | None:
+    """Returns why the task was dropped, if it was: one the robot cannot act on (a goal of NaN) leaves
+    the current task running, like any other unusable sample."""
     if (problem := task.problem()) is not None:
-        s.mode, s.reason = m.State.FAILED, problem
-        s.task, s.path, s.plan_for = None, None, None
-        return
+        return problem
     if s.task is not None and task.task_id == s.task.task_id and task.revision < s.task.revision:
-        return  # a late copy of an older revision (a replay, a re-send): the newer one stands
+        return None  # a late copy of an older revision (a replay, a re-send): the newer one stands
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.discs, s.constraints_stamp = {}, None
     s.task = task
     if not task.active:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
-        return
+        return None
     if s.plan_for != (task.task_id, task.revision):
         s.mode, s.reason, s.need_plan = m.State.PLANNING, "new task revision", True
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
+    return None
 
 
 MAX_OBJECT_COORD = 1e5  # m from the map origin: far beyond any map, far below the costmap's overflow
 MAX_OBJECT_SPEED = 20.0  # m/s
 MAX_OBJECT_RADIUS = m.Task.MAX_RADIUS  # m
 MAX_OBJECTS = 500  # in one frame: the detectors keep at most 100 detections
+MAX_ODOM_TURN = 50.0  # rad/s, beyond any ground robot: odometry that says more is broken
 
 
 def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
@@ -189,11 +192,13 @@ def _forget_old_discs(s: State, now: float) -> None:
 
 def _scan_problem(scan: m.LaserScan) -> str | None:
     ranges = np.asarray(scan.ranges)
-    if ranges.ndim != 1 or not len(ranges) or ranges.dtype.kind not in "fiu":
-        return "scan: ranges must be a non-empty 1-D array of numbers"
-    if not (_finite(scan.angle_min, scan.angle_increment, scan.range_max, scan.stamp)
-            and scan.angle_increment != 0 and scan.range_max > 0):
-        return "scan: its geometry (angles, range_max, stamp) is not usable"
+    if ranges.ndim != 1 or not len(ranges) or ranges.dtype.kind != "f":  # uint8 255 would read as 255 m of room
+        return "scan: ranges must be a non-empty 1-D array of floats"
+    if not (_finite(scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, scan.stamp)
+            and scan.angle_increment != 0 and 0 <= scan.range_min < scan.range_max):
+        return "scan: its geometry (angles, 0 <= range_min < range_max, stamp) is not usable"
+    if not np.any((ranges > 0) & (ranges >= scan.range_min)):  # NaN compares false: no reading at all
+        return "scan: no beam has a reading (all NaN, zero or below range_min): it is no scan"
     return None
 
 
@@ -434,8 +439,12 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
 
 def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     out = Outputs()
-    if inputs.task is not None:
-        _on_task(s, inputs.task)
+    task_problem = _on_task(s, inputs.task) if inputs.task is not None else None
+    if task_problem:
+        out.rejected.append(task_problem)
+        running = "; the current task goes on" if s.task is not None and s.task.active else ""
+        out.reply = m.Status(node=NODE, state=m.State.FAILED, reason=f"dropped: {task_problem}{running}",
+                              task_id=inputs.task.task_id, instruction_id=inputs.task.instruction_id, stamp=inputs.now)
     if inputs.constraints is not None:
         out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
     if inputs.odom is not None:  # first: scans that come with it were taken at its pose
@@ -444,6 +453,9 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
         elif max(abs(odom.x), abs(odom.y)) > MAX_OBJECT_COORD:  # 1e18 m: no cell of any grid, planning fails
             out.rejected.append(f"odom: a pose more than {MAX_OBJECT_COORD:.0f} m from the map origin")
+        elif abs(odom.v) > MAX_OBJECT_SPEED or abs(odom.w) > MAX_ODOM_TURN:  # fed to the policy as it is
+            out.rejected.append(f"odom: a velocity beyond any robot's ({MAX_OBJECT_SPEED:.0f} m/s, "
+                                f"{MAX_ODOM_TURN:.0f} rad/s)")
         else:
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom
@@ -467,6 +479,6 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             s.reason = verdict.reason
         out.cmd = m.VelocityCommand(v=float(v), w=float(w), stamp=now)
         out.status = _status(s, now)
-    elif inputs.task is not None:
+    elif inputs.task is not None and not task_problem:
         out.status = _status(s, inputs.now)  # answer a task (or a cancel) at once
     return s, out

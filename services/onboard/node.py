@@ -113,7 +113,7 @@ class Onboard:
     def publish(self, out: core.Outputs, now: float) -> None:
         # cmd_vel first: replay finds each control tick by its command
         for topic, msg in ((keys.CMD_VEL, out.cmd), (keys.LOCAL_PATH, out.local_path),
-                           (keys.GLOBAL_PATH, out.global_path), (keys.STATUS, out.status)):
+                           (keys.GLOBAL_PATH, out.global_path), (keys.STATUS, out.reply), (keys.STATUS, out.status)):
             if msg is not None:
                 self.send(topic, msg, now)
         if out.status is not None:
