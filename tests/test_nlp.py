@@ -169,6 +169,13 @@ def test_a_place_close_in_meaning_is_not_the_place(text, place):
     assert place or "unknown goal" in p.reason
 
 
+@pytest.mark.parametrize("text, place", [("go to the cafe\u0301", "cafe"), ("go to the scho\u0301ol", "school"),
+                                         ("ｇｏ ｔｏ ｔｈｅ ｌｉｆｔ", "lift")])
+def test_accents_and_typographic_forms_do_not_cut_words(parser, text, place):
+    """A combining accent used to cut "school" into "scho" and "ol"."""
+    assert parser.parse(text).goal["place"] == place
+
+
 def test_a_goal_close_in_meaning_to_a_place_gets_a_hint_and_no_move():
     p = Parser(load_places("campus"), shared_embedder()).parse("go to the tea shop")
     assert p.kind == "none" and p.reason.startswith(

@@ -16,7 +16,7 @@ from services.nlp import model, speech
 from services.nlp.embed import Embedder
 from services.nlp.ground import GOAL_THRESHOLD, MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch
 from services.nlp.split import split_phrases
-from services.nlp.text import english_vocabulary, words
+from services.nlp.text import english_vocabulary, plain, words
 from shared import messages
 
 PRONOUNS = {"them", "it", "they", "em", "'em"}  # an object that stands for one said before (`_referent`)
@@ -81,7 +81,7 @@ class Parser:
                 zip(phrases, self.classifier.predict(phrases))]
 
     def parse(self, text: str) -> Parse:
-        text = text.strip()
+        text = plain(text).strip()
         known = [p.name for p in self.grounder.places]
         if not text:
             return Parse(text, [], None, [], "none", "empty instruction", known_places=known)

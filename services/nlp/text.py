@@ -4,9 +4,16 @@ from __future__ import annotations
 
 import functools
 import re
+import unicodedata
 from pathlib import Path
 
 WORD = re.compile(r"[a-z0-9]+(?:['’][a-z]+)?")
+
+
+def plain(text: str) -> str:
+    """Accents and typographic forms off, as a keyboard would type it: "café" -> "cafe", a combining
+    accent ("li\u0301brary") no longer cuts a word in two, fullwidth "ｃａｆｅ" -> "cafe"."""
+    return "".join(c for c in unicodedata.normalize("NFKD", text) if not unicodedata.combining(c))
 
 
 def words(text: str) -> list[str]:
