@@ -420,6 +420,9 @@ def test_the_service_over_zenoh(router):
             replies = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go to the lift", timeout=10))
             result = json.loads(messages.decode(replies[0].ok.payload.to_bytes(), messages.ParseResult).result_json)
             assert result["goal"]["place"] == "lift"
+            long = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go " * 100_000, timeout=10))
+            answer = messages.decode(long[0].ok.payload.to_bytes(), messages.ParseResult)
+            assert len(answer.text) < 100 and "too long" in answer.result_json  # not 300 kB echoed back
             assert len(tasks) == 1  # a query does not change the task
     finally:
         stop(nlp)

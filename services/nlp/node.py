@@ -52,8 +52,8 @@ def run(args: argparse.Namespace) -> int:
     def on_parse_query(payload: bytes | None) -> messages.ParseResult:
         if not payload:
             raise ValueError("send the instruction text (or an Instruction record) as the query payload")
-        text = messages.decode_instruction(payload).text
-        return messages.ParseResult(text=text, result_json=json.dumps(parser.parse(text).to_json()))
+        parse = parser.parse(messages.decode_instruction(payload).text)
+        return messages.ParseResult(text=parse.text, result_json=json.dumps(parse.to_json()))  # a long text cut short
 
     def on_dropped(payload: bytes) -> None:  # on zenoh's thread: a reply only
         try:
