@@ -55,4 +55,5 @@ def run(quick: bool = False) -> dict:
                      "encode (~5-8 ms). Parse + ground includes the rules of services/nlp/speech.py (stops, "
                      "take-backs, negations, questions) and the place spans of ground.py: on 2026-12-23 they took the "
                      "ratio to split + classify from 1.3 to 1.8-2.4 over two runs (written first without an index by first "
-                     "word: 3.1)."}
+                     "word: 3.1); on 2026-12-24 \"them\", the constraint said after the goal's place and the "
+                     "word-for-word check of similar places left it at 1.9-2.0 over three runs."}
