@@ -1,5 +1,6 @@
 # snhi tasks. Set up once with `python3 -m venv .venv && .venv/bin/pip install -e '.[dev]'`;
-# the recipes find the venv's tools whether or not it is activated.
+# the recipes find the venv's tools whether or not it is activated. The snhi recipes echo no command
+# line (@) and add no error line of just's own ([no-exit-message]): snhi says what went wrong.
 
 export PATH := justfile_directory() / ".venv/bin:" + env_var("PATH")
 
@@ -13,11 +14,12 @@ default:
 # start every node of deploy/dataflow.yaml on this machine (Ctrl-C or `just down` stops them)
 [no-exit-message]
 up *ARGS:
-    snhi up "$@"
+    @snhi up "$@"
 
 # stop what `just up` started
+[no-exit-message]
 down:
-    snhi down
+    @snhi down
 
 # the whole test suite
 test *ARGS:
@@ -52,23 +54,27 @@ train-perception *ARGS:
     nice -n 10 python -m models.perception.train "$@"
 
 # parse an instruction against a world's (or a JSON file's) places, e.g. just parse lab "go to the canteen"
+[no-exit-message]
 parse MAP TEXT:
-    snhi parse --map "$1" "$2"
+    @snhi parse --map "$1" "$2"
 
 # exit code 3 when the instruction is not acted on; the reply says why, so just adds no error line
 # send an instruction and follow its replies, e.g. just say "go to the cafe" [--timeout 300]
 [no-exit-message]
 say TEXT *ARGS:
-    snhi say "$@"
+    @snhi say "$@"
 
 # who is alive, their counters and the robot's state
+[no-exit-message]
 status:
-    snhi status
+    @snhi status
 
 # publish a recorded MCAP log back onto zenoh, e.g. just replay logs/latest/all.mcap --rate 2
+[no-exit-message]
 replay FILE *ARGS:
-    snhi replay "$@"
+    @snhi replay "$@"
 
 # what an MCAP log holds
+[no-exit-message]
 info FILE:
-    snhi info "$1"
+    @snhi info "$1"

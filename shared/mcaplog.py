@@ -8,24 +8,27 @@ with SIGKILL leaves a file that reads back up to its last complete chunk.
 Reading: `read_raw(path)` yields every sample in file order and stops quietly at a truncated end;
 `read_messages(path)` decodes them to records (for tests and tools), passing over the samples that
 are not records (the dataflow drops and counts those too, and the recorder keeps what it was sent);
-`summarize(path)` counts.
+`summarize(path)` counts. A file that does not start as an MCAP file raises NotMcapError.
 """
 
 from __future__ import annotations
 
 import fnmatch
+import struct
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from shared import keys, messages
 
+MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file
 ENCODING = "msgpack"  # the instruction key may also carry plain UTF-8 text, stored as it came
 PROFILE = "snhi"
 
@@ -114,13 +117,20 @@ class ReadResult:
     undecodable: list[tuple[str, str]] = field(default_factory=list)  # read_messages: (key, why) passed over
 
 
+class NotMcapError(ValueError):
+    pass
+
+
 def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
              result: ReadResult | None = None) -> Iterator[RawSample]:
     """Every sample in file order. A file cut short ends the iteration at its last whole chunk;
-    pass a ReadResult to learn whether that happened."""
+    pass a ReadResult to learn whether that happened. One that is not MCAP raises NotMcapError."""
     result = result if result is not None else ReadResult()
     patterns = list(keys_filter) if keys_filter is not None else None
     with open(path, "rb") as f:
+        if not MAGIC.startswith(f.read(len(MAGIC))):  # an empty or shorter file may still be being written
+            raise NotMcapError(f"{path}: not an MCAP file")
+        f.seek(0)
         reader = StreamReader(f, validate_crcs=True)
         try:
             for record in reader.records:
@@ -132,7 +142,9 @@ def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
                         yield RawSample(key, record.data, record.log_time / 1e9, record.publish_time / 1e9,
                                         record.sequence)
         except Exception as e:  # cut short (struct.error, EndOfFile, bad CRC...): keep what was whole
-            result.truncated, result.error = True, f"{type(e).__name__}: {e}"
+            result.truncated = True
+            result.error = ("the file ends mid-record: it is still being written, or its writer did not close it"
+                            if isinstance(e, (EndOfFile, struct.error)) else f"{type(e).__name__}: {e}")
 
 
 def read_messages(path: str | Path, keys_filter: Iterable[str] | None = None,
@@ -141,33 +153,47 @@ def read_messages(path: str | Path, keys_filter: Iterable[str] | None = None,
     learn which (`undecodable`) and whether the file was cut short."""
     result = result if result is not None else ReadResult()
     for s in read_raw(path, keys_filter, result):
-        topic = keys.topic_for_key(s.key)
         try:
-            if topic is keys.INSTRUCTION:
-                msg = messages.decode_instruction(s.payload)
-                if msg.source == "text":  # plain text carries no stamp: it was said when it was recorded
-                    msg = replace(msg, stamp=s.log_time)
-            else:
-                msg = messages.decode(s.payload, topic.type if topic else None)
+            msg = decode_sample(s)
         except messages.DecodeError as e:
             result.undecodable.append((s.key, str(e)))
             continue
         yield LoggedMessage(s.key, s.log_time, s.publish_time, msg)
 
 
-def summarize(path: str | Path) -> dict:
-    """Channels with message counts and types, the time span, and whether the file was cut short."""
+def decode_sample(s: RawSample) -> Any:
+    """The record a sample carries; raises messages.DecodeError when it is not one."""
+    topic = keys.topic_for_key(s.key)
+    if topic is keys.INSTRUCTION:
+        msg = messages.decode_instruction(s.payload)
+        if msg.source == "text":  # plain text carries no stamp: it was said when it was recorded
+            msg = replace(msg, stamp=s.log_time)
+        return msg
+    return messages.decode(s.payload, topic.type if topic else None)
+
+
+def summarize(path: str | Path, *, check: bool = False) -> dict:
+    """Channels with message counts and types, the time span, and whether the file was cut short.
+    With `check`, also decodes every sample and counts, per channel, those that are not records."""
     result = ReadResult()
     counts: dict[str, int] = {}
+    undecodable: dict[str, int] = {}
     first = last = None
     for s in read_raw(path, result=result):
         counts[s.key] = counts.get(s.key, 0) + 1
+        if check:
+            try:
+                decode_sample(s)
+            except messages.DecodeError:
+                undecodable[s.key] = undecodable.get(s.key, 0) + 1
         first = s.log_time if first is None else min(first, s.log_time)
         last = s.log_time if last is None else max(last, s.log_time)
     channels = {}
     for key in sorted(set(result.channels.values())):
         topic = keys.topic_for_key(key)
         channels[key] = {"count": counts.get(key, 0), "type": topic.type.__name__ if topic else "?"}
+        if check:
+            channels[key]["undecodable"] = undecodable.get(key, 0)
     return {"path": str(path), "messages": sum(counts.values()), "channels": channels,
             "start": first, "end": last, "duration": (last - first) if first is not None else 0.0,
             "truncated": result.truncated, "error": result.error}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import subprocess
 import time
@@ -10,7 +12,7 @@ import numpy as np
 import pytest
 
 from shared import keys, mcaplog, messages
-from tests.conftest import ROOT, output, snhi_cmd, stop, wait_until
+from tests.conftest import ROOT, output, snhi_cmd, spawn_logged, stop, wait_until
 
 
 def _traffic(n: int) -> list[tuple[str, bytes]]:
@@ -207,3 +209,23 @@ def test_read_messages_passes_over_a_malformed_sample_and_dates_plain_text(tmp_p
     assert [type(g.message).__name__ for g in got] == ["Instruction", "Odometry"]
     assert got[0].message.text == "go to the cafe" and got[0].message.stamp == 100.0
     assert [k for k, _ in result.undecodable] == [keys.INSTRUCTION.key("tb1")]
+
+
+def test_a_recorder_of_ones_own_is_told_apart_from_the_dataflows_in_status(router, tmp_path):
+    """README: a recorder of your own beside `just up`'s. The dataflow's is named by its id, which
+    `snhi up` passes in the environment; any other gets a name of its own."""
+    env = {**os.environ, "SNHI_NODE_ID": "recorder"}
+    dataflows = spawn_logged(snhi_cmd("record", "--out", str(tmp_path / "all.mcap"), *router.args()), env=env)
+    mine = router.spawn("record", "--out", str(tmp_path / "mine.mcap"))
+    named = router.spawn("record", "--out", str(tmp_path / "named.mcap"), "--name", "night-shift")
+    want = {"tb1/recorder", f"tb1/recorder-{mine.pid}", "tb1/night-shift"}
+
+    def nodes() -> set[str]:
+        out = subprocess.run(snhi_cmd("status", "--json", *router.args()), cwd=ROOT, capture_output=True, text=True,
+                             timeout=30)
+        return set(json.loads(out.stdout)["nodes"]) if out.returncode == 0 else set()
+    try:
+        assert wait_until(lambda: want <= nodes(), 30.0, 0.5), (nodes(), output(mine))
+    finally:
+        for proc in (dataflows, mine, named):
+            assert stop(proc) == 0, output(proc)

@@ -116,7 +116,7 @@ def _status(router, *extra) -> dict:
 
 
 def test_status_sees_live_nodes_with_counters_and_forgets_dead_ones(router, tmp_path):
-    rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
+    rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"), "--name", "recorder")
     try:
         assert wait_until(lambda: "tb1/recorder" in _status(router)["nodes"], 20.0), output(rec)
         with router.node("sender") as tx:

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
+import traceback
+from pathlib import Path
+
+import zenoh
 
 # name -> (module with add_args(parser) and run(args), or "module:prefix" for add_<prefix>_args and
 # run_<prefix>, one-line help)
@@ -47,8 +52,23 @@ def run_command(name: str, argv: list[str] | None = None) -> int:
     try:
         return run(args) or 0
     except FileNotFoundError as e:  # a path given on the command line, most often: say which
-        print(f"snhi {name}: {e.strerror}: {e.filename}", file=sys.stderr)
+        print(f"snhi {name}: " + (f"{e.strerror}: {e.filename}" if e.filename else str(e)), file=sys.stderr)
         return 2
+    # the user's mistakes, told in one line: a bad argument or setting (ValueError, as every module
+    # here raises them; shared.world.WorldError and services.launcher.dataflow.DataflowError are
+    # ValueErrors too), with where it was raised, in case it is a bug after all
+    except ValueError as e:
+        frame = traceback.extract_tb(e.__traceback__)[-1]
+        print(f"snhi {name}: {e} ({Path(frame.filename).name}:{frame.lineno})", file=sys.stderr)
+        return 2
+    except zenoh.ZError as e:  # a session that does not open: nothing listens there, or the address is in use
+        print(f"snhi {name}: {_without_source_location(str(e))}", file=sys.stderr)
+        return 2
+
+
+def _without_source_location(message: str) -> str:
+    """zenoh's errors end with the Rust source line that raised them ("... at /root/.cargo/...rs:447.")."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?$", "", message)
 
 
 def main(argv: list[str] | None = None) -> int:

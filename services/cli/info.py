@@ -15,7 +15,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    s = summarize(args.file)
+    s = summarize(args.file, check=True)  # a file that is not MCAP raises NotMcapError: one line, exit 2
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
@@ -26,5 +26,6 @@ def run(args: argparse.Namespace) -> int:
     width = max((len(k) for k in s["channels"]), default=0)
     for key, ch in s["channels"].items():
         rate = ch["count"] / s["duration"] if s["duration"] > 0 else 0.0
-        print(f"  {key:<{width}}  {ch['type']:<16} {ch['count']:>8}  {rate:8.1f} Hz")
+        bad = f"  {ch['undecodable']} not decodable as {ch['type']}" if ch["undecodable"] else ""
+        print(f"  {key:<{width}}  {ch['type']:<16} {ch['count']:>8}  {rate:8.1f} Hz{bad}")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -40,7 +41,14 @@ def gather(node: Node, robot: str, wait: float) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     robot = "*" if args.all_robots else args.robot
-    with Node("status-cli", args.robot, config_from_args(args), log_level="warning") as node:
+    config = config_from_args(args)
+    with Node("status-cli", args.robot, config, log_level="warning") as node:
+        # a peer's session opens even when it reaches no one (a client's raises instead)
+        if not node.session.info.routers_zid() and not node.session.info.peers_zid():
+            endpoints = ", ".join(json.loads(config.get_json("connect/endpoints"))) or "none configured"
+            print(f"snhi status: cannot reach the zenoh router at {endpoints} (is `just up` running?)",
+                  file=sys.stderr)
+            return 1
         report = gather(node, robot, args.listen_for)
     if args.json:
         print(json.dumps(report))

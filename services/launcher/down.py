@@ -3,16 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
 import time
 
-from services.launcher.up import PIDFILE, is_alive
+from services.launcher.up import PIDFILE, is_ours
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=15.0, help="seconds to wait (default %(default)s)")
+
+
+def _signal(pid: int, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError):  # it ended since we looked
+        os.kill(pid, sig)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,16 +26,23 @@ def run(args: argparse.Namespace) -> int:
         print("snhi down: nothing is running (no run/up.json)")
         return 0
     state = json.loads(PIDFILE.read_text())
-    pids = [state["pid"]] if is_alive(state["pid"]) else list(state["children"].values())  # launcher gone: its nodes
-    for pid in pids:
-        if is_alive(pid):
-            os.kill(pid, signal.SIGTERM)
+    launcher, children = state["pid"], list(state["children"].values())
+    # a `snhi up` killed with SIGKILL leaves its file; its nodes died with it (PDEATHSIG) and their
+    # pids may since belong to anyone: signal none of them
+    if not is_ours(launcher):
+        PIDFILE.unlink()
+        ours = [p for p in children if is_ours(p)]
+        print(f"snhi down: run/up.json was stale (pid {launcher} is no snhi up); removed it, stopped nothing"
+              + (f" (pids {ours} still run snhi)" if ours else ""))
+        return 0
+    _signal(launcher, signal.SIGTERM)
+    pids = [launcher, *children]
     end = time.monotonic() + args.timeout
-    while time.monotonic() < end and any(is_alive(p) for p in [state["pid"], *state["children"].values()]):
+    while time.monotonic() < end and any(is_ours(p) for p in pids):
         time.sleep(0.1)
-    left = [p for p in [state["pid"], *state["children"].values()] if is_alive(p)]
+    left = [p for p in pids if is_ours(p)]
     for pid in left:
-        os.kill(pid, signal.SIGKILL)
+        _signal(pid, signal.SIGKILL)
     PIDFILE.unlink(missing_ok=True)
     print("snhi down: stopped" + (f" (killed {left})" if left else ""))
     return 0

@@ -21,6 +21,7 @@ from shared.runtime import Node
 from shared.runtime.config import make_config
 
 PIDFILE = Path("run/up.json")
+NODE_ID_ENV = "SNHI_NODE_ID"  # each node's id in the dataflow, for a node that takes its name from it (the recorder)
 PR_SET_PDEATHSIG = 1  # prctl(2)
 
 
@@ -57,7 +58,7 @@ def running() -> dict | None:
     if not PIDFILE.exists():
         return None
     state = json.loads(PIDFILE.read_text())
-    return state if is_alive(state["pid"]) else None
+    return state if is_ours(state["pid"]) else None
 
 
 def is_alive(pid: int) -> bool:
@@ -66,6 +67,18 @@ def is_alive(pid: int) -> bool:
         return True
     except ProcessLookupError:
         return False
+
+
+def is_ours(pid: int) -> bool:
+    """Whether pid runs snhi (`snhi ...` or `python -m services.cli ...`): the pids in a run/up.json
+    left by a killed `snhi up` may since have gone to other processes."""
+    if not Path("/proc/self").is_dir():  # not Linux: alive is the best we know
+        return is_alive(pid)
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:  # gone
+        return False
+    return any(a == b"services.cli" or os.path.basename(a) == b"snhi" for a in argv)
 
 
 def _port_open(port: int) -> bool:
@@ -171,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
             cmd += ["--robot", robot, "--zenoh-config", spec.zenoh]
             log = open(logdir / f"{spec.id}.log", "ab")
             p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env={**os.environ, NODE_ID_ENV: spec.id},
                                  start_new_session=True,  # Ctrl-C reaches us, and we stop them in order
                                  preexec_fn=_die_with(os.getpid()))
             children.append((spec.id, p))
@@ -190,6 +204,10 @@ def run(args: argparse.Namespace) -> int:
                 if name not in exited and p.poll() is not None:
                     exited.add(name)
                     print(f"snhi up: {name} exited with code {p.returncode}; see {logdir}/{name}.log", flush=True)
+                    if name == "router":  # every node and tool connects to it: no new one can join now
+                        print("snhi up: the router is gone, so the dataflow is unusable (`snhi say` and "
+                              "`snhi status` cannot reach it); stopping every node", file=sys.stderr, flush=True)
+                        return 1
             if len(exited) == len(children):
                 return 1
             watcher.poll(0.2)

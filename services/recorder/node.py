@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
+from services.launcher.up import NODE_ID_ENV
 from shared import keys
 from shared.mcaplog import LogWriter, key_matches
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -20,6 +22,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--flush-every", type=float, default=1.0, metavar="S",
                         help="close a chunk at least this often: the most a crash can lose (default 1 s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
+    parser.add_argument("--name", help="its name in `snhi status` (default recorder-<pid>, apart from the "
+                                       "dataflow's recorder, which `snhi up` names by its id)")
 
 
 def default_path() -> Path:
@@ -28,7 +32,9 @@ def default_path() -> Path:
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default_path()
-    node = Node("recorder", args.robot, config_from_args(args), log_level=args.log_level)
+    # the dataflow's recorder is named by its id; another one, a user's own, must not share its keys
+    name = args.name or os.environ.get(NODE_ID_ENV) or f"recorder-{os.getpid()}"
+    node = Node(name, args.robot, config_from_args(args), log_level=args.log_level)
     writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()})
 
     def on_sample(item) -> None:
