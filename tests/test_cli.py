@@ -89,6 +89,23 @@ def test_say_ends_when_someone_else_cancels_its_task(router):
     assert "cancelled by another instruction: 'hold on'" in output(say)
 
 
+def test_say_gives_up_when_no_navigator_drives_its_task(router):
+    """nlp answers, but no onboard node is alive: say ends, rather than wait out its timeout."""
+    with router.node("nlp") as nlp:
+        task_pub = nlp.publisher(keys.TASK)
+
+        def answer(ins: messages.Instruction) -> None:
+            task_pub.wait_for_subscribers(5.0)
+            task_pub.put(messages.Task(task_id="t9", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                       instruction=ins.text, instruction_id=ins.id))
+
+        nlp.subscribe(keys.INSTRUCTION, answer)
+        say = router.spawn("say", "go to the cafe", "--timeout", "120")
+        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 60.0), output(say)
+    assert say.returncode == 1, output(say)
+    assert "no navigator (onboard) of robot 'tb1' has been alive for 10 s: nothing drives the task" in output(say)
+
+
 def test_say_with_no_nlp_node_says_nothing_and_says_why(router):
     """Another subscriber to the instruction (the recorder, under `just up`) is not an nlp node: an
     instruction said before the nlp node is up would be lost, so none is said."""
@@ -231,3 +248,127 @@ def test_every_zenoh_config_has_multicast_off_and_explicit_endpoints(path):
     assert all(":0" not in e or e.endswith(":0") for e in endpoints)
     if path.parent.name == "zenoh":  # the local (default) configs: loopback only
         assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints)
+
+
+def _sleeper() -> subprocess.Popen:
+    return subprocess.Popen(["sleep", "300"])
+
+
+def _dead_pid() -> int:
+    p = subprocess.Popen(["true"])
+    p.wait()
+    return p.pid
+
+
+@pytest.mark.parametrize("launcher", ["gone", "someone-else"])
+def test_down_with_a_stale_pidfile_signals_nothing(tmp_path, launcher):
+    """`snhi up` killed with SIGKILL leaves run/up.json; its pids may since be other processes'."""
+    other, child = _sleeper(), _sleeper()
+    try:
+        (tmp_path / "run").mkdir()
+        pid = _dead_pid() if launcher == "gone" else other.pid
+        (tmp_path / "run/up.json").write_text(json.dumps({"pid": pid, "logdir": "x", "children": {"router": child.pid}}))
+        down = subprocess.run(snhi_cmd("down", "--timeout", "1"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0 and "run/up.json was stale" in down.stdout and "stopped nothing" in down.stdout
+        assert other.poll() is None and child.poll() is None
+        assert not (tmp_path / "run/up.json").exists()
+    finally:
+        other.kill()
+        child.kill()
+
+
+def test_down_signals_only_the_children_that_run_snhi(tmp_path):
+    launcher = spawn_logged(snhi_cmd("router", "--listen", f"tcp/127.0.0.1:{free_port()}"))  # stands in for `snhi up`
+    child = _sleeper()
+    try:
+        (tmp_path / "run").mkdir()
+        (tmp_path / "run/up.json").write_text(json.dumps({"pid": launcher.pid, "logdir": "x",
+                                                          "children": {"sim": child.pid}}))
+        down = subprocess.run(snhi_cmd("down", "--timeout", "10"), cwd=tmp_path, capture_output=True, text=True,
+                              timeout=60)
+        assert down.returncode == 0 and "stopped" in down.stdout, down.stdout
+        assert launcher.wait(10) is not None
+        assert child.poll() is None  # not ours: left alone, neither SIGTERM nor SIGKILL
+    finally:
+        stop(launcher)
+        child.kill()
+
+
+def test_up_stops_every_node_when_the_router_exits(tmp_path):
+    """Every node and tool reaches the others through the router: without it the dataflow is unusable."""
+    _small_dataflow(tmp_path)
+    up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+    try:
+        assert wait_until(lambda: "snhi up: ready" in output(up), 60.0), output(up)
+        children = json.loads((tmp_path / "run/up.json").read_text())["children"]
+        subprocess.run(["kill", "-KILL", str(children["router"])], check=True)
+        assert up.wait(30) == 1, output(up)
+    finally:
+        stop(up)
+    assert "the router is gone, so the dataflow is unusable" in output(up)
+    assert not Path(f"/proc/{children['recorder']}").exists()  # stopped (and reaped) by `up`
+    assert '"event": "closed"' in (tmp_path / "logs/latest/recorder.log").read_text()
+    assert not (tmp_path / "run/up.json").exists()
+
+
+@pytest.mark.parametrize("json_out", [False, True], ids=["text", "json"])
+def test_status_says_when_it_cannot_reach_the_router(json_out):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    out = subprocess.run(snhi_cmd("status", "--connect", endpoint, *(["--json"] if json_out else [])),
+                         cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 1 and out.stdout == ""
+    assert f"snhi status: cannot reach the zenoh router at {endpoint}" in out.stderr
+
+
+def _mcap(tmp_path) -> Path:
+    path = tmp_path / "run.mcap"
+    with mcaplog.LogWriter(path) as w:
+        w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=0.0, y=0.0, yaw=0.0)), log_time=10.0)
+    return path
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["up", "--profile", "nope"], "deploy/dataflow.yaml: no profile 'nope'"),  # DataflowError
+    (["parse", "--map", "nowhere", "go to the cafe"], "world file not found"),  # WorldError
+    (["say", "go", "--robot", "x/y"], "robot name 'x/y'"),  # ValueError of an argument check
+    (["replay", "{mcap}", "--rate", "0", "--connect", "{endpoint}"], "--rate must be positive"),
+    (["status", "--mode", "client", "--connect", "{endpoint}"], "Unable to connect to any of"),  # zenoh.ZError
+    (["status", "--zenoh-config", "nowhere.json5"], "zenoh config nowhere.json5 does not exist"),
+], ids=["dataflow", "world", "robot-name", "rate", "zenoh-open", "zenoh-config"])
+def test_a_user_error_is_one_line_and_exit_2(tmp_path, argv, message):
+    fill = {"mcap": str(_mcap(tmp_path)), "endpoint": f"tcp/127.0.0.1:{free_port()}"}
+    argv = [a.format(**fill) for a in argv]
+    out = subprocess.run(snhi_cmd(*argv), cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]  # a node's log lines may come first
+    assert last.startswith(f"snhi {argv[0]}: ") and message in last and ".rs:" not in last, out.stderr
+
+
+def test_info_refuses_a_file_that_is_not_mcap(tmp_path):
+    (tmp_path / "places.json").write_text('{"cafe": [1, 2]}')
+    out = subprocess.run(snhi_cmd("info", str(tmp_path / "places.json")), cwd=ROOT, capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.strip().startswith(f"snhi info: {tmp_path / 'places.json'}: not an MCAP file (")
+
+
+def test_info_counts_undecodable_samples_per_channel_and_says_why_a_file_is_cut(tmp_path):
+    path = tmp_path / "a.mcap"
+    with mcaplog.LogWriter(path) as w:
+        for i in range(3):
+            w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=0.0, y=0.0, yaw=0.0)), log_time=10 + i)
+        w.write(keys.ODOM.key("tb1"), b"\x81\xa2_t\xa3Bad", log_time=13)
+        w.write(keys.SCAN.key("tb1"), b"not a record", log_time=13)
+    out = subprocess.run(snhi_cmd("info", str(path)), cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    lines = {line.split()[0]: line for line in out.stdout.splitlines()[1:]}
+    assert lines["snhi/tb1/odom"].split()[2] == "4" and "1 not decodable as Odometry" in lines["snhi/tb1/odom"]
+    assert "1 not decodable as LaserScan" in lines["snhi/tb1/scan"]
+    assert mcaplog.summarize(path, check=True)["channels"]["snhi/tb1/odom"]["undecodable"] == 1
+
+    cut = tmp_path / "cut.mcap"  # a file still being written ends mid-record
+    cut.write_bytes(path.read_bytes()[:-40])
+    out = subprocess.run(snhi_cmd("info", str(cut)), cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert "truncated: read up to the last complete chunk (the file ends mid-record" in out.stdout

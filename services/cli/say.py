@@ -2,8 +2,8 @@
 ends (arrived, failed, cancelled) or the timeout passes.
 
 Exit codes: 0 acted on (arrived, or stopped as asked), 3 not acted on (the reply says why) or
-cancelled by someone else's instruction, 1 no final reply in time, 2 no nlp node to say it to
-(nothing is published)."""
+cancelled by someone else's instruction, 1 no final reply in time or no navigator to drive the task,
+2 no nlp node to say it to (nothing is published)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,10 @@ import uuid
 
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
+
+
+NAVIGATOR_LOOK = 2.0  # s between looks for the onboard node's liveliness while a task of ours runs
+NAVIGATOR_GRACE = 10.0  # s with no onboard node: give up rather than wait out the timeout
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -93,8 +97,17 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
             return 0
         end = time.monotonic() + args.timeout
+        navigator_seen, next_look = time.monotonic(), time.monotonic() + NAVIGATOR_LOOK
         while done["final"] is None and done["cancelled"] is None and time.monotonic() < end:
             node.spin_once(0.1)
+            if task_ids and time.monotonic() >= next_look:  # a task of ours: is anything there to drive it?
+                if (args.robot, "onboard") in node.live_nodes(wait=0.3, until=lambda live: (args.robot, "onboard") in live):
+                    navigator_seen = time.monotonic()
+                elif time.monotonic() - navigator_seen > NAVIGATOR_GRACE:
+                    print(f"no navigator (onboard) of robot {args.robot!r} has been alive for {NAVIGATOR_GRACE:g} s: "
+                          "nothing drives the task (`snhi status` lists the live nodes)", file=sys.stderr)
+                    return 1
+                next_look = time.monotonic() + NAVIGATOR_LOOK
         if done["cancelled"] is not None:
             print(f"cancelled by another instruction: {done['cancelled']!r}", file=sys.stderr)
             return 3
