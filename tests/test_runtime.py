@@ -149,6 +149,7 @@ def test_status_of_all_robots_keeps_each_robots_nodes_apart(router):
         assert wait_until(both_seen, 20.0)
         assert nodes["tb1/nlp"]["status"]["reason"] == "tb1 is broken"
         assert nodes["tb2/nlp"]["status"]["reason"] == "tb2 ready"
+        assert 0 <= nodes["tb1/nlp"]["status"]["age"] < 60  # a last reply may be long past: status says how long
 
 
 def test_sigterm_shuts_a_node_down_cleanly(router, tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -35,7 +36,7 @@ def gather(node: Node, robot: str, wait: float) -> dict:
             entry.update(pid=st.pid, uptime=round(st.uptime, 1), counters=st.counters, rates=st.rates)
             if st.status is not None:
                 entry["status"] = {"state": st.status.state.value, "reason": st.status.reason,
-                                   "task_id": st.status.task_id}
+                                   "task_id": st.status.task_id, "age": round(max(0.0, time.time() - st.status.stamp), 1)}
     return {"nodes": dict(sorted(alive.items()))}
 
 
@@ -60,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
         state = e.get("status", {})
         line = f"{name:<24} pid {e.get('pid', '?'):<7} up {e.get('uptime', 0):>7.1f} s"
         if state:
-            line += f"  {state['state']}" + (f" ({state['reason']})" if state["reason"] else "")
+            # nlp's is its last reply, which may be long past: "planning" then is no planner stuck
+            line += f"  {state['state']}" + (f" ({state['reason']})" if state["reason"] else "") + f", {state['age']:g} s ago"
         print(line)
         streams: dict[str, list[str]] = {}
         for name_, value in sorted(e.get("counters", {}).items()):
