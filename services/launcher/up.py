@@ -117,6 +117,8 @@ class _ReadyWatch:
     def __init__(self, robot: str, specs):
         self.robot, self.started = robot, time.monotonic()
         self.waiting = {spec.id for spec in specs}
+        self.hint = ('try `just say "go to the cafe"`' if "nlp" in self.waiting
+                     else "nlp runs on another host: `snhi status` shows when it is up")  # two hosts
         self.config = next((spec.zenoh for spec in specs if spec.id != "router"), None)
         self.node: Node | None = None
         self.next_try = 0.0
@@ -134,8 +136,7 @@ class _ReadyWatch:
         self.waiting -= {name for _, name in self.node.live_nodes(
             wait=wait, until=lambda live: self.waiting <= {name for _, name in live})}
         if not self.waiting:
-            print(f"snhi up: ready, every node is up ({time.monotonic() - self.started:.0f} s); "
-                  'try `just say "go to the cafe"`', flush=True)
+            print(f"snhi up: ready, every node is up ({time.monotonic() - self.started:.0f} s); {self.hint}", flush=True)
             self.close()  # its work is done: `snhi status` lists the dataflow's nodes only
 
     def close(self) -> None:
