@@ -263,6 +263,8 @@ def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parse
 
 
 @pytest.mark.parametrize("text, place", [("go to the cafe, no, the school", "school"),
+                                         ("go to the cafe, scratch that, go to the school", "school"),
+                                         ("go to the cafe, I changed my mind, go to the lift", "lift"),
                                          ("take me to the cafe, sorry, I mean the lift", "lift"),
                                          ("go to the school no wait the lift", "lift"),
                                          ("go to the cafe or rather the school", "school")])

@@ -117,7 +117,7 @@ class Parser:
         goal, unknown, hint, at, doubt = None, None, "", -1, ""
         corrections: set[int] = set()  # the phrases that name the place meant
         if goals:
-            at, g, doubt = self._goal_phrase(goals, phrases)
+            at, g, doubt = self._goal_phrase(text, goals, phrases)
             named = self.grounder.places_named(g.text)
             # a correction names the place meant: "go to the cafe, no, the library", "the garden no wait the fountain"
             said = g.text
@@ -221,7 +221,7 @@ class Parser:
         return (p.label == "goal" or p.label == "constraint" and bool(self.grounder.relation(p.text)[1])
                 or bool(self.grounder.places_named(p.text)))  # "don't cut through the playground, head to ..."
 
-    def _goal_phrase(self, goals: list[tuple[int, PhraseResult]], phrases: list[PhraseResult]
+    def _goal_phrase(self, text: str, goals: list[tuple[int, PhraseResult]], phrases: list[PhraseResult]
                      ) -> tuple[int, PhraseResult, str]:
         """The goal phrase to act on, its index, and a doubt that keeps the robot still ("" if none).
         Phrases read as goals that name no place give way to one that does ("Destination: the lift"),
@@ -238,10 +238,19 @@ class Parser:
             if place[i] == place[at]:  # said twice
                 continue
             if not speech.starts_with_correction(p.text) and not (
-                    phrases[i - 1].label == "uninformative" and speech.after_correction(phrases[i - 1].text) == ""):
+                    phrases[i - 1].label == "uninformative" and speech.after_correction(phrases[i - 1].text) == ""
+                    or self._taken_back_between(text, g.text, p.text)):
                 return at, g, f"two goals, {g.text!r} and {p.text!r}: one at a time"
             at, g = i, p
         return at, g, ""
+
+    def _taken_back_between(self, text: str, first: str, second: str) -> bool:
+        """Whether the first goal is taken back before the second is said: "go to the cafe, scratch that,
+        go to the library" goes to the library."""
+        start = text.find(first)
+        ws = words(text[start:text.find(second, start + len(first))])
+        spans = self.grounder.place_spans(ws)
+        return bool(spans) and speech.taken_back(ws[spans[0][1]:]) is not None
 
     def _after_goal(self, text: str, phrases: list[PhraseResult], at: int, said: str) -> list[str]:
         """The words said after the goal's place (or after the goal phrase, if no place is named in it),
