@@ -256,6 +256,22 @@ def test_missing_constraints_stop_then_block(campus):
     assert st.mode == m.State.BLOCKED and "no progress" in st.reason
 
 
+def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
+    """Blocked, retry, navigating, blocked ... forever, with no final word for `snhi say` (an audit)."""
+    cfg = core.NavConfig(perception_gone_after=8.0)
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, cfg)
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [person])))
+    statuses = []
+    for k in range(100):
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+        statuses += [out.status] if out.status else []
+    assert statuses[-1].state == m.State.FAILED and statuses[-1].final
+    assert statuses[-1].reason.startswith("no word from perception for 8 s")
+
+
 @pytest.mark.parametrize("label", ["chair", "person"])
 def test_local_plan_goes_around_a_constraint_disc(campus, label):
     """A standing chair's zone shapes both plans; a standing person's only the local one (they will

@@ -49,7 +49,11 @@ def test_constraints_expire_and_people_move():
     grid = cm.update((0.5, 0.5, 0.0))
     lethal = np.argwhere(grid.data == LETHAL)
     assert np.allclose(grid.cell_to_world(lethal).mean(axis=0), (0.4, 0.5), atol=0.03)
-    layer.set([Disc(0.3, 0.5, 0.1, stamp=0.0, vx=0.2)], now=2.5)  # older than the timeout
+    layer.set([Disc(0.3, 0.5, 0.1, stamp=0.0, vx=0.2)], now=2.5)  # perception silent since: kept until the hold
+    assert (cm.update((0.5, 0.5, 0.0)).data == LETHAL).any()
+    layer.set([Disc(0.3, 0.5, 0.1, stamp=0.0, vx=0.2)], now=2.5, newest=2.2)  # seen since, without it: gone
+    assert (cm.update((0.5, 0.5, 0.0)).data == 0).all()
+    layer.set([Disc(0.3, 0.5, 0.1, stamp=0.0, vx=0.2)], now=6.5)  # older than the hold
     assert (cm.update((0.5, 0.5, 0.0)).data == 0).all()
 
 

@@ -166,6 +166,28 @@ def _constrained(campus):
     return sim, st
 
 
+def test_when_perception_falls_silent_the_zones_stay_for_as_long_as_the_robot_drives_forward(campus):
+    """Zones were forgotten 3 s after their frame while the supervisor let the robot drive on at 40 %
+    until 6 s: 0.75 m with no zone at all (an audit, perception killed mid-task)."""
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+    person = m.GroundedObject(constraint_id=0, label="person", x=x + 3.0, y=y + 2.0, radius=0.8, confidence=0.9,
+                              track_id=1)
+    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0,
+                                                                               objects=[person])))
+    forward = []
+    for k in range(1, 80):  # perception says nothing more
+        st, out = _cycle(st, sim, 0.1 * k)
+        zones = st.costmap.layer("constraints").active()
+        if out.cmd.v > 0:
+            forward.append(0.1 * k)
+            assert zones, f"driving at {out.cmd.v:.2f} m/s {0.1 * k:.1f} s after the last frame, with no zone"
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert forward and max(forward) > 3.0  # it did drive on, slowed, past the old 3 s
+    assert not st.costmap.layer("constraints").active()  # and the zone went once it had stopped (6 s)
+
+
 def test_unusable_constraint_objects_are_dropped_and_said_why(campus):
     sim, st = _constrained(campus)
     x, y, _ = campus.robot_start
@@ -205,7 +227,7 @@ def test_a_constraint_stamped_in_the_future_still_expires(campus):
     o = m.GroundedObject(constraint_id=0, label="person", x=x + 2, y=y, radius=0.8, confidence=0.9, track_id=1)
     st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=100.0, objects=[o])))
     assert list(st.discs.values())[0].stamp == 0.0
-    st, _ = _cycle(st, sim, 3.5)
+    st, _ = _cycle(st, sim, 6.5)  # perception silent since: forgotten after the hold, like any other
     assert not st.discs
 
 

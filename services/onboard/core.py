@@ -24,7 +24,7 @@ import numpy as np
 from services.onboard import planning
 from services.onboard.control import (Controller, LaserGeometry, SafetySupervisor, SupervisorConfig,
                                       draw_discs, make_controller)
-from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap
+from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap, forgotten
 from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
 from shared import messages as m
 from shared.world import OccupancyMap
@@ -48,6 +48,7 @@ class NavConfig:
     progress_distance: float = 0.25  # m of remaining path that counts as progress
     blocked_after: float = 20.0  # s without progress: blocked
     blocked_retry: float = 5.0  # s: then plan again
+    perception_gone_after: float = 30.0  # s without perception's word on a task with constraints: failed
     global_disc_speed: float = 0.3  # m/s: constraint objects slower than this shape the global plan
     # ... except these labels' objects: a person standing now walks on later, so the route goes past
     # their zones and the local plan waits at the edge; only the re-plan after "blocked" avoids them
@@ -105,6 +106,7 @@ class State:
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     constraints_stamp: float | None = None
+    task_since: float = 0.0  # when the current task came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     progress_time: float = 0.0
     blocked_since: float = 0.0
@@ -116,6 +118,9 @@ class State:
 def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
                controller: Controller | None = None) -> State:
     config = config or NavConfig()
+    if config.costmap.constraint_hold < config.supervisor.constraints_stop_after:
+        raise ValueError(f"constraint_hold ({config.costmap.constraint_hold} s) must be at least constraints_stop_after "
+                         f"({config.supervisor.constraints_stop_after} s): the robot would drive on with its zones gone")
     controller = controller or make_controller(config.controller)
     return State(config, LayeredCostmap(config.costmap, occupancy), GlobalPlanner(occupancy, config.planner),
                  controller, SafetySupervisor(config.supervisor),
@@ -129,7 +134,7 @@ def _finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def _on_task(s: State, task: m.Task) -> str | None:
+def _on_task(s: State, task: m.Task, now: float) -> str | None:
     """Returns why the task was dropped, if it was: one the robot cannot act on (a goal of NaN) leaves
     the current task running, like any other unusable sample."""
     if (problem := task.problem()) is not None:
@@ -138,7 +143,7 @@ def _on_task(s: State, task: m.Task) -> str | None:
         return None  # a late copy of an older revision (a replay, a re-send): the newer one stands
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
-        s.discs, s.constraints_stamp = {}, None
+        s.discs, s.constraints_stamp, s.task_since = {}, None, now
     s.task = task
     if not task.active:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
@@ -186,8 +191,10 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
 
 
 def _forget_old_discs(s: State, now: float) -> None:
-    """Drop what the constraint layer has expired, so the state does not grow without bound."""
-    s.discs = {k: d for k, d in s.discs.items() if now - d.stamp <= s.config.costmap.constraint_timeout}
+    """Drop what the constraint layer no longer draws, so the state does not grow without bound."""
+    cfg = s.config.costmap
+    s.discs = {k: d for k, d in s.discs.items()
+               if not forgotten(d, now, s.constraints_stamp, cfg.constraint_timeout, cfg.constraint_hold)}
 
 
 def _scan_problem(scan: m.LaserScan) -> str | None:
@@ -223,7 +230,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
-        layer.set(list(s.discs.values()), now)
+        layer.set(list(s.discs.values()), now, s.constraints_stamp)
         seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
                           standoff=getattr(s.controller, "zone_standoff", 0.0))
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
@@ -364,12 +371,17 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     if s.odom.frame != "map":
         s.reason = f"odometry is in {s.odom.frame!r}: a map-frame pose (localisation) is needed"
         return 0.0, 0.0
+    heard = s.constraints_stamp if s.constraints_stamp is not None else s.task_since
+    if s.task.constraints and now - heard > cfg.perception_gone_after:  # a final word, not blocked forever
+        s.mode, s.reason = m.State.FAILED, (f"no word from perception for {cfg.perception_gone_after:.0f} s: "
+                                            "it is not running, or sees nothing; say the instruction again")
+        return 0.0, 0.0
     pose = (s.odom.x, s.odom.y, s.odom.yaw)
     t0 = time.perf_counter()
     layer = s.costmap.layer("constraints")
     if layer is not None:
-        layer.set(list(s.discs.values()), now)
         _forget_old_discs(s, now)
+        layer.set(list(s.discs.values()), now, s.constraints_stamp)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
     if obstacles is not None and scan is not None:
@@ -439,7 +451,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
 
 def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     out = Outputs()
-    task_problem = _on_task(s, inputs.task) if inputs.task is not None else None
+    task_problem = _on_task(s, inputs.task, inputs.now) if inputs.task is not None else None
     if task_problem:
         out.rejected.append(task_problem)
         running = "; the current task goes on" if s.task is not None and s.task.active else ""

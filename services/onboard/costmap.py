@@ -38,7 +38,12 @@ class CostmapConfig:
     inscribed_radius: float = 0.18  # the robot's radius (m): cells closer than this to lethal are 253
     inflation_radius: float = 0.9  # where the decay ends (m)
     cost_scaling_factor: float = 4.0  # k in 252·exp(-k·(d - r_inscribed))
-    constraint_timeout: float = 3.0  # s: a constraint object older than this is forgotten
+    # A constraint object is forgotten once perception's newest frame is this much newer than its own
+    # (perception looked and no longer saw it), ...
+    constraint_timeout: float = 3.0  # s
+    # ... or, while perception says nothing newer, once it is this old: the safety supervisor stops
+    # forward motion by then (constraints_stop_after), so the robot never drives on with the zones gone
+    constraint_hold: float = 6.0  # s
     extrapolate_s: float = 1.0  # predict moving objects with (vx, vy) for at most this long
     obstacle_max_range: float = 5.5  # m: laser returns beyond this are not marked
 
@@ -159,18 +164,25 @@ class Disc:
     key: tuple = ()  # (constraint_id, track_id): a newer sighting of the same object replaces it
 
 
+def forgotten(d: Disc, now: float, newest: float | None, timeout: float, hold: float) -> bool:
+    """Whether a constraint object is past remembering (`CostmapConfig.constraint_timeout` and `hold`):
+    `newest` is the stamp of perception's newest frame, None before its first."""
+    return now - d.stamp > hold or (newest is not None and newest - d.stamp > timeout)
+
+
 class ConstraintLayer(Layer):
-    """Lethal discs around the task's constraint objects, forgotten when older than the timeout."""
+    """Lethal discs around the task's constraint objects, until they are `forgotten`."""
 
     name = "constraints"
 
-    def __init__(self, timeout: float, extrapolate_s: float):
-        self.timeout, self.extrapolate_s = timeout, extrapolate_s
+    def __init__(self, timeout: float, hold: float, extrapolate_s: float):
+        self.timeout, self.hold, self.extrapolate_s = timeout, hold, extrapolate_s
         self.discs: list[Disc] = []
-        self.now = 0.0
+        self.now, self.newest = 0.0, None
 
-    def set(self, discs: list[Disc], now: float) -> None:
-        self.now = now
+    def set(self, discs: list[Disc], now: float, newest: float | None = None) -> None:
+        """The objects, the time, and the stamp of perception's newest frame (None: none yet)."""
+        self.now, self.newest = now, newest
         self.discs = discs
 
     def active(self, max_speed: float | None = None, skip_labels=()) -> list[tuple[float, float, float]]:
@@ -178,11 +190,10 @@ class ConstraintLayer(Layer):
         max_speed, only the objects moving slower than that; none of the labels in skip_labels."""
         out = []
         for d in self.discs:
-            age = self.now - d.stamp
-            if age > self.timeout or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed) \
-                    or d.label in skip_labels:
+            if forgotten(d, self.now, self.newest, self.timeout, self.hold) or d.label in skip_labels \
+                    or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed):
                 continue
-            dt = min(max(age, 0.0), self.extrapolate_s)
+            dt = min(max(self.now - d.stamp, 0.0), self.extrapolate_s)
             out.append((d.x + d.vx * dt, d.y + d.vy * dt, d.radius))
         return out
 
@@ -288,7 +299,8 @@ class LayeredCostmap:
         self.map = occupancy
         available = {
             "static": lambda: StaticLayer(occupancy, config.size_m / 2) if occupancy is not None else None,
-            "constraints": lambda: ConstraintLayer(config.constraint_timeout, config.extrapolate_s),
+            "constraints": lambda: ConstraintLayer(config.constraint_timeout, config.constraint_hold,
+                                                   config.extrapolate_s),
             "obstacles": lambda: ObstacleLayer(config.obstacle_max_range),
             "inflation": lambda: InflationLayer(config.inscribed_radius, config.inflation_radius,
                                                 config.cost_scaling_factor),
