@@ -422,6 +422,8 @@ def test_the_service_over_zenoh(router):
             replies = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go to the lift", timeout=10))
             result = json.loads(messages.decode(replies[0].ok.payload.to_bytes(), messages.ParseResult).result_json)
             assert result["goal"]["place"] == "lift"
+            held = list(node.session.get(keys.service("tb1", "nlp/task"), timeout=10))  # for a perception restarted
+            assert messages.decode(held[0].ok.payload.to_bytes(), messages.Task) == tasks[0]
             long = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go " * 100_000, timeout=10))
             answer = messages.decode(long[0].ok.payload.to_bytes(), messages.ParseResult)
             assert len(answer.text) < 100 and "too long" in answer.result_json  # not 300 kB echoed back

@@ -266,3 +266,28 @@ def test_snhi_perception_process_with_the_light_model(router, views):
             assert all(g.task_id == "proc" for g in got.items)
     finally:
         stop(proc)
+
+
+@pytest.mark.skipif(not LIGHT_WEIGHTS.exists(), reason="no trained light model yet")
+def test_a_perception_started_mid_task_asks_nlp_for_the_task(router, views):
+    """A perception restarted while the robot is on a task grounded nothing (the task is said once)
+    and the robot waited on it for ever (an audit): it now asks nlp for the task it holds."""
+    with router.node("nlp") as nlp:
+        nlp.queryable(keys.service("tb1", "nlp/task"), lambda _payload: task(task_id="held"))
+        proc = router.spawn("perception", "--threads", "1")
+        try:
+            assert wait_until(lambda: "task recovered from nlp" in output(proc), 90.0), output(proc)
+            frames = frames_of(views)
+            got = Collector()
+            nlp.subscribe(keys.CONSTRAINTS, got)
+            pub_rgbd = nlp.publisher(keys.RGBD)
+            assert pub_rgbd.wait_for_subscribers(30), output(proc)
+            k = 0
+            end = time.monotonic() + 60
+            while time.monotonic() < end and not got.items:  # no task is ever published
+                pub_rgbd.put(dataclasses.replace(frames[k % 3][0], stamp=time.time()))
+                k += 1
+                spin_until([nlp], lambda: bool(got.items), 3.0)
+            assert got.items and all(g.task_id == "held" for g in got.items), output(proc)[-2000:]
+        finally:
+            stop(proc)

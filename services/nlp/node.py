@@ -1,5 +1,6 @@
-"""The nlp service: instructions in (text or msgpack), Task revisions and Status replies out, and a
-queryable snhi/<robot>/nlp/parse that answers the full parse of a text without changing the task."""
+"""The nlp service: instructions in (text or msgpack), Task revisions and Status replies out; a
+queryable snhi/<robot>/nlp/parse that answers the full parse of a text without changing the task, and
+snhi/<robot>/nlp/task that answers the task it holds (for a perception node that starts mid-task)."""
 
 from __future__ import annotations
 
@@ -66,7 +67,13 @@ def run(args: argparse.Namespace) -> int:
     # decoded in the handler, to reply; when too many wait, the oldest go: the newest may be "stop"
     node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b, queue_size=QUEUE, drop_oldest=True,
                    on_drop=on_dropped)
+    def on_task_query(_payload: bytes | None) -> messages.Task:  # a restarted perception asks (zenoh's thread)
+        if book.task is None:
+            raise LookupError("no task has been said yet")
+        return book.task
+
     node.queryable(keys.service(args.robot, "nlp/parse"), on_parse_query)
+    node.queryable(keys.service(args.robot, "nlp/task"), on_task_query)
     # A put right after the session opens is lost until the router has told it of the subscribers
     # (seen in CI: a listener that subscribed first never got "ready"); give them a moment.
     status_pub.wait_for_subscribers(3.0)

@@ -77,6 +77,18 @@ class Perception:
         node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
         node.every(10.0, self.report)
 
+    def recover_task(self, timeout: float = 2.0) -> None:
+        """Ask nlp for the task it holds: a perception started (or restarted) while the robot is on a
+        task would otherwise ground nothing until the next instruction, and the robot would wait."""
+        for reply in self.node.session.get(keys.service(self.node.robot, "nlp/task"), timeout=timeout):
+            if reply.ok:
+                try:
+                    task = messages.decode(reply.ok.payload.to_bytes(), messages.Task)
+                except messages.DecodeError as e:
+                    return self.drop("task.malformed", error=str(e))
+                self.node.log.info("task recovered from nlp", task_id=task.task_id, revision=task.revision)
+                return self.on_task(task)
+
     def drop(self, what: str, **fields) -> None:
         self.node.counters.inc(what)
         self.node.warn_limited(what, "dropped", reason=what, **fields)
@@ -180,8 +192,9 @@ def run(args: argparse.Namespace) -> int:
         similarity = shared_embedder().similarity
     node = Node("perception", args.robot, config_from_args(args), log_level=args.log_level)
     try:
-        Perception(node, seg, Tracker(gate=args.gate, timeout=args.track_timeout), max_range=args.max_range,
-                   similarity=similarity)
+        perception = Perception(node, seg, Tracker(gate=args.gate, timeout=args.track_timeout),
+                                max_range=args.max_range, similarity=similarity)
+        perception.recover_task()
         node.log.info("ready", model=seg.name, iteration=seg.meta.get("iteration"))
         node.spin(args.duration)
     finally:
