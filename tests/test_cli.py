@@ -120,9 +120,9 @@ def test_say_with_no_nlp_node_says_nothing_and_says_why(router):
     assert heard == []
 
 
-def test_say_waits_for_the_nlp_node_and_a_stop_obeyed_ends_it_with_0(router):
+def test_say_waits_for_the_nlp_node_and_ends_with_0_when_answered(router):
     """Said right after `just up`, while nlp still loads: the instruction goes out once nlp is up."""
-    say = router.spawn("say", "go to the cafe... no, stop!", "--timeout", "20")
+    say = router.spawn("say", "go to the moon", "--timeout", "20")
     try:
         assert wait_until(lambda: "waiting up to 60 s for the nlp node" in output(say), 20.0), output(say)
         with router.node("nlp") as nlp:
@@ -130,7 +130,7 @@ def test_say_waits_for_the_nlp_node_and_a_stop_obeyed_ends_it_with_0(router):
 
             def answer(ins: messages.Instruction) -> None:
                 status_pub.wait_for_subscribers(5.0)
-                status_pub.put(messages.Status(node="nlp", state=messages.State.IDLE, reason="task cancelled",
+                status_pub.put(messages.Status(node="nlp", state=messages.State.IDLE, reason="stopped",
                                                instruction_id=ins.id))
 
             nlp.subscribe(keys.INSTRUCTION, answer)
@@ -138,7 +138,27 @@ def test_say_waits_for_the_nlp_node_and_a_stop_obeyed_ends_it_with_0(router):
     finally:
         stop(say)
     assert say.returncode == 0, output(say)
-    assert "nlp: idle (task cancelled)" in output(say)
+    assert "nlp: idle (stopped)" in output(say)
+
+
+def test_a_stop_said_while_nlp_is_down_goes_to_the_navigator_directly(router):
+    """nlp killed mid-task: `say stop` waited 60 s for it and said nothing while the robot drove on (an audit)."""
+    onboard = router.spawn("onboard", "--world", "campus", "--no-record")
+    try:
+        with router.node("driver") as drv:
+            statuses = []
+            drv.subscribe(keys.STATUS, statuses.append)
+            pub = drv.publisher(keys.TASK)
+            assert pub.wait_for_subscribers(60.0), output(onboard)
+            pub.put(messages.Task(task_id="t5", revision=1, goal_place="fountain", goal_xy=[20.0, 15.0]))
+            assert wait_until(lambda: (drv.spin_once(0.05), any(s.task_id == "t5" for s in statuses))[1], 30.0)
+            out = subprocess.run(snhi_cmd("say", "stop", *router.args()), cwd=ROOT, capture_output=True, text=True,
+                                 timeout=60)
+            drv.spin_once(0.5)
+    finally:
+        stop(onboard)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "a stop was sent to the navigator directly" in out.stdout and "onboard: idle (task cancelled)" in out.stdout
 
 
 def _small_dataflow(tmp_path) -> int:

@@ -3,7 +3,8 @@ ends (arrived, failed, cancelled) or the timeout passes.
 
 Exit codes: 0 acted on (arrived, or stopped as asked), 3 not acted on (the reply says why) or
 cancelled by someone else's instruction, 1 no final reply in time or no navigator to drive the task,
-2 no nlp node to say it to (nothing is published)."""
+2 no nlp node to say it to (nothing is published). A stop said while nlp is down goes to the navigator
+directly."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 import time
 import uuid
 
+from services.nlp import speech
 from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
@@ -36,6 +38,30 @@ def describe(msg) -> str:
         head = "cancelled" if not msg.active else f"goal {msg.goal_place} at ({msg.goal_xy[0]:.2f}, {msg.goal_xy[1]:.2f})"
         return f"task {msg.task_id} r{msg.revision}: {head}; constraints: {cons}"
     return f"{msg.node}: {msg.state.value}" + (f" ({msg.reason})" if msg.reason else "")
+
+
+def stop_without_nlp(node: Node, ins: messages.Instruction, robot: str) -> int:
+    """With no nlp node, a stop goes to the navigator as the cancel nlp would send ("stop" with no
+    task known: whatever runs), so that the robot can be stopped while nlp is down."""
+    idle: list[messages.Status] = []
+    node.subscribe(keys.STATUS, lambda st: idle.append(st) if st.instruction_id == ins.id and st.node == "onboard"
+                   and st.state == messages.State.IDLE else None)
+    pub = node.publisher(keys.TASK)
+    if not pub.wait_for_subscribers(3.0):
+        print(f"no nlp and no navigator of robot {robot!r} is running: nothing to stop", file=sys.stderr)
+        return 2
+    time.sleep(0.3)  # our status subscription reaches the navigator too
+    pub.put(messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False, instruction=ins.text,
+                          instruction_id=ins.id))
+    print(f"the nlp node of robot {robot!r} is not running: a stop was sent to the navigator directly", flush=True)
+    end = time.monotonic() + 5.0
+    while not idle and time.monotonic() < end:
+        node.spin_once(0.1)
+    if not idle:
+        print("the navigator did not confirm the stop within 5 s", file=sys.stderr)
+        return 1
+    print(describe(idle[0]), flush=True)
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
             return (args.robot, "nlp") in live
 
         if not nlp_up(node.live_nodes(wait=1.0, until=nlp_up)):
+            if speech.is_stop(args.text):  # a stop does not wait for the language model
+                return stop_without_nlp(node, ins, args.robot)
             print(f"waiting up to {args.startup_wait:g} s for the nlp node of robot {args.robot!r} "
                   "(it loads its models for about 20 s after `just up`)", file=sys.stderr, flush=True)
             if not nlp_up(node.live_nodes(wait=args.startup_wait, until=nlp_up)):
