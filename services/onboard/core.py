@@ -487,8 +487,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             odom_stamp=s.odom.stamp if s.odom else None,
             has_constraints=has_constraints, constraints_stamp=s.constraints_stamp)
         v, w = SafetySupervisor.apply(verdict, v, w)
-        if s.mode == m.State.NAVIGATING and verdict.reason and not s.reason:
-            s.reason = verdict.reason
+        if s.mode == m.State.NAVIGATING and verdict.reason and (not s.reason or verdict.scale < 1.0):
+            s.reason = verdict.reason  # what holds the robot back, over the planner's "local goal unreachable"
         out.cmd = m.VelocityCommand(v=float(v), w=float(w), stamp=now)
         out.status = _status(s, now)
     elif inputs.task is not None and not task_problem:
