@@ -272,6 +272,25 @@ def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
     assert statuses[-1].reason.startswith("no word from perception for 8 s")
 
 
+def test_a_constraint_said_late_in_a_task_gives_perception_its_time(campus):
+    """Perception's silence counted from the task's start: a follow-up constraint 30 s into a task
+    failed it at once, "no word from perception" (a review)."""
+    cfg = core.NavConfig(perception_gone_after=8.0)
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, cfg)
+    goal = campus.semantic["cafe"].xy
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal)))
+    for k in range(100):  # 10 s with no constraint: nothing to hear from perception
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
+    st, _ = core.step(st, core.Inputs(now=10.0, task=task(goal, [person], revision=2)))
+    for k in range(100, 150):
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+        assert st.mode != m.State.FAILED, st.reason  # 5 s after the follow-up: still waiting on perception
+
+
 @pytest.mark.parametrize("label", ["chair", "person"])
 def test_local_plan_goes_around_a_constraint_disc(campus, label):
     """A standing chair's zone shapes both plans; a standing person's only the local one (they will

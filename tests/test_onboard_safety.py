@@ -166,9 +166,11 @@ def _constrained(campus):
     return sim, st
 
 
-def test_when_perception_falls_silent_the_zones_stay_for_as_long_as_the_robot_drives_forward(campus):
+@pytest.mark.parametrize("empty_frames_for", [0.0, 2.5])
+def test_when_perception_falls_silent_the_zones_stay_for_as_long_as_the_robot_drives_forward(campus, empty_frames_for):
     """Zones were forgotten 3 s after their frame while the supervisor let the robot drive on at 40 %
-    until 6 s: 0.75 m with no zone at all (an audit, perception killed mid-task)."""
+    until 6 s: 0.75 m with no zone at all (an audit, perception killed mid-task). Also when the person
+    went out of sight a while before perception fell silent (a review)."""
     sim, st = _constrained(campus)
     x, y, _ = campus.robot_start
     person = m.GroundedObject(constraint_id=0, label="person", x=x + 3.0, y=y + 2.0, radius=0.8, confidence=0.9,
@@ -176,7 +178,10 @@ def test_when_perception_falls_silent_the_zones_stay_for_as_long_as_the_robot_dr
     st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0,
                                                                                objects=[person])))
     forward = []
-    for k in range(1, 80):  # perception says nothing more
+    for k in range(1, 100):  # frames with no one in them for a while, then perception says nothing more
+        if 0.1 * k <= empty_frames_for:
+            st, _ = core.step(st, core.Inputs(now=0.1 * k, constraints=m.GroundedObjects(task_id="t1",
+                                                                                         frame_stamp=0.1 * k)))
         st, out = _cycle(st, sim, 0.1 * k)
         zones = st.costmap.layer("constraints").active()
         if out.cmd.v > 0:

@@ -106,7 +106,7 @@ class State:
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     constraints_stamp: float | None = None
-    task_since: float = 0.0  # when the current task came: perception's silence counts from there
+    task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     progress_time: float = 0.0
     blocked_since: float = 0.0
@@ -144,6 +144,8 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.discs, s.constraints_stamp, s.task_since = {}, None, now
+    elif {c.id for c in task.constraints} != {c.id for c in s.task.constraints}:
+        s.task_since = now  # constraints said in a follow-up: perception's silence counts from now
     s.task = task
     if not task.active:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
@@ -158,7 +160,7 @@ MAX_OBJECT_COORD = 1e5  # m from the map origin: far beyond any map, far below t
 MAX_OBJECT_SPEED = 20.0  # m/s
 MAX_OBJECT_RADIUS = m.Task.MAX_RADIUS  # m
 MAX_OBJECTS = 500  # in one frame: the detectors keep at most 100 detections
-MAX_ODOM_TURN = 50.0  # rad/s, beyond any ground robot: odometry that says more is broken
+MAX_ODOM_SPEED, MAX_ODOM_TURN = 20.0, 50.0  # m/s, rad/s: beyond any ground robot, odometry that says more is broken
 
 
 def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
@@ -292,12 +294,12 @@ def _feed_shield(s: State) -> None:
 
 
 def _status(s: State, now: float) -> m.Status | None:
-    key = (s.mode, s.reason, s.task.task_id if s.task else "")
+    # the instruction too: a second "stop" with no task known is answered like the first
+    key = (s.mode, s.reason, s.task.task_id if s.task else "", s.task.instruction_id if s.task else "")
     if key == s.sent_status:
         return None
     s.sent_status = key
-    return m.Status(node=NODE, state=s.mode, reason=s.reason, task_id=key[2],
-                    instruction_id=s.task.instruction_id if s.task else "", stamp=now)
+    return m.Status(node=NODE, state=s.mode, reason=s.reason, task_id=key[2], instruction_id=key[3], stamp=now)
 
 
 def _global_discs(s: State, blocked: bool = False) -> list[tuple[float, float, float]]:
@@ -371,7 +373,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     if s.odom.frame != "map":
         s.reason = f"odometry is in {s.odom.frame!r}: a map-frame pose (localisation) is needed"
         return 0.0, 0.0
-    heard = s.constraints_stamp if s.constraints_stamp is not None else s.task_since
+    heard = max(s.constraints_stamp if s.constraints_stamp is not None else -math.inf, s.task_since)
     if s.task.constraints and now - heard > cfg.perception_gone_after:  # a final word, not blocked forever
         s.mode, s.reason = m.State.FAILED, (f"no word from perception for {cfg.perception_gone_after:.0f} s: "
                                             "it is not running, or sees nothing; say the instruction again")
@@ -454,9 +456,12 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     task_problem = _on_task(s, inputs.task, inputs.now) if inputs.task is not None else None
     if task_problem:
         out.rejected.append(task_problem)
-        running = "; the current task goes on" if s.task is not None and s.task.active else ""
-        out.reply = m.Status(node=NODE, state=m.State.FAILED, reason=f"dropped: {task_problem}{running}",
-                              task_id=inputs.task.task_id, instruction_id=inputs.task.instruction_id, stamp=inputs.now)
+        running = s.task is not None and s.task.active
+        same = running and inputs.task.task_id == s.task.task_id  # a bad copy of the running task: that one goes on
+        out.reply = m.Status(node=NODE, state=m.State.FAILED,
+                             reason=f"dropped: {task_problem}" + ("; the current task goes on" if running else ""),
+                             task_id="" if same else inputs.task.task_id, instruction_id=inputs.task.instruction_id,
+                             stamp=inputs.now)
     if inputs.constraints is not None:
         out.rejected.append(_on_constraints(s, inputs.constraints, inputs.now))
     if inputs.odom is not None:  # first: scans that come with it were taken at its pose
@@ -465,8 +470,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             out.rejected.append("odom: pose, velocity and stamp must be finite numbers")
         elif max(abs(odom.x), abs(odom.y)) > MAX_OBJECT_COORD:  # 1e18 m: no cell of any grid, planning fails
             out.rejected.append(f"odom: a pose more than {MAX_OBJECT_COORD:.0f} m from the map origin")
-        elif abs(odom.v) > MAX_OBJECT_SPEED or abs(odom.w) > MAX_ODOM_TURN:  # fed to the policy as it is
-            out.rejected.append(f"odom: a velocity beyond any robot's ({MAX_OBJECT_SPEED:.0f} m/s, "
+        elif abs(odom.v) > MAX_ODOM_SPEED or abs(odom.w) > MAX_ODOM_TURN:  # fed to the policy as it is
+            out.rejected.append(f"odom: a velocity beyond any robot's ({MAX_ODOM_SPEED:.0f} m/s, "
                                 f"{MAX_ODOM_TURN:.0f} rad/s)")
         else:
             odom.stamp = min(odom.stamp, inputs.now)

@@ -167,7 +167,8 @@ class Disc:
 def forgotten(d: Disc, now: float, newest: float | None, timeout: float, hold: float) -> bool:
     """Whether a constraint object is past remembering (`CostmapConfig.constraint_timeout` and `hold`):
     `newest` is the stamp of perception's newest frame, None before its first."""
-    return now - d.stamp > hold or (newest is not None and newest - d.stamp > timeout)
+    last_word = d.stamp if newest is None else max(d.stamp, newest)  # the supervisor's stop counts from it too
+    return now - last_word > hold or (newest is not None and newest - d.stamp > timeout)
 
 
 class ConstraintLayer(Layer):
