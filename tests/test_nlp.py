@@ -226,7 +226,7 @@ def test_a_stop_after_the_goal_stops(parser, text):
 
 @pytest.mark.parametrize("text, labels", [
     ("there are dogs at the garden, avoid them and go to the cafe", ["dog"]),
-    ("see the bikes? keep away from it. go to the cafe", ["bicycle"]),
+    ("see the bikes? keep away from it. go to the cafe", ["bicycle"]),  # "it" checked below, not the question's zone
     ("go to the cafe and avoid them", []),
     ("go to the bus stop and avoid them", []),  # the bus of the bus stop is no object said
 ])
@@ -235,6 +235,8 @@ def test_them_is_the_object_said_before_it_or_nothing(text, labels):
     p = campus.parse(text)
     assert p.kind == "task" and sorted({c.label for c in p.constraints}) == labels, p.constraints
     assert labels or "names nothing said before it" in p.notes[0]
+    assert all(c.label in labels for c in p.constraints if c.object in ("them", "it"))
+    assert not labels or any(c.object in ("them", "it") for c in p.constraints)  # the pronoun itself grounded
 
 
 def test_them_alone_is_not_understood(parser):
@@ -289,7 +291,8 @@ def test_a_negated_motion_towards_an_object_is_a_constraint(parser):
     assert p.kind == "followup" and [c.label for c in p.constraints] == ["person"]
 
 
-@pytest.mark.parametrize("text", ["go to the cafe then the lift", "head to the school, and then go to the lift"])
+@pytest.mark.parametrize("text", ["go to the cafe then the lift", "head to the school, and then go to the lift",
+                                  "go to the cafe, forget that person, go to the school"])
 def test_two_goals_for_two_places_are_refused(parser, text):
     p = parser.parse(text)
     task, status = TaskBook().apply(p, messages.Instruction(text=text))
@@ -506,7 +509,9 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and keep 1,5 m from people", "person", 1.5),
     ("go to the cafe and keep 1,000 meters away from people", "person", 5.0),  # was "000 m": 0.3 m
     ("go to the cafe and keep 2.5e1 meters away from people", "person", 5.0),
-    ("go to the cafe and keep -5 meters away from people", "person", 0.8)])
+    ("go to the cafe and keep -5 meters away from people", "person", 5.0),  # a stray sign: the larger zone
+    ("go to the cafe 2 metres from people", "person", 2.0),  # a number after the place is no part of its name
+    ("go to the cafe, 3 m away from people", "person", 3.0)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

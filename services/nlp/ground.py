@@ -82,10 +82,10 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
 _NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4,
                  "five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9, "ten": 10}
-# a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read, and
-# refused as no distance); then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap")
+# a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read as 5);
+# then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap")
 _NUMBER = r"(-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?(?:e[+-]?\d+)?)"
-_DISTANCE = re.compile(r"(?<![\w.,])(?:" + _NUMBER + r"(?:\s*|-)|\b(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True))
+_DISTANCE = re.compile(r"(?<![\w.])(?:" + _NUMBER + r"(?:\s*|-)|\b(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True))
                        + r")[\s-]+)(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
 _UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
            "yards": 0.9144, "yard": 0.9144, "yd": 0.9144}
@@ -104,7 +104,7 @@ class GoalMatch:
     xy: tuple[float, float] | None
     score: float
     said: str  # the span that matched best
-    runner_up: str | None = None
+    nearest: str | None = None  # when no place is accepted: the one nearest in meaning, for a hint
 
 
 @dataclass
@@ -288,9 +288,11 @@ class Grounder:
         verbatim = [(len(f), i, f) for i, f in self._forms if f" {f} " in low]
         if verbatim:
             _, i, form = self._destination(low, verbatim)
-            after = low.split(f" {form} ", 1)[1].split()[:1]
-            if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS or after[0].isdigit()):
-                # "the school bus" is no school, "office 204" no office building
+            after = low.split(f" {form} ", 1)[1].split()[:1]  # the word said after the place's name
+            rest = low.split(f" {form} ", 1)[1]
+            if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS
+                          or after[0].isdigit() and not _DISTANCE.match(rest.strip())):
+                # "the school bus" is no school, "office 204" no office building ("the cafe 2 m from people" is)
                 return GoalMatch(None, None, 0.0, f"{form} {after[0]}")
             p = self.places[i]
             return GoalMatch(p.name, p.xy, 1.0, p.name)
@@ -305,13 +307,11 @@ class Grounder:
             c = int(sims[:, k].argmax())
             if sims[c, k] > per_place[i]:
                 per_place[i], best_span[i], best_form[i] = sims[c, k], cands[c], form
-        order = np.argsort(-per_place)
-        top = int(order[0])
-        runner = self.places[int(order[1])].name if len(order) > 1 else None
+        top = int(np.argmax(per_place))
         score = float(per_place[top])
         if score < GOAL_THRESHOLD or not _fits(best_span[top], best_form[top]):
             return GoalMatch(None, None, score, best_span[top], self.places[top].name)
-        return GoalMatch(self.places[top].name, self.places[top].xy, score, best_span[top], runner)
+        return GoalMatch(self.places[top].name, self.places[top].xy, score, best_span[top])
 
     # -- constraints -------------------------------------------------------------------------------
 
@@ -390,16 +390,15 @@ class Grounder:
     def radius(self, phrase: str) -> tuple[float, float | None]:
         """(the zone's radius a in m, the distance said when a had to be brought into MIN-MAX_RADIUS)."""
         low = " " + " ".join(words(phrase)) + " "
-        unspoken = FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS
         m = _DISTANCE.search(phrase.lower())
         if m:
             said = m.group(1) or ""
             comma = said.replace(",", ".") if re.fullmatch(r"-?\d+,\d{1,2}", said) else said.replace(",", "")
             number = float(comma) if said else _NUMBER_WORDS[m.group(2)]
             value = number * _UNIT_M.get(m.group(3), 1.0)
-            a = unspoken if value < 0 else float(np.clip(value, MIN_RADIUS, MAX_RADIUS))  # "-5 m" is no distance
+            a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)
-        return unspoken, None
+        return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None
 
     def ground_objects(self, objects: list[str]) -> list[ObjectMatch]:
         out: list[ObjectMatch | None] = []

@@ -135,8 +135,8 @@ class Parser:
                 doubt = f"taken back: {back!r}"
             if not doubt and m.place is None:
                 unknown = m.said
-                if m.score >= GOAL_THRESHOLD and m.runner_up:  # close in meaning, and not said: a hint, no move
-                    hint = f" (the nearest in meaning is the {m.runner_up}: say its name to go there)"
+                if m.score >= GOAL_THRESHOLD and m.nearest:  # close in meaning, and not said: a hint, no move
+                    hint = f" (the nearest in meaning is the {m.nearest}: say its name to go there)"
             elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
@@ -250,7 +250,7 @@ class Parser:
         start = text.find(first)
         ws = words(text[start:text.find(second, start + len(first))])
         spans = self.grounder.place_spans(ws)
-        return bool(spans) and speech.taken_back(ws[spans[0][1]:]) is not None
+        return bool(spans) and speech.ends_with_take_back(ws[spans[0][1]:])
 
     def _after_goal(self, text: str, phrases: list[PhraseResult], at: int, said: str) -> list[str]:
         """The words said after the goal's place (or after the goal phrase, if no place is named in it),

@@ -147,6 +147,16 @@ def taken_back(tail: list[str]) -> str | None:
     return None
 
 
+def ends_with_take_back(ws: list[str]) -> bool:
+    """Whether the words end on a take-back, but for fillers: "..., scratch that, (and) go to ..." does,
+    "forget that person" does not."""
+    rest = list(ws)
+    while rest and rest[-1] in _FILLERS | {"and", "then", "now", "just", "instead"}:
+        rest.pop()
+    low = " " + " ".join(rest)
+    return any(low.endswith(" " + r) for r in _RETRACTIONS)
+
+
 def question(text: str, phrase: str) -> bool:
     """Whether the phrase lies in a sentence that asks rather than requests: "should I go to the
     library?", "how do I get to the bus stop", "is anyone at the playground?"; "could you go to the
