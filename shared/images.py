@@ -28,9 +28,9 @@ DEPTH_SCALE = 0.001  # metres per depth unit
 # this leaves margin; decoding takes ~12 bytes a pixel (BGR + RGB, uint16 + float32 depth), ~200 MB
 # here, where a 1 MB JPEG of 8000 x 8000 made perception take 3.5 GB and 16000 x 16000 stalled it 12 s.
 MAX_PIXELS = 4096 * 4096
-# How far into an image its size is looked for: encoders write it in the first few hundred bytes;
-# an image whose size is not there is refused rather than decoded blind.
-HEADER_BYTES = 65536
+# How far into an image its size is looked for: encoders write it in the first few hundred bytes, after
+# any EXIF thumbnail and ICC profile; an image whose size is not there is refused rather than decoded blind.
+HEADER_BYTES = 1 << 20
 
 
 class ImageTooLarge(ValueError):

@@ -174,9 +174,11 @@ def test_frames_larger_than_a_camera_are_refused_before_decoding(router, views):
     with pytest.raises(ValueError, match="the frame says") as e:
         decode_rgbd(dataclasses.replace(good, height=4096, width=4096))
     assert not isinstance(e.value, ImageTooLarge)
-    # a size the header hides past the first 64 kB (behind a padding segment) cannot be checked: refused
+    # a size behind 128 kB of application segments (an EXIF thumbnail, an ICC profile) is read; one past
+    # the first MiB cannot be checked: refused
     pad = b"\xff\xef" + (65533).to_bytes(2, "big") + bytes(65531)
-    hidden = good.color_jpeg[:2] + pad + pad + good.color_jpeg[2:]
+    decode_rgbd(dataclasses.replace(good, color_jpeg=good.color_jpeg[:2] + pad * 2 + good.color_jpeg[2:]))
+    hidden = good.color_jpeg[:2] + pad * 17 + good.color_jpeg[2:]
     with pytest.raises(ValueError, match="no JPEG or PNG size"):
         decode_rgbd(dataclasses.replace(good, color_jpeg=hidden))
     with router.node("perception") as pnode:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 import traceback
@@ -58,6 +59,8 @@ def run_command(name: str, argv: list[str] | None = None) -> int:
     # here raises them; shared.world.WorldError and services.launcher.dataflow.DataflowError are
     # ValueErrors too), with where it was raised, in case it is a bug after all
     except ValueError as e:
+        if os.environ.get("SNHI_DEBUG"):
+            raise  # SNHI_DEBUG=1: the whole traceback, for a ValueError that is a bug after all
         frame = traceback.extract_tb(e.__traceback__)[-1]
         print(f"snhi {name}: {e} ({Path(frame.filename).name}:{frame.lineno})", file=sys.stderr)
         return 2

@@ -53,6 +53,9 @@ def stop_without_nlp(node: Node, ins: messages.Instruction, robot: str) -> int:
     time.sleep(0.3)  # our status subscription reaches the navigator too
     pub.put(messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False, instruction=ins.text,
                           instruction_id=ins.id))
+    # said too, for an nlp that is up after all but was not seen in time: it cancels the task it holds,
+    # which a later follow-up would otherwise revive (and the recorder logs what was said)
+    node.publisher(keys.INSTRUCTION).put(ins)
     print(f"the nlp node of robot {robot!r} is not running: a stop was sent to the navigator directly", flush=True)
     end = time.monotonic() + 5.0
     while not idle and time.monotonic() < end:

@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     # decoded in the handler, to reply; when too many wait, the oldest go: the newest may be "stop"
     node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b, queue_size=QUEUE, drop_oldest=True,
                    on_drop=on_dropped)
+
     def on_task_query(_payload: bytes | None) -> messages.Task:  # a restarted perception asks (zenoh's thread)
         if book.task is None:
             raise LookupError("no task has been said yet")
