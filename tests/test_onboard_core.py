@@ -239,17 +239,24 @@ def test_goal_inside_an_obstacle_is_refused(campus):
     assert st.mode == m.State.FAILED and "inside an obstacle" in statuses[-1].reason
 
 
+PERSON = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
+
+
+def ticks(st, sim, k0: int, k1: int):
+    """(state, outputs) of the control ticks k0 ... k1 - 1 at 10 Hz, each after a scan and odometry;
+    the simulated robot does not move (there is no one to ground the constraints)."""
+    for k in range(k0, k1):
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+        yield st, out
+
+
 def test_missing_constraints_stop_then_block(campus):
-    cfg = core.NavConfig(blocked_after=3.0)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
-    st = core.make_state(campus.static_occupancy, cfg)
-    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
-    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [person])))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(blocked_after=3.0))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [PERSON])))
     reasons = []
-    for k in range(50):
-        t = k * 0.1
-        st, _ = core.step(st, sensor_inputs(sim, t))
-        st, out = core.step(st, core.Inputs(now=t, tick=True))
+    for st, out in ticks(st, sim, 0, 50):
         assert out.cmd.v == 0.0  # perception never answered: no driving blind
         reasons += [out.status.reason] if out.status else []
     assert "constraints stale: turning in place only" in reasons[0]
@@ -258,16 +265,10 @@ def test_missing_constraints_stop_then_block(campus):
 
 def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
     """Blocked, retry, navigating, blocked ... forever, with no final word for `snhi say` (an audit)."""
-    cfg = core.NavConfig(perception_gone_after=8.0)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
-    st = core.make_state(campus.static_occupancy, cfg)
-    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
-    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [person])))
-    statuses = []
-    for k in range(100):
-        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
-        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
-        statuses += [out.status] if out.status else []
+    st = core.make_state(campus.static_occupancy, core.NavConfig(perception_gone_after=8.0))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [PERSON])))
+    statuses = [out.status for st, out in ticks(st, sim, 0, 100) if out.status]
     assert statuses[-1].state == m.State.FAILED and statuses[-1].final
     assert statuses[-1].reason.startswith("no word from perception for 8 s")
 
@@ -275,19 +276,14 @@ def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
 def test_a_constraint_said_late_in_a_task_gives_perception_its_time(campus):
     """Perception's silence counted from the task's start: a follow-up constraint 30 s into a task
     failed it at once, "no word from perception" (a review)."""
-    cfg = core.NavConfig(perception_gone_after=8.0)
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
-    st = core.make_state(campus.static_occupancy, cfg)
+    st = core.make_state(campus.static_occupancy, core.NavConfig(perception_gone_after=8.0))
     goal = campus.semantic["cafe"].xy
     st, _ = core.step(st, core.Inputs(now=0.0, task=task(goal)))
-    for k in range(100):  # 10 s with no constraint: nothing to hear from perception
-        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
-        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
-    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person")
-    st, _ = core.step(st, core.Inputs(now=10.0, task=task(goal, [person], revision=2)))
-    for k in range(100, 150):
-        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
-        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+    for st, _ in ticks(st, sim, 0, 100):  # 10 s with no constraint: nothing to hear from perception
+        pass
+    st, _ = core.step(st, core.Inputs(now=10.0, task=task(goal, [PERSON], revision=2)))
+    for st, _ in ticks(st, sim, 100, 150):
         assert st.mode != m.State.FAILED, st.reason  # 5 s after the follow-up: still waiting on perception
 
 
