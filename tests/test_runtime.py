@@ -152,6 +152,17 @@ def test_status_of_all_robots_keeps_each_robots_nodes_apart(router):
         assert 0 <= nodes["tb1/nlp"]["status"]["age"] < 60  # a last reply may be long past: status says how long
 
 
+def test_a_burst_of_signals_still_shuts_a_node_down(router, tmp_path):
+    """A router hung for good in CI after `up` was killed: its signal handler took the stop event's
+    lock, and the next signal came while it held it. The handler now only sets a flag."""
+    rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
+    assert wait_until(lambda: "recording" in output(rec), 20.0), output(rec)
+    for _ in range(300):
+        rec.send_signal(signal.SIGTERM)
+    assert rec.wait(30) == 0, output(rec)
+    assert [json.loads(line)["event"] for line in output(rec).splitlines() if line.startswith("{")][-1] == "stopped"
+
+
 def test_sigterm_shuts_a_node_down_cleanly(router, tmp_path):
     rec = router.spawn("record", "--out", str(tmp_path / "x.mcap"))
     assert wait_until(lambda: "recording" in output(rec), 20.0), output(rec)

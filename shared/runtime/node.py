@@ -120,6 +120,7 @@ class Node:
         self.counters = Counters()
         self.started = time.time()
         self._stopping = threading.Event()
+        self._signalled = False  # set by SIGINT / SIGTERM (`_on_signal`)
         self._wake = threading.Condition()
         self._ready: collections.deque[_Subscription] = collections.deque()
         self._timers: list[list] = []  # [next_due, period, fn]
@@ -281,13 +282,19 @@ class Node:
         """SIGINT and SIGTERM stop the node cleanly (only possible from the main thread)."""
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self.stop())
+                signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, *_) -> None:
+        # A flag, no lock: a handler runs between two bytecodes of the main thread, maybe inside the
+        # stop event's own lock, where a second signal (SIGTERM from `up` dying, then one more) took
+        # that lock again and hung the node for good. The loop wakes within a spin_once to see it.
+        self._signalled = True
 
     def spin(self, duration: float | None = None) -> None:
         """Run the loop until stop(), SIGINT or SIGTERM, or for `duration` seconds."""
         self.handle_signals()
         end = None if duration is None else time.monotonic() + duration
-        while not self._stopping.is_set() and (end is None or time.monotonic() < end):
+        while not self.stopping and (end is None or time.monotonic() < end):
             self.spin_once()
 
     def stop(self) -> None:
@@ -297,7 +304,7 @@ class Node:
 
     @property
     def stopping(self) -> bool:
-        return self._stopping.is_set()
+        return self._signalled or self._stopping.is_set()
 
     def close(self) -> None:
         for entity in reversed(self._declared):
