@@ -265,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
     def on_signal(*_):
         early["stop"] = True
         if early["node"] is not None:
-            early["node"].stop()
+            early["node"].request_stop()  # no lock in a signal handler
 
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):

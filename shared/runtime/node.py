@@ -120,7 +120,7 @@ class Node:
         self.counters = Counters()
         self.started = time.time()
         self._stopping = threading.Event()
-        self._signalled = False  # set by SIGINT / SIGTERM (`_on_signal`)
+        self._signalled = False  # set by SIGINT / SIGTERM (`request_stop`)
         self._wake = threading.Condition()
         self._ready: collections.deque[_Subscription] = collections.deque()
         self._timers: list[list] = []  # [next_due, period, fn]
@@ -282,12 +282,12 @@ class Node:
         """SIGINT and SIGTERM stop the node cleanly (only possible from the main thread)."""
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, self._on_signal)
+                signal.signal(sig, self.request_stop)
 
-    def _on_signal(self, *_) -> None:
-        # A flag, no lock: a handler runs between two bytecodes of the main thread, maybe inside the
-        # stop event's own lock, where a second signal (SIGTERM from `up` dying, then one more) took
-        # that lock again and hung the node for good. The loop wakes within a spin_once to see it.
+    def request_stop(self, *_) -> None:
+        """stop() for a signal handler: a flag, no lock. A handler runs between two bytecodes of the
+        main thread, maybe inside the stop event's own lock, where a second signal took that lock
+        again and hung the node for good. The loop sees the flag within a spin_once."""
         self._signalled = True
 
     def spin(self, duration: float | None = None) -> None:
