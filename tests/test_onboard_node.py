@@ -79,7 +79,8 @@ def test_every_malformed_or_oversized_input_is_counted_also_on_keep_newest_keys(
     args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3)
     with router.node("onboard") as nav, router.node("driver") as drv:
         onboard_node.Onboard(nav, core.make_state(world.static_occupancy, onboard_node.nav_config(args)), None)
-        pubs = {t: drv.publisher(t) for t in (keys.ODOM, keys.CONSTRAINTS)}
+        # block: a 13 MB sample may otherwise be dropped by zenoh's own queue (seen once in CI)
+        pubs = {t: drv.publisher(t, block=True) for t in (keys.ODOM, keys.CONSTRAINTS)}
         assert all(p.wait_for_subscribers(10.0) for p in pubs.values())
         for _ in range(3):  # back to back: the keep-newest queue keeps only the last
             pubs[keys.ODOM].put(b"\x00 not msgpack")
