@@ -288,8 +288,8 @@ class Grounder:
         verbatim = [(len(f), i, f) for i, f in self._forms if f" {f} " in low]
         if verbatim:
             _, i, form = self._destination(low, verbatim)
-            after = low.split(f" {form} ", 1)[1].split()[:1]  # the word said after the place's name
-            rest = low.split(f" {form} ", 1)[1]
+            rest = low.split(f" {form} ", 1)[1]  # what is said after the place's name
+            after = rest.split()[:1]
             if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS
                           or after[0].isdigit() and not _DISTANCE.match(rest.strip())):
                 # "the school bus" is no school, "office 204" no office building ("the cafe 2 m from people" is)

@@ -203,11 +203,10 @@ class Parser:
     def _constraint_after_place(self, phrase: str) -> str | None:
         """The words after the place of a goal phrase, where they say what to avoid: "go to the
         fountain making sure you don't hit anyone" -> "making sure you don't hit anyone"."""
-        ws = words(phrase)
-        spans = self.grounder.place_spans(ws)
-        tail = " ".join(ws[spans[-1][1]:]) if spans else ""
-        g = self.grounder
-        return tail if tail and g.relation(tail)[1] and g.lexicon_objects(words(tail)) else None
+        g, ws = self.grounder, words(phrase)
+        spans = g.place_spans(ws)
+        tail = ws[spans[-1][1]:] if spans else []
+        return " ".join(tail) if tail and g.relation(" ".join(tail))[1] and g.lexicon_objects(tail) else None
 
     def _reads_as_constraint(self, p: PhraseResult) -> bool:
         """A goal phrase that names no place but an object, after a relation: a constraint."""
