@@ -40,6 +40,11 @@ def lab_parser():
     return Parser(load_places("lab"), shared_embedder())
 
 
+@pytest.fixture(scope="module")
+def campus_parser():
+    return Parser(load_places("campus"), shared_embedder())
+
+
 def test_split_the_papers_long_example_into_four_phrases():
     assert split_phrases(PAPER_TABLE[5][0]) == [
         "go to the thrift shop to buy some water", "watch out the table in the shop", "you know",
@@ -148,9 +153,8 @@ def test_unknown_goal_is_refused_with_the_known_places(parser):
     assert task is None and status.state == messages.State.FAILED
 
 
-def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_parser):
-    campus = Parser(load_places("campus"), shared_embedder())
-    p = campus.parse("go to the kitchen")  # the lab has a kitchen, the campus does not
+def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_parser, campus_parser):
+    p = campus_parser.parse("go to the kitchen")  # the lab has a kitchen, the campus does not
     assert p.goal is None and "unknown goal 'kitchen'" in p.reason and "cafe" in p.reason
     assert lab_parser.parse("go to the kitchen").goal["place"] == "kitchen"
 
@@ -160,11 +164,10 @@ def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_pars
     ("go to the flower shop", None), ("go to the pizza place", None), ("go to the office 204", None),
     ("go to the main libary", "library"), ("head to the caf", "cafe"),
 ])
-def test_a_place_close_in_meaning_is_not_the_place(text, place):
+def test_a_place_close_in_meaning_is_not_the_place(campus_parser, text, place):
     """Found by similarity alone, a match must say the place's name word for word, if misspelt: the
     campus's cafe is also a "coffee shop", "coffee house" and "coffee bar", and none of these is it."""
-    campus = Parser(load_places("campus"), shared_embedder())
-    p = campus.parse(text)
+    p = campus_parser.parse(text)
     assert (p.goal or {}).get("place") == place, (text, p.goal)
     assert place or "unknown goal" in p.reason
 
@@ -176,8 +179,8 @@ def test_accents_and_typographic_forms_do_not_cut_words(parser, text, place):
     assert parser.parse(text).goal["place"] == place
 
 
-def test_a_goal_close_in_meaning_to_a_place_gets_a_hint_and_no_move():
-    p = Parser(load_places("campus"), shared_embedder()).parse("go to the tea shop")
+def test_a_goal_close_in_meaning_to_a_place_gets_a_hint_and_no_move(campus_parser):
+    p = campus_parser.parse("go to the tea shop")
     assert p.kind == "none" and p.reason.startswith(
         "unknown goal 'tea shop' (the nearest in meaning is the cafe: say its name to go there): known places are")
 
@@ -230,9 +233,8 @@ def test_a_stop_after_the_goal_stops(parser, text):
     ("go to the cafe and avoid them", []),
     ("go to the bus stop and avoid them", []),  # the bus of the bus stop is no object said
 ])
-def test_them_is_the_object_said_before_it_or_nothing(text, labels):
-    campus = Parser(load_places("campus"), shared_embedder())
-    p = campus.parse(text)
+def test_them_is_the_object_said_before_it_or_nothing(campus_parser, text, labels):
+    p = campus_parser.parse(text)
     assert p.kind == "task" and sorted({c.label for c in p.constraints}) == labels, p.constraints
     assert labels or "names nothing said before it" in p.notes[0]
     assert all(c.label in labels for c in p.constraints if c.object in ("them", "it"))
@@ -353,10 +355,9 @@ def test_a_constraint_said_again_is_kept_once_with_the_larger_radius(parser):
     assert [(c.id, c.radius) for c in t3.constraints] == [(0, 3.0)] and "widened 1" in s3.reason
 
 
-def test_a_place_named_stop_is_a_goal_not_a_stop():
-    campus = Parser(load_places("campus"), shared_embedder())
-    assert campus.parse("go to the bus stop").goal["place"] == "bus stop"
-    assert campus.parse("stop, go to the bus stop instead").kind == "task"
+def test_a_place_named_stop_is_a_goal_not_a_stop(campus_parser):
+    assert campus_parser.parse("go to the bus stop").goal["place"] == "bus stop"
+    assert campus_parser.parse("stop, go to the bus stop instead").kind == "task"
 
 
 def test_stop_cancels_even_when_the_service_knows_no_task(parser):
@@ -518,11 +519,13 @@ def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     assert [(c.label, round(c.radius, 3)) for c in p.constraints] == [(label, radius)]
 
 
-def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser):
+def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_parser):
     p = parser.parse("stay away from the library")  # a place, whose name the label lexicon reads as books
     assert p.kind == "none" and "a place, not an object the camera can see" in p.reason
     p = lab_parser.parse("go to the hall and don't hit the toilet")  # a toilet is an object, and a place
     assert p.kind == "task" and [c.label for c in p.constraints] == ["toilet"]
+    p = campus_parser.parse("go to the bus stop 5 feet from people")  # the bus of the place gone to is no bus
+    assert p.goal["place"] == "bus stop" and [c.label for c in p.constraints] == ["person"]
 
 
 def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():

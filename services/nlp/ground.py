@@ -262,11 +262,15 @@ class Grounder:
     def names_a_place(self, phrase: str, obj: ObjectMatch) -> bool:
         """Whether an object of a constraint is a place's name, of this map or not: "stay away from the
         library" (no zone round books), "mind the information desk". A label's own name is the object
-        ("don't hit the toilet"), and so is one said apart from the place ("the desk at the information desk")."""
+        ("don't hit the toilet"), unless it is said only inside the name of the place gone to ("go to the
+        bus stop 5 feet from people" is no zone round buses); one said apart from the place is the object
+        too ("the desk at the information desk")."""
         ws, ow = words(phrase), [w for w in words(obj.object) if w not in _DETERMINERS]
-        if not ow or obj.label is None or any(w in (obj.label, obj.label + "s") for w in ow):
+        if not ow or obj.label is None:
             return False
         spans = self.place_spans(ws)
+        if any(w in (obj.label, obj.label + "s") for w in ow):
+            spans = self._gone_to(ws, spans)
         said = [k for k in range(len(ws) - len(ow) + 1) if ws[k:k + len(ow)] == ow]
         return bool(said) and all(any(a <= k and k + len(ow) <= b for a, b, _ in spans) for k in said)
 
