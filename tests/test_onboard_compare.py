@@ -30,9 +30,9 @@ def test_settings_parse_to_coco_labels():
     assert compare.make_task("hall", (6.0, 12.0), (), 0.8).constraints == []
 
 
-def test_view_filter_is_5_m_and_60_degrees_either_side_of_the_heading():
-    pts = [(3, 0), (2, 3), (2, -3), (1, 2), (0, 3), (5.1, 0), (-3, 0), (4.9, 0)]
-    #       ahead  56°     -56°     63°     90°     too far  behind   at range
+def test_view_filter_is_5_m_and_the_cameras_30_degrees_either_side_of_the_heading():
+    pts = [(3, 0), (3, 1.6), (3, -1.6), (3, 1.8), (0, 3), (5.1, 0), (-3, 0), (4.9, 0)]
+    #       ahead  28°       -28°       31°       90°     too far  behind   at range
     assert compare.in_view((0.0, 0.0, 0.0), pts).tolist() == [True, True, True, False, False, False, False, True]
     # the heading wraps: facing -x, a point just off the -x axis is ahead
     assert compare.in_view((1.0, 1.0, math.pi), [(-2.0, 1.1), (4.0, 1.0)]).tolist() == [True, False]
@@ -55,15 +55,15 @@ def test_oracle_reports_only_the_people_in_view_and_sends_at_once(lab):
     people = np.array([[12.0, 13.0, 0.1, 0.0, 0.25],   # 0: 1 m ahead
                        [12.0, 15.0, 0.0, 0.0, 0.25],   # 1: 3 m ahead, behind the wall (y 13.5)
                        [12.0, 10.8, 0.0, 0.0, 0.25],   # 2: behind the robot
-                       [14.5, 13.2, 0.0, 0.0, 0.25],   # 3: 60°+ to the right
-                       [12.8, 13.2, 0.0, -0.2, 0.25]])  # 4: ahead, slightly right
+                       [12.8, 13.2, 0.0, 0.0, 0.25],   # 3: 34° to the right, outside the camera's ±30°
+                       [12.5, 13.2, 0.0, -0.2, 0.25]])  # 4: ahead, 23° to the right
     msg = eye.poll(0.0, pose, people)
     assert isinstance(msg, m.GroundedObjects) and msg.frame == "map" and msg.task_id == task.task_id
     assert msg.frame_stamp == 0.0
     assert [o.track_id for o in msg.objects] == [0, 4]
     o = msg.objects[1]
     assert (o.constraint_id, o.label, o.x, o.y, o.radius, o.confidence, o.vx, o.vy) == \
-        (0, "person", 12.8, 13.2, 0.8, 1.0, 0.0, -0.2)
+        (0, "person", 12.5, 13.2, 0.8, 1.0, 0.0, -0.2)
     assert eye.poll(0.1, pose, people) is None  # 5 Hz
     later = eye.poll(0.2, pose, people[2:3])
     assert later is not None and later.objects == [] and later.frame_stamp == 0.2  # empty, still sent

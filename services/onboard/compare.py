@@ -9,8 +9,8 @@ A constraint setting is `none` or COCO labels joined by `+` (`person`, `person+c
 becomes one `m.Constraint` of the Task (radius a = `--radius`), and an **oracle perception stand-in**
 grounds it: at 5 Hz, starting at once (the supervisor stops a constrained task that has had no
 constraints message), it sends `m.GroundedObjects` in the map frame, exactly as the perception
-service would, with every object of a constrained label within 5 m of the robot, within ±60° of its
-heading (the camera's view) and with a line of sight on the static map: people from the
+service would, with every object of a constrained label within 5 m of the robot, within the camera's
+60° field of view (±30° of its heading) and with a line of sight on the static map: people from the
 simulator's ground truth (track id = their index), static objects from the world file (track id =
 1000 + their index). Perception accuracy is measured separately, in the perception bench; this
 measures what the navigator makes of correct groundings. With `none` the task has no constraints
@@ -53,6 +53,7 @@ from services.onboard import core
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
 from services.sim.laser import LaserConfig
 from services.sim.robot import wrap
+from services.sim.render import CameraConfig
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
@@ -65,7 +66,7 @@ ROUTES = {"campus": ["fountain", "cafe", "table area", "library", "playground", 
 SIM_STEPS_PER_TICK = 2  # 10 Hz control on the 20 Hz simulation
 PERCEPTION_PERIOD = 0.2  # s: the stand-in's 5 Hz
 VIEW_RANGE = 5.0  # m
-VIEW_HALF_ANGLE = math.radians(60)
+VIEW_HALF_ANGLE = math.radians(CameraConfig().hfov_deg / 2)  # the simulator's camera, as perception sees
 STATIC_TRACK_BASE = 1000  # static objects' track ids: 1000 + their index in world.objects
 MOVING = 0.05  # m/s: a collision that begins while the robot drives faster is (also) the robot's doing
 
@@ -176,8 +177,11 @@ class OraclePerception:
 class Trace:
     """Accumulates one run's metrics, one sample per simulation step."""
 
-    def __init__(self, world: World, zones: dict[str, tuple[str, ...]], radius: float, robot_radius: float):
-        self.radius, self.robot_radius = radius, robot_radius
+    def __init__(self, world: World, zones: dict[str, tuple[str, ...]], radius: float | dict[str, float],
+                 robot_radius: float):
+        # one zone radius a for all, or one per zone (a recorded task's constraints each have their own)
+        self.radius = radius if isinstance(radius, dict) else dict.fromkeys(zones, radius)
+        self.robot_radius = robot_radius
         self.zones = zones  # name -> labels, e.g. {"person": ("person",)}
         self.statics = {name: np.array([(t.x, t.y) for t in static_things(world, labels)]).reshape(-1, 2)
                         for name, labels in zones.items()}
@@ -205,7 +209,7 @@ class Trace:
                 d = np.concatenate([d, d_people])
             nearest = float(d.min()) if len(d) else math.inf
             self.closest[name] = min(self.closest[name], nearest)
-            self.inside[name] += nearest < self.radius
+            self.inside[name] += nearest < self.radius[name]
 
     def result(self) -> dict:
         n = max(self.samples, 1)
