@@ -78,3 +78,13 @@ replay FILE *ARGS:
 [no-exit-message]
 info FILE:
     @snhi info "$1"
+
+# a log recorded with the simulator, task by task against its truth: outcome, zones, collisions, perception
+[no-exit-message]
+score FILE *ARGS:
+    @snhi score "$@"
+
+# the live stack (just up) said a round of instructions, then its log scored (docs/live_eval.md)
+[no-exit-message]
+tour *ARGS:
+    @snhi tour "$@"

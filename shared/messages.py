@@ -269,6 +269,7 @@ class SimTruth:
     robot_pose: list[float]  # [x, y, yaw] in map
     people: np.ndarray  # float32 (N, 5): x, y, vx, vy, radius
     collisions: int  # total so far
+    world: str = ""  # the world's name, so that a log says which map to score it on (`snhi score`)
     stamp: float = field(default_factory=now)
 
 

@@ -161,16 +161,16 @@ def test_a_stop_said_while_nlp_is_down_goes_to_the_navigator_directly(router):
     assert "a stop was sent to the navigator directly" in out.stdout and "onboard: idle (task cancelled)" in out.stdout
 
 
-def _small_dataflow(tmp_path) -> int:
+def _small_dataflow(tmp_path, nodes=("router", "recorder")) -> int:
     """A copy of deploy/ in tmp_path whose zenoh configs use a free port, with the router and the
-    recorder only (the real dataflow's heavier nodes have tests of their own)."""
+    recorder only (the real dataflow's heavier nodes have tests of their own), or the nodes named."""
     port = free_port()
     (tmp_path / "deploy/zenoh").mkdir(parents=True)
     for name in ("local-router.json5", "local-peer.json5"):
         text = (ROOT / "deploy/zenoh" / name).read_text().replace(":7447", f":{port}")
         (tmp_path / "deploy/zenoh" / name).write_text(text)
     flow = yaml.safe_load((ROOT / "deploy/dataflow.yaml").read_text())
-    flow["nodes"] = [n for n in flow["nodes"] if n["id"] in ("router", "recorder")]
+    flow["nodes"] = [n for n in flow["nodes"] if n["id"] in nodes]
     (tmp_path / "deploy/dataflow.yaml").write_text(yaml.safe_dump(flow))
     return port
 
@@ -329,6 +329,23 @@ def test_up_stops_every_node_when_the_router_exits(tmp_path):
     assert not Path(f"/proc/{children['recorder']}").exists()  # stopped (and reaped) by `up`
     assert '"event": "closed"' in (tmp_path / "logs/latest/recorder.log").read_text()
     assert not (tmp_path / "run/up.json").exists()
+
+
+def test_tour_says_each_instruction_to_the_dataflow_it_starts_and_scores_its_log(tmp_path):
+    """`snhi tour` on a dataflow of router, recorder, simulator (no camera), nlp and navigator: a leg
+    the robot drives and one nlp refuses, both in the score of the recorded log."""
+    _small_dataflow(tmp_path, ("router", "recorder", "sim", "nlp", "onboard"))
+    flow = yaml.safe_load((tmp_path / "deploy/dataflow.yaml").read_text())
+    next(n for n in flow["nodes"] if n["id"] == "sim")["cmd"] += " --rgbd-rate 0"
+    (tmp_path / "deploy/dataflow.yaml").write_text(yaml.safe_dump(flow))
+    out = subprocess.run(snhi_cmd("tour", "--places", "fountain", "moon", "--say", "go to the {place}",
+                                  "--logs", "logs", "--json", "score.json"),
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "[2/2] go to the moon" in out.stdout and "unknown goal 'moon'" in out.stdout
+    score = json.loads((tmp_path / "score.json").read_text())
+    assert [(t["goal"], t["outcome"]) for t in score["tasks"]] == [("fountain", "arrived")], score["tasks"]
+    assert score["tasks"][0]["collisions"] == 0 and not (tmp_path / "run/up.json").exists()
 
 
 @pytest.mark.parametrize("json_out", [False, True], ids=["text", "json"])

@@ -56,8 +56,13 @@ def test_an_instruction_drives_the_robot_to_the_place(router, dataflow):
 
 def test_a_constraint_waits_for_perception_then_arrives(router, tmp_path):
     """ "keep away from people": onboard will not drive until perception grounds the constraint,
-    then reaches the place with the people it sees in its costmap."""
-    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "3"),
+    then reaches the place with the people it sees in its costmap; `snhi score` reads the recorded
+    run back as the task it was."""
+    from services.cli.score import score_log
+
+    log = tmp_path / "all.mcap"
+    procs = [router.spawn("record", "--out", str(log)),
+             router.spawn("sim", "--world", "campus", "--rgbd-rate", "3"),
              router.spawn("nlp", "--map", "campus"),
              router.spawn("perception"),
              router.spawn("onboard", "--world", "campus", "--no-record")]
@@ -69,18 +74,24 @@ def test_a_constraint_waits_for_perception_then_arrives(router, tmp_path):
             node.subscribe(keys.SIM_TRUTH, truth.append, latest=True)
             spin = lambda: node.spin_once(0.05)  # noqa: E731
             assert wait_until(lambda: (spin(), any(s.node == "nlp" and s.reason.startswith("ready")
-                                                   for s in statuses))[1], 120.0), output(procs[1])
+                                                   for s in statuses))[1], 120.0), output(procs[2])
             pub = node.publisher(keys.INSTRUCTION)
             assert pub.wait_for_subscribers(10.0)
             time.sleep(0.5)
             pub.put(b"go to the fountain and keep away from people")
             arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
-            assert wait_until(lambda: (spin(), arrived())[1], 180.0), output(procs[2]) + output(procs[3])
+            assert wait_until(lambda: (spin(), arrived())[1], 180.0), output(procs[3]) + output(procs[4])
             assert constraints, "perception never answered the task"
             assert truth and truth[-1].collisions == 0
+            time.sleep(0.5)  # the last replies reach the recorder
     finally:
         for p in reversed(procs):
             stop(p)
+    score = score_log(str(log))
+    assert score["world"] == "campus" and [t["outcome"] for t in score["tasks"]] == ["arrived"], score
+    task = score["tasks"][0]
+    assert task["collisions"] == 0 and task["path_length"] > 1.0 and [c["label"] for c in task["constraints"]] == ["person"]
+    assert task["perception"]["frames"] > 0
 
 
 def test_the_policy_navigator_reads_the_rear_laser_and_arrives(router):

@@ -22,6 +22,7 @@ COMMANDS = {
     "record": ("services.recorder.node", "record snhi/** to an MCAP file"),
     "replay": ("services.replay.node", "publish an MCAP log back onto zenoh"),
     "info": ("services.cli.info", "channels, counts and time span of an MCAP log"),
+    "score": ("services.cli.score", "score a log recorded with the simulator against its truth, task by task"),
     "sim": ("services.sim.node", "the simulator on the robot's keys (scan, odom, rgbd out; cmd_vel in)"),
     "nlp": ("services.nlp.node", "the nlp service: instruction -> grounded Task"),
     "parse": ("services.nlp.cli:parse", "parse an instruction against a semantic map (prints JSON)"),
@@ -30,6 +31,7 @@ COMMANDS = {
     "eval-policy": ("services.policy_eval.eval", "fixed-seed evaluation of the RL policy against two baselines"),
     "onboard": ("services.onboard.node", "the onboard navigator: costmap, RRT + A*, controller, safety; records to MCAP"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
+    "tour": ("services.cli.tour", "start the dataflow, say a round of instructions, score the log"),
     "status": ("services.cli.status", "which nodes are alive, their counters, the robot's state"),
 }
 

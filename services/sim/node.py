@@ -177,7 +177,7 @@ class SimNode:
         people = np.asarray(self.sim.people(), np.float32).reshape(-1, 5)
         self._put(keys.SIM_TRUTH, "sim/truth", messages.SimTruth(
             sim_time=float(self.sim.time), robot_pose=[float(v) for v in self.sim.robot_pose], people=people,
-            collisions=self.sim.collisions, stamp=self.stamp()))
+            collisions=self.sim.collisions, world=self.sim.world.name, stamp=self.stamp()))
 
     def publish_status(self, reason: str) -> None:
         self.pubs[keys.STATUS].put(messages.Status(node="sim", state=messages.State.IDLE, reason=reason))
