@@ -12,9 +12,11 @@ node reads. This command puts the two side by side, for each task nlp started:
   `snhi eval-nav` measures it with an oracle perception), and the closest it came;
 - perception against the truth, for the constraint labels: in each camera frame it grounded, the
   true objects it could have seen (within 5 m, in the camera's field of view and with a line of sight
-  on the static map, as `eval-nav`'s oracle sends them), how many it placed within 0.5 m (recall), how
-  many of its objects within 5 m were one (precision), how far off they were (the published track,
-  which the costmap draws), and its latency from the camera frame to the grounding on the network.
+  on the static map, as `eval-nav`'s oracle sends them), how many it placed within 0.5 m, one to one
+  (recall), how many of its objects within 5 m lie within 0.5 m of a true one, seen by that measure
+  or not (precision: a person half in view, or seen over a low table, is one; a zone round nobody is
+  not), how far off the found ones were (the published track, which the costmap draws), and its
+  latency from the camera frame to the grounding on the network.
 
     snhi score logs/latest/all.mcap              # a table per task
     snhi score run.mcap --json > score.json      # the same as JSON
@@ -229,7 +231,9 @@ def score_perception(log: Log, world: World, task: m.Task, t0: float, t1: float)
         near = {j for j, o in enumerate(objects) if math.dist((o.x, o.y), pose[:2]) <= VIEW_RANGE}
         pairs = _matches(seen, objects)
         visible_n, found, placed = visible_n + len(seen), found + len(pairs), placed + len(objects)
-        near_n, near_found = near_n + len(near), near_found + sum(j in near for _, j, _ in pairs)
+        near_n += len(near)
+        near_found += sum(any(t.label == objects[j].label and math.dist((t.x, t.y), (objects[j].x, objects[j].y))
+                              <= MATCH_GATE for t in things) for j in near)
         errors += [d for _, _, d in pairs]
     q = (lambda v, p: round(float(np.percentile(v, p)), 3) if v else None)  # noqa: E731
     return {"frames": len(frames), "first_after": round(first - t0, 3) if first is not None else None,
