@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from services.perception.localize import (backproject, camera_to_map, localize, localize_box_mean, pose_matrix,
-                                          robust_depth, transform)
+from services.perception.localize import (Localized, backproject, camera_to_map, localize, localize_box_mean,
+                                          one_per_object, pose_matrix, robust_depth, transform)
+from services.perception.segmenter import Detection
 from services.perception.testing import person_views
 
 INTR = (277.0, 277.0, 159.5, 119.5)
@@ -101,3 +102,15 @@ def test_people_in_the_simulator_come_out_within_15cm(campus):
     assert np.median(errs) < 0.12, errs
     assert (errs < 0.15).mean() >= 0.8, errs
     assert errs.max() < 0.3, errs
+
+
+def test_one_object_found_twice_is_kept_once_the_more_confident():
+    def found(label, score, x, y):
+        return Detection(label, score, np.zeros(4, np.float32), np.zeros((1, 1), bool)), \
+            Localized(x, y, 1.0, 0.4, 3.0, 100, np.zeros(3))
+
+    located = [found("person", 0.7, 2.0, 1.0), found("person", 0.9, 2.2, 1.1),  # one person, split in two
+               found("person", 0.8, 2.0, 1.6),  # another, shoulder to shoulder with the first (0.6 m)
+               found("chair", 0.6, 2.0, 1.0)]  # a chair where the first stands is no person
+    kept = one_per_object(located)
+    assert sorted((d.label, d.score) for d, _ in kept) == [("chair", 0.6), ("person", 0.8), ("person", 0.9)]

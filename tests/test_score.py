@@ -49,10 +49,12 @@ def log(tmp_path):
                                      instruction="go to the hall and keep away from people", stamp=100.0), 100.0)
         put(keys.SIM_COLLISION, messages.Collision(sim_time=2.0, what="person", label="person", x=5.0, y=12.0,
                                                    stamp=102.0), 102.0)
-        # three camera frames, each grounded 0.2 s after it was sent: the person 0.1 m off twice, then
+        # three camera frames, each grounded 0.2 s after it was sent: the person 0.1 m off twice (in
+        # the first frame also found a second time, 0.11 m from the first), then
         # missed with a wrong person elsewhere and the one behind the robot, who is there though no
         # view of the camera holds her; a chair (no constraint's label) is not scored
-        frames = {100.5: [("person", PERSON[0] + 0.1, PERSON[1], 1)], 101.5: [("person", PERSON[0], PERSON[1] + 0.1, 1)],
+        frames = {100.5: [("person", PERSON[0] + 0.1, PERSON[1], 1), ("person", PERSON[0], PERSON[1] - 0.05, 4)],
+                  101.5: [("person", PERSON[0], PERSON[1] + 0.1, 1)],
                   102.0: [("person", 6.0, 14.0, 2), ("person", *BEHIND, 3)]}
         for stamp, objects in frames.items():
             put(keys.RGBD, messages.RGBDFrame(frame_id=1, width=1, height=1, fx=1.0, fy=1.0, cx=0.0, cy=0.0,
@@ -86,9 +88,10 @@ def test_a_task_is_scored_against_the_truth(log):
     assert t["zones"]["person"]["closest"] == pytest.approx(0.3, abs=1e-4)
     assert t["person_clearance"] == pytest.approx(0.3 - 0.25 - 0.18, abs=1e-4)
     p = t["perception"]
-    assert (p["frames"], p["visible"], p["found"], p["objects"], p["objects_near"]) == (3, 3, 2, 4, 4)
-    assert p["recall"] == pytest.approx(2 / 3, abs=1e-3) and p["precision"] == pytest.approx(3 / 4, abs=1e-3)
-    assert p["error_median"] == pytest.approx(0.1, abs=1e-3)
+    assert (p["frames"], p["visible"], p["found"], p["objects"], p["objects_near"]) == (3, 3, 2, 5, 5)
+    assert p["recall"] == pytest.approx(2 / 3, abs=1e-3) and p["precision"] == pytest.approx(4 / 5, abs=1e-3)
+    assert p["duplicates"] == 1
+    assert (p["error_median"], p["error_p90"]) == pytest.approx((0.075, 0.095), abs=1e-3)  # errors 0.05 and 0.1
     assert p["latency_median"] == pytest.approx(0.2, abs=1e-6)
     assert p["first_after"] == pytest.approx(0.71, abs=1e-6)
     cancelled = score["tasks"][1]

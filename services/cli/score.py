@@ -15,7 +15,7 @@ node reads. This command puts the two side by side, for each task nlp started:
   on the static map, as `eval-nav`'s oracle sends them), how many it placed within 0.5 m, one to one
   (recall), how many of its objects within 5 m lie within 0.5 m of a true one, seen by that measure
   or not (precision: a person half in view, or seen over a low table, is one; a zone round nobody is
-  not), how far off the found ones were (the published track, which the costmap draws), and its
+  not), how many were a second grounding of one object, how far off the found ones were (the published track, which the costmap draws), and its
   latency from the camera frame to the grounding on the network.
 
     snhi score logs/latest/all.mcap              # a table per task
@@ -28,7 +28,7 @@ import argparse
 import json
 import math
 from bisect import bisect_left
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -215,7 +215,7 @@ def score_perception(log: Log, world: World, task: m.Task, t0: float, t1: float)
                 if o.label in labels:
                     f["objects"][(o.label, o.track_id)] = o
     statics = static_things(world, labels)
-    visible_n = found = placed = near_n = near_found = 0
+    visible_n = found = placed = near_n = near_found = twice = 0
     errors, latencies = [], []
     first = min((f["t"] for f in frames.values()), default=None)
     for stamp, f in sorted(frames.items()):
@@ -231,16 +231,25 @@ def score_perception(log: Log, world: World, task: m.Task, t0: float, t1: float)
         near = {j for j, o in enumerate(objects) if math.dist((o.x, o.y), pose[:2]) <= VIEW_RANGE}
         pairs = _matches(seen, objects)
         visible_n, found, placed = visible_n + len(seen), found + len(pairs), placed + len(objects)
+        owner = [_nearest(things, o) for o in objects]  # the true object each grounding is of, if any
         near_n += len(near)
-        near_found += sum(any(t.label == objects[j].label and math.dist((t.x, t.y), (objects[j].x, objects[j].y))
-                              <= MATCH_GATE for t in things) for j in near)
+        near_found += sum(owner[j] is not None for j in near)
+        twice += sum(n - 1 for n in Counter(k for k in owner if k is not None).values())
         errors += [d for _, _, d in pairs]
     q = (lambda v, p: round(float(np.percentile(v, p)), 3) if v else None)  # noqa: E731
     return {"frames": len(frames), "first_after": round(first - t0, 3) if first is not None else None,
             "visible": visible_n, "found": found, "recall": round(found / visible_n, 3) if visible_n else None,
             "objects": placed, "objects_near": near_n, "precision": round(near_found / near_n, 3) if near_n else None,
+            "duplicates": twice,
             "error_median": q(errors, 50), "error_p90": q(errors, 90),
             "latency_median": q(latencies, 50), "latency_p90": q(latencies, 90)}
+
+
+def _nearest(things: list[Thing], o: m.GroundedObject) -> int | None:
+    """The index of the true object of its label within MATCH_GATE of a grounding, nearest first."""
+    d = [(math.dist((t.x, t.y), (o.x, o.y)), k) for k, t in enumerate(things) if t.label == o.label]
+    best = min(d, default=None)
+    return best[1] if best is not None and best[0] <= MATCH_GATE else None
 
 
 def _matches(truths: list[Thing], objects: list[m.GroundedObject]) -> list[tuple[int, int, float]]:
@@ -317,7 +326,7 @@ def describe(score: dict) -> list[str]:
         if p is not None:
             lines.append(f"  perception: {p['frames']} frames, the first {_fmt(p['first_after'], ' s')} after the "
                          f"task; found {p['found']} of {p['visible']} visible (recall {_fmt(p['recall'])}), "
-                         f"precision {_fmt(p['precision'])}; error median {_fmt(p['error_median'], ' m')}, "
+                         f"precision {_fmt(p['precision'])}, {p['duplicates']} found twice; error median {_fmt(p['error_median'], ' m')}, "
                          f"p90 {_fmt(p['error_p90'], ' m')}; latency median {_fmt(p['latency_median'], ' s')}, "
                          f"p90 {_fmt(p['latency_p90'], ' s')}")
     a = score["all"]

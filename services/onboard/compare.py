@@ -52,8 +52,8 @@ import numpy as np
 from services.onboard import core
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
 from services.sim.laser import LaserConfig
-from services.sim.robot import wrap
 from services.sim.render import CameraConfig
+from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS

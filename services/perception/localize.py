@@ -133,3 +133,17 @@ def localize_mask_mean(mask: np.ndarray, depth: np.ndarray, intrinsics, camera_t
     p_map = transform(camera_to_map(camera_to_base, base_pose), p_cam)
     return Localized(float(p_map[0]), float(p_map[1]), float(p_map[2]), float((us.max() - us.min() + 1) * z / fx), z,
                      int(valid.sum()), p_cam)
+
+
+SAME_OBJECT = 0.35  # m: two detections of one label placed nearer are one object (shoulder to shoulder, people are ~0.45 m apart)
+
+
+def one_per_object(located: list, radius: float = SAME_OBJECT) -> list:
+    """(detection, Localized) pairs with each object once: of two detections of one label placed
+    within `radius` of each other, the more confident. The segmenter finds a person twice now and
+    then (split by a table or a chair in front); two tracks would then follow one person."""
+    kept: list = []
+    for d, loc in sorted(located, key=lambda dl: -dl[0].score):
+        if not any(k.label == d.label and np.hypot(kl.x - loc.x, kl.y - loc.y) < radius for k, kl in kept):
+            kept.append((d, loc))
+    return kept

@@ -35,7 +35,7 @@ from shared.images import ImageTooLarge, decode_rgbd
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 from .grounding import ground
-from .localize import localize
+from .localize import localize, one_per_object
 from .tracking import Tracker
 
 # s a frame's stamp may be ahead of this host's clock: two hosts' clocks agree better than this, and
@@ -140,6 +140,9 @@ class Perception:
                 self.node.counters.inc("detections.no_depth" if loc is None else "detections.too_far")
                 continue
             located.append((d, loc))
+        distinct = one_per_object(located)
+        self.node.counters.inc("detections.same_object", len(located) - len(distinct))
+        located = distinct
         tracks = self.tracker.update(frame.stamp, [(d.label, l.x, l.y, l.size) for d, l in located])
         items = [(d, l, tr) for (d, l), tr in zip(located, tracks)]
         task = self.task
