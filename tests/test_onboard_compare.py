@@ -146,3 +146,17 @@ def test_the_paired_table_compares_settings_on_the_same_cases_only():
     (row,) = compare.paired_cost(runs, ["none", "person"])
     assert (row["cases"], row["of"]) == (1, 2)
     assert (row["time[none]"], row["time[person]"], row["path[person]"]) == (10.0, 14.0, 7.0)
+
+
+def test_the_perception_pipeline_on_rendered_frames_grounds_the_people_on_the_way():
+    """`--perception light`: the service's pipeline, with the committed light Mask R-CNN, on the
+    frames the run renders, every 0.2 s; the navigator still arrives."""
+    from services.perception.segmenter import load_segmenter
+
+    campus = load_world("campus")
+    ep = compare.Episode("campus", "fountain", 0, "policy", "person")
+    r = compare.run_episode(campus, ep, segmenter=load_segmenter("light", threads=1),
+                            policy=compare.policy_snapshot(["policy"]))
+    assert r["arrived"], r["reason"]
+    assert r["grounded"]["messages"] == pytest.approx(5 * r["time"], abs=2)
+    assert r["grounded"]["objects"] > 10  # people about the fountain (45 in 48 frames when written)

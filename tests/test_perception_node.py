@@ -237,7 +237,7 @@ def test_latest_only_drops_stale_frames(router, views):
         pnode.spin_once(0.1)
         assert pnode.counters.get("frames.processed") == 1
         assert pnode.counters.get("rgbd.dropped") == received - 1
-        assert p.tracker.tracks
+        assert p.pipeline.tracker.tracks
 
 
 @pytest.mark.skipif(not LIGHT_WEIGHTS.exists(), reason="no trained light model yet")

@@ -171,6 +171,34 @@ class OraclePerception:
         return m.GroundedObjects(task_id=self.task.task_id, frame_stamp=now, objects=objects, stamp=now)
 
 
+class DetectorPerception:
+    """Sends what the perception service makes of the simulator's camera, every 0.2 s: each frame
+    rendered, JPEG / PNG coded as `snhi sim` sends it, and run through the service's own pipeline (the
+    learned Mask R-CNN, localisation, tracking, grounding). Unlike the service it takes no time: the
+    grounding is there in the same step as the frame."""
+
+    def __init__(self, sim: Simulation, task: m.Task, segmenter, period: float = PERCEPTION_PERIOD):
+        from services.perception.pipeline import FramePipeline
+
+        self.sim, self.task, self.period = sim, task, period
+        self.pipeline = FramePipeline(segmenter)  # its own tracker: one run's tracks only
+        self.next_time: float | None = None
+        self.frames = 0
+
+    def poll(self, now: float, pose, people) -> m.GroundedObjects | None:
+        from shared.images import decode_rgbd, encode_rgbd
+
+        if not self.task.constraints or (self.next_time is not None and now < self.next_time - self.period / 4):
+            return None
+        self.next_time = (now if self.next_time is None else max(now, self.next_time)) + self.period
+        self.frames += 1
+        frame = encode_rgbd(self.sim.render_rgbd(), self.frames, now)
+        color, depth = decode_rgbd(frame)
+        found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), frame.camera_to_base,
+                                  frame.base_pose, now, self.task.constraints)
+        return m.GroundedObjects(task_id=self.task.task_id, frame_stamp=now, objects=found.constraints, stamp=now)
+
+
 # -- what one run measures -----------------------------------------------------------------------
 
 
@@ -248,18 +276,22 @@ def make_controller(kind: str, policy: Policy | None):
 
 
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
-                zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None) -> dict:
-    """Drive the navigator from the world's start to `ep.place`; returns the run's record."""
+                zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None,
+                segmenter=None) -> dict:
+    """Drive the navigator from the world's start to `ep.place`; returns the run's record. With a
+    segmenter, the constraints are grounded by the perception pipeline on rendered frames instead of
+    the oracle."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
     laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
-    sim = Simulation(world, ep.seed, SimConfig(camera_enabled=False, laser=laser))
     labels = parse_setting(ep.setting)
+    camera = segmenter is not None and bool(labels)
+    sim = Simulation(world, ep.seed, SimConfig(camera_enabled=camera, laser=laser))
     zones = zones if zones is not None else ({ep.setting: labels} if labels else {})
     st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller), controller=controller)
     goal = world.semantic[ep.place].xy
     task = make_task(ep.place, goal, labels, radius)
-    eye = OraclePerception(world, task)
+    eye = DetectorPerception(sim, task, segmenter) if camera else OraclePerception(world, task)
     trace = Trace(world, zones, radius, sim.config.robot.radius)
     trace.sample(sim.robot_pose, sim.people())
     lz = sim.laser
@@ -401,7 +433,7 @@ def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
 
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
-             radius: float = 0.8, policy: Policy | None = None, log=None) -> dict:
+             radius: float = 0.8, policy: Policy | None = None, segmenter=None, log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
@@ -409,7 +441,8 @@ def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_
         for place, seed, controller, setting in itertools.product(places, seeds, controllers, settings):
             t0 = time.perf_counter()
             ep = Episode(name, place, seed, controller, setting)
-            r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy)
+            r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy,
+                            segmenter=segmenter)
             runs.append(r)
             if log:
                 print(f"{name}/{place} seed {seed} {controller} {setting}: {r['final']} {r['time']:.1f} s, "
@@ -441,6 +474,9 @@ def main(argv=None) -> int:
     p.add_argument("--worlds", nargs="+", default=list(ROUTES), choices=list(ROUTES))
     p.add_argument("--places", nargs="+", help="only these places of ROUTES")
     p.add_argument("--policy", default=str(POLICY_PATH), help="policy .npz (or a training checkpoint .pt)")
+    p.add_argument("--perception", choices=["oracle", "light"], default="oracle",
+                   help="who grounds the constraints: the oracle stand-in (default), or the perception pipeline "
+                        "with the light Mask R-CNN on rendered camera frames (slow: about 0.1 s a frame)")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -456,13 +492,18 @@ def main(argv=None) -> int:
         p.error("no route left: --places names none of ROUTES' places in --worlds")
     policy = policy_snapshot(args.controllers, args.policy)
     policy_step = policy.meta.get("step") if policy else None
+    segmenter = None
+    if args.perception == "light":  # torchvision before the first rendering Simulation (perception README)
+        from services.perception.segmenter import load_segmenter
+
+        segmenter = load_segmenter("light", threads=1)
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
-                      radius=args.radius, policy=policy, log=sys.stderr)
+                      radius=args.radius, policy=policy, segmenter=segmenter, log=sys.stderr)
     header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
               f"{len(args.controllers)} controllers x {len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
-              + f"; {time.perf_counter() - t0:.0f} s wall")
+              + f"; perception {args.perception}; {time.perf_counter() - t0:.0f} s wall")
     text = report(result, header)
     print(text)
     if args.markdown:

@@ -34,8 +34,7 @@ from shared import keys, messages
 from shared.images import ImageTooLarge, decode_rgbd
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
-from .grounding import ground
-from .localize import localize, one_per_object
+from .pipeline import FramePipeline
 from .tracking import Tracker
 
 # s a frame's stamp may be ahead of this host's clock: two hosts' clocks agree better than this, and
@@ -66,9 +65,8 @@ class Perception:
 
     def __init__(self, node: Node, segmenter, tracker: Tracker | None = None, *, max_range: float = 8.0,
                  similarity=None):
-        self.node, self.seg = node, segmenter
-        self.tracker = tracker or Tracker()
-        self.max_range, self.similarity = max_range, similarity
+        self.node = node
+        self.pipeline = FramePipeline(segmenter, tracker, max_range=max_range, similarity=similarity)
         self.task: messages.Task | None = None
         self.pub_constraints = node.publisher(keys.CONSTRAINTS)
         self.pub_detections = node.publisher(keys.DETECTIONS)
@@ -130,37 +128,18 @@ class Perception:
         except ValueError as e:
             kind = "rgbd.size_mismatch" if "the frame says" in str(e) else "rgbd.corrupt"
             return self.drop(kind, error=str(e))
-        intr = (frame.fx, frame.fy, frame.cx, frame.cy)
-        dets = self.seg.detect(color)
-        self.node.counters.inc("detections.total", len(dets))
-        located = []
-        for d in dets:
-            loc = localize(d.mask, depth, intr, cam, frame.base_pose, d.label)
-            if loc is None or loc.range > self.max_range:
-                self.node.counters.inc("detections.no_depth" if loc is None else "detections.too_far")
-                continue
-            located.append((d, loc))
-        distinct = one_per_object(located)
-        self.node.counters.inc("detections.same_object", len(located) - len(distinct))
-        located = distinct
-        tracks = self.tracker.update(frame.stamp, [(d.label, l.x, l.y, l.size) for d, l in located])
-        items = [(d, l, tr) for (d, l), tr in zip(located, tracks)]
         task = self.task
         constraints = task.constraints if task is not None else []
-        matched, unmatched = ground(constraints, items, self.similarity, label_of=lambda it: it[0].label)
-
-        def obj(cid, radius, it):
-            d, loc, tr = it
-            return messages.GroundedObject(constraint_id=int(cid), label=d.label, x=float(tr.x), y=float(tr.y),
-                                           radius=float(radius), confidence=float(d.score), track_id=tr.track_id,
-                                           vx=float(tr.vx), vy=float(tr.vy), size=float(tr.size))
-
+        found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), cam, frame.base_pose,
+                                  frame.stamp, constraints)
+        for what, n in found.counts.items():
+            self.node.counters.inc(what, n)
         task_id = task.task_id if task is not None else ""
         if constraints:
-            self.pub_constraints.put(messages.GroundedObjects(
-                task_id=task_id, frame_stamp=frame.stamp, objects=[obj(c.id, c.radius, it) for c, it in matched]))
-        self.pub_detections.put(messages.GroundedObjects(
-            task_id=task_id, frame_stamp=frame.stamp, objects=[obj(-1, 0.0, it) for it in unmatched]))
+            self.pub_constraints.put(messages.GroundedObjects(task_id=task_id, frame_stamp=frame.stamp,
+                                                              objects=found.constraints))
+        self.pub_detections.put(messages.GroundedObjects(task_id=task_id, frame_stamp=frame.stamp,
+                                                         objects=found.others))
         t1 = time.time()
         self.node.counters.inc("frames.processed")
         self.node.counters.arrived("processed", t1)
