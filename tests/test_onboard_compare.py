@@ -86,11 +86,12 @@ def test_zone_time_and_closest_approach_on_a_hand_made_trajectory(lab):
     person = np.array([[2.0, 0.5, 0.0, 0.0, 0.25]])
     xs = np.round(np.arange(0.0, 4.0001, 0.1), 6)  # 41 samples along y = 0
     for x in xs:
-        trace.sample((x, 0.0, 0.0), person)
+        trace.sample((x, 0.0, 0.0), person, driving=x < 2.0)
     r = trace.result()
     inside = np.sum(np.hypot(xs - 2.0, 0.5) < 0.8)  # |x - 2| < 0.62: x = 1.4 .. 2.6
     assert inside == 13
     assert r["zones"]["person"]["inside"] == pytest.approx(13 / 41)
+    assert r["zones"]["person"]["inside_driving"] == pytest.approx(6 / 41)  # x = 1.4 .. 1.9
     assert r["zones"]["person"]["closest"] == pytest.approx(0.5)
     assert r["person_clearance"] == pytest.approx(0.5 - 0.25 - 0.18)
     assert r["path_length"] == pytest.approx(4.0)

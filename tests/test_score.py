@@ -40,9 +40,10 @@ def log(tmp_path):
             t = 100.0 + 0.2 * k
             put(keys.SIM_TRUTH, messages.SimTruth(sim_time=t - 100.0, robot_pose=[robot_x(t), 12.0, 0.0], people=people,
                                                   collisions=int(t >= 102.0), world="lab", stamp=t), t)
-        for k in range(100):
+        for k in range(100):  # driving, but for a stop of 0.4 s beside the person
             t = 99.9 + 0.05 * k
-            put(keys.ODOM, messages.Odometry(x=robot_x(t), y=12.0, yaw=0.0, v=1.0, stamp=t), t)
+            v = 0.0 if 102.44 < t < 102.84 else 1.0
+            put(keys.ODOM, messages.Odometry(x=robot_x(t), y=12.0, yaw=0.0, v=v, stamp=t), t)
         put(keys.TASK, messages.Task(task_id="t1", revision=1, goal_place="hall", goal_xy=[7.0, 12.0],
                                      constraints=[messages.Constraint(id=0, phrase="keep away from people",
                                                                       object="people", label="person", radius=0.8)],
@@ -85,6 +86,7 @@ def test_a_task_is_scored_against_the_truth(log):
     assert (t["collisions"], t["collisions_by_kind"], t["collisions_moving"]) == (1, {"person": 1}, 1)
     # inside the person's 0.8 m zone while |x - 6| < sqrt(0.8² - 0.3²) = 0.74: x = 5.4 .. 6.6, 7 of 21 samples
     assert t["zones"]["person"]["inside"] == pytest.approx(7 / 21)
+    assert t["zones"]["person"]["inside_driving"] == pytest.approx(5 / 21)  # not at x = 5.6 and 5.8, standing
     assert t["zones"]["person"]["closest"] == pytest.approx(0.3, abs=1e-4)
     assert t["person_clearance"] == pytest.approx(0.3 - 0.25 - 0.18, abs=1e-4)
     p = t["perception"]

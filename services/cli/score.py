@@ -9,7 +9,8 @@ node reads. This command puts the two side by side, for each task nlp started:
 - collisions, by what was hit, and how many began with the robot driving;
 - for each constraint, the share of the task's time the robot's centre spent inside a zone of
   radius a round a true object of its label (a person anywhere, seen or not: a "violation", as
-  `snhi eval-nav` measures it with an oracle perception), and the closest it came;
+  `snhi eval-nav` measures it with an oracle perception), how much of it with the robot driving
+  (standing, someone came to it), and the closest it came;
 - perception against the truth, for the constraint labels: in each camera frame it grounded, the
   true objects it could have seen (within 5 m, in the camera's field of view and with a line of sight
   on the static map, as `eval-nav`'s oracle sends them), how many it placed within 0.5 m, one to one
@@ -170,15 +171,16 @@ def score_task(log: Log, world: World, w: dict, robot_radius: float) -> dict:
     radius = {c.label: c.radius for c in task.constraints if c.label}
     zones = {label: (label,) for label in radius}
     trace = Trace(world, zones, radius, robot_radius)
-    truth = log.between(keys.SIM_TRUTH, t0, t1)
-    for r in truth:
-        trace.sample(r.msg.robot_pose, r.msg.people)
     odom = log.between(keys.ODOM, t0 - 1.0, t1)
     odom_t = [r.t for r in odom]
 
     def driving_at(t: float) -> bool:
         k = bisect_left(odom_t, t) - 1
         return k >= 0 and abs(odom[k].msg.v) > MOVING
+
+    truth = log.between(keys.SIM_TRUTH, t0, t1)
+    for r in truth:
+        trace.sample(r.msg.robot_pose, r.msg.people, driving_at(r.t))
 
     hits = log.between(keys.SIM_COLLISION, t0, t1)
     by_kind: dict[str, int] = defaultdict(int)
@@ -321,7 +323,7 @@ def describe(score: dict) -> list[str]:
             z = t["zones"].get(c["label"])
             if z is not None:
                 lines.append(f"  zone {c['label']} (a = {c['radius']:g} m): inside {100 * z['inside']:.1f}% of the "
-                             f"time, closest {_fmt(z['closest'], ' m')}")
+                             f"time ({100 * z['inside_driving']:.1f}% driving), closest {_fmt(z['closest'], ' m')}")
         p = t["perception"]
         if p is not None:
             lines.append(f"  perception: {p['frames']} frames, the first {_fmt(p['first_after'], ' s')} after the "

@@ -218,9 +218,12 @@ class Trace:
         self.samples = 0
         self.person_clearance = math.inf
         self.inside = dict.fromkeys(zones, 0)
+        self.inside_driving = dict.fromkeys(zones, 0)  # ... of those, samples with the robot driving
         self.closest = dict.fromkeys(zones, math.inf)
 
-    def sample(self, pose, people: np.ndarray) -> None:
+    def sample(self, pose, people: np.ndarray, driving: bool = False) -> None:
+        """One instant: the robot's pose, every person (N, 5), and whether the robot drives (faster
+        than MOVING): inside a zone standing, someone came to it; driving, it may have gone there."""
         xy = np.asarray(pose[:2], np.float64)
         if self.last is not None:
             self.path_length += float(np.hypot(*(xy - self.last)))
@@ -238,11 +241,13 @@ class Trace:
             nearest = float(d.min()) if len(d) else math.inf
             self.closest[name] = min(self.closest[name], nearest)
             self.inside[name] += nearest < self.radius[name]
+            self.inside_driving[name] += nearest < self.radius[name] and driving
 
     def result(self) -> dict:
         n = max(self.samples, 1)
         return {"path_length": self.path_length, "person_clearance": _finite_or_none(self.person_clearance),
-                "zones": {name: {"inside": self.inside[name] / n, "closest": _finite_or_none(self.closest[name])}
+                "zones": {name: {"inside": self.inside[name] / n, "inside_driving": self.inside_driving[name] / n,
+                                 "closest": _finite_or_none(self.closest[name])}
                           for name in self.zones}}
 
 
@@ -322,7 +327,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
             driving = abs(sim.robot_velocity[0]) > MOVING  # before the step: a hit stops the robot
             hits = sim.step(out.cmd.v, out.cmd.w)
             moving_hits += len(hits) if driving else 0
-            trace.sample(sim.robot_pose, sim.people())
+            trace.sample(sim.robot_pose, sim.people(), abs(sim.robot_velocity[0]) > MOVING)
     kinds = defaultdict(int)
     for e in sim.events:
         kinds[e["what"]] += 1
