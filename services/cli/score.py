@@ -16,8 +16,9 @@ node reads. This command puts the two side by side, for each task nlp started:
   on the static map, as `eval-nav`'s oracle sends them), how many it placed within 0.5 m, one to one
   (recall), how many of its objects within 5 m lie within 0.5 m of a true one, seen by that measure
   or not (precision: a person half in view, or seen over a low table, is one; a zone round nobody is
-  not), how many were a second grounding of one object, how far off the found ones were (the published track, which the costmap draws), and its
-  latency from the camera frame to the grounding on the network.
+  not), how many were a second grounding of one object, how far off the found ones were (the
+  published track, which the costmap draws), and its latency from the camera frame to the grounding
+  on the network.
 
     snhi score logs/latest/all.mcap              # a table per task
     snhi score run.mcap --json > score.json      # the same as JSON
@@ -165,7 +166,7 @@ def task_windows(log: Log) -> list[dict]:
     return ordered
 
 
-def score_task(log: Log, world: World, w: dict, robot_radius: float) -> dict:
+def score_task(log: Log, truth: Truth, world: World, w: dict, robot_radius: float) -> dict:
     task: m.Task = w["last"]
     t0, t1 = w["start"], w["end"]
     radius = {c.label: c.radius for c in task.constraints if c.label}
@@ -178,15 +179,15 @@ def score_task(log: Log, world: World, w: dict, robot_radius: float) -> dict:
         k = bisect_left(odom_t, t) - 1
         return k >= 0 and abs(odom[k].msg.v) > MOVING
 
-    truth = log.between(keys.SIM_TRUTH, t0, t1)
-    for r in truth:
+    samples = log.between(keys.SIM_TRUTH, t0, t1)
+    for r in samples:
         trace.sample(r.msg.robot_pose, r.msg.people, driving_at(r.t))
 
     hits = log.between(keys.SIM_COLLISION, t0, t1)
     by_kind: dict[str, int] = defaultdict(int)
     for r in hits:
         by_kind[r.msg.what] += 1
-    end_pose = truth[-1].msg.robot_pose if truth else None
+    end_pose = samples[-1].msg.robot_pose if samples else None
     traced = trace.result()
     return {
         "task_id": task.task_id, "instruction": w["first"].instruction, "goal": task.goal_place,
@@ -197,16 +198,15 @@ def score_task(log: Log, world: World, w: dict, robot_radius: float) -> dict:
         "collisions": len(hits), "collisions_by_kind": dict(by_kind),
         "collisions_moving": sum(driving_at(r.t) for r in hits),
         "person_clearance": traced["person_clearance"],
-        "zones": traced["zones"], "truth_samples": len(truth),
-        "perception": score_perception(log, world, task, t0, t1) if radius else None,
+        "zones": traced["zones"], "truth_samples": len(samples),
+        "perception": score_perception(log, truth, world, task, t0, t1) if radius else None,
     }
 
 
-def score_perception(log: Log, world: World, task: m.Task, t0: float, t1: float) -> dict:
+def score_perception(log: Log, truth: Truth, world: World, task: m.Task, t0: float, t1: float) -> dict:
     """How perception's groundings of the task's labels compare with what was there to see."""
     labels = {c.label for c in task.constraints if c.label}
-    truth = Truth(log[keys.SIM_TRUTH])
-    frames: dict[float, dict] = {}  # frame stamp -> {track id: object}, and when it was published
+    frames: dict[float, dict] = {}  # frame stamp -> {(label, track id): object}, and when it was published
     for topic in (keys.CONSTRAINTS, keys.DETECTIONS):
         for r in log.between(topic, t0, t1):
             if r.msg.task_id != task.task_id:
@@ -267,12 +267,12 @@ def _matches(truths: list[Thing], objects: list[m.GroundedObject]) -> list[tuple
 def score_log(path: str, world: str | None = None, robot: str | None = None) -> dict:
     log = read_log(path, robot)
     name = world or simulated_world(log)
-    if name is None:
-        raise ValueError(f"{path}: no simulator status says which world ran; give --world")
     if not log[keys.SIM_TRUTH]:
         raise ValueError(f"{path}: no sim/truth in the log: it was not recorded with the simulator running")
-    w = load_world(name)
-    tasks = [score_task(log, w, win, RobotConfig().radius) for win in task_windows(log)]
+    if name is None:
+        raise ValueError(f"{path}: neither the simulator's truth nor its status says which world ran; give --world")
+    w, truth = load_world(name), Truth(log[keys.SIM_TRUTH])  # the truth interpolated, built once for every task
+    tasks = [score_task(log, truth, w, win, RobotConfig().radius) for win in task_windows(log)]
     return {"file": str(path), "robot": log.robot, "world": name, "undecodable": log.undecodable,
             "truncated": log.truncated, "tasks": tasks, "all": pooled(tasks)}
 

@@ -57,6 +57,7 @@ from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
+from shared.images import decode_rgbd, encode_rgbd
 from shared.policy import Policy
 from shared.world import OccupancyMap, World, load_world
 
@@ -186,8 +187,6 @@ class DetectorPerception:
         self.frames = 0
 
     def poll(self, now: float, pose, people) -> m.GroundedObjects | None:
-        from shared.images import decode_rgbd, encode_rgbd
-
         if not self.task.constraints or (self.next_time is not None and now < self.next_time - self.period / 4):
             return None
         self.next_time = (now if self.next_time is None else max(now, self.next_time)) + self.period
