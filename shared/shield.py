@@ -103,6 +103,8 @@ class _Tracks:
         self.age = np.zeros(0, np.int64)
         self.unseen = np.zeros(0)
         self.walked = np.zeros(0, bool)  # has moved at min_speed or more since it was settled
+        self.ids = np.zeros(0, np.int64)  # each track's own number, never reused (the navigator names tracks by it)
+        self.next_id = 0
         self.hist = np.zeros((0, history, 2))  # each track's last positions, oldest first (for a forecaster)
 
 
@@ -208,7 +210,7 @@ class LaserShield:
         match = remap[match]
         hist = np.concatenate([t.hist[:, 1:], t.pos[:, None]], 1)
         t.pos, t.vel, t.radius, t.age, t.unseen = t.pos[keep], t.vel[keep], t.radius[keep], t.age[keep], t.unseen[keep]
-        t.walked = t.walked[keep]
+        t.walked, t.ids = t.walked[keep], t.ids[keep]
         new = np.nonzero(match < 0)[0]
         t.hist = np.concatenate([hist[keep], np.repeat(z[new, None], self.history, 1)])
         match[new] = len(t.pos) + np.arange(len(new))
@@ -218,7 +220,16 @@ class LaserShield:
         t.age = np.concatenate([t.age, np.ones(len(new), np.int64)])
         t.unseen = np.concatenate([t.unseen, np.zeros(len(new))])
         t.walked = np.concatenate([t.walked, np.zeros(len(new), bool)])
+        t.ids = np.concatenate([t.ids, t.next_id + np.arange(len(new))])
+        t.next_id += len(new)
         return match
+
+    def settled(self, i: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Robot i's tracks that have lasted `min_age` scans: (ids (K,), positions (K, 2) and
+        velocities (K, 2) in its odometry frame, whether each has walked (K,))."""
+        t = self.tracks[i]
+        ok = t.age >= self.cfg.min_age
+        return t.ids[ok], t.pos[ok], t.vel[ok], t.walked[ok]
 
     # -- control -----------------------------------------------------------------------------
     def _rollout(self, cands: np.ndarray, vel: np.ndarray) -> np.ndarray:

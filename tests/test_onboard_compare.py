@@ -132,6 +132,8 @@ def test_cli_writes_tables_and_json(tmp_path, capsys):
     rows = {r["setting"]: r for r in out["summary"]}
     assert rows["none"]["runs"] == 1 and 0 <= rows["person"]["arrived_pct"] <= 100
     assert "inside_pct[person]" in rows["none"]  # the unconstrained runs are measured against the zone too
+    carried = [r["laser_zones"] for r in out["runs"]]
+    assert carried[0] == {"cycles": 0, "on_a_person": 0} and 0 <= carried[1]["on_a_person"] <= carried[1]["cycles"]
     text = md.read_text()
     assert "| pursuit | person |" in text and "| lab | pursuit | none |" in text
     assert text.strip() in capsys.readouterr().out

@@ -1,6 +1,7 @@
 """core.step driving the simulator, and the task life cycle (idle, arrived, blocked, failed)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -167,6 +168,96 @@ def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round
         angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
         ranges=np.full(512, 6.0, np.float32), stamp=t)))
     assert st.observed_stamp == t and not st.controller.shield.all_round
+
+
+def watch(st, robot, people_at, grounded_at, seconds, t0=0.0):
+    """Feed the navigator `seconds` of scans at 10 Hz from a robot standing at `robot` (front laser
+    only), with the circles (x, y, r) people_at(t) gives, and perception's word grounded_at(t): the
+    person objects (x, y) it saw in that frame (none: it saw nobody)."""
+    from services.sim.laser import Laser, LaserConfig
+
+    laser = Laser(LaserConfig())
+    out = None
+    for k in range(int(round(seconds * 10))):
+        t = t0 + 0.1 * k
+        scan = m.LaserScan(angle_min=laser.config.angle_min, angle_increment=laser.config.angle_increment,
+                           range_max=6.0, ranges=laser.scan(robot, np.zeros((0, 4)), np.array(people_at(t))),
+                           stamp=t)
+        objects = [m.GroundedObject(constraint_id=0, label="person", x=x, y=y, radius=0.8, confidence=0.9,
+                                    track_id=j) for j, (x, y) in enumerate(grounded_at(t))]
+        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t),
+                                            constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
+                                                                          objects=objects)))
+        assert not out.rejected
+        st, out = core.step(st, core.Inputs(now=t, tick=True))
+    return st, out
+
+
+@pytest.mark.parametrize("laser_zones", [True, False])
+def test_a_person_the_camera_saw_keeps_a_zone_once_out_of_its_view(campus, laser_zones):
+    """Perception grounds a person standing to the robot's left for half a second (the robot looked
+    their way); then it sees nobody. The laser's track, named by that grounding, keeps the zone long
+    after the camera's would be forgotten (3 s), and moves it with them. A second person the camera
+    never saw gets none, and neither does the fire hydrant on the map that a misplaced grounding lay
+    near."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit", laser_zones=laser_zones))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
+    robot = (23.8, 22.3, math.pi / 2)  # facing +y: the hydrant 2 m ahead, at (23.8, 24.3)
+
+    def people(t):  # the one named steps away after 4 s, too slowly to count as walking (0.3 m/s)
+        named = (22.3 - 0.2 * max(t - 4.0, 0.0), 23.0, 0.22)
+        return [named, (25.3, 22.8, 0.22), (23.8, 24.3, 0.15)]
+
+    def camera(t):
+        return [(22.3, 23.0), (23.8, 24.0)] if t < 0.5 else []
+
+    st, out = watch(st, robot, people, camera, seconds=7.0)
+    zones = st.costmap.layer("constraints").active()
+    if not laser_zones:
+        assert zones == [] and st.laser_discs == []
+        return
+    assert len(zones) == 1, zones
+    (x, y, a), (d,) = zones[0], st.laser_discs
+    assert math.dist((x, y), (22.3 - 0.2 * 2.9, 23.0)) < 0.2 and a == 0.8
+    assert d.label == "person" and d.key[0] == 0 and str(d.key[1]).startswith("laser/")
+    # a new task forgets every name: the camera has not grounded anyone for it
+    st, _ = core.step(st, core.Inputs(now=7.0, task=m.Task(task_id="t2", revision=1, goal_place="p",
+                                                            goal_xy=[23.8, 20.0], constraints=[PERSON])))
+    st, _ = watch(st, robot, people, lambda t: [], seconds=0.5, t0=7.1)
+    assert st.track_names == {} and st.laser_discs == []
+
+
+def test_a_grounding_next_to_a_mapped_post_names_no_track(campus):
+    """The laser's only track is the fire hydrant on the static map; a person grounded 0.3 m from it
+    (perception placed someone badly) makes no laser zone round the hydrant."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
+    st, _ = watch(st, (23.8, 22.3, math.pi / 2), lambda t: [(23.8, 24.3, 0.15)], lambda t: [(23.8, 24.0)],
+                  seconds=1.0)
+    assert st.laser_discs == [] and st.track_names == {}
+    assert len(st.controller.shield.settled()[0]) == 1  # the laser does track it
+
+
+@pytest.mark.parametrize("label", ["person", "chair"])
+def test_someone_walking_past_the_robot_has_a_zone_under_keep_away_from_people(campus, label):
+    """A person walks past the robot's right side, where the camera does not look; another stands
+    still on its left. Under "keep away from people" the laser's walker gets a zone, which moves with
+    them; the one standing does not (the laser cannot tell a person standing from a post). Under a
+    chair constraint a walker is no chair."""
+    constraint = m.Constraint(id=0, phrase=f"avoid the {label}s", object=f"{label}s", label=label, radius=0.8)
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [constraint])))
+    robot = (23.8, 22.3, math.pi / 2)
+    st, out = watch(st, robot, lambda t: [(25.3, 21.8 + 1.0 * t, 0.22), (22.2, 22.6, 0.22)], lambda t: [],
+                    seconds=2.0)
+    zones = st.costmap.layer("constraints").active()
+    if label == "chair":
+        assert zones == []
+        return
+    assert len(zones) == 1, zones
+    x, y, a = zones[0]
+    assert math.dist((x, y), (25.3, 21.8 + 1.9)) < 0.3 and a == 0.8
+    assert st.laser_discs[0].vy > 0.7  # drawn ahead along their walk, as a camera zone is
 
 
 def _scan(ranges, t):
@@ -422,6 +513,56 @@ def test_replanning_again_and_again_is_not_progress(campus):
         modes.append(st.mode)
     assert st.plans["blocked"] >= 3
     assert m.State.BLOCKED in modes
+
+
+@pytest.mark.parametrize("controller", ["policy", "pursuit"])
+def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, controller):
+    """Someone stands 0.2 m past the goal, 2 m ahead: the robot drives up to their zone, waits at its
+    edge for zone_goal_wait, and says it arrived as near as its constraints allow (pursuit never
+    inside the zone)."""
+    from services.onboard.control import POLICY_PATH
+
+    if controller == "policy" and not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))  # start (24.0, 13.8), yaw 0
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller=controller))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [PERSON])))
+    stander = m.GroundedObject(constraint_id=0, label="person", x=26.2, y=13.8, radius=0.8, confidence=0.9,
+                               track_id=1)
+    arrived_at = None
+    for k in range(150):
+        st, out = _constraint_cycle(st, sim, 0.1 * k, [stander])
+        if controller == "pursuit":  # the policy circles its waypoint at the zone's edge, dipping 0.17 m in
+            assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.05
+        if st.mode == m.State.ARRIVED:
+            arrived_at = 0.1 * k
+            break
+        assert st.near_since is None or 0.1 * k - st.near_since < 1.0  # zone_goal_wait
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert arrived_at is not None, st.reason
+    assert st.reason == f"{core.NEAR_GOAL}: the goal is inside a zone round a person"
+    assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.8 + 0.2 + 0.3
+
+
+def test_a_goal_a_zone_covers_only_for_a_moment_is_still_reached(campus):
+    """The person over the goal steps aside before the robot has waited out zone_goal_wait: it
+    drives on to the goal itself."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [PERSON])))
+    passer = m.GroundedObject(constraint_id=0, label="person", x=26.2, y=13.8, radius=0.8, confidence=0.9,
+                              track_id=1)
+    aside = replace(passer, y=15.6)
+    stepped = False
+    for k in range(300):
+        stepped = stepped or st.near_since is not None
+        st, out = _constraint_cycle(st, sim, 0.1 * k, [aside if stepped else passer])
+        if st.mode == m.State.ARRIVED:
+            break
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert stepped and st.mode == m.State.ARRIVED and st.reason == "within 0.3 m of the goal"
 
 
 def test_a_robot_inside_a_constraint_zone_drives_out(campus):

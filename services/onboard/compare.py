@@ -17,7 +17,8 @@ measures what the navigator makes of correct groundings. With `none` the task ha
 and nothing is sent.
 
 Per (controller, setting), over routes x seeds, and again per world:
-  arrived % (within the navigator's arrive tolerance before `--max-seconds`); collisions (count, %
+  arrived % (within the navigator's arrive tolerance before `--max-seconds`, or (in brackets) as near
+  as the constraints allow, the goal lying in a zone: core.NavConfig.zone_goal_wait); collisions (count, %
   of runs with any, [how many began while the robot was moving]); % of runs that stalled (the
   navigator's BLOCKED state: no progress for 20 s); global plans per run; mean time and path length
   (integrated robot motion) over arrived runs; the closest edge-to-edge approach to any person
@@ -25,7 +26,9 @@ Per (controller, setting), over routes x seeds, and again per world:
   of the constrained settings (in every row, so the unconstrained runs show what the constraint
   changes): the % of time the robot centre is inside a zone (a disc of radius a around the centre
   of a ground-truth object of those labels: a "violation"; time-weighted over runs) and the mean
-  over runs of the closest approach of the robot centre to such an object's centre.
+  over runs of the closest approach of the robot centre to such an object's centre; and the share of
+  the zones the navigator carried on laser tracks (core.NavConfig.laser_zones), cycle by cycle, that
+  were within 0.5 m of a true person.
 A second table compares time and path length per setting on the same cases only (the (world, place,
 seed) triples that arrived under every setting), which is the paper's comparison.
 
@@ -70,6 +73,7 @@ VIEW_RANGE = 5.0  # m
 VIEW_HALF_ANGLE = math.radians(CameraConfig().hfov_deg / 2)  # the simulator's camera, as perception sees
 STATIC_TRACK_BASE = 1000  # static objects' track ids: 1000 + their index in world.objects
 MOVING = 0.05  # m/s: a collision that begins while the robot drives faster is (also) the robot's doing
+LASER_ZONE_GATE = 0.5  # m: a zone the laser carries is round a person if its centre is this near one
 
 
 # -- constraint settings and tasks --------------------------------------------------------------
@@ -281,10 +285,10 @@ def make_controller(kind: str, policy: Policy | None):
 
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
                 zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None,
-                segmenter=None) -> dict:
+                segmenter=None, laser_zones: bool = True) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record. With a
     segmenter, the constraints are grounded by the perception pipeline on rendered frames instead of
-    the oracle."""
+    the oracle. laser_zones: the navigator's zones round the laser's tracks (NavConfig.laser_zones)."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
     laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
@@ -292,7 +296,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     camera = segmenter is not None and bool(labels)
     sim = Simulation(world, ep.seed, SimConfig(camera_enabled=camera, laser=laser))
     zones = zones if zones is not None else ({ep.setting: labels} if labels else {})
-    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller), controller=controller)
+    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller, laser_zones=laser_zones), controller=controller)
     goal = world.semantic[ep.place].xy
     task = make_task(ep.place, goal, labels, radius)
     eye = DetectorPerception(sim, task, segmenter) if camera else OraclePerception(world, task)
@@ -305,6 +309,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
     sent = [0, 0]  # constraints messages, objects in them
+    carried = [0, 0]  # the navigator's zones round laser tracks (NavConfig.laser_zones), those round a true person
     moving_hits = 0  # collisions that began while the robot drove (not a person walking into it standing)
     while sim.time < max_seconds - 1e-9 and st.mode not in (m.State.ARRIVED, m.State.FAILED):
         t, (x, y, yaw), (v, w) = sim.time, sim.robot_pose, sim.robot_velocity
@@ -322,6 +327,11 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
         st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         modes[st.mode.value] += SIM_STEPS_PER_TICK * sim.config.dt
+        if st.laser_discs:
+            people = sim.people()
+            carried[0] += len(st.laser_discs)
+            carried[1] += sum(bool(len(people)) and bool(np.hypot(*(people[:, :2] - (d.x, d.y)).T).min()
+                                                         < LASER_ZONE_GATE) for d in st.laser_discs)
         for _ in range(SIM_STEPS_PER_TICK):
             driving = abs(sim.robot_velocity[0]) > MOVING  # before the step: a hit stops the robot
             hits = sim.step(out.cmd.v, out.cmd.w)
@@ -334,7 +344,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
             "time": round(sim.time, 6), "collisions": sim.collisions, "collisions_by_kind": dict(kinds),
             "collisions_moving": moving_hits,
             "left": math.dist(sim.robot_pose[:2], goal), "seconds_in": {k: round(v, 6) for k, v in modes.items()},
-            "plans": dict(st.plans), "grounded": {"messages": sent[0], "objects": sent[1]}, **trace.result()}
+            "plans": dict(st.plans), "grounded": {"messages": sent[0], "objects": sent[1]},
+            "laser_zones": {"cycles": carried[0], "on_a_person": carried[1]}, **trace.result()}
 
 
 # -- aggregation and tables ----------------------------------------------------------------------
@@ -348,6 +359,7 @@ def _mean(values) -> float | None:
 def summarise(runs: list[dict], zones) -> dict:
     arrived = [r for r in runs if r["arrived"]]
     row = {"runs": len(runs), "arrived_pct": 100.0 * len(arrived) / len(runs),
+           "near_pct": 100.0 * sum(r["reason"].startswith(core.NEAR_GOAL) for r in arrived) / len(runs),
            "collisions": sum(r["collisions"] for r in runs),
            "collisions_moving": sum(r["collisions_moving"] for r in runs),
            "collided_pct": 100.0 * sum(r["collisions"] > 0 for r in runs) / len(runs),
@@ -357,6 +369,8 @@ def summarise(runs: list[dict], zones) -> dict:
                                        default=None),
            "stalled_pct": 100.0 * sum(r["seconds_in"].get("blocked", 0) > 0 for r in runs) / len(runs),
            "mean_plans": _mean(sum(r["plans"].values()) for r in runs)}
+    carried = [sum(r["laser_zones"][k] for r in runs) for k in ("cycles", "on_a_person")]
+    row["laser_zones_on_people_pct"] = 100.0 * carried[1] / carried[0] if carried[0] else None
     weights = [r["time"] for r in runs]  # the zone time fraction, weighted by each run's length
     for name in zones:
         inside = [r["zones"][name]["inside"] for r in runs]
@@ -406,19 +420,22 @@ def _fmt(v, digits: int = 1) -> str:
 
 
 def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
-    head = [*keys, "runs", "arrived %", "collisions (runs %) [robot moving]", "stalled runs %", "plans / run",
-            "time s", "path m", "person clearance m: mean (min)"]
+    head = [*keys, "runs", "arrived % (at a zone's edge)", "collisions (runs %) [robot moving]", "stalled runs %",
+            "plans / run", "time s", "path m", "person clearance m: mean (min)"]
     for name in zones:
         head += [f"in {name} zone % time", f"closest to {name} m"]
+    head += ["laser zones round a person %"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         collisions = f"{r['collisions']} ({_fmt(r['collided_pct'], 0)}) [{r['collisions_moving']}]"
         clearance = f"{_fmt(r['mean_person_clearance'], 2)} ({_fmt(r['min_person_clearance'], 2)})"
-        cells = [*(str(r[k]) for k in keys), str(r["runs"]), _fmt(r["arrived_pct"], 0), collisions,
+        arrived = f"{_fmt(r['arrived_pct'], 0)} ({_fmt(r['near_pct'], 0)})"
+        cells = [*(str(r[k]) for k in keys), str(r["runs"]), arrived, collisions,
                  _fmt(r["stalled_pct"], 0), _fmt(r["mean_plans"]), _fmt(r["mean_time"]), _fmt(r["mean_path"]),
                  clearance]
         for name in zones:
             cells += [_fmt(r[f"inside_pct[{name}]"], 2), _fmt(r[f"closest[{name}]"], 2)]
+        cells += [_fmt(r["laser_zones_on_people_pct"])]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -437,7 +454,8 @@ def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
 
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
-             radius: float = 0.8, policy: Policy | None = None, segmenter=None, log=None) -> dict:
+             radius: float = 0.8, policy: Policy | None = None, segmenter=None, laser_zones: bool = True,
+             log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
@@ -446,7 +464,7 @@ def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_
             t0 = time.perf_counter()
             ep = Episode(name, place, seed, controller, setting)
             r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy,
-                            segmenter=segmenter)
+                            segmenter=segmenter, laser_zones=laser_zones)
             runs.append(r)
             if log:
                 print(f"{name}/{place} seed {seed} {controller} {setting}: {r['final']} {r['time']:.1f} s, "
@@ -481,6 +499,8 @@ def main(argv=None) -> int:
     p.add_argument("--perception", choices=["oracle", "light"], default="oracle",
                    help="who grounds the constraints: the oracle stand-in (default), or the perception pipeline "
                         "with the light Mask R-CNN on rendered camera frames (slow: about 0.1 s a frame)")
+    p.add_argument("--no-laser-zones", dest="laser_zones", action="store_false",
+                   help="zones only round what perception grounds, not carried on by the laser's tracks")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -503,11 +523,13 @@ def main(argv=None) -> int:
         segmenter = load_segmenter("light", threads=1)
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
-                      radius=args.radius, policy=policy, segmenter=segmenter, log=sys.stderr)
+                      radius=args.radius, policy=policy, segmenter=segmenter,
+                      laser_zones=args.laser_zones, log=sys.stderr)
     header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
               f"{len(args.controllers)} controllers x {len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
-              + f"; perception {args.perception}; {time.perf_counter() - t0:.0f} s wall")
+              + f"; perception {args.perception}" + ("" if args.laser_zones else ", no laser zones")
+              + f"; {time.perf_counter() - t0:.0f} s wall")
     text = report(result, header)
     print(text)
     if args.markdown:

@@ -30,6 +30,7 @@ from shared import messages as m
 from shared.world import OccupancyMap
 
 NODE = "onboard"
+NEAR_GOAL = "as near as the constraints allow"  # the reason's start where the goal lay in a zone (NavConfig.zone_goal_wait)
 
 
 @dataclass
@@ -43,6 +44,10 @@ class NavConfig:
     astar_weight: float = 3.0  # how much inflation cost A* pays (0: shortest path)
     astar_downsample: int = 2  # A* runs on 0.1 m cells (max-pooled): fast enough in Python
     arrive_tolerance: float = 0.3  # m
+    # A goal inside a constraint zone (people standing about it) cannot be reached while keeping
+    # away: having waited this long outside the zones over the goal, within their radius +
+    # arrive_tolerance of it, the robot has arrived as near as its constraints allow.
+    zone_goal_wait: float = 1.0  # s
     stray_distance: float = 1.0  # m from the global path: re-plan
     replan_interval: float = 2.0  # s: at most one re-plan (stray / blocked) this often
     progress_distance: float = 0.25  # m of remaining path that counts as progress
@@ -53,6 +58,15 @@ class NavConfig:
     # ... except these labels' objects: a person standing now walks on later, so the route goes past
     # their zones and the local plan waits at the edge; only the re-plan after "blocked" avoids them
     global_skip_labels: tuple[str, ...] = ("person",)
+    # Zones the laser carries on where the camera (60 degrees) does not look: a track of the
+    # controller's laser shield (all round with a rear laser) is named by the constraint object the
+    # camera grounded on it, and keeps that object's zone while it is tracked; one that walks is a
+    # person. Without this, most of the time spent in people's zones was with people beside or
+    # behind the robot (thirty-first session, docs/system_eval.md).
+    laser_zones: bool = True
+    handoff_gate: float = 0.5  # m from a camera object (at its frame's time) to the track it names
+    walkers_label: str | None = "person"  # what a track that walked is taken for (None: only named tracks)
+    map_clearance: float = 0.1  # m: a track centred nearer than this to the static map is part of it
 
 
 @dataclass
@@ -105,9 +119,12 @@ class State:
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
+    track_names: dict = field(default_factory=dict)  # laser track id -> id of the constraint whose object it is
+    laser_discs: list = field(default_factory=list)  # this cycle's zones round the named laser tracks
     constraints_stamp: float | None = None
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
+    near_since: float | None = None  # since when the robot has waited at the edge of a zone over the goal
     progress_time: float = 0.0
     blocked_since: float = 0.0
     sent_status: tuple | None = None
@@ -144,6 +161,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.discs, s.constraints_stamp, s.task_since = {}, None, now
+        s.track_names, s.laser_discs = {}, []
     elif {c.id for c in task.constraints} != {c.id for c in s.task.constraints}:
         s.task_since = now  # constraints said in a follow-up: perception's silence counts from now
     s.task = task
@@ -151,7 +169,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
         return None
     if s.plan_for != (task.task_id, task.revision):
-        s.mode, s.reason, s.need_plan = m.State.PLANNING, "new task revision", True
+        s.mode, s.reason, s.need_plan, s.near_since = m.State.PLANNING, "new task revision", True, None
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
     return None
 
@@ -232,7 +250,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
-        layer.set(list(s.discs.values()), now, s.constraints_stamp)
+        layer.set(list(s.discs.values()) + s.laser_discs, now, s.constraints_stamp)
         seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
                           standoff=getattr(s.controller, "zone_standoff", 0.0))
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
@@ -291,6 +309,56 @@ def _feed_shield(s: State) -> None:
 
 
 # -- the control cycle ---------------------------------------------------------------------------
+
+
+def _laser_zones(s: State, now: float) -> list[Disc]:
+    """Zones round the laser tracks that are constraint objects (`NavConfig.laser_zones`). A
+    track is named once: by the nearest object of perception's newest frame within the hand-off gate,
+    or, if it walks, by the constraint on `walkers_label`. Its zone follows it while the shield
+    tracks it, in view of the camera or not."""
+    cfg, shield = s.config, getattr(s.controller, "shield", None)
+    if not (cfg.laser_zones and shield is not None and s.task is not None and s.task.constraints):
+        return []
+    ids, pos, vel, walked = shield.settled()
+    s.track_names = {i: c for i, c in s.track_names.items() if i in ids}  # a lost track is never seen again
+    off_map = s.planner.map.is_free(pos, cfg.map_clearance)  # a mapped pole or table leg is no one
+    ids, pos, vel, walked = ids[off_map], pos[off_map], vel[off_map], walked[off_map]
+    if not len(ids):
+        return []
+    constraints = {c.id: c for c in s.task.constraints}
+    fresh = [d for d in s.discs.values() if d.stamp == s.constraints_stamp]
+    for d in fresh:
+        back = pos - vel * max(now - d.stamp, 0.0)  # where each track was when the camera saw the object
+        gap = np.hypot(back[:, 0] - d.x, back[:, 1] - d.y)
+        k = int(np.argmin(gap))
+        if gap[k] <= cfg.handoff_gate:
+            s.track_names.setdefault(int(ids[k]), d.key[0])
+    walker = next((c.id for c in s.task.constraints if c.label == cfg.walkers_label), None)
+    if walker is not None:
+        for i in ids[walked]:
+            s.track_names.setdefault(int(i), walker)
+    zones = []
+    for i, (x, y), (vx, vy) in zip(ids, pos, vel):
+        c = constraints.get(s.track_names.get(int(i)))
+        if c is not None:
+            zones.append(Disc(float(x), float(y), c.radius, now, float(vx), float(vy), c.label,
+                              (c.id, f"laser/{i}")))
+    return zones
+
+
+def _waited_by_a_zone_over_the_goal(s: State, pose, now: float) -> str | None:
+    """The label of a zone over the goal, once the robot has waited `zone_goal_wait` near the goal
+    and outside every zone (`NavConfig.zone_goal_wait`); None until then."""
+    layer = s.costmap.layer("constraints")
+    live = layer.live() if layer is not None else []
+    over = [(d, x, y) for d, x, y in live if math.dist(s.goal, (x, y)) < d.radius]
+    outside = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in over)  # others may walk up to it
+    near = over and math.dist(pose[:2], s.goal) <= max(d.radius for d, _, _ in over) + s.config.arrive_tolerance
+    if not (near and outside):
+        s.near_since = None
+        return None
+    s.near_since = now if s.near_since is None else s.near_since
+    return over[0][0].label if now - s.near_since >= s.config.zone_goal_wait else None
 
 
 def _status(s: State, now: float) -> m.Status | None:
@@ -383,7 +451,8 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     layer = s.costmap.layer("constraints")
     if layer is not None:
         _forget_old_discs(s, now)
-        layer.set(list(s.discs.values()), now, s.constraints_stamp)
+        s.laser_discs = _laser_zones(s, now)
+        layer.set(list(s.discs.values()) + s.laser_discs, now, s.constraints_stamp)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
     if obstacles is not None and scan is not None:
@@ -404,6 +473,10 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
 
     if math.hypot(pose[0] - s.goal[0], pose[1] - s.goal[1]) <= cfg.arrive_tolerance:
         s.mode, s.reason = m.State.ARRIVED, f"within {cfg.arrive_tolerance} m of the goal"
+        return 0.0, 0.0
+    if (label := _waited_by_a_zone_over_the_goal(s, pose, now)) is not None:
+        s.mode = m.State.ARRIVED
+        s.reason = f"{NEAR_GOAL}: the goal is inside a zone round a {label}"
         return 0.0, 0.0
 
     s.path_index = planning.project(s.path, pose[:2], s.path_index, window=int(3.0 / cfg.planner.spacing))

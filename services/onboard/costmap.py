@@ -186,17 +186,20 @@ class ConstraintLayer(Layer):
         self.now, self.newest = now, newest
         self.discs = discs
 
-    def active(self, max_speed: float | None = None, skip_labels=()) -> list[tuple[float, float, float]]:
-        """(x, y, a) of the live discs at `now`, moved along their velocity (people walk); with
-        max_speed, only the objects moving slower than that; none of the labels in skip_labels."""
+    def live(self) -> list[tuple[Disc, float, float]]:
+        """Each disc not forgotten at `now`, with where it is now: moved along its velocity (people walk)."""
         out = []
         for d in self.discs:
-            if forgotten(d, self.now, self.newest, self.timeout, self.hold) or d.label in skip_labels \
-                    or (max_speed is not None and math.hypot(d.vx, d.vy) > max_speed):
-                continue
-            dt = min(max(self.now - d.stamp, 0.0), self.extrapolate_s)
-            out.append((d.x + d.vx * dt, d.y + d.vy * dt, d.radius))
+            if not forgotten(d, self.now, self.newest, self.timeout, self.hold):
+                dt = min(max(self.now - d.stamp, 0.0), self.extrapolate_s)
+                out.append((d, d.x + d.vx * dt, d.y + d.vy * dt))
         return out
+
+    def active(self, max_speed: float | None = None, skip_labels=()) -> list[tuple[float, float, float]]:
+        """(x, y, a) of the live discs; with max_speed, only the objects moving slower than that; none
+        of the labels in skip_labels."""
+        return [(x, y, d.radius) for d, x, y in self.live() if d.label not in skip_labels
+                and (max_speed is None or math.hypot(d.vx, d.vy) <= max_speed)]
 
     def update_bounds(self, pose, bounds):
         for x, y, a in self.active():
