@@ -529,9 +529,10 @@ def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, cont
     st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [PERSON])))
     stander = m.GroundedObject(constraint_id=0, label="person", x=26.2, y=13.8, radius=0.8, confidence=0.9,
                                track_id=1)
-    arrived_at = None
+    arrived_at, reasons = None, set()
     for k in range(150):
         st, out = _constraint_cycle(st, sim, 0.1 * k, [stander])
+        reasons |= {out.status.reason} if out.status else set()
         if controller == "pursuit":  # the policy circles its waypoint at the zone's edge, dipping 0.17 m in
             assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.05
         if st.mode == m.State.ARRIVED:
@@ -542,6 +543,7 @@ def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, cont
         sim.step(out.cmd.v, out.cmd.w)
     assert arrived_at is not None, st.reason
     assert st.reason == f"{core.NEAR_GOAL}: the goal is inside a zone round a person"
+    assert "the goal is inside a zone round a person" in reasons  # said while it waited
     assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.8 + 0.2 + 0.3
 
 

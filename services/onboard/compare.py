@@ -296,7 +296,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     camera = segmenter is not None and bool(labels)
     sim = Simulation(world, ep.seed, SimConfig(camera_enabled=camera, laser=laser))
     zones = zones if zones is not None else ({ep.setting: labels} if labels else {})
-    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller, laser_zones=laser_zones), controller=controller)
+    st = core.make_state(world.static_occupancy, core.NavConfig(controller=ep.controller, laser_zones=laser_zones),
+                         controller=controller)
     goal = world.semantic[ep.place].xy
     task = make_task(ep.place, goal, labels, radius)
     eye = DetectorPerception(sim, task, segmenter) if camera else OraclePerception(world, task)

@@ -30,7 +30,7 @@ from shared import messages as m
 from shared.world import OccupancyMap
 
 NODE = "onboard"
-NEAR_GOAL = "as near as the constraints allow"  # the reason's start where the goal lay in a zone (NavConfig.zone_goal_wait)
+NEAR_GOAL = "as near as the constraints allow"  # an arrival's reason where the goal lay in a zone (zone_goal_wait)
 
 
 @dataclass
@@ -120,6 +120,7 @@ class State:
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
     track_names: dict = field(default_factory=dict)  # laser track id -> id of the constraint whose object it is
+    names_of: object = None  # the shield whose tracks track_names names (a new one numbers its tracks afresh)
     laser_discs: list = field(default_factory=list)  # this cycle's zones round the named laser tracks
     constraints_stamp: float | None = None
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
@@ -319,6 +320,8 @@ def _laser_zones(s: State, now: float) -> list[Disc]:
     cfg, shield = s.config, getattr(s.controller, "shield", None)
     if not (cfg.laser_zones and shield is not None and s.task is not None and s.task.constraints):
         return []
+    if shield is not s.names_of:  # remade for another laser layout (a rear laser came or went)
+        s.track_names, s.names_of = {}, shield
     ids, pos, vel, walked = shield.settled()
     s.track_names = {i: c for i, c in s.track_names.items() if i in ids}  # a lost track is never seen again
     off_map = s.planner.map.is_free(pos, cfg.map_clearance)  # a mapped pole or table leg is no one
@@ -346,9 +349,9 @@ def _laser_zones(s: State, now: float) -> list[Disc]:
     return zones
 
 
-def _waited_by_a_zone_over_the_goal(s: State, pose, now: float) -> str | None:
-    """The label of a zone over the goal, once the robot has waited `zone_goal_wait` near the goal
-    and outside every zone (`NavConfig.zone_goal_wait`); None until then."""
+def _zone_over_the_goal(s: State, pose, now: float) -> tuple[str | None, bool]:
+    """The label of a zone over the goal (None: none is), and whether the robot has waited
+    `zone_goal_wait` near the goal and outside the zones over it."""
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
     over = [(d, x, y) for d, x, y in live if math.dist(s.goal, (x, y)) < d.radius]
@@ -356,9 +359,10 @@ def _waited_by_a_zone_over_the_goal(s: State, pose, now: float) -> str | None:
     near = over and math.dist(pose[:2], s.goal) <= max(d.radius for d, _, _ in over) + s.config.arrive_tolerance
     if not (near and outside):
         s.near_since = None
-        return None
-    s.near_since = now if s.near_since is None else s.near_since
-    return over[0][0].label if now - s.near_since >= s.config.zone_goal_wait else None
+    else:
+        s.near_since = now if s.near_since is None else s.near_since
+    waited = s.near_since is not None and now - s.near_since >= s.config.zone_goal_wait
+    return (over[0][0].label if over else None), waited
 
 
 def _status(s: State, now: float) -> m.Status | None:
@@ -474,9 +478,9 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     if math.hypot(pose[0] - s.goal[0], pose[1] - s.goal[1]) <= cfg.arrive_tolerance:
         s.mode, s.reason = m.State.ARRIVED, f"within {cfg.arrive_tolerance} m of the goal"
         return 0.0, 0.0
-    if (label := _waited_by_a_zone_over_the_goal(s, pose, now)) is not None:
-        s.mode = m.State.ARRIVED
-        s.reason = f"{NEAR_GOAL}: the goal is inside a zone round a {label}"
+    covered, waited = _zone_over_the_goal(s, pose, now)
+    if waited:
+        s.mode, s.reason = m.State.ARRIVED, f"{NEAR_GOAL}: the goal is inside a zone round a {covered}"
         return 0.0, 0.0
 
     s.path_index = planning.project(s.path, pose[:2], s.path_index, window=int(3.0 / cfg.planner.spacing))
@@ -520,7 +524,9 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
         s.mode, s.blocked_since = m.State.BLOCKED, now
         s.reason = f"no progress for {cfg.blocked_after:.0f} s" + (f" ({s.reason})" if s.reason else "")
         return 0.0, 0.0
-    s.reason = "" if reached else "local goal unreachable"
+    # what holds it back: a zone over the goal says more than the local goal A* cannot reach inside it
+    s.reason = (f"the goal is inside a zone round a {covered}" if covered
+                else "" if reached else "local goal unreachable")
     return v, w
 
 
