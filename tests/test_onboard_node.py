@@ -14,7 +14,7 @@ from shared.world import load_world
 
 def test_node_records_and_replays_to_the_same_commands(router, tmp_path):
     world = load_world("campus")
-    args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3)
+    args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3, laser_zones=True)
     record = tmp_path / "onboard.mcap"
     nav = router.node("onboard")
     writer = onboard_node.LogWriter(record)
@@ -76,7 +76,7 @@ def test_every_malformed_or_oversized_input_is_counted_also_on_keep_newest_keys(
     """Decoded on zenoh's thread: a bad sample a newer one replaces is still counted, and one of
     13 MB never reaches the control loop (found in review)."""
     world = load_world("campus")
-    args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3)
+    args = argparse.Namespace(planner="rrtconnect", controller="pursuit", seed=3, laser_zones=True)
     with router.node("onboard") as nav, router.node("driver") as drv:
         onboard_node.Onboard(nav, core.make_state(world.static_occupancy, onboard_node.nav_config(args)), None)
         # block: a 13 MB sample may otherwise be dropped by zenoh's own queue (seen once in CI)

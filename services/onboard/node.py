@@ -52,13 +52,16 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=["policy", "pursuit", "auto"], default="policy",
                         help="the RL policy (default), pure pursuit of the A* path, or auto (the policy when "
                              "models/policy/policy.npz exists, else pursuit)")
+    parser.add_argument("--no-laser-zones", dest="laser_zones", action="store_false",
+                        help="zones only round what perception grounds, not carried on by the laser's tracks "
+                             "(services/onboard/README.md)")
     parser.add_argument("--seed", type=int, default=1, help="OMPL seed (plans are deterministic given it)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
 
 
 def nav_config(args: argparse.Namespace) -> core.NavConfig:
     return core.NavConfig(costmap=CostmapConfig(), planner=GlobalPlannerConfig(planner=args.planner, seed=args.seed),
-                          supervisor=SupervisorConfig(), controller=args.controller)
+                          supervisor=SupervisorConfig(), controller=args.controller, laser_zones=args.laser_zones)
 
 
 class Onboard:
