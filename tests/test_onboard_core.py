@@ -518,8 +518,7 @@ def test_replanning_again_and_again_is_not_progress(campus):
 @pytest.mark.parametrize("controller", ["policy", "pursuit"])
 def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, controller):
     """Someone stands 0.2 m past the goal, 2 m ahead: the robot drives up to their zone, waits at its
-    edge for zone_goal_wait, and says it arrived as near as its constraints allow (pursuit never
-    inside the zone)."""
+    edge for zone_goal_wait, and says it arrived as near as its constraints allow."""
     from services.onboard.control import POLICY_PATH
 
     if controller == "policy" and not POLICY_PATH.exists():
@@ -533,15 +532,14 @@ def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, cont
     for k in range(150):
         st, out = _constraint_cycle(st, sim, 0.1 * k, [stander])
         reasons |= {out.status.reason} if out.status else set()
-        if controller == "pursuit":  # the policy circles its waypoint at the zone's edge, dipping 0.17 m in
-            assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.05
+        assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.05  # never (much) inside the zone
         if st.mode == m.State.ARRIVED:
             arrived_at = 0.1 * k
             break
         assert st.near_since is None or 0.1 * k - st.near_since < 1.0  # zone_goal_wait
         sim.step(out.cmd.v, out.cmd.w)
         sim.step(out.cmd.v, out.cmd.w)
-    assert arrived_at is not None, st.reason
+    assert arrived_at is not None and arrived_at < 5.0, st.reason  # the policy circled it for 10 s before within_reach
     assert st.reason == f"{core.NEAR_GOAL}: the goal is inside a zone round a person"
     assert "the goal is inside a zone round a person" in reasons  # said while it waited
     assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.8 + 0.2 + 0.3

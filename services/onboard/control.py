@@ -19,6 +19,7 @@ from typing import Protocol
 import numpy as np
 
 from shared import messages as m
+from shared.policy import Policy, within_reach
 from shared.shield import LaserShield, ShieldConfig, full_circle
 
 POLICY_PATH = Path(__file__).resolve().parents[2] / "models" / "policy" / "policy.npz"
@@ -171,8 +172,6 @@ class PolicyController(Shielded):
     waypoint_distance = 1.2
 
     def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True, policy=None):
-        from shared.policy import Policy  # lazy: the policy module may not exist on every checkout
-
         self.policy = policy or Policy.load(str(path))
         layout = self.policy.layout
         self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max) if shield else None
@@ -191,10 +190,12 @@ class PolicyController(Shielded):
         layout = self.policy.layout
         scan = layout.normalise_scan(np.asarray(scans, np.float32)[-layout.frames:])[None]
         polar = (math.hypot(*goal), math.atan2(goal[1], goal[0]))
-        # the network alone, without shared.policy.within_reach: its goal here is a waypoint to steer
-        # at, not to reach, and slowing for one that swung to the side cost arrivals among the cafe's
-        # crowd (nineteenth session: 24 of 30 against 28); the navigator judges arrival itself
-        v, w = (float(x) for x in self.policy.mean(scan, layout.other(polar, velocity))[0])
+        # slowed where the waypoint lies inside its turning circle (within 0.78 m: the path's end, at
+        # the goal or at the edge of a zone over it), which the network alone circles at full speed.
+        # It cost arrivals among the cafe's crowd until the robot could arrive at a zone's edge
+        # (nineteenth session: 24 of 30 against 28; thirty-second: 30 against 29, and quicker)
+        v, w = (float(x) for x in within_reach(self.policy.mean(scan, layout.other(polar, velocity)), *polar,
+                                                layout.w_max)[0])
         return self.shielded(v, w, velocity)
 
 

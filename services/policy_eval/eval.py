@@ -8,8 +8,8 @@
 
 Controllers, all run on the same scenarios and seeds:
 - `policy`: the exported network (shared/policy.py, numpy), deterministic mean action, slowed
-  where a goal close by lies inside its turning circle (`within_reach`; the onboard navigator,
-  whose goals are waypoints, drives the network alone);
+  where a goal close by lies inside its turning circle (`within_reach`, as the onboard navigator
+  does with its waypoints);
 - `shield`: the same policy behind the laser safety shield (shared/shield.py): the policy's action
   unless it would meet a mover the front laser tracks;
 - `shield-360`: the same shield with the rear laser too, so that it tracks all round, as the
