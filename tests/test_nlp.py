@@ -464,7 +464,7 @@ def test_a_stop_at_the_end_of_a_burst_is_read_and_every_instruction_answered(rou
         stop(nlp)
 
 
-# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 726 instructions.
+# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 777 instructions.
 
 @pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])
 def test_wait_after_a_goal_is_part_of_it(parser, text):
@@ -481,7 +481,7 @@ def test_wait_after_a_goal_is_part_of_it(parser, text):
     ("should I go to the lift?", "a question"), ("did you go to the school?", "a question"),
     ("how do I get to the cafe?", "a question"), ("is it safe to go to the school?", "a question"),
     ("go to the cafe and wait at the lift", "two goals"), ("cafe, school", "which place?"),
-    ("the cafe is next to the school, go there", "which place?")])
+    ("the cafe is next to the school, go there", "it tells about a place")])  # and "there" is either
 def test_what_is_not_a_request_to_go_moves_nothing(parser, text, why):
     p = parser.parse(text)
     assert p.kind == "none" and p.goal is None and why in p.reason, p.reason
@@ -519,6 +519,33 @@ def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     assert [(c.label, round(c.radius, 3)) for c in p.constraints] == [(label, radius)]
 
 
+@pytest.mark.parametrize("text", ["I went to the library yesterday", "the bus stop is always crowded",
+                                  "I used to go to the school", "the people at the cafe are loud"])
+def test_what_is_told_about_a_place_moves_nothing(campus_parser, text):
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and "it tells about a place" in p.reason, p.reason
+
+
+@pytest.mark.parametrize("text, place", [("I want to go to the library", "library"),
+                                         ("here is the plan, you go to the library", "library"),
+                                         ("the cafe was closed, so take me to the library", "library")])
+def test_a_request_said_with_telling_words_still_goes(campus_parser, text, place):
+    p = campus_parser.parse(text)
+    assert p.kind == "task" and p.goal["place"] == place, p.reason
+
+
+@pytest.mark.parametrize("text, kind", [("go to the cafe, I love dogs", "task"), ("dogs are cute", "none"),
+                                        ("go to the cafe, the people there are so kind", "task")])
+def test_talk_about_things_adds_no_zone(campus_parser, text, kind):
+    p = campus_parser.parse(text)
+    assert p.kind == kind and not p.constraints and any("it does not ask to keep away" in n for n in p.notes)
+
+
+def test_a_warning_without_a_relation_still_adds_its_zone(campus_parser):
+    p = campus_parser.parse("a bicycle is coming, watch out")
+    assert p.kind == "followup" and [c.label for c in p.constraints] == ["bicycle"]
+
+
 def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_parser):
     p = parser.parse("stay away from the library")  # a place, whose name the label lexicon reads as books
     assert p.kind == "none" and "a place, not an object the camera can see" in p.reason
@@ -529,7 +556,7 @@ def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_
 
 
 def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():
-    """models/nlp/data/spoken.jsonl: 726 instructions written to break the parser, on the campus and lab
+    """models/nlp/data/spoken.jsonl: 777 instructions written to break the parser, on the campus and lab
     maps. Stops, take-backs, questions and corrections must all come out right; the rest no worse."""
     from models.nlp import spoken
 
@@ -538,8 +565,10 @@ def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says
     report = (ROOT / "models/nlp/REPORT.md").read_text()
     reported = int(next(line for line in report.splitlines() if line.startswith("| all |")).split("|")[4])
     assert by["all"]["wrong move"] <= reported, [r["text"] for r in results if r["verdict"] == "wrong move"]
-    for group in ("stop", "takeback", "question", "correction", "two", "typo", "distance", "plain", "lab"):
+    for group in ("stop", "takeback", "question", "correction", "two", "typo", "distance", "plain", "lab",
+                  "statement-object", "want"):
         assert by[group]["wrong move"] == 0, [r["text"] for r in results if r["group"] == group and r["verdict"] == "wrong move"]
-    held_out = spoken.counts(spoken.score(path=spoken.HELD_OUT))["all"]  # by a second writer, never tuned on
-    row = next(line for line in report.splitlines() if line.startswith("| spoken_heldout.jsonl"))
-    assert held_out["wrong move"] <= int(row.split("|")[4])
+    for path in (spoken.HELD_OUT, spoken.STATEMENTS):  # by other writers, never tuned on
+        held_out = spoken.counts(spoken.score(path=path))["all"]
+        row = next(line for line in report.splitlines() if line.startswith(f"| {path.name}"))
+        assert held_out["wrong move"] <= int(row.split("|")[4])

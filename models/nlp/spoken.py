@@ -3,9 +3,10 @@
     python -m models.nlp.spoken            # counts by group
     python -m models.nlp.spoken --show wrong-move
 
-726 instructions, each with what must come of it, written down before it was run: stops, take-backs,
+777 instructions, each with what must come of it, written down before it was run: stops, take-backs,
 negations, questions, corrections, two places, places not on the map, typos, distances, run-on
-speech, nonsense. `expect` (and any of `also_ok`) is "task:PLACE:LABELS", "followup:LABELS", "stop"
+speech, nonsense, and (round 3) statements about places and things, which move nothing, beside the
+wants and warnings that look like them. `expect` (and any of `also_ok`) is "task:PLACE:LABELS", "followup:LABELS", "stop"
 or "none"; LABELS is a comma list of COCO labels, each with "@radius" where a distance was said, or
 "*" for any. A verdict is "wrong move" where the robot would move when it must not, go to another
 place, drop or shrink a constraint that was asked for, or drive on after a stop; "refused" where a
@@ -13,7 +14,9 @@ clear instruction moves nothing; "other" for a differing extra zone or radius. I
 set: the rules of services/nlp/speech.py were written against it. `--held-out` scores
 spoken_heldout.jsonl (250 instructions by a second writer, who saw neither the rules nor the first
 set, and disagrees with it on one point: "from the library to the cafe" and "the cafe next to the
-fountain" are refused there, gone to here). Keep it held out: do not tune the rules on it.
+fountain" are refused there, gone to here). Keep it held out: do not tune the rules on it. So is
+`--statements`: statements_heldout.jsonl, 180 statements about places and things ("I went to the
+library yesterday", "go to the cafe, I love dogs") and the wants and warnings that look like them.
 """
 
 from __future__ import annotations
@@ -26,6 +29,9 @@ from pathlib import Path
 DATA = Path(__file__).parent / "data" / "spoken.jsonl"
 # written afterwards by another writer who saw neither the rules nor spoken.jsonl; never tuned on
 HELD_OUT = Path(__file__).parent / "data" / "spoken_heldout.jsonl"
+# 180 statements about places and things, and the requests and warnings like them, written by a third
+# writer who saw neither the rules nor the other sets (thirty-third session); never tuned on
+STATEMENTS = Path(__file__).parent / "data" / "statements_heldout.jsonl"
 
 
 def _expected(spec: str) -> tuple[str, str | None, dict | str]:
@@ -101,8 +107,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--show", choices=["wrong-move", "refused", "other"], help="list the cases of a verdict")
     ap.add_argument("--held-out", action="store_true", help=f"score {HELD_OUT.name} instead")
+    ap.add_argument("--statements", action="store_true", help=f"score {STATEMENTS.name} instead")
     args = ap.parse_args()
-    results = score(path=HELD_OUT if args.held_out else DATA)
+    results = score(path=HELD_OUT if args.held_out else STATEMENTS if args.statements else DATA)
     for group, c in sorted(counts(results).items(), key=lambda kv: kv[0] == "all"):
         print(f"{group:<12} {sum(c.values()):>4} cases: " + ", ".join(f"{v} {k}" for k, v in sorted(c.items())))
     show = (args.show or "").replace("-", " ")

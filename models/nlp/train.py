@@ -32,6 +32,7 @@ from torch import nn
 
 from models.nlp.spoken import DATA as SPOKEN
 from models.nlp.spoken import HELD_OUT as SPOKEN_HELD_OUT
+from models.nlp.spoken import STATEMENTS as STATEMENTS_HELD_OUT
 from models.nlp.spoken import counts as spoken_counts
 from models.nlp.spoken import score as spoken_score
 from services.nlp import model
@@ -242,7 +243,7 @@ def plot(results: list[dict], path: Path) -> None:
 
 
 def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals,
-           spoken_sets: tuple[list[dict], list[dict]], data: Phrases, seconds) -> str:
+           spoken_sets: tuple[list[dict], list[dict], list[dict]], data: Phrases, seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
              f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads; seeds {args.seed}–{args.seed + args.seeds - 1} "
              f"for each network, {args.epochs} epochs, Adam lr {args.lr}, batch {args.batch_size}, embedding "
@@ -290,23 +291,28 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
               "\"bus station\"). With the lexicons off this refuses synonyms too (\"the rest area\" for the rest "
               "region), which is the column's cost.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
-    spoken, held_out = spoken_sets  # the development set and the held-out one, scored
-    by, by_held = spoken_counts(spoken), spoken_counts(held_out)
+    spoken, held_out, statements = spoken_sets  # the development set and the two held-out ones, scored
+    by = spoken_counts(spoken)
     verdicts = ["ok", "wrong move", "refused", "other"]
     lines += ["", "## Spoken instructions written to break the parser (`python -m models.nlp.spoken`)", "",
               "Instructions each with what must come of it (a stop, a refusal, a place, the zones), on the campus or lab "
               "map, parsed with the kept Att-Bi-LSTM. A wrong move: the robot would move where it must not, go "
               "elsewhere, lose or shrink a zone asked for, or drive on after a stop. data/spoken.jsonl is a development "
               "set: the rules of services/nlp/speech.py were written against it, so its figures are optimistic. "
-              "data/spoken_heldout.jsonl was written afterwards by a second writer who saw neither (`--held-out`).", "",
+              "data/spoken_heldout.jsonl was written afterwards by a second writer who saw neither (`--held-out`), "
+              "data/statements_heldout.jsonl (statements about places and things, and the wants and warnings like "
+              "them) by a third (`--statements`).", "",
               "| set | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
-    for name, c in (("spoken.jsonl (development)", by["all"]), ("spoken_heldout.jsonl (held out)", by_held["all"])):
+    for name, results in (("spoken.jsonl (development)", spoken), ("spoken_heldout.jsonl (held out)", held_out),
+                          ("statements_heldout.jsonl (held out)", statements)):
+        c = spoken_counts(results)["all"]
         lines.append(f"| {name} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
     lines += ["", "The development set by group:", "",
               "| group | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
     for group, c in sorted(by.items(), key=lambda kv: (kv[0] == "all", -kv[1]["wrong move"], kv[0])):
         lines.append(f"| {group} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
-    for title, results in (("Wrong moves left, development set:", spoken), ("Wrong moves, held-out set:", held_out)):
+    for title, results in (("Wrong moves left, development set:", spoken), ("Wrong moves, held-out set:", held_out),
+                           ("Wrong moves, held-out statements:", statements)):
         lines += ["", title, ""]
         lines += [f"- `{r['text']}` ({r['map']}): expected {r['expect']}, got {r['got']['kind']}"
                   f"{' ' + r['got']['place'] if r['got']['place'] else ''} {sorted(r['got']['labels'])}"
@@ -343,7 +349,8 @@ def main() -> None:
     e2e = end_to_end(data.test_rows, all_rows, model.Classifier(chosen, embedder), embedder)
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
     goals = goal_grounding_check(all_rows, embedder)
-    spoken = [spoken_score(model.Classifier(chosen, embedder), embedder, path) for path in (SPOKEN, SPOKEN_HELD_OUT)]
+    spoken = [spoken_score(model.Classifier(chosen, embedder), embedder, path)
+              for path in (SPOKEN, SPOKEN_HELD_OUT, STATEMENTS_HELD_OUT)]
     print(f"spoken instructions: {[spoken_counts(s)['all'] for s in spoken]}", flush=True)
     model.save(chosen, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in kept})
     plot(kept, out / "loss_curves.png")

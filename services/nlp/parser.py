@@ -111,6 +111,8 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "uninformative" and i not in stops and speech.negated_motion(p.text):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
+            elif p.label == "goal" and speech.tells(p.text):
+                notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)
                                         and self.grounder.names_destination(p.text)):
                 goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
@@ -162,6 +164,10 @@ class Parser:
             if not any(om.label for om in matches) and not self.grounder.relation(phrase)[1]:
                 # no "avoid" or "keep away" and nothing the camera knows: "vai al bar" is no constraint
                 notes.append(f"{phrase!r} names no place and nothing to avoid")
+                continue
+            if not self.grounder.relation(phrase)[1] and speech.small_talk(phrase):
+                notes.append(f"ignored {phrase!r}: it tells about {matches[0].object if matches else 'something'}, "
+                             "it does not ask to keep away")  # "I love dogs"
                 continue
             for om in [om for om in matches if self.grounder.names_a_place(phrase, om)]:
                 notes.append(f"ignored {om.object!r}: a place, not an object the camera can see")

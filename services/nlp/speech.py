@@ -1,10 +1,11 @@
-"""What a phrase does beyond its label: stops, negations, take-backs, corrections and questions.
+"""What a phrase does beyond its label: stops, negations, take-backs, corrections, questions and talk.
 
 The classifier says goal / constraint / uninformative; these rules read the words round it, so
 that the robot never moves on an instruction that was stopped ("wait!"), negated ("you shouldn't go
-to the cafe"), taken back ("go to the cafe, nah"), corrected ("the cafe, no, the library") or only
-asked about ("should I go to the library?"). Each is a word list and a few lines, on purpose: they
-are the cases a person can check by reading.
+to the cafe"), taken back ("go to the cafe, nah"), corrected ("the cafe, no, the library"), only
+asked about ("should I go to the library?") or only told about ("I went to the library yesterday",
+"I love dogs"). Each is a word list and a few lines, on purpose: they are the cases a person can
+check by reading.
 """
 
 from __future__ import annotations
@@ -174,3 +175,65 @@ def question(text: str, phrase: str) -> bool:
     asks = ws[0] in _ASKING or (ws[0] == "do" and ws[1:2] and ws[1] in _PRONOUNS)
     return asks or (ws[0] in _ASKING_WITH_MARK and sentence.rstrip().endswith("?"))
 
+
+# Telling, not asking: "I went to the library yesterday", "the bus stop is always crowded", "I love
+# dogs". Said with any of _ASKS the same words ask after all: "I want to go to ...", "my destination
+# is ...", "could you ...", "the library is where I need to go".
+_WENT = {"went", "gone", "walked", "drove", "driven", "came", "ran", "headed", "travelled", "traveled", "returned",
+         "visited", "goes", "walks", "drives", "comes", "runs"}  # a going told, not asked for
+_OPINIONS = {"love", "loves", "loved", "like", "likes", "liked", "adore", "adores", "enjoy", "enjoys", "enjoyed"}
+_DID = {"saw", "met", "bought", "ate", "lost", "dropped", "had"}  # "I bought a new bike"
+_COPULAS = {"is", "are", "was", "were"}
+_TELLING = _WENT | _OPINIONS | _DID | _COPULAS | {
+    "isn't", "aren't", "wasn't", "weren't", "has", "been", "used", "looks", "looked", "seems", "gets", "opens",
+    "opened", "closes", "closed", "broke", "serves", "works", "worked", "lives", "lived", "left"}
+_ASKS = {"want", "wanna", "need", "needs", "please", "pls", "plz", "could", "can", "would", "will", "should", "must",
+         "let's", "lets", "destination", "goal", "possible", "wondering", "appreciate", "better", "ought", "gotta",
+         "i'd", "id"}
+_ASKS_PHRASES = ("take me", "bring me", "get me", "have to", "has to", "got to", "time to")
+# talk about things, said with no relation ("avoid", "keep away"): an opinion, a time past, or a
+# quality ("dogs are cute"); "a bike is coming", "the corridor is full of people" are warnings
+_TIME_PAST = ("yesterday", "ago", "last week", "last night", "last time", "last year", "this morning", "used to")
+_DEGREE = {"so", "very", "really", "quite", "always", "a", "an", "the", "just", "too", "pretty", "super", "such", "all",
+           "my", "our", "not"}
+_PRESENCE = {"on", "in", "at", "behind", "ahead", "near", "by", "under", "over", "next", "around", "about", "here",
+             "there", "everywhere", "nearby", "close", "full", "coming", "approaching", "up", "down", "out", "right",
+             "left", "back", "off", "outside", "inside", "along", "across", "towards", "toward"}
+
+
+def _asks(ws: list[str]) -> bool:
+    low = " " + " ".join(ws) + " "
+    if _ASKS & set(ws) or any(f" {p} " in low for p in _ASKS_PHRASES):
+        return True
+    for i, w in enumerate(ws):
+        if w in MOTION and (i == 0 or ws[i - 1] != "to"):
+            return True  # "go to ...", "so head to ...", not "I used to go to ..."
+        if (w in MOTION or w in _WENT) and i > 0 and ws[i - 1] == "you":
+            return True  # "here is the plan, you go to ...", "I'd be glad if you went to ..."
+    return False
+
+
+def tells(phrase: str) -> bool:
+    """Whether a goal phrase tells something about a place rather than asks to go there: "I went to
+    the library yesterday", "the bus stop is always crowded", "the people at the cafe are loud"."""
+    ws = words(phrase)
+    return bool(_TELLING & set(ws)) and not _asks(ws)
+
+
+def small_talk(phrase: str) -> bool:
+    """Whether a constraint phrase said with no relation is talk about things rather than a warning:
+    "I love dogs", "the people here are so kind", "there was a car crash yesterday"; not "a bicycle is
+    coming" or "there's a dog on your left"."""
+    ws = words(phrase)
+    if _asks(ws):
+        return False
+    low = " " + " ".join(ws) + " "
+    if (_OPINIONS | _DID) & set(ws) or any(f" {t} " in low for t in _TIME_PAST):
+        return True
+    for i, w in enumerate(ws):
+        existential = i > 0 and ws[i - 1] == "there" and (i == 1 or ws[i - 2] in LEAD_INS | _FILLERS)
+        if w in _COPULAS and not existential:  # "there is a dog ..." says where one is
+            rest = [x for x in ws[i + 1:] if x not in _DEGREE]
+            if rest and not rest[0].endswith("ing") and rest[0] not in _PRESENCE:
+                return True  # "... are cute", "... is the best", not "... is coming", "... are everywhere"
+    return False
