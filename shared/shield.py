@@ -49,6 +49,9 @@ class ShieldConfig:
     # Their predicted body grows at `spread` m/s of look-ahead, up to `spread_max`. Tried and not
     # adopted (thirteenth session): it held the robot up and it collided no less.
     hesitant_speed: float = 0.0
+    # a track has walked once it is this far from where it settled: a net displacement, which one noisy
+    # velocity sample (a pose correction, a body passing in front of a bin) does not make
+    walk_distance: float = 0.5  # m
     spread: float = 1.0
     spread_max: float = 0.3
     max_width: float = 0.8  # m: wider clusters are walls or furniture
@@ -92,7 +95,7 @@ def full_circle(angles: np.ndarray) -> bool:
 class _Tracks:
     """One robot's tracked clusters, in its odometry frame."""
 
-    def __init__(self, history: int = 1):
+    def __init__(self, history: int = 1, next_id: int = 0):
         self.pose = np.zeros(3)  # robot in the odometry frame, at the last scan
         self.points = np.zeros((0, 2))  # the last scan's returns (robot frame)
         self.label = np.zeros(0, np.int64)  # each point's person cluster (-1: none)
@@ -102,9 +105,10 @@ class _Tracks:
         self.radius = np.zeros(0)
         self.age = np.zeros(0, np.int64)
         self.unseen = np.zeros(0)
-        self.walked = np.zeros(0, bool)  # has moved at min_speed or more since it was settled
+        self.walked = np.zeros(0, bool)  # has gone walk_distance from where it settled
+        self.origin = np.zeros((0, 2))  # where each track settled (min_age scans)
         self.ids = np.zeros(0, np.int64)  # each track's own number, never reused (the navigator names tracks by it)
-        self.next_id = 0
+        self.next_id = next_id
         self.hist = np.zeros((0, history, 2))  # each track's last positions, oldest first (for a forecaster)
 
 
@@ -201,7 +205,8 @@ class LaserShield:
                 t.vel[j] = t.vel[j] + c.beta * resid / dt
                 t.radius[j], t.unseen[j] = radii[i], 0.0
                 t.age[j] += 1
-        t.walked |= (t.age >= c.min_age) & (np.hypot(*t.vel.T) >= c.min_speed)
+        t.origin = np.where((t.age < c.min_age)[:, None], t.pos, t.origin)
+        t.walked |= (t.age >= c.min_age) & (np.hypot(*(t.pos - t.origin).T) >= c.walk_distance)
         # drop what should be in view and is not, or has been out of view too long
         rel = (t.pos - o) @ R
         in_view = (np.abs(np.arctan2(rel[:, 1], rel[:, 0])) < self.half_fov) & (np.hypot(*rel.T) < c.range_max)
@@ -210,7 +215,7 @@ class LaserShield:
         match = remap[match]
         hist = np.concatenate([t.hist[:, 1:], t.pos[:, None]], 1)
         t.pos, t.vel, t.radius, t.age, t.unseen = t.pos[keep], t.vel[keep], t.radius[keep], t.age[keep], t.unseen[keep]
-        t.walked, t.ids = t.walked[keep], t.ids[keep]
+        t.walked, t.origin, t.ids = t.walked[keep], t.origin[keep], t.ids[keep]
         new = np.nonzero(match < 0)[0]
         t.hist = np.concatenate([hist[keep], np.repeat(z[new, None], self.history, 1)])
         match[new] = len(t.pos) + np.arange(len(new))
@@ -220,6 +225,7 @@ class LaserShield:
         t.age = np.concatenate([t.age, np.ones(len(new), np.int64)])
         t.unseen = np.concatenate([t.unseen, np.zeros(len(new))])
         t.walked = np.concatenate([t.walked, np.zeros(len(new), bool)])
+        t.origin = np.concatenate([t.origin, z[new]])
         t.ids = np.concatenate([t.ids, t.next_id + np.arange(len(new))])
         t.next_id += len(new)
         return match
@@ -342,5 +348,5 @@ class LaserShield:
     def reset(self, idx=None) -> None:
         """Forget the tracks of robots idx (all if None): their episodes start afresh."""
         for i in range(len(self.tracks)) if idx is None else np.nonzero(np.asarray(idx, bool))[0]:
-            self.tracks[i] = _Tracks(self.history)
+            self.tracks[i] = _Tracks(self.history, next_id=self.tracks[i].next_id)  # ids stay unique
             self.plan[i] = np.nan

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from services.onboard import compare
+from services.onboard import compare, core
 from shared import messages as m
 from shared.world import OccupancyMap, load_world
 
@@ -134,20 +134,23 @@ def test_cli_writes_tables_and_json(tmp_path, capsys):
     assert "inside_pct[person]" in rows["none"]  # the unconstrained runs are measured against the zone too
     carried = [r["laser_zones"] for r in out["runs"]]
     assert carried[0] == {"cycles": 0, "on_a_person": 0} and 0 <= carried[1]["on_a_person"] <= carried[1]["cycles"]
+    none, person = out["runs"]
+    assert not none["near"] and person["near"] == person["reason"].startswith(core.NEAR_GOAL)
     text = md.read_text()
     assert "| pursuit | person |" in text and "| lab | pursuit | none |" in text
     assert text.strip() in capsys.readouterr().out
 
 
 def test_the_paired_table_compares_settings_on_the_same_cases_only():
-    def run(place, setting, arrived, t):
+    def run(place, setting, arrived, t, near=False):
         return {"world": "lab", "place": place, "seed": 0, "controller": "pursuit", "setting": setting,
-                "arrived": arrived, "time": t, "path_length": t / 2}
+                "arrived": arrived, "near": near, "time": t, "path_length": t / 2}
 
     runs = [run("a", "none", True, 10.0), run("a", "person", True, 14.0),
-            run("b", "none", True, 20.0), run("b", "person", False, 90.0)]  # b left out: not both arrived
+            run("b", "none", True, 20.0), run("b", "person", False, 90.0),  # b left out: not both arrived
+            run("c", "none", True, 30.0), run("c", "person", True, 12.0, near=True)]  # c: stopped short
     (row,) = compare.paired_cost(runs, ["none", "person"])
-    assert (row["cases"], row["of"]) == (1, 2)
+    assert (row["cases"], row["of"]) == (1, 3)
     assert (row["time[none]"], row["time[person]"], row["path[person]"]) == (10.0, 14.0, 7.0)
 
 

@@ -91,7 +91,8 @@ def test_pursuit_behind_its_shield_gives_way_to_a_person_crossing_ahead(shield):
     if shield:
         assert c.shield.decision[0] in (2, 3) and (v < 0.3 or abs(w) > 0.3)
     else:
-        assert c.shield is None and v == pytest.approx(c.config.v_max) and w == 0.0
+        # it tracks the person (the navigator's laser zones) and lets every action stand
+        assert len(c.shield.settled()[0]) == 1 and v == pytest.approx(c.config.v_max) and w == 0.0
 
 
 def test_make_controller():

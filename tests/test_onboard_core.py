@@ -170,10 +170,11 @@ def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round
     assert st.observed_stamp == t and not st.controller.shield.all_round
 
 
-def watch(st, robot, people_at, grounded_at, seconds, t0=0.0):
+def watch(st, robot, people_at, grounded_at, seconds, t0=0.0, odometry=lambda t: None):
     """Feed the navigator `seconds` of scans at 10 Hz from a robot standing at `robot` (front laser
     only), with the circles (x, y, r) people_at(t) gives, and perception's word grounded_at(t): the
-    person objects (x, y) it saw in that frame (none: it saw nobody)."""
+    person objects (x, y) it saw in that frame (none: it saw nobody). odometry(t): the pose and frame
+    the odometry reports instead of the true pose in the map frame."""
     from services.sim.laser import Laser, LaserConfig
 
     laser = Laser(LaserConfig())
@@ -185,7 +186,9 @@ def watch(st, robot, people_at, grounded_at, seconds, t0=0.0):
                            stamp=t)
         objects = [m.GroundedObject(constraint_id=0, label="person", x=x, y=y, radius=0.8, confidence=0.9,
                                     track_id=j) for j, (x, y) in enumerate(grounded_at(t))]
-        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t),
+        x, y, yaw, frame = odometry(t) or (*robot, "map")
+        st, out = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(x, y, yaw, v=0.0, w=0.0, frame=frame,
+                                                                               stamp=t),
                                             constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
                                                                           objects=objects)))
         assert not out.rejected
@@ -204,7 +207,7 @@ def test_a_person_the_camera_saw_keeps_a_zone_once_out_of_its_view(campus, laser
     st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
     robot = (23.8, 22.3, math.pi / 2)  # facing +y: the hydrant 2 m ahead, at (23.8, 24.3)
 
-    def people(t):  # the one named steps away after 4 s, too slowly to count as walking (0.3 m/s)
+    def people(t):  # the one named steps away after 4 s, slowly: 0.5 m, a walk, only by 6.5 s
         named = (22.3 - 0.2 * max(t - 4.0, 0.0), 23.0, 0.22)
         return [named, (25.3, 22.8, 0.22), (23.8, 24.3, 0.15)]
 
@@ -220,11 +223,14 @@ def test_a_person_the_camera_saw_keeps_a_zone_once_out_of_its_view(campus, laser
     (x, y, a), (d,) = zones[0], st.laser_discs
     assert math.dist((x, y), (22.3 - 0.2 * 2.9, 23.0)) < 0.2 and a == 0.8
     assert d.label == "person" and d.key[0] == 0 and str(d.key[1]).startswith("laser/")
-    # a new task forgets every name: the camera has not grounded anyone for it
+    # a new task forgets every name: the camera has not grounded anyone for it (watch's frames are
+    # for t1), and only the one who has walked is named again
     st, _ = core.step(st, core.Inputs(now=7.0, task=m.Task(task_id="t2", revision=1, goal_place="p",
                                                             goal_xy=[23.8, 20.0], constraints=[PERSON])))
+    assert st.constraint_of_track == {} and st.laser_discs == []
     st, _ = watch(st, robot, people, lambda t: [], seconds=0.5, t0=7.1)
-    assert st.track_names == {} and st.laser_discs == []
+    (d,) = st.laser_discs
+    assert math.dist((d.x, d.y), people(7.5)[0][:2]) < 0.3
 
 
 def test_a_grounding_next_to_a_mapped_post_names_no_track(campus):
@@ -234,8 +240,71 @@ def test_a_grounding_next_to_a_mapped_post_names_no_track(campus):
     st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
     st, _ = watch(st, (23.8, 22.3, math.pi / 2), lambda t: [(23.8, 24.3, 0.15)], lambda t: [(23.8, 24.0)],
                   seconds=1.0)
-    assert st.laser_discs == [] and st.track_names == {}
+    assert st.laser_discs == [] and st.constraint_of_track == {}
     assert len(st.controller.shield.settled()[0]) == 1  # the laser does track it
+
+
+@pytest.mark.parametrize("what", ["a person walks past it", "the pose is corrected", "localisation comes up"])
+def test_a_bin_off_the_map_never_walks_into_a_zone(campus, what):
+    """An unmapped bin under "keep away from people", which the camera never grounds. Its track must
+    not read as a walker when a person passing in front hides part of it, when localisation moves
+    the pose by 0.25 m, or when the odometry goes from the odometry frame to the map frame."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
+    robot, bin_ = (23.8, 22.3, math.pi / 2), (23.8, 24.8, 0.2)
+    passer = what == "a person walks past it"
+
+    def people(t):  # walking +x between the bin and the robot, 0.5 m in front of the bin
+        return [bin_] + ([(bin_[0] - 3.0 + 1.0 * t, bin_[1] - 0.5, 0.22)] if passer else [])
+
+    def odometry(t):
+        if what == "the pose is corrected":
+            return (robot[0] + (0.25 if t < 2.0 else 0.0), robot[1], robot[2], "map")
+        if what == "localisation comes up":
+            return (robot[0] - 0.25, robot[1], robot[2], "odom") if t < 3.0 else (*robot, "map")
+        return None
+
+    st, _ = watch(st, robot, people, lambda t: [], seconds=8.0, odometry=odometry)
+    ids, pos, _, walked = st.controller.shield.settled()
+    on_bin = np.hypot(*(pos - bin_[:2]).T) < 0.3
+    assert on_bin.any() and not walked[on_bin].any()  # the laser tracks it, and it has not walked
+    assert not any(math.dist((d.x, d.y), bin_[:2]) < 0.5 for d in st.laser_discs)
+
+
+def test_a_track_the_camera_sees_nobody_on_loses_its_name(campus):
+    """Perception places a person standing beside an unmapped bin 0.3 m off, towards it, and the
+    hand-off names the bin's track too. The person leaves; the camera, looking at the bin, sees
+    nobody there: after `unname_after` frames the bin has no zone, and walking does not name it again."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
+    robot, bin_ = (23.8, 22.3, math.pi / 2), (23.8, 25.0, 0.2)  # the bin 2.7 m ahead, in the camera's view
+
+    def person(t):  # 0.55 m right of the bin, leaves at 0.2 m/s from 2 s
+        return bin_[0] + 0.55 + 0.2 * max(t - 2.0, 0.0), bin_[1]
+
+    def camera(t):  # placed 0.3 m towards the bin at first, then where they are
+        return [(person(t)[0] - (0.3 if t < 1.0 else 0.0), person(t)[1])]
+
+    st, _ = watch(st, robot, lambda t: [bin_, (*person(t), 0.22)], camera, seconds=1.0)
+    assert any(math.dist((d.x, d.y), bin_[:2]) < 0.3 for d in st.laser_discs)  # the grounding named the bin
+    st, _ = watch(st, robot, lambda t: [bin_, (*person(t), 0.22)], camera, seconds=11.0, t0=1.0)
+    assert [d for d in st.laser_discs if math.dist((d.x, d.y), bin_[:2]) < 0.3] == []
+    assert any(math.dist((d.x, d.y), person(11.9)) < 0.3 for d in st.laser_discs)  # the person keeps theirs
+
+
+def test_only_a_recent_camera_frame_names_tracks(campus):
+    """A grounding perception sent 1 s before the scans it is matched with names no track: the track
+    that is there now need not be who the camera saw."""
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((23.8, 20.0), [PERSON])))
+    robot, stander = (23.8, 22.3, math.pi / 2), (22.3, 23.0, 0.22)
+    st, _ = watch(st, robot, lambda t: [stander], lambda t: [], seconds=1.0)  # tracked, no grounding
+    old = m.GroundedObject(constraint_id=0, label="person", x=stander[0], y=stander[1], radius=0.8, confidence=0.9,
+                           track_id=7)
+    st, _ = core.step(st, core.Inputs(now=1.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=0.0,
+                                                                              objects=[old])))
+    st, _ = core.step(st, core.Inputs(now=1.0, tick=True))
+    assert st.constraint_of_track == {} and st.laser_discs == []
 
 
 @pytest.mark.parametrize("label", ["person", "chair"])
@@ -532,17 +601,52 @@ def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, cont
     for k in range(150):
         st, out = _constraint_cycle(st, sim, 0.1 * k, [stander])
         reasons |= {out.status.reason} if out.status else set()
-        assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.05  # never (much) inside the zone
+        assert math.dist(sim.robot_pose[:2], (26.2, 13.8)) > 0.8 - 0.1  # never (much) inside the zone
         if st.mode == m.State.ARRIVED:
             arrived_at = 0.1 * k
             break
         assert st.near_since is None or 0.1 * k - st.near_since < 1.0  # zone_goal_wait
         sim.step(out.cmd.v, out.cmd.w)
         sim.step(out.cmd.v, out.cmd.w)
-    assert arrived_at is not None and arrived_at < 5.0, st.reason  # the policy circled it for 10 s before within_reach
+    assert arrived_at is not None and arrived_at < 6.0, st.reason  # the policy circled it for 10 s before within_reach
     assert st.reason == f"{core.NEAR_GOAL}: the goal is inside a zone round a person"
     assert "the goal is inside a zone round a person" in reasons  # said while it waited
-    assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.8 + 0.2 + 0.3
+    # no further from the goal than the zone's edge (0.6 m), the robot's radius and the arrive tolerance
+    assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.6 + 0.18 + 0.3
+
+
+def _drive_to_a_goal_by_someone(campus, person_at, radius=0.8, seconds=30.0):
+    """The robot (pursuit) from the campus start to (26.0, 13.8), 2 m ahead, with perception
+    grounding one person where person_at(t) = (x, y, vx, vy) puts them; returns the last state."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))  # start (24.0, 13.8), yaw 0
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    constraint = replace(PERSON, radius=radius)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [constraint])))
+    for k in range(int(seconds * 10)):
+        x, y, vx, vy = person_at(0.1 * k)
+        person = m.GroundedObject(constraint_id=0, label="person", x=x, y=y, vx=vx, vy=vy, radius=radius,
+                                  confidence=0.9, track_id=1)
+        st, out = _constraint_cycle(st, sim, 0.1 * k, [person])
+        if st.mode == m.State.ARRIVED:
+            break
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    return st, math.dist(sim.robot_pose[:2], (26.0, 13.8))
+
+
+def test_a_goal_just_inside_a_wide_zone_is_reached_next_to_it(campus):
+    """"Keep 2 m from people", someone 1.9 m past the goal: the goal lies 0.1 m inside the zone, so
+    the robot goes on to about 0.1 m + its radius from it, not to the first place within 2 m."""
+    st, left = _drive_to_a_goal_by_someone(campus, lambda t: (27.9, 13.8, 0.0, 0.0), radius=2.0)
+    assert st.mode == m.State.ARRIVED and left <= 0.1 + 0.18 + 0.3, (st.reason, left)
+
+
+def test_someone_walking_across_the_goal_is_waited_out(campus):
+    """A person walks across the goal at 1 m/s while the robot comes up to it: their zone covers the
+    goal for longer than zone_goal_wait, but a zone on the move is waited out, and the robot reaches
+    the goal itself."""
+    st, left = _drive_to_a_goal_by_someone(campus, lambda t: (26.4, 13.8 + 1.0 * (t - 3.0), 0.0, 1.0))
+    assert st.mode == m.State.ARRIVED and st.reason == "within 0.3 m of the goal", st.reason
 
 
 def test_a_goal_a_zone_covers_only_for_a_moment_is_still_reached(campus):

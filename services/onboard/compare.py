@@ -21,16 +21,17 @@ Per (controller, setting), over routes x seeds, and again per world:
   as the constraints allow, the goal lying in a zone: core.NavConfig.zone_goal_wait); collisions (count, %
   of runs with any, [how many began while the robot was moving]); % of runs that stalled (the
   navigator's BLOCKED state: no progress for 20 s); global plans per run; mean time and path length
-  (integrated robot motion) over arrived runs; the closest edge-to-edge approach to any person
-  (robot radius from SimConfig): mean of the per-run minima (worst run); and, for every label set
+  (integrated robot motion) over the runs that reached the goal itself (not those at a zone's edge);
+  the closest edge-to-edge approach to any person (robot radius from SimConfig): mean of the per-run
+  minima (worst run); and, for every label set
   of the constrained settings (in every row, so the unconstrained runs show what the constraint
   changes): the % of time the robot centre is inside a zone (a disc of radius a around the centre
   of a ground-truth object of those labels: a "violation"; time-weighted over runs) and the mean
   over runs of the closest approach of the robot centre to such an object's centre; and the share of
-  the zones the navigator carried on laser tracks (core.NavConfig.laser_zones), cycle by cycle, that
-  were within 0.5 m of a true person.
+  the zones the navigator carried on laser tracks (core.NavConfig.laser_zones) under a person
+  constraint, cycle by cycle, that were within 0.5 m of a true person.
 A second table compares time and path length per setting on the same cases only (the (world, place,
-seed) triples that arrived under every setting), which is the paper's comparison.
+seed) triples that reached the goal itself under every setting), which is the paper's comparison.
 
     python -m services.onboard.compare                                   # both worlds, 3 seeds, ~5 min
     python -m services.onboard.compare --seeds 1 --controllers pursuit --worlds lab --places laboratory
@@ -328,7 +329,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
         st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         modes[st.mode.value] += SIM_STEPS_PER_TICK * sim.config.dt
-        if st.laser_discs:
+        if st.laser_discs and "person" in labels:  # the column is about zones round people
             people = sim.people()
             carried[0] += len(st.laser_discs)
             carried[1] += sum(bool(len(people)) and bool(np.hypot(*(people[:, :2] - (d.x, d.y)).T).min()
@@ -341,7 +342,9 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     kinds = defaultdict(int)
     for e in sim.events:
         kinds[e["what"]] += 1
-    return {**asdict(ep), "arrived": st.mode == m.State.ARRIVED, "final": st.mode.value, "reason": st.reason,
+    arrived = st.mode == m.State.ARRIVED
+    return {**asdict(ep), "arrived": arrived, "near": arrived and st.reason.startswith(core.NEAR_GOAL),
+            "final": st.mode.value, "reason": st.reason,
             "time": round(sim.time, 6), "collisions": sim.collisions, "collisions_by_kind": dict(kinds),
             "collisions_moving": moving_hits,
             "left": math.dist(sim.robot_pose[:2], goal), "seconds_in": {k: round(v, 6) for k, v in modes.items()},
@@ -359,12 +362,13 @@ def _mean(values) -> float | None:
 
 def summarise(runs: list[dict], zones) -> dict:
     arrived = [r for r in runs if r["arrived"]]
+    reached = [r for r in arrived if not r["near"]]  # the goal itself: time and path compare like with like
     row = {"runs": len(runs), "arrived_pct": 100.0 * len(arrived) / len(runs),
-           "near_pct": 100.0 * sum(r["reason"].startswith(core.NEAR_GOAL) for r in arrived) / len(runs),
+           "near_pct": 100.0 * (len(arrived) - len(reached)) / len(runs),
            "collisions": sum(r["collisions"] for r in runs),
            "collisions_moving": sum(r["collisions_moving"] for r in runs),
            "collided_pct": 100.0 * sum(r["collisions"] > 0 for r in runs) / len(runs),
-           "mean_time": _mean(r["time"] for r in arrived), "mean_path": _mean(r["path_length"] for r in arrived),
+           "mean_time": _mean(r["time"] for r in reached), "mean_path": _mean(r["path_length"] for r in reached),
            "mean_person_clearance": _mean(r["person_clearance"] for r in runs),
            "min_person_clearance": min((r["person_clearance"] for r in runs if r["person_clearance"] is not None),
                                        default=None),
@@ -389,14 +393,15 @@ def aggregate(runs: list[dict], keys: tuple[str, ...], zones) -> list[dict]:
 
 def paired_cost(runs: list[dict], settings) -> list[dict]:
     """The paper's comparison: per controller, mean time and path length per setting over the
-    (world, place, seed) cases that arrived under every setting, so each setting drives the same cases."""
+    (world, place, seed) cases that reached the goal itself under every setting, so each setting drives the
+    same cases to the same end."""
     rows = []
     for controller in dict.fromkeys(r["controller"] for r in runs):
         cases: dict[tuple, dict[str, dict]] = {}
         for r in runs:
             if r["controller"] == controller:
                 cases.setdefault((r["world"], r["place"], r["seed"]), {})[r["setting"]] = r
-        both = [c for c in cases.values() if all(s in c and c[s]["arrived"] for s in settings)]
+        both = [c for c in cases.values() if all(s in c and c[s]["arrived"] and not c[s]["near"] for s in settings)]
         row = {"controller": controller, "cases": len(both), "of": len(cases)}
         for s in settings:
             row[f"time[{s}]"] = _mean(c[s]["time"] for c in both)
@@ -406,7 +411,7 @@ def paired_cost(runs: list[dict], settings) -> list[dict]:
 
 
 def paired_table(rows: list[dict], settings) -> str:
-    head = ["controller", "cases arrived under every setting", *(f"time s: {s}" for s in settings),
+    head = ["controller", "cases at the goal under every setting", *(f"time s: {s}" for s in settings),
             *(f"path m: {s}" for s in settings)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -422,7 +427,7 @@ def _fmt(v, digits: int = 1) -> str:
 
 def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
     head = [*keys, "runs", "arrived % (at a zone's edge)", "collisions (runs %) [robot moving]", "stalled runs %",
-            "plans / run", "time s", "path m", "person clearance m: mean (min)"]
+            "plans / run", "time s to the goal", "path m", "person clearance m: mean (min)"]
     for name in zones:
         head += [f"in {name} zone % time", f"closest to {name} m"]
     head += ["laser zones round a person %"]
@@ -480,7 +485,7 @@ def report(result: dict, header: str) -> str:
     zones = result["zones"]
     return "\n\n".join([
         header, markdown_table(result["summary"], ("controller", "setting"), zones),
-        "Time and path length on the same cases (those that arrived under every setting):",
+        "Time and path length on the same cases (those that reached the goal itself under every setting):",
         paired_table(result["paired"], result["settings"]),
         "Per world:", markdown_table(result["by_world"], ("world", "controller", "setting"), zones)])
 

@@ -59,9 +59,11 @@ class Shielded:
     """The laser safety shield (shared/shield.py) as part of a controller: it tracks movers scan by
     scan (`observe_scan`, fed by the navigator) and vetoes an action that would meet one within its
     look-ahead, putting the nearest clear action in its place (`shielded`). With a rear laser that
-    completes the front one to a full circle it sees all round."""
+    completes the front one to a full circle it sees all round. Without `veto` it only tracks: the
+    navigator's zones round laser tracks still follow people, and every action stands."""
 
     shield_config: ShieldConfig | None = None  # None: no shield
+    veto: bool = True
     shield: LaserShield | None = None  # made for the first scan's beams, remade when they change
     front: np.ndarray | None = None  # the front laser's beam angles, from its last scan
 
@@ -92,7 +94,7 @@ class Shielded:
         self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt)
 
     def shielded(self, v: float, w: float, velocity) -> tuple[float, float]:
-        if self.shield is not None:
+        if self.shield is not None and self.veto:
             v, w = self.shield.filter(np.array([[v, w]]), np.array([velocity], np.float64))[0]
         return float(v), float(w)
 
@@ -100,14 +102,14 @@ class Shielded:
 class PursuitController(Shielded):
     """Turn towards the waypoint, drive when facing it, and never faster than the free space in
     the robot's swept corridor allows (the laser sees what the costmap may not yet know); behind
-    the shield (`shield=True`), which sees the movers coming."""
+    the shield (`shield=True`), which sees the movers coming; without it, its tracking only."""
 
     def __init__(self, config: PursuitConfig = PursuitConfig(), laser: LaserGeometry = LaserGeometry(),
                  shield: bool = True):
         self.config, self.laser = config, laser
         self.waypoint_distance = config.waypoint_distance
         # its replacement actions stay within the pursuit's own speed limits
-        self.shield_config = ShieldConfig(v_max=config.v_max, w_max=config.w_max) if shield else None
+        self.shield_config, self.veto = ShieldConfig(v_max=config.v_max, w_max=config.w_max), shield
 
     def command(self, scans, goal, velocity):
         return self.shielded(*self.pursue(scans, goal), velocity)
@@ -174,7 +176,7 @@ class PolicyController(Shielded):
     def __init__(self, path: str | Path = POLICY_PATH, shield: bool = True, policy=None):
         self.policy = policy or Policy.load(str(path))
         layout = self.policy.layout
-        self.shield_config = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max) if shield else None
+        self.shield_config, self.veto = ShieldConfig(v_max=layout.v_max, w_max=layout.w_max), shield
 
     @property
     def frames(self) -> int:

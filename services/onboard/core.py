@@ -65,6 +65,11 @@ class NavConfig:
     # behind the robot (thirty-first session, docs/system_eval.md).
     laser_zones: bool = True
     handoff_gate: float = 0.5  # m from a camera object (at its frame's time) to the track it names
+    handoff_max_age: float = 0.5  # s: only a camera frame this recent names tracks (older ones are far back)
+    # a named track the camera looks at in this many frames running, with no object of its label on it,
+    # loses its name: the camera's word outweighs a hand-off or a walk that was noise (a bin, a pole)
+    unname_after: int = 3
+    camera_view: tuple[float, float] = (math.radians(50), 4.0)  # the field of view and range counted as looked at
     walkers_label: str | None = "person"  # what a track that walked is taken for (None: only named tracks)
     map_clearance: float = 0.1  # m: a track centred nearer than this to the static map is part of it
 
@@ -119,9 +124,12 @@ class State:
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
     discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
-    track_names: dict = field(default_factory=dict)  # laser track id -> id of the constraint whose object it is
-    names_of: object = None  # the shield whose tracks track_names names (a new one numbers its tracks afresh)
+    constraint_of_track: dict = field(default_factory=dict)  # laser track id -> its constraint's id (None: disowned)
+    tracks_of: object = None  # the shield those track ids belong to (a new one numbers its tracks afresh)
+    unconfirmed: dict = field(default_factory=dict)  # named track id -> camera frames in a row that saw nothing on it
+    named_from: float | None = None  # the camera frame (constraints_stamp) the names were last checked against
     laser_discs: list = field(default_factory=list)  # this cycle's zones round the named laser tracks
+    fed_pose: tuple | None = None  # (frame, x, y, stamp) of the last odometry pose the shield tracked in
     constraints_stamp: float | None = None
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
@@ -162,7 +170,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.discs, s.constraints_stamp, s.task_since = {}, None, now
-        s.track_names, s.laser_discs = {}, []
+        s.constraint_of_track, s.unconfirmed = {}, {}
     elif {c.id for c in task.constraints} != {c.id for c in s.task.constraints}:
         s.task_since = now  # constraints said in a follow-up: perception's silence counts from now
     s.task = task
@@ -172,6 +180,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
     if s.plan_for != (task.task_id, task.revision):
         s.mode, s.reason, s.need_plan, s.near_since = m.State.PLANNING, "new task revision", True, None
         s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
+        s.laser_discs = []  # made afresh by the next cycle, for this revision's constraints
     return None
 
 
@@ -263,7 +272,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if s.odom is not None:
         # the shield reads the real scan: a zone drawn round a person hides their body, and its
         # arc is too wide to track, so it would not see the people it most has to avoid
-        s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp)
+        s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp, s.odom.frame)
         _feed_shield(s)
     s.scan_stamp = stamp
     s.supervisor.laser = laser
@@ -275,6 +284,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
 
 REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from a front one's stamp was not taken with it
 REAR_SCAN_TIMEOUT = 0.5  # s without a rear scan: the robot has none (any more), the shield sees the front only
+POSE_JUMP = 0.3  # m a pose may move between two scans beyond what the robot's speed explains: more, and tracks restart
 
 
 def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
@@ -299,12 +309,20 @@ def _feed_shield(s: State) -> None:
     observe = getattr(s.controller, "observe_scan", None)
     if observe is None or s.unobserved is None:
         return
-    ranges, laser, pose, stamp = s.unobserved
+    ranges, laser, pose, stamp, frame = s.unobserved
     rear = s.rear_scan
     paired = rear is not None and abs(rear.stamp - stamp) <= REAR_SCAN_SKEW
     if not paired and rear is not None and 0.0 <= stamp - rear.stamp < REAR_SCAN_TIMEOUT:
         return  # its rear scan is on the way (a newer front scan would take this one's place)
     dt = stamp - s.observed_stamp if s.observed_stamp is not None else 0.1
+    shield = getattr(s.controller, "shield", None)
+    if shield is not None and s.fed_pose is not None:
+        # The shield tracks in the frame of the poses it is given: a pose that jumps (localisation
+        # corrected it, or came up and left the odometry frame) would move every track with it.
+        was, x, y, _ = s.fed_pose
+        if frame != was or math.hypot(pose[0] - x, pose[1] - y) > abs(s.odom.v) * max(dt, 0.0) + POSE_JUMP:
+            shield.reset()
+    s.fed_pose = (frame, pose[0], pose[1], stamp)
     observe(ranges, laser, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
     s.unobserved, s.observed_stamp = None, stamp
 
@@ -312,56 +330,90 @@ def _feed_shield(s: State) -> None:
 # -- the control cycle ---------------------------------------------------------------------------
 
 
-def _laser_zones(s: State, now: float) -> list[Disc]:
-    """Zones round the laser tracks that are constraint objects (`NavConfig.laser_zones`). A
-    track is named once: by the nearest object of perception's newest frame within the hand-off gate,
-    or, if it walks, by the constraint on `walkers_label`. Its zone follows it while the shield
-    tracks it, in view of the camera or not."""
+def _laser_zones(s: State, pose) -> list[Disc]:
+    """Zones round the laser tracks that are constraint objects (`NavConfig.laser_zones`). A track
+    is named by the nearest object of a recent camera frame within the hand-off gate, or, once it
+    has walked, by the constraint on `walkers_label`. Its zone follows it while the shield tracks
+    it, in view of the camera or not, until the camera looks at it `unname_after` frames running
+    and sees no such object there. Zones are stamped with the scan the tracks are from."""
     cfg, shield = s.config, getattr(s.controller, "shield", None)
-    if not (cfg.laser_zones and shield is not None and s.task is not None and s.task.constraints):
+    if not (cfg.laser_zones and shield is not None and s.task is not None and s.task.constraints
+            and s.observed_stamp is not None):
         return []
-    if shield is not s.names_of:  # remade for another laser layout (a rear laser came or went)
-        s.track_names, s.names_of = {}, shield
+    if shield is not s.tracks_of:  # remade for another laser layout (a rear laser came or went)
+        s.constraint_of_track, s.unconfirmed, s.tracks_of = {}, {}, shield
     ids, pos, vel, walked = shield.settled()
-    s.track_names = {i: c for i, c in s.track_names.items() if i in ids}  # a lost track is never seen again
+    names = s.constraint_of_track = {i: c for i, c in s.constraint_of_track.items() if i in ids}  # lost for good
+    s.unconfirmed = {i: n for i, n in s.unconfirmed.items() if i in names}
     off_map = s.planner.map.is_free(pos, cfg.map_clearance)  # a mapped pole or table leg is no one
     ids, pos, vel, walked = ids[off_map], pos[off_map], vel[off_map], walked[off_map]
     if not len(ids):
         return []
+    scanned = s.observed_stamp
     constraints = {c.id: c for c in s.task.constraints}
-    fresh = [d for d in s.discs.values() if d.stamp == s.constraints_stamp]
-    for d in fresh:
-        back = pos - vel * max(now - d.stamp, 0.0)  # where each track was when the camera saw the object
-        gap = np.hypot(back[:, 0] - d.x, back[:, 1] - d.y)
-        k = int(np.argmin(gap))
-        if gap[k] <= cfg.handoff_gate:
-            s.track_names.setdefault(int(ids[k]), d.key[0])
+    new_frame = s.constraints_stamp is not None and s.constraints_stamp != s.named_from
+    if new_frame and scanned - s.constraints_stamp <= cfg.handoff_max_age:
+        s.named_from = s.constraints_stamp
+        back = pos - vel * max(scanned - s.constraints_stamp, 0.0)  # where each track was when the camera saw it
+        seen = [d for d in s.discs.values() if d.stamp == s.constraints_stamp]
+        for d in seen:
+            gap = np.hypot(back[:, 0] - d.x, back[:, 1] - d.y)
+            k = int(np.argmin(gap))
+            if gap[k] <= cfg.handoff_gate and names.get(int(ids[k])) is None:
+                names[int(ids[k])] = d.key[0]
+        _unname_what_the_camera_sees_not(s, pose, ids, back, seen)
     walker = next((c.id for c in s.task.constraints if c.label == cfg.walkers_label), None)
     if walker is not None:
         for i in ids[walked]:
-            s.track_names.setdefault(int(i), walker)
+            names.setdefault(int(i), walker)  # not one the camera disowned (None)
     zones = []
     for i, (x, y), (vx, vy) in zip(ids, pos, vel):
-        c = constraints.get(s.track_names.get(int(i)))
+        c = constraints.get(names.get(int(i)))
         if c is not None:
-            zones.append(Disc(float(x), float(y), c.radius, now, float(vx), float(vy), c.label,
+            zones.append(Disc(float(x), float(y), c.radius, scanned, float(vx), float(vy), c.label,
                               (c.id, f"laser/{i}")))
     return zones
 
 
-def _zone_over_the_goal(s: State, pose, now: float) -> tuple[str | None, bool]:
-    """The label of a zone over the goal (None: none is), and whether the robot has waited
-    `zone_goal_wait` near the goal and outside the zones over it."""
+def _unname_what_the_camera_sees_not(s: State, pose, ids, back, seen: list[Disc]) -> None:
+    """A named track in the camera's view (`camera_view`) at its frame's time, with no object of
+    its constraint's label within the hand-off gate, is one frame further from being disowned: its
+    name becomes None, and only the camera names it again."""
+    cfg = s.config
+    fov, reach = cfg.camera_view
+    labels = {c.id: c.label for c in s.task.constraints}
+    for i, (x, y) in zip(ids, back):
+        i = int(i)
+        if s.constraint_of_track.get(i) is None:
+            continue
+        bearing = math.atan2(y - pose[1], x - pose[0]) - pose[2]
+        in_view = abs(math.remainder(bearing, math.tau)) < fov / 2 and math.hypot(x - pose[0], y - pose[1]) < reach
+        confirmed = any(d.label == labels.get(s.constraint_of_track[i]) and math.hypot(d.x - x, d.y - y)
+                        <= cfg.handoff_gate for d in seen)
+        s.unconfirmed[i] = s.unconfirmed.get(i, 0) + 1 if in_view and not confirmed else 0
+        if s.unconfirmed[i] >= cfg.unname_after:
+            s.constraint_of_track[i] = None
+
+
+def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -> tuple[str | None, bool]:
+    """The label of a zone over the goal (None: none is), and whether the robot has arrived as near
+    as the zones allow: outside them, with no more path left to the goal (`remaining`) than from
+    `nearest` (where the local plan to the goal ends, the free cell nearest it; None while the local
+    goal is not the goal yet) plus the arrive tolerance, for `zone_goal_wait`. Only the zones of
+    objects that stay put count: one walking across the goal is waited out."""
+    cfg = s.config
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
     over = [(d, x, y) for d, x, y in live if math.dist(s.goal, (x, y)) < d.radius]
+    staying = any(math.hypot(d.vx, d.vy) <= cfg.global_disc_speed for d, _, _ in over)
     outside = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in over)  # others may walk up to it
-    near = over and math.dist(pose[:2], s.goal) <= max(d.radius for d, _, _ in over) + s.config.arrive_tolerance
-    if not (near and outside):
+    near = (staying and outside and nearest is not None
+            and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance)
+    if not near:
         s.near_since = None
-    else:
-        s.near_since = now if s.near_since is None else s.near_since
-    waited = s.near_since is not None and now - s.near_since >= s.config.zone_goal_wait
+    elif s.near_since is None:
+        s.near_since = now
+    waited = s.near_since is not None and now - s.near_since >= cfg.zone_goal_wait
     return (over[0][0].label if over else None), waited
 
 
@@ -393,6 +445,7 @@ def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
     if result.path is None and discs:  # e.g. the goal lies in a constraint zone: the local plan copes
         result = s.planner.plan(pose[:2], goal)
     s.last_plan, s.need_plan = now, False
+    s.near_since = None  # a new path: the wait at a zone's edge starts again
     s.plans[why] += 1
     s.plan_for = (s.task.task_id, s.task.revision)
     if result.path is None:
@@ -438,6 +491,7 @@ def _local_goal(s: State, grid: Grid, pose) -> np.ndarray:
 def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     cfg = s.config
     if s.task is None or not s.task.active or s.mode in (m.State.IDLE, m.State.ARRIVED, m.State.FAILED):
+        s.laser_discs = []  # nor drawn into the policy's scans
         return 0.0, 0.0
     if s.odom is None:
         s.reason = "waiting for odometry"
@@ -455,7 +509,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     layer = s.costmap.layer("constraints")
     if layer is not None:
         _forget_old_discs(s, now)
-        s.laser_discs = _laser_zones(s, now)
+        s.laser_discs = _laser_zones(s, pose)
         layer.set(list(s.discs.values()) + s.laser_discs, now, s.constraints_stamp)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
@@ -478,11 +532,6 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     if math.hypot(pose[0] - s.goal[0], pose[1] - s.goal[1]) <= cfg.arrive_tolerance:
         s.mode, s.reason = m.State.ARRIVED, f"within {cfg.arrive_tolerance} m of the goal"
         return 0.0, 0.0
-    covered, waited = _zone_over_the_goal(s, pose, now)
-    if waited:
-        s.mode, s.reason = m.State.ARRIVED, f"{NEAR_GOAL}: the goal is inside a zone round a {covered}"
-        return 0.0, 0.0
-
     s.path_index = planning.project(s.path, pose[:2], s.path_index, window=int(3.0 / cfg.planner.spacing))
     off = math.hypot(*(s.path[s.path_index] - pose[:2]))
     if now - s.last_plan >= cfg.replan_interval and (off > cfg.stray_distance or _path_blocked(s, discs)):
@@ -498,6 +547,12 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
                                          inscribed_radius=cfg.costmap.inscribed_radius)
     out.local_path = m.Path(poses=local.astype(np.float32), kind="local", stamp=now)
     out.timing["astar"] = time.perf_counter() - t1
+    remaining = planning.remaining_length(s.path, s.path_index) + off
+    nearest = local[-1] if np.array_equal(target, s.path[-1]) else None  # the local goal is the goal
+    covered, waited = _zone_over_the_goal(s, pose, remaining, nearest, now)
+    if waited:
+        s.mode, s.reason = m.State.ARRIVED, f"{NEAR_GOAL}: the goal is inside a zone round a {covered}"
+        return 0.0, 0.0
 
     # The controller's goal: the A* pose waypoint_distance ahead, in the robot frame.
     t2 = time.perf_counter()
@@ -515,7 +570,6 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     out.timing["control"] = time.perf_counter() - t2
 
     # Progress along the global path; none for too long is "blocked".
-    remaining = planning.remaining_length(s.path, s.path_index) + off
     if s.best_remaining is None:
         s.best_remaining = remaining
     elif remaining < s.best_remaining - cfg.progress_distance:

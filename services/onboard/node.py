@@ -152,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
     node = Node("onboard", args.robot, config_from_args(args), log_level=args.log_level)
     path = None if args.no_record else Path(args.record) if args.record else default_record_path()
     writer = LogWriter(path, metadata={"robot": args.robot, "world": args.world, "planner": args.planner,
-                                       "controller": args.controller, "seed": args.seed}) if path else None
+                                       "controller": args.controller, "seed": args.seed,
+                                       "laser_zones": args.laser_zones}) if path else None
     onboard = Onboard(node, state, writer)
     node.every(1.0 / args.rate, onboard.tick)
     node.every(1.0 / args.costmap_rate, onboard.publish_costmap)
