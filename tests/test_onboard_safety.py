@@ -205,7 +205,7 @@ def test_unusable_constraint_objects_are_dropped_and_said_why(campus):
     st, out = core.step(st, core.Inputs(now=0.0, constraints=msg))
     assert out.rejected == ["constraints: 6 object(s) without a position within 100000 m, a speed up to "
                             "20 m/s and a radius in (0, 50] m"]
-    assert [k[1] for k in st.discs] == [7]
+    assert [k[1] for k in st.camera_discs] == [7]
     st, out = _cycle(st, sim, 0.1)  # the cycle runs, and the walls are still in the costmap
     assert st.mode == m.State.NAVIGATING and (out.costmap.data == LETHAL).sum() > 100
 
@@ -231,9 +231,9 @@ def test_a_constraint_stamped_in_the_future_still_expires(campus):
     x, y, _ = campus.robot_start
     o = m.GroundedObject(constraint_id=0, label="person", x=x + 2, y=y, radius=0.8, confidence=0.9, track_id=1)
     st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t1", frame_stamp=100.0, objects=[o])))
-    assert list(st.discs.values())[0].stamp == 0.0
+    assert list(st.camera_discs.values())[0].stamp == 0.0
     st, _ = _cycle(st, sim, 6.5)  # perception silent since: forgotten after the hold, like any other
-    assert not st.discs
+    assert not st.camera_discs
 
 
 @pytest.mark.parametrize("bad", [dict(ranges=np.zeros(0, np.float32)), dict(ranges=np.zeros((3, 4), np.float32)),

@@ -123,7 +123,7 @@ class State:
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
-    discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc
+    camera_discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc, from perception
     constraint_of_track: dict = field(default_factory=dict)  # laser track id -> its constraint's id (None: disowned)
     tracks_of: object = None  # the shield those track ids belong to (a new one numbers its tracks afresh)
     unconfirmed: dict = field(default_factory=dict)  # named track id -> camera frames in a row that saw nothing on it
@@ -169,7 +169,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
         return None  # a late copy of an older revision (a replay, a re-send): the newer one stands
     if s.task is None or task.task_id != s.task.task_id:
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
-        s.discs, s.constraints_stamp, s.task_since = {}, None, now
+        s.camera_discs, s.constraints_stamp, s.task_since = {}, None, now
         s.constraint_of_track, s.unconfirmed = {}, {}
     elif {c.id for c in task.constraints} != {c.id for c in s.task.constraints}:
         s.task_since = now  # constraints said in a follow-up: perception's silence counts from now
@@ -179,7 +179,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
         return None
     if s.plan_for != (task.task_id, task.revision):
         s.mode, s.reason, s.need_plan, s.near_since = m.State.PLANNING, "new task revision", True, None
-        s.discs = {k: d for k, d in s.discs.items() if k[0] in {c.id for c in task.constraints}}
+        s.camera_discs = {k: d for k, d in s.camera_discs.items() if k[0] in {c.id for c in task.constraints}}
         s.laser_discs = []  # made afresh by the next cycle, for this revision's constraints
     return None
 
@@ -212,7 +212,7 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
             bad += 1  # one inf, or 1e18, overflows the costmap's cells and empties it; one nan breaks the plan
             continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
-        s.discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
+        s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
     if not bad:
         s.constraints_stamp = stamp
     _forget_old_discs(s, now)
@@ -223,7 +223,7 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
 def _forget_old_discs(s: State, now: float) -> None:
     """Drop what the constraint layer no longer draws, so the state does not grow without bound."""
     cfg = s.config.costmap
-    s.discs = {k: d for k, d in s.discs.items()
+    s.camera_discs = {k: d for k, d in s.camera_discs.items()
                if not forgotten(d, now, s.constraints_stamp, cfg.constraint_timeout, cfg.constraint_hold)}
 
 
@@ -260,7 +260,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
         # Each scan shows the zones where they were when it was taken, so the stack of three
         # still shows how they move.
-        layer.set(list(s.discs.values()) + s.laser_discs, now, s.constraints_stamp)
+        layer.set(list(s.camera_discs.values()) + s.laser_discs, now, s.constraints_stamp)
         seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
                           standoff=getattr(s.controller, "zone_standoff", 0.0))
     stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
@@ -355,7 +355,7 @@ def _laser_zones(s: State, pose) -> list[Disc]:
     if new_frame and scanned - s.constraints_stamp <= cfg.handoff_max_age:
         s.named_from = s.constraints_stamp
         back = pos - vel * max(scanned - s.constraints_stamp, 0.0)  # where each track was when the camera saw it
-        seen = [d for d in s.discs.values() if d.stamp == s.constraints_stamp]
+        seen = [d for d in s.camera_discs.values() if d.stamp == s.constraints_stamp]
         for d in seen:
             gap = np.hypot(back[:, 0] - d.x, back[:, 1] - d.y)
             k = int(np.argmin(gap))
@@ -510,7 +510,7 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     if layer is not None:
         _forget_old_discs(s, now)
         s.laser_discs = _laser_zones(s, pose)
-        layer.set(list(s.discs.values()) + s.laser_discs, now, s.constraints_stamp)
+        layer.set(list(s.camera_discs.values()) + s.laser_discs, now, s.constraints_stamp)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
     if obstacles is not None and scan is not None:
