@@ -649,6 +649,15 @@ def test_someone_walking_across_the_goal_is_waited_out(campus):
     assert st.mode == m.State.ARRIVED and st.reason == "within 0.3 m of the goal", st.reason
 
 
+def test_a_goal_people_keep_walking_across_is_reached_at_their_zones_edge(campus):
+    """One person after another walks across the goal (at 1 m/s, the next as the last one leaves):
+    the goal is never free, and once the robot has waited zone_goal_wait_moving within their zones'
+    radius of it, it has arrived as near as they allow."""
+    st, left = _drive_to_a_goal_by_someone(campus, lambda t: (26.1, 13.8 - 0.75 + (1.0 * t) % 1.5, 0.0, 1.0))
+    assert st.mode == m.State.ARRIVED and st.reason.startswith(core.NEAR_GOAL), st.reason
+    assert left <= 0.8 + 0.3 + 0.1
+
+
 def test_a_goal_a_zone_covers_only_for_a_moment_is_still_reached(campus):
     """The person over the goal steps aside before the robot has waited out zone_goal_wait: it
     drives on to the goal itself."""

@@ -45,9 +45,12 @@ class NavConfig:
     astar_downsample: int = 2  # A* runs on 0.1 m cells (max-pooled): fast enough in Python
     arrive_tolerance: float = 0.3  # m
     # A goal inside a constraint zone (people standing about it) cannot be reached while keeping
-    # away: having waited this long outside the zones over the goal, within their radius +
-    # arrive_tolerance of it, the robot has arrived as near as its constraints allow.
+    # away: having waited this long outside their zones, as near as the local plan gets to the goal,
+    # the robot has arrived as near as its constraints allow (_zone_over_the_goal) ...
     zone_goal_wait: float = 1.0  # s
+    # ... or this long within their radius of it where only people walking cover it: one crossing the
+    # goal has passed by then (2 s at 0.8 m/s for a zone 0.8 m each side), a stream walking through has not
+    zone_goal_wait_moving: float = 3.0  # s
     stray_distance: float = 1.0  # m from the global path: re-plan
     replan_interval: float = 2.0  # s: at most one re-plan (stray / blocked) this often
     progress_distance: float = 0.25  # m of remaining path that counts as progress
@@ -397,23 +400,29 @@ def _unname_what_the_camera_sees_not(s: State, pose, ids, back, seen: list[Disc]
 
 def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -> tuple[str | None, bool]:
     """The label of a zone over the goal (None: none is), and whether the robot has arrived as near
-    as the zones allow: outside them, with no more path left to the goal (`remaining`) than from
-    `nearest` (where the local plan to the goal ends, the free cell nearest it; None while the local
-    goal is not the goal yet) plus the arrive tolerance, for `zone_goal_wait`. Only the zones of
-    objects that stay put count: one walking across the goal is waited out."""
+    as the zones allow. Where someone stands over the goal (slower than `global_disc_speed`): outside
+    their zones, with no more path left to the goal (`remaining`) than from `nearest` (where the local
+    plan to the goal ends, the free cell nearest it; None while the local goal is not the goal yet)
+    plus the arrive tolerance, for `zone_goal_wait`. Where only people walking cover it: within
+    their radius plus the tolerance, for `zone_goal_wait_moving`; one crossing it has gone by then,
+    a stream of them walking through has not, and whoever walks up to the robot meanwhile does not
+    make it wait again."""
     cfg = s.config
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
     over = [(d, x, y) for d, x, y in live if math.dist(s.goal, (x, y)) < d.radius]
-    staying = any(math.hypot(d.vx, d.vy) <= cfg.global_disc_speed for d, _, _ in over)
-    outside = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in over)  # others may walk up to it
-    near = (staying and outside and nearest is not None
-            and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance)
+    staying = [(d, x, y) for d, x, y in over if math.hypot(d.vx, d.vy) <= cfg.global_disc_speed]
+    if staying:
+        outside = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in staying)
+        near = outside and nearest is not None and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance
+    else:
+        near = bool(over) and remaining <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance
     if not near:
         s.near_since = None
     elif s.near_since is None:
         s.near_since = now
-    waited = s.near_since is not None and now - s.near_since >= cfg.zone_goal_wait
+    wait = cfg.zone_goal_wait if staying else cfg.zone_goal_wait_moving
+    waited = s.near_since is not None and now - s.near_since >= wait
     return (over[0][0].label if over else None), waited
 
 
