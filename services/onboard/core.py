@@ -31,6 +31,7 @@ from shared.world import OccupancyMap
 
 NODE = "onboard"
 NEAR_GOAL = "as near as the constraints allow"  # an arrival's reason where the goal lay in a zone (zone_goal_wait)
+NEAR_PROGRESS = 0.1  # m of path: coming no nearer than this to a goal inside a zone is being held back
 
 
 @dataclass
@@ -48,7 +49,7 @@ class NavConfig:
     # away: having waited this long outside their zones, as near as the local plan gets to the goal,
     # the robot has arrived as near as its constraints allow (_zone_over_the_goal) ...
     zone_goal_wait: float = 1.0  # s
-    # ... or this long within their radius of it where only people walking cover it: one crossing the
+    # ... or having come no nearer for this long within their radius of it: one person crossing the
     # goal has passed by then (2 s at 0.8 m/s for a zone 0.8 m each side), a stream walking through has not
     zone_goal_wait_moving: float = 3.0  # s
     stray_distance: float = 1.0  # m from the global path: re-plan
@@ -137,6 +138,8 @@ class State:
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     near_since: float | None = None  # since when the robot has waited at the edge of a zone over the goal
+    held_since: float | None = None  # since when it has come no nearer, within the zones' radius of the goal
+    held_best: float = math.inf  # ... and the least path left to the goal since then
     progress_time: float = 0.0
     blocked_since: float = 0.0
     sent_status: tuple | None = None
@@ -181,7 +184,7 @@ def _on_task(s: State, task: m.Task, now: float) -> str | None:
         s.mode, s.reason, s.path, s.plan_for = m.State.IDLE, "task cancelled", None, None
         return None
     if s.plan_for != (task.task_id, task.revision):
-        s.mode, s.reason, s.need_plan, s.near_since = m.State.PLANNING, "new task revision", True, None
+        s.mode, s.reason, s.need_plan = m.State.PLANNING, "new task revision", True
         s.camera_discs = {k: d for k, d in s.camera_discs.items() if k[0] in {c.id for c in task.constraints}}
         s.laser_discs = []  # made afresh by the next cycle, for this revision's constraints
     return None
@@ -400,29 +403,30 @@ def _unname_what_the_camera_sees_not(s: State, pose, ids, back, seen: list[Disc]
 
 def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -> tuple[str | None, bool]:
     """The label of a zone over the goal (None: none is), and whether the robot has arrived as near
-    as the zones allow. Where someone stands over the goal (slower than `global_disc_speed`): outside
-    their zones, with no more path left to the goal (`remaining`) than from `nearest` (where the local
-    plan to the goal ends, the free cell nearest it; None while the local goal is not the goal yet)
-    plus the arrive tolerance, for `zone_goal_wait`. Where only people walking cover it: within
-    their radius plus the tolerance, for `zone_goal_wait_moving`; one crossing it has gone by then,
-    a stream of them walking through has not, and whoever walks up to the robot meanwhile does not
-    make it wait again."""
+    as the zones allow, in one of two ways:
+    - at the edge: someone stands over the goal (slower than `global_disc_speed`), and the robot,
+      outside their zones, has no more path left to the goal (`remaining`) than from `nearest` (where
+      the local plan to the goal ends, the free cell nearest it; None while the local goal is not
+      the goal yet) plus the arrive tolerance, for `zone_goal_wait`;
+    - held: within the radius of the zones over the goal plus the tolerance, it has come no
+      `NEAR_PROGRESS` nearer for `zone_goal_wait_moving`: people walking through keep the goal
+      covered (one crossing it has gone by then), or keep the robot from the nearest free cell."""
     cfg = s.config
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
     over = [(d, x, y) for d, x, y in live if math.dist(s.goal, (x, y)) < d.radius]
     staying = [(d, x, y) for d, x, y in over if math.hypot(d.vx, d.vy) <= cfg.global_disc_speed]
-    if staying:
-        outside = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in staying)
-        near = outside and nearest is not None and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance
-    else:
-        near = bool(over) and remaining <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance
-    if not near:
-        s.near_since = None
-    elif s.near_since is None:
-        s.near_since = now
-    wait = cfg.zone_goal_wait if staying else cfg.zone_goal_wait_moving
-    waited = s.near_since is not None and now - s.near_since >= wait
+    at_edge = (bool(staying) and nearest is not None and all(math.dist(pose[:2], (x, y)) >= d.radius
+                                                             for d, x, y in staying)
+               and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance)
+    s.near_since = (s.near_since if s.near_since is not None else now) if at_edge else None
+    held = bool(over) and remaining <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance
+    if not held:
+        s.held_since, s.held_best = None, math.inf
+    elif remaining < s.held_best - NEAR_PROGRESS:
+        s.held_since, s.held_best = now, remaining
+    waited = (s.near_since is not None and now - s.near_since >= cfg.zone_goal_wait
+              or s.held_since is not None and now - s.held_since >= cfg.zone_goal_wait_moving)
     return (over[0][0].label if over else None), waited
 
 
@@ -454,7 +458,7 @@ def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
     if result.path is None and discs:  # e.g. the goal lies in a constraint zone: the local plan copes
         result = s.planner.plan(pose[:2], goal)
     s.last_plan, s.need_plan = now, False
-    s.near_since = None  # a new path: the wait at a zone's edge starts again
+    s.near_since, s.held_since, s.held_best = None, None, math.inf  # a new path: the waits start again
     s.plans[why] += 1
     s.plan_for = (s.task.task_id, s.task.revision)
     if result.path is None:
