@@ -526,6 +526,16 @@ def test_what_is_told_about_a_place_moves_nothing(campus_parser, text):
     assert p.kind == "none" and "it tells about a place" in p.reason, p.reason
 
 
+def test_no_annotated_goal_phrase_reads_as_telling():
+    """The annotated data's goal phrases ("Your destination is the information desk", "I'd appreciate
+    it if you went to the hall") all ask: the telling rule must leave every one of them a goal."""
+    from services.nlp import speech
+
+    rows = [json.loads(line) for line in open(ROOT / "models/nlp/data/instructions.jsonl")]
+    goals = [p for r in rows for p, label in r["phrases"] if label == "goal"]
+    assert len(goals) > 800 and [p for p in goals if speech.tells(p)] == []
+
+
 @pytest.mark.parametrize("text, place", [("I want to go to the library", "library"),
                                          ("here is the plan, you go to the library", "library"),
                                          ("the cafe was closed, so take me to the library", "library")])
