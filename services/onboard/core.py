@@ -72,7 +72,7 @@ class NavConfig:
     handoff_max_age: float = 0.5  # s: only a camera frame this recent names tracks (older ones are far back)
     # a named track the camera looks at in this many frames running, with no object of its label on it,
     # loses its name: the camera's word outweighs a hand-off or a walk that was noise (a bin, a pole)
-    unname_after: int = 5  # 1 s at perception's 5 Hz: a detector misses a person that often seldom
+    unname_after: int = 5  # 1 s at perception's 5 Hz: a detector seldom misses someone five frames running
     camera_view: tuple[float, float] = (math.radians(50), 4.0)  # the field of view and range counted as looked at
     walkers_label: str | None = "person"  # what a track that walked is taken for (None: only named tracks)
     map_clearance: float = 0.1  # m: a track centred nearer than this to the static map is part of it
