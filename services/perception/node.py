@@ -75,17 +75,25 @@ class Perception:
         node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
         node.every(10.0, self.report)
 
-    def recover_task(self, timeout: float = 2.0) -> None:
+    def recover_task(self, timeout: float = 2.0, tries: int = 5, pause: float = 0.5) -> None:
         """Ask nlp for the task it holds: a perception started (or restarted) while the robot is on a
-        task would otherwise ground nothing until the next instruction, and the robot would wait."""
-        for reply in self.node.session.get(keys.service(self.node.robot, "nlp/task"), timeout=timeout):
-            if reply.ok:
-                try:
-                    task = messages.decode(reply.ok.payload.to_bytes(), messages.Task)
-                except messages.DecodeError as e:
-                    return self.drop("task.malformed", error=str(e))
-                self.node.log.info("task recovered from nlp", task_id=task.task_id, revision=task.revision)
-                return self.on_task(task)
+        task would otherwise ground nothing until the next instruction, and the robot would wait.
+        A query sent before the router has told this fresh session where nlp's queryable is gets no
+        reply at all (seen in CI), so it is asked again, `tries` times, until nlp answers."""
+        for attempt in range(tries):
+            replies = list(self.node.session.get(keys.service(self.node.robot, "nlp/task"), timeout=timeout))
+            for reply in replies:
+                if reply.ok:
+                    try:
+                        task = messages.decode(reply.ok.payload.to_bytes(), messages.Task)
+                    except messages.DecodeError as e:
+                        return self.drop("task.malformed", error=str(e))
+                    self.node.log.info("task recovered from nlp", task_id=task.task_id, revision=task.revision)
+                    return self.on_task(task)
+            if replies or self.task is not None:
+                return  # nlp answered that it holds none, or a task came meanwhile
+            if attempt < tries - 1:
+                time.sleep(pause)
 
     def drop(self, what: str, **fields) -> None:
         self.node.counters.inc(what)
