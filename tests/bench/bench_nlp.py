@@ -56,4 +56,7 @@ def run(quick: bool = False) -> dict:
                      "take-backs, negations, questions) and the place spans of ground.py: on 2026-12-23 they took the "
                      "ratio to split + classify from 1.3 to 1.8-2.4 over two runs (written first without an index by first "
                      "word: 3.1); on 2026-12-24 \"them\", the constraint said after the goal's place and the "
-                     "word-for-word check of similar places left it at 1.9-2.0 over three runs."}
+                     "word-for-word check of similar places left it at 1.9-2.0 over three runs; later that day, on "
+                     "a slower machine (split + classify 1.4 ms against 0.65 ms), the rules for what is only told "
+                     "(\"I went to the library\") took it to 2.4 over three runs, against 2.2-2.3 over two runs of "
+                     "the code before them there and then."}

@@ -182,7 +182,9 @@ def run(quick: bool = False) -> dict:
                      "cafe, with 10 constraint discs (a = 0.5 m) around the robot each frame; the 8×8 m costmap is "
                      "0.05 m, A* runs on it max-pooled to 0.1 m. The naive baseline paints the same layers one cell at "
                      "a time (kernel inflation around every lethal cell). RRT times include OMPL setup, the Python "
-                     "validity checker and shortcutting."}
+                     "validity checker and shortcutting. On 2026-12-24 (later in the day, a slower machine) the "
+                     "review's changes to the laser's zones left the pursuit cycle at p50 4.8 ms against 4.5 ms for "
+                     "the code before them, run back to back: within this machine's noise."}
 
 
 if __name__ == "__main__":
