@@ -161,11 +161,12 @@ class Parser:
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
                 notes.append(f"ignored {phrase!r}: a goal said with a negation")
                 continue
-            if not any(om.label for om in matches) and not self.grounder.relation(phrase)[1]:
+            said_relation = bool(self.grounder.relation(phrase)[1])  # "avoid", "keep away", ...
+            if not any(om.label for om in matches) and not said_relation:
                 # no "avoid" or "keep away" and nothing the camera knows: "vai al bar" is no constraint
                 notes.append(f"{phrase!r} names no place and nothing to avoid")
                 continue
-            if not self.grounder.relation(phrase)[1] and speech.small_talk(phrase):
+            if not said_relation and speech.small_talk(phrase):
                 notes.append(f"ignored {phrase!r}: it tells about {matches[0].object if matches else 'something'}, "
                              "it does not ask to keep away")  # "I love dogs"
                 continue
