@@ -135,6 +135,9 @@ class GroundedObjects:
     objects: list[GroundedObject] = field(default_factory=list)
     frame: str = "map"
     stamp: float = field(default_factory=now)
+    # constraint objects the camera detected but could not place (no depth under the mask: nearer
+    # than the sensor's minimum range, glass, dark clothing): the list is not the whole answer
+    unplaced: int = 0
 
 
 def laser_beams(fov: float, beams: int) -> tuple[float, float]:

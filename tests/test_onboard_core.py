@@ -423,6 +423,22 @@ def test_missing_constraints_stop_then_block(campus):
     assert st.mode == m.State.BLOCKED and "no progress" in st.reason
 
 
+@pytest.mark.parametrize("unplaced", [0, 1])
+def test_a_person_the_camera_sees_but_cannot_place_keeps_their_zone(campus, unplaced):
+    """Frames that say "someone is there, with no depth to place them" are not "nobody there": the
+    zone from the frame before stays (perception marks such frames `unplaced`; a review)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [PERSON])))
+    near = m.GroundedObject(constraint_id=0, label="person", x=24.8, y=13.8, radius=0.8, confidence=0.9, track_id=1)
+    for k, (st, out) in enumerate(ticks(st, sim, 0, 45)):
+        frame = m.GroundedObjects(task_id="t1", frame_stamp=k * 0.1, objects=[near] if k == 0 else [],
+                                  unplaced=0 if k == 0 else unplaced)
+        st, _ = core.step(st, core.Inputs(now=k * 0.1, constraints=frame))
+    zones = [d for d, _, _ in st.costmap.layer("constraints").live()]
+    assert len(zones) == unplaced  # 4.4 s on: forgotten after 3 s of frames that saw no one
+
+
 def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
     """Blocked, retry, navigating, blocked ... forever, with no final word for `snhi say` (an audit)."""
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))

@@ -114,3 +114,33 @@ def test_one_object_found_twice_is_kept_once_the_more_confident():
                found("chair", 0.6, 2.0, 1.0)]  # a chair where the first stands is no person
     kept = one_per_object(located)
     assert sorted((d.label, d.score) for d, _ in kept) == [("chair", 0.6), ("person", 0.8), ("person", 0.9)]
+
+
+class _Fixed:
+    """A segmenter that sees the same detections in every frame."""
+
+    def __init__(self, dets):
+        self.dets = dets
+
+    def detect(self, color):
+        return self.dets
+
+
+@pytest.mark.parametrize("label, unplaced", [("person", 1), ("chair", 0)])
+def test_a_constraint_object_seen_without_depth_is_reported_unplaced_not_absent(label, unplaced):
+    """Someone nearer than the sensor's minimum range has a mask and no depth: the frame must not say
+    "nobody there", or onboard lets their zone go (a review). A chair without depth is no person."""
+    from services.perception.pipeline import FramePipeline
+    from shared.messages import Constraint
+
+    H, W = 240, 320
+    mask = np.zeros((H, W), bool)
+    mask[20:240, 100:220] = True
+    depth = np.full((H, W), 6.0, np.float32)
+    depth[mask] = 0.0  # no returns under the mask
+    det = Detection(label, 0.9, np.array([100, 20, 220, 240], np.float32), mask)
+    person = Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    found = FramePipeline(_Fixed([det])).run(np.zeros((H, W, 3), np.uint8), depth, INTR, optical_to_base(),
+                                             [0, 0, 0], 1.0, [person])
+    assert found.constraints == [] and found.counts["detections.no_depth"] == 1
+    assert found.unplaced == unplaced

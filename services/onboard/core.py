@@ -200,8 +200,10 @@ MAX_ODOM_SPEED, MAX_ODOM_TURN = 20.0, 50.0  # m/s, rad/s: beyond any ground robo
 def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
     """Returns why (part of) the message was dropped, if it was.
 
-    Only a message about the current task with every object usable counts as perception's fresh
-    word (the supervisor's "constraints fresh"): one with a rejected object may hide a person."""
+    Only a message about the current task with every object usable and placed counts as perception's
+    fresh word (the supervisor's "constraints fresh"): one with a rejected object, or with an object
+    seen but not placed (`unplaced`), may hide a person. Its objects are drawn, and the zones of the
+    frames before it are kept; the camera's word that a laser track is no one waits for a whole frame."""
     if s.task is None or msg.task_id != s.task.task_id:
         return None  # perception still answering an older task (or a message for no task at all)
     if msg.frame != "map":
@@ -219,7 +221,7 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
             continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
         s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
-    if not bad:
+    if not bad and not msg.unplaced:
         s.constraints_stamp = stamp
     _forget_old_discs(s, now)
     return (f"constraints: {bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "

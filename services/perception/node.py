@@ -145,7 +145,7 @@ class Perception:
         task_id = task.task_id if task is not None else ""
         if constraints:
             self.pub_constraints.put(messages.GroundedObjects(task_id=task_id, frame_stamp=frame.stamp,
-                                                              objects=found.constraints))
+                                                              objects=found.constraints, unplaced=found.unplaced))
         self.pub_detections.put(messages.GroundedObjects(task_id=task_id, frame_stamp=frame.stamp,
                                                          objects=found.others))
         t1 = time.time()

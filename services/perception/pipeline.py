@@ -21,11 +21,13 @@ from .tracking import Tracker
 @dataclass
 class Grounded:
     """What one frame gave: the constraints' objects (one per constraint an object grounds), every
-    other detection (constraint id -1, for display), and the counts of what was left out."""
+    other detection (constraint id -1, for display), the counts of what was left out, and how many
+    of the constraints' objects were seen without depth to place them (`GroundedObjects.unplaced`)."""
 
     constraints: list[messages.GroundedObject]
     others: list[messages.GroundedObject]
     counts: dict[str, int] = field(default_factory=dict)
+    unplaced: int = 0
 
 
 class FramePipeline:
@@ -38,11 +40,13 @@ class FramePipeline:
             stamp: float, constraints) -> Grounded:
         dets = self.seg.detect(color)
         counts = {"detections.total": len(dets), "detections.no_depth": 0, "detections.too_far": 0}
-        located = []
+        located, no_depth = [], []
         for d in dets:
             loc = localize(d.mask, depth, intrinsics, camera_to_base, base_pose, d.label)
             if loc is None or loc.range > self.max_range:
                 counts["detections.no_depth" if loc is None else "detections.too_far"] += 1
+                if loc is None:
+                    no_depth.append(d)
                 continue
             located.append((d, loc))
         distinct = one_per_object(located)
@@ -57,5 +61,7 @@ class FramePipeline:
                                            radius=float(radius), confidence=float(d.score), track_id=tr.track_id,
                                            vx=float(tr.vx), vy=float(tr.vy), size=float(tr.size))
 
+        # seen but not placed: "none seen" would be untrue, and onboard would let that object's zone go
+        unplaced, _ = ground(constraints, no_depth, self.similarity)
         return Grounded([obj(c.id, c.radius, it) for c, it in matched], [obj(-1, 0.0, it) for it in unmatched],
-                        counts)
+                        counts, len(unplaced))
