@@ -266,6 +266,18 @@ def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parse
     assert task is None and status.state == messages.State.FAILED
 
 
+@pytest.mark.parametrize("text", ["don`t go to the library", "don´t go to the library", "donʼt go to the library",
+                                  "don‘t go to the library", "don\u00adt go to the library",
+                                  "what's the fastest way to the library?", "whats the best route to the library?",
+                                  "why would you go to the cafe?", "can I go to the library?", "could I go to the cafe?"])
+def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_nothing(campus_parser, text):
+    """Each of these started a task (a review): the apostrophe was not read as one, "what's" was
+    one word the question rule did not know, and "would" or "can" counted as a request."""
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and p.goal is None, (p.kind, p.goal)
+    assert campus_parser.parse("can you go to the library?").goal["place"] == "library"
+
+
 @pytest.mark.parametrize("text, place", [("go to the cafe, no, the school", "school"),
                                          ("go to the cafe, scratch that, go to the school", "school"),
                                          ("go to the cafe, I changed my mind, go to the lift", "lift"),

@@ -43,7 +43,8 @@ _NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "he
                   "one", "longer", "matter"}  # "no one at the cafe"
 # a sentence opened by these asks, it does not ask for: "should I go to the library?" ("could you ...?" asks for)
 _ASKING = {"should", "did", "does", "why", "how", "when", "have", "has", "was", "were", "am"}
-_ASKING_WITH_MARK = {"what", "where", "who", "is", "are"}  # ... only with a question mark ("what I want is ...")
+_ASKING_WITH_MARK = {"what", "where", "who", "is", "are", "what's", "whats", "where's", "wheres", "who's", "whos"}
+# ... only with a question mark ("what I want is ...")
 _PRONOUNS = {"i", "you", "we", "they"}  # "do you know where the post office is"
 # ... unless it asks for something: "is it possible to go to ...?", "how about going to ...?"
 _REQUESTS = ("could", "can", "would", "will", "possible", "how about", "what about", "why don't you", "why not",
@@ -170,7 +171,10 @@ def question(text: str, phrase: str) -> bool:
     if not ws:
         return False
     low = " " + " ".join(ws) + " "
-    if any(f" {r} " in low for r in _REQUESTS):
+    if ws[:2] in (["can", "i"], ["could", "i"], ["may", "i"]) and "you" not in ws:
+        return True  # the speaker asks leave for themselves: "can I go to the library?"
+    why = ws[0] == "why" and not any(f" {r} " in low for r in ("why don't you", "why not"))
+    if not why and any(f" {r} " in low for r in _REQUESTS):  # "why would you go there?" asks
         return False
     asks = ws[0] in _ASKING or (ws[0] == "do" and ws[1:2] and ws[1] in _PRONOUNS)
     return asks or (ws[0] in _ASKING_WITH_MARK and sentence.rstrip().endswith("?"))

@@ -10,9 +10,16 @@ from pathlib import Path
 WORD = re.compile(r"[a-z0-9]+(?:['’][a-z]+)?")
 
 
+# typed for an apostrophe: "don`t", "don´t" (whose NFKD is a space and an accent: "don t")
+_APOSTROPHES = str.maketrans(dict.fromkeys("`´ʼ‘′’", "'"))
+
+
 def plain(text: str) -> str:
     """Accents and typographic forms off, as a keyboard would type it: "café" -> "cafe", a combining
-    accent ("li\u0301brary") no longer cuts a word in two, fullwidth "ｃａｆｅ" -> "cafe"."""
+    accent ("li\u0301brary") no longer cuts a word in two, fullwidth "ｃａｆｅ" -> "cafe", every
+    apostrophe-like mark is "'" and invisible format characters (a soft hyphen, a zero-width space)
+    are gone, so "don`t" and "don\u00adt" are "don't" and negate."""
+    text = "".join(c for c in text.translate(_APOSTROPHES) if unicodedata.category(c) != "Cf")
     return "".join(c for c in unicodedata.normalize("NFKD", text) if not unicodedata.combining(c))
 
 
