@@ -88,7 +88,7 @@ def test_service_grounds_the_person_over_zenoh(router, views):
         pub_task, pub_rgbd = drv.publisher(keys.TASK), drv.publisher(keys.RGBD)
         assert pub_task.wait_for_subscribers(5) and pub_rgbd.wait_for_subscribers(5)
         # no task yet: detections for display, nothing on constraints
-        pub_rgbd.put(frames[0][0])
+        pub_rgbd.put(dataclasses.replace(frames[0][0], stamp=frames[0][0].stamp - 0.2))  # an earlier frame
         assert spin_until([pnode, drv], lambda: len(shown.items) >= 1)
         assert got.items == []
         pub_task.put(task())
@@ -151,6 +151,10 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_task(task())
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.2))
         assert sent.get("constraints.sent") == 1
+        # the same frame again, and one overtaken on the way: each object would start a second track
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.2))
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.1))
+        assert sent.get("rgbd.not_newer") == 2 and sent.get("constraints.sent") == 1
         p.on_task(dataclasses.replace(task(), active=False))  # "stop": back to publishing nothing
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.4))
         assert sent.get("constraints.sent") == 1

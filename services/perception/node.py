@@ -71,6 +71,7 @@ class Perception:
         self.pub_constraints = node.publisher(keys.CONSTRAINTS)
         self.pub_detections = node.publisher(keys.DETECTIONS)
         self._lat: list[float] = []
+        self._newest: float | None = None  # the stamp of the newest frame processed
         node.subscribe(keys.TASK, self.on_task)
         node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
         node.every(10.0, self.report)
@@ -129,6 +130,8 @@ class Perception:
         age = time.time() - frame.stamp
         if not (np.isfinite(frame.stamp) and -FUTURE_STAMP_S <= age <= MAX_FRAME_AGE_S):
             return self.drop("rgbd.bad_stamp", stamp=frame.stamp)
+        if self._newest is not None and frame.stamp <= self._newest:  # re-sent, or overtaken on the way
+            return self.drop("rgbd.not_newer", stamp=frame.stamp, newest=self._newest)  # (a second track for each object)
         try:
             color, depth = decode_rgbd(frame)
         except ImageTooLarge as e:
@@ -138,6 +141,7 @@ class Perception:
             return self.drop(kind, error=str(e))
         task = self.task
         constraints = task.constraints if task is not None else []
+        self._newest = frame.stamp
         found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), cam, frame.base_pose,
                                   frame.stamp, constraints)
         for what, n in found.counts.items():
