@@ -95,6 +95,23 @@ def test_pursuit_behind_its_shield_gives_way_to_a_person_crossing_ahead(shield):
         assert len(c.shield.settled()[0]) == 1 and v == pytest.approx(c.config.v_max) and w == 0.0
 
 
+@pytest.mark.parametrize("coming", [False, True])
+def test_a_robot_that_holds_still_steps_aside_for_someone_walking_into_it(coming):
+    """`hold` (waiting for a gap by the goal) is standing still behind the shield: a person walking
+    at the robot at 1 m/s from 2 m ahead would meet it within the shield's look-ahead, so it moves."""
+    from services.sim.laser import Laser, LaserConfig
+
+    laser = Laser(LaserConfig())
+    geometry = LaserGeometry(laser.config.angle_min, laser.config.angle_increment, laser.config.range_max)
+    c = PursuitController()
+    robot, actions = (0.0, 0.0, 0.0), []
+    for k in range(6):
+        person = np.array([[2.1 - (0.1 * k if coming else 0.0), 0.0, 0.25]])
+        c.observe_scan(laser.scan(robot, np.zeros((0, 4)), person), geometry, robot, 0.1)
+        actions.append(c.hold((0.0, 0.0)))
+    assert any(a != (0.0, 0.0) for a in actions) == coming, actions
+
+
 def test_make_controller():
     assert isinstance(make_controller("pursuit"), PursuitController)
     with pytest.raises(ValueError):

@@ -631,9 +631,10 @@ def test_a_goal_inside_a_zone_is_reached_as_near_as_the_zone_allows(campus, cont
     assert out.cmd.v == 0.0 and math.dist(sim.robot_pose[:2], (26.0, 13.8)) <= 0.6 + 0.18 + 0.3
 
 
-def _drive_to_a_goal_by_someone(campus, person_at, radius=0.8, seconds=30.0):
+def _drive_to_a_goal_by_someone(campus, person_at, radius=0.8, seconds=30.0, log=None):
     """The robot (pursuit) from the campus start to (26.0, 13.8), 2 m ahead, with perception
-    grounding one person where person_at(t) = (x, y, vx, vy) puts them; returns the last state."""
+    grounding one person where person_at(t) = (x, y, vx, vy) puts them; returns the last state and
+    how far from the goal it ended. log: a list to append each cycle's (reason, command) to."""
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))  # start (24.0, 13.8), yaw 0
     st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
     constraint = replace(PERSON, radius=radius)
@@ -643,6 +644,8 @@ def _drive_to_a_goal_by_someone(campus, person_at, radius=0.8, seconds=30.0):
         person = m.GroundedObject(constraint_id=0, label="person", x=x, y=y, vx=vx, vy=vy, radius=radius,
                                   confidence=0.9, track_id=1)
         st, out = _constraint_cycle(st, sim, 0.1 * k, [person])
+        if log is not None:
+            log.append((st.reason, (out.cmd.v, out.cmd.w)))
         if st.mode == m.State.ARRIVED:
             break
         sim.step(out.cmd.v, out.cmd.w)
@@ -667,11 +670,15 @@ def test_someone_walking_across_the_goal_is_waited_out(campus):
 
 def test_a_goal_people_keep_walking_across_is_reached_at_their_zones_edge(campus):
     """One person after another walks across the goal (at 1 m/s, the next as the last one leaves):
-    the goal is never free, and once the robot has waited zone_goal_wait_moving within their zones'
-    radius of it, it has arrived as near as they allow."""
-    st, left = _drive_to_a_goal_by_someone(campus, lambda t: (26.1, 13.8 - 0.75 + (1.0 * t) % 1.5, 0.0, 1.0))
+    the goal is never free. The robot stands at the edge of their zones, waiting for a gap, and once
+    it has come no nearer for zone_goal_wait_moving, it has arrived as near as they allow."""
+    log = []
+    st, left = _drive_to_a_goal_by_someone(campus, lambda t: (26.1, 13.8 - 0.75 + (1.0 * t) % 1.5, 0.0, 1.0),
+                                           log=log)
     assert st.mode == m.State.ARRIVED and st.reason.startswith(core.NEAR_GOAL), st.reason
     assert left <= 0.8 + 0.3 + 0.1
+    waited = [cmd for reason, cmd in log if reason.startswith("waiting for a gap")]
+    assert len(waited) >= 20 and all(cmd == (0.0, 0.0) for cmd in waited)  # 2 s or more, standing
 
 
 def test_a_goal_a_zone_covers_only_for_a_moment_is_still_reached(campus):

@@ -41,6 +41,9 @@ class Controller(Protocol):
     def command(self, scans: np.ndarray, goal: tuple[float, float],
                 velocity: tuple[float, float]) -> tuple[float, float]: ...
 
+    def hold(self, velocity: tuple[float, float]) -> tuple[float, float]:
+        """Stand still: (0, 0), unless that would be run into (the shield's nearest clear action)."""
+
 
 @dataclass
 class PursuitConfig:
@@ -97,6 +100,9 @@ class Shielded:
         if self.shield is not None and self.veto:
             v, w = self.shield.filter(np.array([[v, w]]), np.array([velocity], np.float64))[0]
         return float(v), float(w)
+
+    def hold(self, velocity) -> tuple[float, float]:
+        return self.shielded(0.0, 0.0, velocity)
 
 
 class PursuitController(Shielded):

@@ -31,7 +31,7 @@ from shared.world import OccupancyMap
 
 NODE = "onboard"
 NEAR_GOAL = "as near as the constraints allow"  # an arrival's reason where the goal lay in a zone (zone_goal_wait)
-NEAR_PROGRESS = 0.1  # m of path: coming no nearer than this to a goal inside a zone is being held back
+NEAR_PROGRESS = 0.1  # m: coming no nearer than this to a goal inside a zone is being held back
 
 
 @dataclass
@@ -52,6 +52,10 @@ class NavConfig:
     # ... or having come no nearer for this long within their radius of it: one person crossing the
     # goal has passed by then (2 s at 0.8 m/s for a zone 0.8 m each side), a stream walking through has not
     zone_goal_wait_moving: float = 3.0  # s
+    # Within this much of the edge of the zones of people walking across the goal, the robot stands
+    # and waits for a gap: chasing the free cell nearest the goal, which moves with them, kept it
+    # among them (the cafe's door, thirty-fourth session)
+    zone_wait_margin: float = 0.3  # m
     stray_distance: float = 1.0  # m from the global path: re-plan
     replan_interval: float = 2.0  # s: at most one re-plan (stray / blocked) this often
     progress_distance: float = 0.25  # m of remaining path that counts as progress
@@ -138,8 +142,8 @@ class State:
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     near_since: float | None = None  # since when the robot has waited at the edge of a zone over the goal
-    held_since: float | None = None  # since when it has come no nearer, within the zones' radius of the goal
-    held_best: float = math.inf  # ... and the least path left to the goal since then
+    held_since: float | None = None  # since when it has come no nearer, within reach of a goal inside zones
+    held_best: float = math.inf  # ... and its least distance to the goal since then
     progress_time: float = 0.0
     blocked_since: float = 0.0
     sent_status: tuple | None = None
@@ -403,16 +407,20 @@ def _unname_what_the_camera_sees_not(s: State, pose, ids, back, seen: list[Disc]
             s.constraint_of_track[i] = None
 
 
-def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -> tuple[str | None, bool]:
-    """The label of a zone over the goal (None: none is), and whether the robot has arrived as near
-    as the zones allow, in one of two ways:
+def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -> tuple[str | None, bool, bool]:
+    """The label of a zone over the goal (None: none is), whether the robot has arrived as near as
+    the zones allow, and whether it should stand and wait. It has arrived in one of two ways:
     - at the edge: someone stands over the goal (slower than `global_disc_speed`), and the robot,
       outside their zones, has no more path left to the goal (`remaining`) than from `nearest` (where
       the local plan to the goal ends, the free cell nearest it; None while the local goal is not
       the goal yet) plus the arrive tolerance, for `zone_goal_wait`;
-    - held: within the radius of the zones over the goal plus the tolerance, it has come no
-      `NEAR_PROGRESS` nearer for `zone_goal_wait_moving`: people walking through keep the goal
-      covered (one crossing it has gone by then), or keep the robot from the nearest free cell."""
+    - held: within reach of the goal (the zones' radius + the tolerance + `zone_wait_margin`, in a
+      straight line with nothing of the map between), it has come no `NEAR_PROGRESS` nearer for
+      `zone_goal_wait_moving`: people walking through keep the goal covered (one crossing it has
+      gone by then), or keep the robot from the nearest free cell.
+    It waits where it is while only walkers cover the goal, it is within reach, and it stands
+    outside their zones, at most `zone_wait_margin` from the edge of one: a gap lets it on, a stream
+    holds it until it has arrived."""
     cfg = s.config
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
@@ -422,14 +430,24 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
                                                              for d, x, y in staying)
                and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance)
     s.near_since = (s.near_since if s.near_since is not None else now) if at_edge else None
-    held = bool(over) and remaining <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance
-    if not held:
+    reach = math.dist(pose[:2], s.goal)
+    within = (bool(over) and reach <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance + cfg.zone_wait_margin
+              and _in_sight(s.planner.map, pose[:2], s.goal))
+    if not within:
         s.held_since, s.held_best = None, math.inf
-    elif remaining < s.held_best - NEAR_PROGRESS:
-        s.held_since, s.held_best = now, remaining
+    elif reach < s.held_best - NEAR_PROGRESS:
+        s.held_since, s.held_best = now, reach
     waited = (s.near_since is not None and now - s.near_since >= cfg.zone_goal_wait
               or s.held_since is not None and now - s.held_since >= cfg.zone_goal_wait_moving)
-    return (over[0][0].label if over else None), waited
+    edge = min(math.dist(pose[:2], (x, y)) - d.radius for d, x, y in over) if over else math.inf
+    wait = within and not staying and 0.0 <= edge <= cfg.zone_wait_margin
+    return (over[0][0].label if over else None), waited, wait
+
+
+def _in_sight(occupancy: OccupancyMap, a, b) -> bool:
+    """Nothing of the static map on the segment a -> b (a wall between the robot and the goal)."""
+    n = int(math.dist(a, b) / (occupancy.resolution / 2)) + 2
+    return bool(occupancy.is_free(np.linspace(a, b, n)).all())
 
 
 def _status(s: State, now: float) -> m.Status | None:
@@ -564,10 +582,13 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     out.timing["astar"] = time.perf_counter() - t1
     remaining = planning.remaining_length(s.path, s.path_index) + off
     nearest = local[-1] if np.array_equal(target, s.path[-1]) else None  # the local goal is the goal
-    covered, waited = _zone_over_the_goal(s, pose, remaining, nearest, now)
+    covered, waited, wait = _zone_over_the_goal(s, pose, remaining, nearest, now)
     if waited:
         s.mode, s.reason = m.State.ARRIVED, f"{NEAR_GOAL}: the goal is inside a zone round a {covered}"
         return 0.0, 0.0
+    if wait:  # standing, but not in the way of someone coming at it
+        s.reason = f"waiting for a gap: the goal is inside the zone of a {covered} walking across it"
+        return s.controller.hold((s.odom.v, s.odom.w))
 
     # The controller's goal: the A* pose waypoint_distance ahead, in the robot frame.
     t2 = time.perf_counter()
