@@ -266,6 +266,14 @@ def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parse
     assert task is None and status.state == messages.State.FAILED
 
 
+@pytest.mark.parametrize("text", ["under no circumstances go to the cafe", "no longer go to the library",
+                                  "refrain from going to the library", "it's forbidden to go to the library",
+                                  "you are not allowed to go to the cafe"])
+def test_a_goal_forbidden_without_a_not_is_refused(campus_parser, text):
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and "a goal said with a negation" in p.reason, p.reason
+
+
 @pytest.mark.parametrize("text", ["don`t go to the library", "don´t go to the library", "donʼt go to the library",
                                   "don‘t go to the library", "don\u00adt go to the library",
                                   "what's the fastest way to the library?", "whats the best route to the library?",
@@ -276,6 +284,25 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
     p = campus_parser.parse(text)
     assert p.kind == "none" and p.goal is None, (p.kind, p.goal)
     assert campus_parser.parse("can you go to the library?").goal["place"] == "library"
+
+
+@pytest.mark.parametrize("text, when", [("if it rains go to the library", "if it rains"),
+                                        ("unless it rains, go to the library", "unless it rains"),
+                                        ("go to the library if it rains", "if it rains"),
+                                        ("in case of fire go to the parking lot", "in case"),
+                                        ("go to the cafe tomorrow", "tomorrow"), ("go to the cafe at 3 pm", "at 3 pm"),
+                                        ("go to the library when I say so", "when i say")])
+def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, text, when):
+    """The robot cannot tell when it rains and keeps no timetable: such a goal is refused, with the
+    condition in the reply (each started a task at once; a review)."""
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and f"a goal said for when {when!r}" in p.reason, p.reason
+
+
+@pytest.mark.parametrize("text", ["go to the cafe if you can", "if possible go to the library",
+                                  "go to the cafe in case someone needs help"])
+def test_a_goal_said_politely_or_with_a_reason_is_no_condition(campus_parser, text):
+    assert campus_parser.parse(text).kind == "task"
 
 
 @pytest.mark.parametrize("text, place", [("go to the cafe, no, the school", "school"),

@@ -31,6 +31,8 @@ _NEGATIONS = {"not", "never", "don't", "dont", "shouldn't", "shouldnt", "can't",
               "wouldn't", "wouldnt", "mustn't", "mustnt", "didn't", "didnt", "avoid"}
 _NO_GOAL = ("no need", "no reason", "no point", "no going", "anywhere except", "anywhere but", "anything but",
             "anything except", "anywhere other than")  # "no need to go to the library", "anywhere but the cafe"
+# forbidding without a "not": "under no circumstances go to the cafe", "refrain from going to ..."
+_FORBIDDING = ("no circumstances", "no longer", "refrain", "forbidden", "not allowed", "prohibited", "a mistake")
 # said after the goal, these take the whole instruction back: "go to the cafe, just kidding"
 _RETRACTIONS = ("just kidding", "only kidding", "kidding", "joking", "jk", "scratch that", "ignore that",
                 "forget that", "disregard that", "take that back", "changed my mind", "second thought", "or not",
@@ -84,7 +86,7 @@ def negated(phrase: str) -> bool:
     ws = words(phrase)
     verb = next((i for i, w in enumerate(ws) if w in MOTION), len(ws))
     low = " " + " ".join(ws) + " "
-    return bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL)  # also "go not to"
+    return bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL + _FORBIDDING)  # also "go not to"
 
 
 def negated_motion(phrase: str) -> bool:
@@ -108,7 +110,46 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     if words(before)[-1:] in (["anywhere"], ["anything"]) and gap in (["but"], ["except"]):
         return True
     ws = words(before)
-    return not says_more and bool(_NEGATIONS & set(ws)) and not MOTION & set(ws) and not is_stop(before)
+    low = " " + " ".join(ws) + " "
+    forbids = bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING)
+    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before)
+
+
+# A goal said on a condition, or for later, is not one to go to now: the robot cannot tell when it
+# rains, and keeps no timetable ("if it rains go to the library", "go to the cafe tomorrow").
+_CONDITIONS = {"if", "unless", "whenever"}
+_CONDITIONS_BEFORE = ("in case", "in the event", "in an emergency")  # after a goal "in case" gives a reason
+# ... unless it is only politeness: a condition on the listener ("if you can", "if you'd be so good",
+# "it would please me if you went") or on the asking ("if possible", "if it isn't too much bother")
+_YOU = {"you", "you'd", "you'll", "you're", "u"}
+_POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no trouble", "not a problem", "convenient")
+_LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tell you", "until i say", "in an hour",
+          "in a while", "in a bit")
+_CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
+
+
+def condition(before: str | None, phrase: str) -> str | None:
+    """The condition or the later time a goal phrase is said with (None: it is for now), from the
+    phrase itself and the one said just before it: "if it rains", "unless it rains", "in case of fire",
+    "tomorrow", "at 3 pm"; not "if you can" or "if possible"."""
+    said, goal = words(before or ""), words(phrase)
+    ws = said + goal
+    low = " " + " ".join(ws) + " "
+    for i, w in enumerate(ws):
+        if w in _CONDITIONS:
+            clause = " " + " ".join(ws[i + 1:i + 7]) + " "
+            if ws[i + 1:i + 2] and ws[i + 1] not in _YOU and not any(f" {p} " in clause for p in _POLITE):
+                return " ".join(ws[i:len(said)] if i < len(said) else ws[i:i + 4])  # "if it rains"
+    for c in _CONDITIONS_BEFORE:
+        if f" {c} " in " " + " ".join(said + goal[:1]) + " ":
+            return c
+    for c in _LATER:
+        if f" {c} " in low:
+            return c
+    for i, w in enumerate(ws[1:], 1):
+        if w in _CLOCK and ws[i - 1].isdigit():
+            return " ".join(ws[max(i - 2, 0):i + 1])
+    return None
 
 
 def _cue_ends(ws: list[str]) -> list[int]:

@@ -11,7 +11,7 @@ WORD = re.compile(r"[a-z0-9]+(?:['’][a-z]+)?")
 
 
 # typed for an apostrophe: "don`t", "don´t" (whose NFKD is a space and an accent: "don t")
-_APOSTROPHES = str.maketrans(dict.fromkeys("`´ʼ‘′’", "'"))
+_APOSTROPHES = str.maketrans(dict.fromkeys("`´ʹʼ‘′’", "'"))
 
 
 def plain(text: str) -> str:
