@@ -126,19 +126,21 @@ class _Fixed:
         return self.dets
 
 
-@pytest.mark.parametrize("label, unplaced", [("person", 1), ("chair", 0)])
-def test_a_constraint_object_seen_without_depth_is_reported_unplaced_not_absent(label, unplaced):
+@pytest.mark.parametrize("label, rows, unplaced", [("person", (20, 240), 1), ("chair", (20, 240), 0),
+                                                   ("person", (100, 130), 0)])
+def test_a_constraint_object_seen_near_without_depth_is_reported_unplaced_not_absent(label, rows, unplaced):
     """Someone nearer than the sensor's minimum range has a mask and no depth: the frame must not say
-    "nobody there", or onboard lets their zone go (a review). A chair without depth is no person."""
+    "nobody there", or onboard lets their zone go (a review). A chair without depth is no person, and
+    a person small in view without depth is beyond the sensor's range (the simulator's 10 m)."""
     from services.perception.pipeline import FramePipeline
     from shared.messages import Constraint
 
     H, W = 240, 320
     mask = np.zeros((H, W), bool)
-    mask[20:240, 100:220] = True
+    mask[rows[0]:rows[1], 100:220] = True
     depth = np.full((H, W), 6.0, np.float32)
     depth[mask] = 0.0  # no returns under the mask
-    det = Detection(label, 0.9, np.array([100, 20, 220, 240], np.float32), mask)
+    det = Detection(label, 0.9, np.array([100, rows[0], 220, rows[1]], np.float32), mask)
     person = Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
     found = FramePipeline(_Fixed([det])).run(np.zeros((H, W, 3), np.uint8), depth, INTR, optical_to_base(),
                                              [0, 0, 0], 1.0, [person])

@@ -18,11 +18,18 @@ from .localize import localize, one_per_object
 from .tracking import Tracker
 
 
+# A detection with no depth under it whose box is at least this fraction of the image high is near
+# (a person so tall in view is within about 4 m): no depth there means nearer than the sensor's
+# minimum range. A small one is beyond the sensor's maximum range, and too far to matter.
+NEAR_HEIGHT = 0.5
+
+
 @dataclass
 class Grounded:
     """What one frame gave: the constraints' objects (one per constraint an object grounds), every
     other detection (constraint id -1, for display), the counts of what was left out, and how many
-    of the constraints' objects were seen without depth to place them (`GroundedObjects.unplaced`)."""
+    of the constraints' objects were seen near but without depth to place them
+    (`GroundedObjects.unplaced`)."""
 
     constraints: list[messages.GroundedObject]
     others: list[messages.GroundedObject]
@@ -45,8 +52,8 @@ class FramePipeline:
             loc = localize(d.mask, depth, intrinsics, camera_to_base, base_pose, d.label)
             if loc is None or loc.range > self.max_range:
                 counts["detections.no_depth" if loc is None else "detections.too_far"] += 1
-                if loc is None:
-                    no_depth.append(d)
+                if loc is None and d.box[3] - d.box[1] >= NEAR_HEIGHT * depth.shape[0]:
+                    no_depth.append(d)  # seen big: too near for the sensor (a small one is beyond its range)
                 continue
             located.append((d, loc))
         distinct = one_per_object(located)
