@@ -200,7 +200,8 @@ class DetectorPerception:
         color, depth = decode_rgbd(frame)
         found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), frame.camera_to_base,
                                   frame.base_pose, now, self.task.constraints)
-        return m.GroundedObjects(task_id=self.task.task_id, frame_stamp=now, objects=found.constraints, stamp=now)
+        return m.GroundedObjects(task_id=self.task.task_id, frame_stamp=now, objects=found.constraints,
+                                 unplaced=found.unplaced, stamp=now)
 
 
 # -- what one run measures -----------------------------------------------------------------------
