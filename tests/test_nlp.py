@@ -291,7 +291,8 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the library if it rains", "if it rains"),
                                         ("in case of fire go to the parking lot", "in case"),
                                         ("go to the cafe tomorrow", "tomorrow"), ("go to the cafe at 3 pm", "at 3 pm"),
-                                        ("go to the library when I say so", "when i say")])
+                                        ("go to the library when I say so", "when i say"),
+                                        ("go to the cafe if you see Bob wave", "if you see bob")])
 def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, text, when):
     """The robot cannot tell when it rains and keeps no timetable: such a goal is refused, with the
     condition in the reply (each started a task at once; a review)."""
@@ -300,7 +301,10 @@ def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, te
 
 
 @pytest.mark.parametrize("text", ["go to the cafe if you can", "if possible go to the library",
-                                  "go to the cafe in case someone needs help"])
+                                  "go to the cafe in case someone needs help", "If you'd be so good, go to the library",
+                                  "it would please me if you went to the library", "go to the cafe if need be",
+                                  # forbidding that describes, not forbids (a review)
+                                  "go to the cafe where smoking is forbidden", "it is no longer raining, go to the cafe"])
 def test_a_goal_said_politely_or_with_a_reason_is_no_condition(campus_parser, text):
     assert campus_parser.parse(text).kind == "task"
 

@@ -113,8 +113,9 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "goal" and speech.tells(p.text):
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
-            elif p.label == "goal" and (when := speech.condition(
-                    phrases[i - 1].text if i and phrases[i - 1].label == "uninformative" else None, p.text)):
+            elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
+                    phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
+                    else None, p.text)):
                 notes.append(f"ignored {p.text!r}: a goal said for when {when!r}: I go now or not at all, "
                              "so say it when it is time")
             elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)

@@ -31,8 +31,11 @@ _NEGATIONS = {"not", "never", "don't", "dont", "shouldn't", "shouldnt", "can't",
               "wouldn't", "wouldnt", "mustn't", "mustnt", "didn't", "didnt", "avoid"}
 _NO_GOAL = ("no need", "no reason", "no point", "no going", "anywhere except", "anywhere but", "anything but",
             "anything except", "anywhere other than")  # "no need to go to the library", "anywhere but the cafe"
-# forbidding without a "not": "under no circumstances go to the cafe", "refrain from going to ..."
+# forbidding without a "not", said before the verb: "under no circumstances go to the cafe", "refrain
+# from going to ...", "it's forbidden to go to ..." (not "go to the cafe where smoking is forbidden")
 _FORBIDDING = ("no circumstances", "no longer", "refrain", "forbidden", "not allowed", "prohibited", "a mistake")
+_FORBIDDING_ALONE = ("no circumstances", "refrain", "forbidden", "not allowed", "prohibited")  # ... as a phrase before it
+# (not "it is no longer raining, go to the cafe")
 # said after the goal, these take the whole instruction back: "go to the cafe, just kidding"
 _RETRACTIONS = ("just kidding", "only kidding", "kidding", "joking", "jk", "scratch that", "ignore that",
                 "forget that", "disregard that", "take that back", "changed my mind", "second thought", "or not",
@@ -85,8 +88,9 @@ def negated(phrase: str) -> bool:
     ("go to the cafe not near the bins")."""
     ws = words(phrase)
     verb = next((i for i, w in enumerate(ws) if w in MOTION), len(ws))
-    low = " " + " ".join(ws) + " "
-    return bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL + _FORBIDDING)  # also "go not to"
+    low, before = " " + " ".join(ws) + " ", " " + " ".join(ws[:verb]) + " "
+    return (bool(_NEGATIONS & set(ws[:verb + 2])) or any(f" {n} " in low for n in _NO_GOAL)  # also "go not to"
+            or any(f" {n} " in before for n in _FORBIDDING))
 
 
 def negated_motion(phrase: str) -> bool:
@@ -111,7 +115,8 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
         return True
     ws = words(before)
     low = " " + " ".join(ws) + " "
-    forbids = bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING)
+    forbids = (bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING_ALONE)
+               or " ".join(ws) in _FORBIDDING)  # "no longer, go to ..."
     return not says_more and forbids and not MOTION & set(ws) and not is_stop(before)
 
 
@@ -119,13 +124,24 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
 # rains, and keeps no timetable ("if it rains go to the library", "go to the cafe tomorrow").
 _CONDITIONS = {"if", "unless", "whenever"}
 _CONDITIONS_BEFORE = ("in case", "in the event", "in an emergency")  # after a goal "in case" gives a reason
-# ... unless it is only politeness: a condition on the listener ("if you can", "if you'd be so good",
-# "it would please me if you went") or on the asking ("if possible", "if it isn't too much bother")
-_YOU = {"you", "you'd", "you'll", "you're", "u"}
-_POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no trouble", "not a problem", "convenient")
+# ... unless it is only politeness: the listener's will or means ("if you can", "if you'd be so good",
+# "if you don't mind", "it would please me if you went"), not what they see ("if you see Bob wave"),
+# or the asking's ("if possible", "if it isn't too much bother", "if need be")
+_YOU_POLITE = {"you'd", "you'll", "you're"}
+_WILLING = {"can", "could", "would", "will", "might", "may", "don't", "dont", "do", "please", "like", "want", "wish",
+            "have", "are", "were", "wouldn't", "mind", "care", "feel", "happen", "went", "came", "took", "headed",
+            "drove", "walked"} | MOTION
+_POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no trouble", "not a problem", "convenient",
+           "need be")
 _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tell you", "until i say", "in an hour",
           "in a while", "in a bit")
 _CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
+
+
+def opens_with_condition(phrase: str) -> bool:
+    """"if it rains", "unless ...", "in case of fire": a phrase that is a condition, whatever its label."""
+    ws = words(phrase)
+    return bool(ws) and (ws[0] in _CONDITIONS or any(" ".join(ws).startswith(c) for c in _CONDITIONS_BEFORE))
 
 
 def condition(before: str | None, phrase: str) -> str | None:
@@ -138,7 +154,9 @@ def condition(before: str | None, phrase: str) -> str | None:
     for i, w in enumerate(ws):
         if w in _CONDITIONS:
             clause = " " + " ".join(ws[i + 1:i + 7]) + " "
-            if ws[i + 1:i + 2] and ws[i + 1] not in _YOU and not any(f" {p} " in clause for p in _POLITE):
+            listener = ws[i + 1:i + 2] == ["you"] and ws[i + 2:i + 3] and ws[i + 2] in _WILLING
+            if (ws[i + 1:i + 2] and not listener and ws[i + 1] not in _YOU_POLITE
+                    and not any(f" {p} " in clause for p in _POLITE)):
                 return " ".join(ws[i:len(said)] if i < len(said) else ws[i:i + 4])  # "if it rains"
     for c in _CONDITIONS_BEFORE:
         if f" {c} " in " " + " ".join(said + goal[:1]) + " ":
