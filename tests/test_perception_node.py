@@ -155,9 +155,12 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.2))
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.1))
         assert sent.get("rgbd.not_newer") == 2 and sent.get("constraints.sent") == 1
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp - 5.0))  # the camera's clock set back: taken
+        assert sent.get("rgbd.not_newer") == 2 and sent.get("constraints.sent") == 2
+        p.on_rgbd(dataclasses.replace(good, stamp=good.stamp - 4.8))
         p.on_task(dataclasses.replace(task(), active=False))  # "stop": back to publishing nothing
         p.on_rgbd(dataclasses.replace(good, stamp=good.stamp + 0.4))
-        assert sent.get("constraints.sent") == 1
+        assert sent.get("constraints.sent") == 3
 
 
 def test_frames_larger_than_a_camera_are_refused_before_decoding(router, views):

@@ -130,8 +130,10 @@ class Perception:
         age = time.time() - frame.stamp
         if not (np.isfinite(frame.stamp) and -FUTURE_STAMP_S <= age <= MAX_FRAME_AGE_S):
             return self.drop("rgbd.bad_stamp", stamp=frame.stamp)
-        if self._newest is not None and frame.stamp <= self._newest:  # re-sent, or overtaken on the way
-            return self.drop("rgbd.not_newer", stamp=frame.stamp, newest=self._newest)  # (a second track for each object)
+        # re-sent, or overtaken on the way (its objects would start second tracks); a second or more
+        # back is a clock set back or a camera restarted, which the tracker starts afresh for
+        if self._newest is not None and self._newest - 1.0 <= frame.stamp <= self._newest:
+            return self.drop("rgbd.not_newer", stamp=frame.stamp, newest=self._newest)
         try:
             color, depth = decode_rgbd(frame)
         except ImageTooLarge as e:
