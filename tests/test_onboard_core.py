@@ -439,6 +439,18 @@ def test_a_person_the_camera_sees_but_cannot_place_keeps_their_zone(campus, unpl
     assert len(zones) == unplaced  # 4.4 s on: forgotten after 3 s of frames that saw no one
 
 
+def test_a_task_failed_by_objects_perception_cannot_place_says_so(campus):
+    """Perception talks all along, but every frame has someone it cannot place: the task fails, and
+    the reason is not "no word from perception ... it is not running" (a review)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(perception_gone_after=8.0))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy, [PERSON])))
+    for k, (st, out) in enumerate(ticks(st, sim, 0, 100)):
+        st, _ = core.step(st, core.Inputs(now=k * 0.1, constraints=m.GroundedObjects(
+            task_id="t1", frame_stamp=k * 0.1, unplaced=1)))
+    assert st.mode == m.State.FAILED and st.reason.startswith("perception has seen a constraint object it cannot place")
+
+
 def test_perception_silent_for_long_fails_the_task_with_the_reason(campus):
     """Blocked, retry, navigating, blocked ... forever, with no final word for `snhi say` (an audit)."""
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
@@ -679,6 +691,70 @@ def test_a_goal_people_keep_walking_across_is_reached_at_their_zones_edge(campus
     assert left <= 0.8 + 0.3 + 0.1
     waited = [cmd for reason, cmd in log if reason.startswith("waiting for a gap")]
     assert len(waited) >= 20 and all(cmd == (0.0, 0.0) for cmd in waited)  # 2 s or more, standing
+
+
+def _walkers_across(x, y, t, label="person", ids=(1,)):
+    """People walking one after another at 1 m/s across (x, y), north-bound, 0.75 m apart in time."""
+    return [m.GroundedObject(constraint_id=0, label=label, x=x, y=y - 0.75 + (t + 0.75 * j) % 1.5, vx=0.0, vy=1.0,
+                             radius=0.8, confidence=0.9, track_id=i) for j, i in enumerate(ids)]
+
+
+def test_no_waiting_for_a_gap_and_no_arrival_across_a_wall(campus):
+    """1.2 m from a goal people walk across, but on the other side of a wall (the campus's at x = 27.1):
+    the robot neither stands waiting for a gap nor says it has arrived (a review: the wall check
+    read every blocked cell as free)."""
+    assert not core._in_sight(campus.static_occupancy, (26.55, 4.0), (27.75, 4.0))
+    assert core._in_sight(campus.static_occupancy, (24.0, 13.8), (26.0, 13.8))
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    sim.set_robot_pose((26.55, 4.0, 0.0))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((27.75, 4.0), [PERSON])))
+    for k in range(80):
+        st, out = _constraint_cycle(st, sim, 0.1 * k, _walkers_across(27.45, 4.0, 0.1 * k, ids=(1, 2)))
+        assert st.mode == m.State.NAVIGATING and not st.reason.startswith("waiting for a gap"), st.reason
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+
+
+def test_the_robot_does_not_wait_for_a_gap_inside_someone_elses_zone(campus):
+    """Someone standing 0.55 m beside the robot, walkers across the goal ahead: it leaves the
+    stander's zone before it stands to wait (a review: it stood inside it)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    sim.set_robot_pose((24.95, 13.8, 0.0))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [PERSON])))
+    stander = m.GroundedObject(constraint_id=0, label="person", x=24.95, y=14.35, radius=0.8, confidence=0.9,
+                               track_id=9)
+    waited = 0
+    for k in range(60):
+        st, out = _constraint_cycle(st, sim, 0.1 * k, _walkers_across(26.1, 13.8, 0.1 * k, ids=(1, 2)) + [stander])
+        if st.reason.startswith("waiting for a gap"):
+            waited += 1
+            assert math.dist(sim.robot_pose[:2], (24.95, 14.35)) >= 0.8
+        if st.mode == m.State.ARRIVED:
+            break
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert waited > 0 and st.mode == m.State.ARRIVED
+
+
+def test_short_gaps_between_walkers_do_not_start_the_wait_again(campus):
+    """Walkers across the goal with a 0.3 s gap between them every 1.9 s: the robot arrives at their
+    edge within seconds (a review: each gap restarted the held wait, and it took 52 s)."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((26.0, 13.8), [PERSON])))
+    for k in range(300):
+        t = 0.1 * k
+        gap = t % 1.9 >= 1.6
+        walker = m.GroundedObject(constraint_id=0, label="person", x=26.1, y=13.8 - 0.8 + t % 1.9, vx=0.0, vy=1.0,
+                                  radius=0.8, confidence=0.9, track_id=1 + int(t // 1.9))
+        st, out = _constraint_cycle(st, sim, t, [] if gap else [walker])
+        if st.mode == m.State.ARRIVED:
+            break
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert st.mode == m.State.ARRIVED and t < 20.0, (t, st.reason)
 
 
 def test_a_goal_a_zone_covers_only_for_a_moment_is_still_reached(campus):

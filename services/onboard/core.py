@@ -139,11 +139,14 @@ class State:
     laser_discs: list = field(default_factory=list)  # this cycle's zones round the named laser tracks
     fed_pose: tuple | None = None  # (frame, x, y, stamp) of the last odometry pose the shield tracked in
     constraints_stamp: float | None = None
+    unplaced_at: float | None = None  # when perception last said it saw a constraint object it could not place
     task_since: float = 0.0  # when the task, or its set of constraints, came: perception's silence counts from there
     best_remaining: float | None = None  # None: measure from the next cycle (after a new plan)
     near_since: float | None = None  # since when the robot has waited at the edge of a zone over the goal
     held_since: float | None = None  # since when it has come no nearer, within reach of a goal inside zones
     held_best: float = math.inf  # ... and its least distance to the goal since then
+    covered_at: float | None = None  # when a zone last lay over the goal ...
+    covered_by: tuple = (0.0, "")  # ... and the (radius, label) of the largest then
     progress_time: float = 0.0
     blocked_since: float = 0.0
     sent_status: tuple | None = None
@@ -225,6 +228,8 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
             continue
         key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
         s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
+    if msg.unplaced:
+        s.unplaced_at = now
     if not bad and not msg.unplaced:
         s.constraints_stamp = stamp
     _forget_old_discs(s, now)
@@ -430,8 +435,12 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
                                                              for d, x, y in staying)
                and remaining <= math.dist(nearest, s.goal) + cfg.arrive_tolerance)
     s.near_since = (s.near_since if s.near_since is not None else now) if at_edge else None
+    if over:
+        s.covered_at, s.covered_by = now, max((d.radius, d.label) for d, _, _ in over)
+    # a gap between walkers shorter than zone_goal_wait does not start the held wait again
+    covered = s.covered_at is not None and now - s.covered_at <= cfg.zone_goal_wait
     reach = math.dist(pose[:2], s.goal)
-    within = (bool(over) and reach <= max(d.radius for d, _, _ in over) + cfg.arrive_tolerance + cfg.zone_wait_margin
+    within = (covered and reach <= s.covered_by[0] + cfg.arrive_tolerance + cfg.zone_wait_margin
               and _in_sight(s.planner.map, pose[:2], s.goal))
     if not within:
         s.held_since, s.held_best = None, math.inf
@@ -440,14 +449,20 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
     waited = (s.near_since is not None and now - s.near_since >= cfg.zone_goal_wait
               or s.held_since is not None and now - s.held_since >= cfg.zone_goal_wait_moving)
     edge = min(math.dist(pose[:2], (x, y)) - d.radius for d, x, y in over) if over else math.inf
-    wait = within and not staying and 0.0 <= edge <= cfg.zone_wait_margin
-    return (over[0][0].label if over else None), waited, wait
+    # not in the zone of someone standing, which would not pass by itself (a walker's does)
+    clear = all(math.dist(pose[:2], (x, y)) >= d.radius for d, x, y in live
+                if math.hypot(d.vx, d.vy) <= cfg.global_disc_speed)
+    wait = within and bool(over) and not staying and clear and 0.0 <= edge <= cfg.zone_wait_margin
+    return (over[0][0].label if over else s.covered_by[1] if waited else None), waited, wait
 
 
 def _in_sight(occupancy: OccupancyMap, a, b) -> bool:
     """Nothing of the static map on the segment a -> b (a wall between the robot and the goal)."""
-    n = int(math.dist(a, b) / (occupancy.resolution / 2)) + 2
-    return bool(occupancy.is_free(np.linspace(a, b, n)).all())
+    pts = np.linspace(a, b, int(math.dist(a, b) / (occupancy.resolution / 2)) + 2)
+    if not occupancy.in_bounds(pts).all():
+        return False
+    rc = occupancy.world_to_cell(pts)
+    return not occupancy.blocked[rc[:, 0], rc[:, 1]].any()
 
 
 def _status(s: State, now: float) -> m.Status | None:
@@ -479,6 +494,7 @@ def _plan(s: State, now: float, pose, out: Outputs, why: str) -> None:
         result = s.planner.plan(pose[:2], goal)
     s.last_plan, s.need_plan = now, False
     s.near_since, s.held_since, s.held_best = None, None, math.inf  # a new path: the waits start again
+    s.covered_at = None
     s.plans[why] += 1
     s.plan_for = (s.task.task_id, s.task.revision)
     if result.path is None:
@@ -534,8 +550,12 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
         return 0.0, 0.0
     heard = max(s.constraints_stamp if s.constraints_stamp is not None else -math.inf, s.task_since)
     if s.task.constraints and now - heard > cfg.perception_gone_after:  # a final word, not blocked forever
-        s.mode, s.reason = m.State.FAILED, (f"no word from perception for {cfg.perception_gone_after:.0f} s: "
-                                            "it is not running, or sees nothing; say the instruction again")
+        unplaced = s.unplaced_at is not None and s.unplaced_at > heard  # it talks, but cannot place what it sees
+        s.mode, s.reason = m.State.FAILED, (
+            f"perception has seen a constraint object it cannot place for {cfg.perception_gone_after:.0f} s "
+            "(no depth under it: nearer than its camera's range?); say the instruction again" if unplaced else
+            f"no word from perception for {cfg.perception_gone_after:.0f} s: "
+            "it is not running, or sees nothing; say the instruction again")
         return 0.0, 0.0
     pose = (s.odom.x, s.odom.y, s.odom.yaw)
     t0 = time.perf_counter()
