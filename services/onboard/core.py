@@ -424,8 +424,8 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
       `zone_goal_wait_moving`: people walking through keep the goal covered (one crossing it has
       gone by then), or keep the robot from the nearest free cell.
     It waits where it is while only walkers cover the goal, it is within reach, and it stands
-    outside their zones, at most `zone_wait_margin` from the edge of one: a gap lets it on, a stream
-    holds it until it has arrived."""
+    outside their zones, at most `zone_wait_margin` from the edge of one, and in no zone of someone
+    standing: a gap lets it on, a stream holds it until it has arrived."""
     cfg = s.config
     layer = s.costmap.layer("constraints")
     live = layer.live() if layer is not None else []
