@@ -34,8 +34,8 @@ _NO_GOAL = ("no need", "no reason", "no point", "no going", "anywhere except", "
 # forbidding without a "not", said before the verb: "under no circumstances go to the cafe", "refrain
 # from going to ...", "it's forbidden to go to ..." (not "go to the cafe where smoking is forbidden")
 _FORBIDDING = ("no circumstances", "no longer", "refrain", "forbidden", "not allowed", "prohibited", "a mistake")
-_FORBIDDING_ALONE = ("no circumstances", "refrain", "forbidden", "not allowed", "prohibited")  # ... as a phrase before it
-# (not "it is no longer raining, go to the cafe")
+# ... and these in the phrase before it (not "it is no longer raining, go to the cafe")
+_FORBIDDING_ALONE = ("no circumstances", "refrain", "forbidden", "not allowed", "prohibited")
 # said after the goal, these take the whole instruction back: "go to the cafe, just kidding"
 _RETRACTIONS = ("just kidding", "only kidding", "kidding", "joking", "jk", "scratch that", "ignore that",
                 "forget that", "disregard that", "take that back", "changed my mind", "second thought", "or not",
