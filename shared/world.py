@@ -106,8 +106,19 @@ class OccupancyMap:
         h, w = self.shape
         r = np.clip(rc[..., 0], 0, h - 1)
         c = np.clip(rc[..., 1], 0, w - 1)
+        blocked = self.blocked if grid is None else grid
         dist = self.distance_field() if grid is None else distance_field(grid, self.resolution)
-        return ok & (dist[r, c] >= clearance)
+        return ok & ~blocked[r, c] & (dist[r, c] >= clearance)  # a blocked cell is 0 from itself
+
+    def line_of_sight(self, a, b, skip_end: float = 0.0) -> bool:
+        """No blocked cell on the segment a -> b, nor any part of it off the map, leaving out its
+        last `skip_end` metres (a target's own footprint)."""
+        a, b = np.asarray(a, np.float64)[:2], np.asarray(b, np.float64)[:2]
+        length = float(np.hypot(*(b - a)))
+        if length <= skip_end:
+            return True
+        s = np.linspace(0.0, length - skip_end, int((length - skip_end) / (self.resolution / 2)) + 2)
+        return bool(self.is_free(a + (b - a) / length * s[:, None]).all())
 
     def distance_field(self) -> np.ndarray:
         """Metres from each cell centre to the nearest blocked cell's edge (0 on blocked cells)."""

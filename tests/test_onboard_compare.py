@@ -42,10 +42,10 @@ def test_line_of_sight_stops_at_walls_but_not_at_the_target_itself():
     occupied = np.zeros((20, 40), bool)
     occupied[:, 20] = True  # a wall at x = 2.0 .. 2.1 (0.1 m cells)
     grid = OccupancyMap(occupied, np.zeros_like(occupied), 0.1, (0.0, 0.0, 0.0))
-    assert compare.line_of_sight(grid, (0.5, 1.0), (1.8, 1.0))
-    assert not compare.line_of_sight(grid, (0.5, 1.0), (3.5, 1.0))
-    assert compare.line_of_sight(grid, (0.5, 1.0), (2.05, 1.0), skip_end=0.2)  # the wall is the target
-    assert not compare.line_of_sight(grid, (0.5, 1.0), (5.0, 1.0))  # leaves the map
+    assert grid.line_of_sight((0.5, 1.0), (1.8, 1.0))
+    assert not grid.line_of_sight((0.5, 1.0), (3.5, 1.0))
+    assert grid.line_of_sight((0.5, 1.0), (2.05, 1.0), skip_end=0.2)  # the wall is the target
+    assert not grid.line_of_sight((0.5, 1.0), (5.0, 1.0))  # leaves the map
 
 
 def test_oracle_reports_only_the_people_in_view_and_sends_at_once(lab):

@@ -703,8 +703,8 @@ def test_no_waiting_for_a_gap_and_no_arrival_across_a_wall(campus):
     """1.2 m from a goal people walk across, but on the other side of a wall (the campus's at x = 27.1):
     the robot neither stands waiting for a gap nor says it has arrived (a review: the wall check
     read every blocked cell as free)."""
-    assert not core._in_sight(campus.static_occupancy, (26.55, 4.0), (27.75, 4.0))
-    assert core._in_sight(campus.static_occupancy, (24.0, 13.8), (26.0, 13.8))
+    assert not campus.static_occupancy.line_of_sight((26.55, 4.0), (27.75, 4.0))
+    assert campus.static_occupancy.line_of_sight((24.0, 13.8), (26.0, 13.8))
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
     sim.set_robot_pose((26.55, 4.0, 0.0))
     st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))

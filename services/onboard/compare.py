@@ -121,21 +121,6 @@ def in_view(pose, xy, max_range: float = VIEW_RANGE, half_angle: float = VIEW_HA
     return (np.hypot(d[:, 0], d[:, 1]) <= max_range) & (np.abs(bearing) <= half_angle)
 
 
-def line_of_sight(occupancy: OccupancyMap, a, b, skip_end: float = 0.0) -> bool:
-    """No blocked cell of the static map on the segment a -> b, leaving out its last `skip_end`
-    metres (the target's own footprint)."""
-    a, b = np.asarray(a, np.float64)[:2], np.asarray(b, np.float64)[:2]
-    length = float(np.hypot(*(b - a)))
-    if length <= skip_end:
-        return True
-    s = np.linspace(0.0, length - skip_end, int((length - skip_end) / (occupancy.resolution / 2)) + 2)
-    pts = a + (b - a) / length * s[:, None]
-    if not occupancy.in_bounds(pts).all():
-        return False
-    rc = occupancy.world_to_cell(pts)
-    return not occupancy.blocked[rc[:, 0], rc[:, 1]].any()
-
-
 def static_things(world: World, labels) -> list[Thing]:
     return [Thing(o.label, STATIC_TRACK_BASE + i, o.pose[0], o.pose[1],
                   extent=o.size[0] if o.shape == "cylinder" else math.hypot(o.size[0], o.size[1]) / 2)
@@ -151,7 +136,7 @@ def visible(things: list[Thing], pose, occupancy: OccupancyMap) -> list[Thing]:
     if not things:
         return []
     ok = in_view(pose, [(t.x, t.y) for t in things])
-    return [t for t, k in zip(things, ok) if k and line_of_sight(occupancy, pose, (t.x, t.y), t.extent)]
+    return [t for t, k in zip(things, ok) if k and occupancy.line_of_sight(pose, (t.x, t.y), t.extent)]
 
 
 class OraclePerception:

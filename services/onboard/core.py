@@ -441,7 +441,7 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
     covered = s.covered_at is not None and now - s.covered_at <= cfg.zone_goal_wait
     reach = math.dist(pose[:2], s.goal)
     within = (covered and reach <= s.covered_by[0] + cfg.arrive_tolerance + cfg.zone_wait_margin
-              and _in_sight(s.planner.map, pose[:2], s.goal))
+              and s.planner.map.line_of_sight(pose[:2], s.goal))
     if not within:
         s.held_since, s.held_best = None, math.inf
     elif reach < s.held_best - NEAR_PROGRESS:
@@ -454,15 +454,6 @@ def _zone_over_the_goal(s: State, pose, remaining: float, nearest, now: float) -
                 if math.hypot(d.vx, d.vy) <= cfg.global_disc_speed)
     wait = within and bool(over) and not staying and clear and 0.0 <= edge <= cfg.zone_wait_margin
     return (over[0][0].label if over else s.covered_by[1] if waited else None), waited, wait
-
-
-def _in_sight(occupancy: OccupancyMap, a, b) -> bool:
-    """Nothing of the static map on the segment a -> b (a wall between the robot and the goal)."""
-    pts = np.linspace(a, b, int(math.dist(a, b) / (occupancy.resolution / 2)) + 2)
-    if not occupancy.in_bounds(pts).all():
-        return False
-    rc = occupancy.world_to_cell(pts)
-    return not occupancy.blocked[rc[:, 0], rc[:, 1]].any()
 
 
 def _status(s: State, now: float) -> m.Status | None:
