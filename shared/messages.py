@@ -265,6 +265,17 @@ class ParseResult:
 
 
 @message
+class DetectorInfo:
+    """What the perception service's segmenter can detect (the answer of snhi/<robot>/perception/labels):
+    nlp asks before it takes a constraint, so that "keep away from the umbrellas" is not accepted for
+    a model that has never learnt umbrellas."""
+
+    model: str  # "light" or "resnet50"
+    labels: list[str]  # COCO names
+    stamp: float = field(default_factory=now)
+
+
+@message
 class SimTruth:
     """Simulator ground truth, for evaluation only (no navigation node may read it)."""
 

@@ -34,6 +34,7 @@ def samples() -> list:
         m.Costmap(resolution=0.1, origin_x=-4.0, origin_y=-4.0, data=np.full((80, 80), 254, np.uint8)),
         m.Status(node="onboard", state=m.State.NAVIGATING, reason="on the way", task_id="t1"),
         m.ParseResult(text="go to the cafe", result_json='{"goal": null}'),
+        m.DetectorInfo(model="light", labels=["chair", "person"]),
         m.SimTruth(sim_time=3.0, robot_pose=[1.0, 2.0, 0.1], people=np.ones((3, 5), np.float32), collisions=1),
         m.Collision(sim_time=3.0, what="person", label="person", x=1.0, y=2.0),
         m.NodeStats(node="nlp", robot="tb1", pid=12, uptime=3.5, counters={"a.received": 3}, rates={"a": 9.5}),

@@ -210,6 +210,25 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+def test_a_constraint_on_what_perception_cannot_detect_is_left_out_and_named(parser):
+    """The light model has learnt 15 of the 80 COCO labels: "keep away from the umbrellas" was taken,
+    and the robot kept away from nothing without a word (a review)."""
+    light = messages.DetectorInfo(model="light", labels=["bench", "chair", "person"])
+    ins = lambda t: messages.Instruction(text=t, id=uuid.uuid4().hex[:6])  # noqa: E731
+    text = "go to the cafe, keep away from people and the umbrellas"
+    book = TaskBook()
+    task, status = book.apply(parser.parse(text), ins(text), light)
+    assert [c.label for c in task.constraints] == ["person"] and status.state == messages.State.PLANNING
+    assert "ignored 'the umbrellas' (umbrella): perception's light model cannot detect it" in status.reason
+    assert "bench, chair, person" in status.reason  # what it can detect
+    same, refused = book.apply(parser.parse("also avoid the dogs"), ins("also avoid the dogs"), light)
+    assert same is None and refused.state == messages.State.FAILED and book.task == task
+    assert "no constraint could be grounded" in refused.reason and "'the dogs' (dog)" in refused.reason
+    # no perception answered: nothing to check against (onboard fails a task perception never grounds)
+    unchecked, _ = TaskBook().apply(parser.parse(text), ins(text))
+    assert [c.label for c in unchecked.constraints] == ["person", "umbrella"]
+
+
 @pytest.mark.parametrize("text", ["stop", "stop moving", "please stop here", "emergency stop", "hold on, don't move",
                                   "never mind", "cancel that", "stop, go to the moon", "halt!", "wait", "wait!",
                                   "robot, hold on", "hang on a sec", "pause please", "stay here", "stand still",
@@ -454,10 +473,15 @@ def test_the_service_over_zenoh(router):
                               90.0), output(nlp)
             pub = node.publisher(keys.INSTRUCTION)
             assert pub.wait_for_subscribers(10.0)
-            pub.put(messages.Instruction(text="go to the canteen and keep away from people", id="i1"))
+            # perception's answer to "what can you detect?": nlp asks it before taking a constraint
+            node.queryable(keys.service("tb1", "perception/labels"),
+                           lambda _payload: messages.DetectorInfo(model="light", labels=["chair", "person"]))
+            pub.put(messages.Instruction(text="go to the canteen and keep away from people and dogs", id="i1"))
             assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
             assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"
             assert [c.label for c in tasks[0].constraints] == ["person"]
+            said = next(s.reason for s in statuses if s.instruction_id == "i1" and s.state == messages.State.PLANNING)
+            assert "'dogs' (dog): perception's light model cannot detect it" in said
             pub.put(b"go to the moon")  # plain text, as `zenoh put` sends it
             pub.put(b"\x81\xa2_t\xa3Bad")  # malformed msgpack
             assert wait_until(lambda: (node.spin_once(0.05),

@@ -10,6 +10,7 @@ import torch
 from services.perception.segmenter import (LIGHT_WEIGHTS, RESNET50_SHA256_PREFIX, LightConfig, WeightsError,
                                            build_light_model, load_segmenter, save_light_weights)
 from services.perception.testing import person_views
+from shared.coco import LABELS
 
 
 def test_resnet50_missing_weights_file_says_where_to_put_it(tmp_path):
@@ -32,6 +33,9 @@ def test_light_weights_round_trip_fp16_and_reject_other_files(tmp_path):
     assert p.stat().st_size < 30e6
     seg = load_segmenter("light", p)
     assert seg.meta["iteration"] == 7
+    assert seg.labels == frozenset(LABELS)  # no label list and no evaluation: nothing to say it cannot see
+    save_light_weights(m, LightConfig(), p, {"labels": ["person", "chair"]})
+    assert load_segmenter("light", p).labels == {"person", "chair"}
     out = seg.detect(np.zeros((240, 320, 3), np.uint8))
     assert isinstance(out, list)
     (tmp_path / "junk.pt").write_bytes(b"junk")
@@ -49,6 +53,9 @@ def test_light_model_detects_a_person_in_a_rendered_frame():
 
     assert LIGHT_WEIGHTS.stat().st_size < 30e6
     seg = load_segmenter("light", score_threshold=0.3)
+    # what it has learnt from the simulator's renders, which nlp checks a constraint against
+    assert {"person", "chair", "bench", "bicycle", "dining table"} <= seg.labels
+    assert len(seg.labels) == 15 and not {"umbrella", "dog"} & seg.labels
     sim = Simulation("campus", seed=11, config=SimConfig())
     views = person_views(sim, 4, np.random.default_rng(4), dist=(2.0, 3.0), min_area=2500, clear_only=True)
     sim.close()

@@ -227,6 +227,25 @@ def test_an_unusable_task_leaves_the_current_task(router, views):
         assert pnode.counters.get("constraints.sent") == 2
 
 
+def test_it_says_what_it_can_detect_and_counts_tasks_it_cannot_ground(router):
+    seg = TruthSegmenter()
+    seg.labels = frozenset({"person", "chair"})
+    with router.node("perception") as pnode, router.node("nlp") as asker:
+        p = Perception(pnode, seg, Tracker())
+        answers = []
+        end = time.monotonic() + 10
+        while not answers and time.monotonic() < end:  # the queryable's declaration travels first
+            answers = [a for a in asker.session.get(keys.service("tb1", "perception/labels"), timeout=2) if a.ok]
+            time.sleep(0.1)
+        info = messages.decode(answers[0].ok.payload.to_bytes(), messages.DetectorInfo)
+        assert info.model == "truth" and info.labels == ["chair", "person"]
+        p.on_task(task())
+        assert pnode.counters.get("task.undetectable") == 0
+        umbrellas = messages.Constraint(id=1, phrase="avoid the umbrellas", object="the umbrellas", label="umbrella")
+        p.on_task(dataclasses.replace(task(), constraints=task().constraints + [umbrellas]))
+        assert pnode.counters.get("task.undetectable") == 1 and p.task.constraints[1].label == "umbrella"
+
+
 def test_latest_only_drops_stale_frames(router, views):
     seg = TruthSegmenter()
     frames = frames_of(views, seg)
@@ -273,6 +292,9 @@ def test_snhi_perception_process_with_the_light_model(router, views):
             people = [(o, g) for g in got.items for o in g.objects if o.label == "person"]
             assert people, f"no person grounded in {len(got.items)} messages\n{output(proc)[-2000:]}"
             assert all(g.task_id == "proc" for g in got.items)
+            answer, = drv.session.get(keys.service("tb1", "perception/labels"), timeout=10)
+            info = messages.decode(answer.ok.payload.to_bytes(), messages.DetectorInfo)
+            assert info.model == "light" and len(info.labels) == 15 and "person" in info.labels
     finally:
         stop(proc)
 

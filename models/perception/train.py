@@ -100,6 +100,10 @@ class CocoSet:
     def __len__(self):
         return len(self.items)
 
+    def labels(self) -> list[str]:
+        """The COCO names annotated in this set: what a model trained on it can detect."""
+        return sorted({CATEGORIES[a["category_id"]] for _, anns in self.items for a in anns})
+
     def load(self, i: int, augment: bool = False):
         path, anns = self.items[i]
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1]
@@ -362,7 +366,8 @@ def main(argv=None) -> int:
                         "person_mask": res["mask"].get("person", float("nan")), "per_class": res})
         out.mkdir(parents=True, exist_ok=True)
         save_light_weights(model, cfg, out / "light_maskrcnn.pt",
-                           {"iteration": it, "hours": seconds / 3600, "box_ap50": res["box"], "mask_ap50": res["mask"]})
+                           {"iteration": it, "hours": seconds / 3600, "box_ap50": res["box"], "mask_ap50": res["mask"],
+                            "labels": data.labels()})
         draw_samples(samples, out / "samples.png")
         write_report(a, res, history, it, len(data), seconds, out / "REPORT.md")
         log(f"eval @ {it}: box AP50 {bm:.3f} mask {mm:.3f} | " +

@@ -1,6 +1,8 @@
 """The nlp service: instructions in (text or msgpack), Task revisions and Status replies out; a
 queryable snhi/<robot>/nlp/parse that answers the full parse of a text without changing the task, and
-snhi/<robot>/nlp/task that answers the task it holds (for a perception node that starts mid-task)."""
+snhi/<robot>/nlp/task that answers the task it holds (for a perception node that starts mid-task).
+Before it takes a constraint it asks perception's snhi/<robot>/perception/labels what the camera's
+model can detect, and leaves out (and names, in its reply) a constraint on anything else."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 QUEUE = 100  # instructions waiting to be read
+DETECTOR_WAIT = 1.0  # s for perception's label list (on loopback it answers in about a millisecond)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +33,19 @@ def run(args: argparse.Namespace) -> int:
     node = Node("nlp", args.robot, config_from_args(args), log_level=args.log_level)
     task_pub, status_pub = node.publisher(keys.TASK), node.publisher(keys.STATUS)
 
+    def detector() -> messages.DetectorInfo | None:
+        """What perception can detect; None when no perception answers (nothing is checked: onboard
+        fails a constrained task that perception never speaks of). Asked afresh each time: perception
+        may have restarted with another model."""
+        for answer in node.session.get(keys.service(args.robot, "perception/labels"), timeout=DETECTOR_WAIT):
+            if answer.ok:
+                try:
+                    return messages.decode(answer.ok.payload.to_bytes(), messages.DetectorInfo)
+                except messages.DecodeError as e:
+                    node.counters.inc("detector.malformed")
+                    node.warn_limited("detector.malformed", "perception's label list dropped", error=str(e))
+        return None
+
     def reply(state: messages.State, reason: str, instruction_id: str = "") -> None:
         status_pub.put(messages.Status(node="nlp", state=state, reason=reason, instruction_id=instruction_id))
 
@@ -43,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         ins.id = ins.id or uuid.uuid4().hex[:12]
         reply(messages.State.PARSING, f"parsing {ins.text[:80]!r}", ins.id)
         parse = parser.parse(ins.text)
-        task, status = book.apply(parse, ins)
+        task, status = book.apply(parse, ins, detector() if any(c.label for c in parse.constraints) else None)
         if task is not None:
             task_pub.put(task)
         status_pub.put(status)

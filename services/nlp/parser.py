@@ -290,8 +290,12 @@ class TaskBook:
     def __init__(self):
         self.task: messages.Task | None = None
 
-    def apply(self, parse: Parse, instruction: messages.Instruction) -> tuple[messages.Task | None, messages.Status]:
-        """The Task to publish (None if nothing changes) and the Status reply for this instruction."""
+    def apply(self, parse: Parse, instruction: messages.Instruction,
+              detector: messages.DetectorInfo | None = None) -> tuple[messages.Task | None, messages.Status]:
+        """The Task to publish (None if nothing changes) and the Status reply for this instruction.
+
+        `detector`: what perception can detect; a constraint on anything else is left out, with a note,
+        as one on an object no COCO label names. None (no perception answered) checks nothing."""
         def status(state, reason, task_id=""):
             return messages.Status(node="nlp", state=state, reason=reason, task_id=task_id,
                                    instruction_id=instruction.id)
@@ -299,6 +303,11 @@ class TaskBook:
         grounded = [c for c in parse.constraints if c.label]
         dropped = [c.object for c in parse.constraints if not c.label]
         note = f"; ignored {', '.join(repr(d) for d in dropped)}: not an object the camera can recognise" if dropped else ""
+        if detector is not None and (blind := [c for c in grounded if c.label not in detector.labels]):
+            grounded = [c for c in grounded if c.label in detector.labels]
+            note += (f"; ignored {', '.join(f'{c.object!r} ({c.label})' for c in blind)}: perception's "
+                     f"{detector.model} model cannot detect {'it' if len(blind) == 1 else 'them'} "
+                     f"(it detects {', '.join(detector.labels)})")
         note += "".join(f"; {n}" for n in parse.notes if parse.kind != "none")
         if parse.kind == "stop":
             if self.task is None:  # we may have restarted while the robot drives: cancel whatever runs

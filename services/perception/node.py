@@ -7,6 +7,8 @@ In:  rgbd (RGBDFrame, latest=True: always the newest frame; older ones are dropp
 Out: constraints (GroundedObjects: the detections that ground the active task's constraints, in the
      map frame, with track ids and velocities), detections (GroundedObjects: every other detection,
      constraint_id -1, radius 0, for display).
+Queryable: snhi/<robot>/perception/labels answers a DetectorInfo: the model and the COCO names it can
+     detect. nlp asks before it accepts a constraint: the light model has learnt 15 of the 80.
 
 With no task, an inactive task or a task without constraints, nothing is published on constraints
 (the planner keeps no constraint discs); with a constrained task, every processed frame publishes
@@ -17,7 +19,8 @@ Bad input never stops the node; each is counted and logged (at most once a secon
 size), `rgbd.too_large` (a frame or image header saying more than shared.images.MAX_PIXELS pixels,
 refused before decoding), `rgbd.bad_intrinsics` (fx or fy <= 0 or not finite), `rgbd.bad_pose`
 (camera_to_base or base_pose malformed), `task.rejected` (a task no node can act on: the current task
-stands), `task.empty` (a task with no constraints). Counters also hold
+stands), `task.empty` (a task with no constraints), `task.undetectable` (a task with a constraint label
+the model cannot detect: nlp had no answer from this node when it took it). Counters also hold
 `frames.processed`, `latency_ms.total` (decode to publish), `age_ms.total` (frame stamp to publish),
 `detections.total`, `detections.no_depth`, and the stats rates include `processed` (frames/s).
 """
@@ -74,7 +77,12 @@ class Perception:
         self._newest: float | None = None  # the stamp of the newest frame processed
         node.subscribe(keys.TASK, self.on_task)
         node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
+        node.queryable(keys.service(node.robot, "perception/labels"), lambda _payload: self.detector())
         node.every(10.0, self.report)
+
+    def detector(self) -> messages.DetectorInfo:
+        seg = self.pipeline.seg
+        return messages.DetectorInfo(model=seg.name, labels=sorted(seg.labels))
 
     def recover_task(self, timeout: float = 2.0, tries: int = 5, pause: float = 0.5) -> None:
         """Ask nlp for the task it holds: a perception started (or restarted) while the robot is on a
@@ -113,6 +121,10 @@ class Perception:
         self.task = task
         self.node.log.info("task", task_id=task.task_id, revision=task.revision,
                            constraints=[(c.id, c.label, c.radius) for c in task.constraints])
+        if blind := sorted({c.label for c in task.constraints} - self.pipeline.seg.labels):
+            self.node.counters.inc("task.undetectable")  # grounded all the same: nothing will match them
+            self.node.warn_limited("task.undetectable", "the model cannot detect these constraint objects",
+                                   task_id=task.task_id, labels=blind, model=self.pipeline.seg.name)
 
     def on_rgbd(self, frame: messages.RGBDFrame) -> None:
         t0 = time.time()

@@ -4,6 +4,7 @@
     seg = load_segmenter("resnet50", weights=path)    # the paper's model, COCO weights from a file
     for det in seg.detect(color_rgb_uint8):           # (H, W, 3) RGB uint8
         det.label, det.score, det.box, det.mask        # COCO name, 0..1, [x0, y0, x1, y1] px, bool (H, W)
+    seg.labels                                         # the COCO names it has learnt to detect
 
 Both predict torchvision's 91 category ids (shared/coco.py), so the labels are the same strings
 whichever model runs. Neither ever downloads anything: models are built with `weights=None,
@@ -39,7 +40,7 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredic
 from torchvision.ops import MultiScaleRoIAlign
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
-from shared.coco import CATEGORIES
+from shared.coco import CATEGORIES, LABELS
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL_DIR = REPO / "models" / "perception"
@@ -202,6 +203,14 @@ class Segmenter:
             self.model.roi_heads.score_thresh = score_threshold
         if threads:
             torch.set_num_threads(threads)
+
+    @property
+    def labels(self) -> frozenset[str]:
+        """The COCO names this model has learnt: a model trained on the simulator's renders outputs all
+        91 ids but has only ever seen the classes of its training set. Files written before the label
+        list was stored name them by their evaluation (the classes of its validation set)."""
+        learnt = self.meta.get("labels") or list(self.meta.get("box_ap50", {}))
+        return frozenset(learnt) if learnt else frozenset(LABELS)
 
     @torch.inference_mode()
     def detect(self, color: np.ndarray, labels: set[str] | None = None) -> list[Detection]:

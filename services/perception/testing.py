@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from shared.coco import LABELS
+
 from .segmenter import Detection
 
 
@@ -69,6 +71,7 @@ class TruthSegmenter:
 
     name = "truth"
     meta: dict = {}
+    labels = frozenset(LABELS)  # the simulator names every object
 
     def __init__(self):
         self.frames: dict[str, list[Detection]] = {}
