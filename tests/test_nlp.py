@@ -153,6 +153,14 @@ def test_unknown_goal_is_refused_with_the_known_places(parser):
     assert task is None and status.state == messages.State.FAILED
 
 
+@pytest.mark.parametrize("text, place", [("go to the fountian", "fountain"), ("go to the playgrund", "playground")])
+def test_a_misspelt_place_is_refused_with_the_place_it_looks_like(campus_parser, text, place):
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and p.goal is None  # a guess moves nothing
+    assert f"did you mean the {place}?" in p.reason and "known places are" in p.reason
+    assert "did you mean" not in campus_parser.parse("go to the moon").reason
+
+
 def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_parser, campus_parser):
     p = campus_parser.parse("go to the kitchen")  # the lab has a kitchen, the campus does not
     assert p.goal is None and "unknown goal 'kitchen'" in p.reason and "cafe" in p.reason
@@ -579,7 +587,15 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and keep 2.5e1 meters away from people", "person", 5.0),
     ("go to the cafe and keep -5 meters away from people", "person", 5.0),  # a stray sign: the larger zone
     ("go to the cafe 2 metres from people", "person", 2.0),  # a number after the place is no part of its name
-    ("go to the cafe, 3 m away from people", "person", 3.0)])
+    ("go to the cafe, 3 m away from people", "person", 3.0),
+    # numbers said in words: "twenty metres" was 0.8 m, and "metres" an object the camera did not know
+    ("go to the cafe and keep fifteen feet from people", "person", 4.572),
+    ("go to the cafe and keep twenty-five feet from people", "person", 5.0),
+    ("go to the cafe and keep twenty metres from people", "person", 5.0),
+    ("go to the cafe and keep two and a half metres from people", "person", 2.5),  # no "and" to split at
+    ("go to the cafe and keep 1 and a half m from people", "person", 1.5),
+    ("go to the cafe keeping a metre and a half from people", "person", 1.5),
+    ("go to the cafe and stay a few metres from people", "person", 3.0)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

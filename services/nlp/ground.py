@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,13 +81,32 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
-_NUMBER_WORDS = {"half a": 0.5, "a couple of": 2, "couple of": 2, "one": 1, "a": 1, "two": 2, "three": 3, "four": 4,
-                 "five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9, "ten": 10}
+
+
+def _number_words() -> dict[str, float]:
+    """The numbers a person says for a distance: "a", "two", "fifteen", "twenty-five", "a hundred"."""
+    units = "one two three four five six seven eight nine".split()
+    teens = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
+    tens = "twenty thirty forty fifty sixty seventy eighty ninety".split()
+    out: dict[str, float] = {"half a": 0.5, "a couple of": 2, "couple of": 2, "a few": 3, "a": 1, "a hundred": 100, "one hundred": 100}
+    out.update({w: i + 1 for i, w in enumerate(units)})
+    out.update({w: i + 10 for i, w in enumerate(teens)})
+    for i, t in enumerate(tens):
+        out[t] = 10 * (i + 2)
+        out.update({f"{t}{sep}{u}": 10 * (i + 2) + k + 1 for k, u in enumerate(units) for sep in (" ", "-")})
+    return out
+
+
+_NUMBER_WORDS = _number_words()
 # a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read as 5);
-# then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap")
-_NUMBER = r"(-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?(?:e[+-]?\d+)?)"
-_DISTANCE = re.compile(r"(?<![\w.])(?:" + _NUMBER + r"(?:\s*|-)|\b(" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True))
-                       + r")[\s-]+)(m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b")
+# then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap"); a half said
+# before or after the unit ("two and a half metres", "a metre and a half") adds half a unit
+_NUMBER = r"(?P<digits>-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?(?:e[+-]?\d+)?)"
+_HALF = r"\s+and\s+a\s+half"
+_DISTANCE = re.compile(
+    r"(?<![\w.])(?:" + _NUMBER + rf"(?P<half_d>{_HALF})?(?:\s*|-)"
+    r"|\b(?P<word>" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + rf")(?P<half_w>{_HALF})?[\s-]+)"
+    rf"(?P<unit>m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b(?P<half_u>{_HALF}\b)?")
 _UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
            "yards": 0.9144, "yard": 0.9144, "yd": 0.9144}
 
@@ -317,6 +337,13 @@ class Grounder:
             return GoalMatch(None, None, score, best_span[top], self.places[top].name)
         return GoalMatch(self.places[top].name, self.places[top].xy, score, best_span[top])
 
+    def spelt_like(self, said: str) -> str | None:
+        """The place whose name `said` reads as a misspelling of ("fountian" -> fountain), or None.
+        Only a hint for the reply: the robot does not move on a guess."""
+        names = {f: self.places[i].name for i, f in self._forms}
+        close = difflib.get_close_matches(_form(said), list(names), n=1, cutoff=0.8)
+        return names[close[0]] if close else None
+
     # -- constraints -------------------------------------------------------------------------------
 
     def relation(self, phrase: str) -> tuple[str, int]:
@@ -396,10 +423,12 @@ class Grounder:
         low = " " + " ".join(words(phrase)) + " "
         m = _DISTANCE.search(phrase.lower())
         if m:
-            said = m.group(1) or ""
+            said = m["digits"] or ""
             comma = said.replace(",", ".") if re.fullmatch(r"-?\d+,\d{1,2}", said) else said.replace(",", "")
-            number = float(comma) if said else _NUMBER_WORDS[m.group(2)]
-            value = number * _UNIT_M.get(m.group(3), 1.0)
+            number = float(comma) if said else _NUMBER_WORDS[m["word"]]
+            if m["half_d"] or m["half_w"] or m["half_u"]:
+                number = math.copysign(abs(number) + 0.5, number)
+            value = number * _UNIT_M.get(m["unit"], 1.0)
             a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None

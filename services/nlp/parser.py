@@ -144,6 +144,8 @@ class Parser:
                 unknown = m.said
                 if m.score >= GOAL_THRESHOLD and m.nearest:  # close in meaning, and not said: a hint, no move
                     hint = f" (the nearest in meaning is the {m.nearest}: say its name to go there)"
+                elif spelt := self.grounder.spelt_like(m.said):
+                    hint = f" (did you mean the {spelt}? say its name to go there)"
             elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []

@@ -95,6 +95,8 @@ def split_phrases(text: str) -> list[str]:
             continue
         else:
             match = next((c for c in _CONJ if lower[i:i + len(c)] == c), None)
+            if match == ["and"] and lower[i + 1:i + 3] == ["a", "half"]:  # "two and a half metres": a number
+                match = None
             if match is None:
                 pieces[-1][1].append(i)
                 i += 1
