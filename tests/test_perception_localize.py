@@ -146,3 +146,42 @@ def test_a_constraint_object_seen_near_without_depth_is_reported_unplaced_not_ab
                                              [0, 0, 0], 1.0, [person])
     assert found.constraints == [] and found.counts["detections.no_depth"] == 1
     assert found.unplaced == unplaced
+
+
+def test_a_person_cut_by_the_side_of_the_image_gets_no_phantom_velocity(campus):
+    """The robot turns past people who stand still, so each slides off the image's side: the centre
+    of the part in view slid with it, and the tracker read up to 0.7 m/s (a review, M1)."""
+    from services.perception.pipeline import FramePipeline
+    from services.perception.testing import TruthSegmenter, face
+    from services.perception.tracking import Tracker
+    from shared import messages
+
+    people = [messages.Constraint(id=0, phrase="avoid people", object="people", label="person")]
+    rng = np.random.default_rng(0)
+    cut_speeds, whole_speeds = [], []
+    for turn in (0.04, -0.04, 0.04, -0.04):  # rad a frame, 0.4 rad/s at 10 Hz
+        still = campus.people().copy()
+        still[:, 2:4] = 0.0
+        campus.set_people(still)
+        i = int(rng.integers(len(still)))
+        while not face(campus, still[i, :2], rng.uniform(2.0, 4.0), rng.uniform(-np.pi, np.pi)):
+            i = int(rng.integers(len(still)))
+        x, y, yaw = campus.robot_pose
+        seg = TruthSegmenter()
+        pipe = FramePipeline(seg, Tracker())
+        for k in range(40):
+            campus.set_robot_pose((x, y, yaw + turn * k))
+            f = campus.render_rgbd()
+            iid = next((q for q, (_, wid) in f.instance_labels.items() if wid == f"person/{i}"), None)
+            if iid is None:
+                break  # out of view
+            seg.register(f.color, f.instances, {iid: f.instance_labels[iid]})
+            seen = pipe.run(f.color, f.depth, f.intrinsics, f.camera_to_base, f.robot_pose, 0.1 * k, people)
+            if seen.constraints:
+                o = seen.constraints[0]
+                cols = np.flatnonzero((f.instances == iid).any(axis=0))
+                cut = cols[0] == 0 or cols[-1] == f.instances.shape[1] - 1
+                (cut_speeds if cut else whole_speeds).append(math.hypot(o.vx, o.vy))
+    assert len(cut_speeds) >= 10 and len(whole_speeds) >= 20
+    assert max(cut_speeds) < 0.15, cut_speeds  # was 0.22 m/s on average, up to 0.7
+    assert max(whole_speeds) < 0.15, whole_speeds

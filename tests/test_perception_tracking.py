@@ -63,3 +63,16 @@ def test_time_going_backwards_resets():
     tr.update(100.0, [("person", 0.0, 0.0, 0.4)])
     tr.update(10.0, [("person", 0.0, 0.0, 0.4)])
     assert len(tr.tracks) == 1
+
+
+def test_a_view_cut_by_the_image_side_moves_the_track_but_measures_no_velocity():
+    tr = Tracker()
+    a = tr.update(0.0, [("person", 0.0, 0.0, 0.45)])[0]
+    b = tr.update(0.1, [("person", 0.1, 0.0, 0.2, True)])[0]  # the part in view: its centre is off
+    assert b is a and b.vx == 0.0 and 0.0 < b.x < 0.1 and b.size == 0.45  # nudged; not a narrower person
+    c = tr.update(0.2, [("person", 0.15, 0.0, 0.25, True)])[0]
+    assert c.vx == 0.0 and c.partial
+    d = tr.update(0.3, [("person", 0.0, 0.0, 0.45)])[0]  # whole again: where it is; no speed from the cut views
+    assert (d.x, d.vx, d.partial) == (0.0, 0.0, False)
+    e = tr.update(0.4, [("person", 0.1, 0.0, 0.45)])[0]  # two whole views in a row: now it walks
+    assert abs(e.vx - 1.0) < 1e-6

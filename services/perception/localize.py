@@ -4,6 +4,7 @@
     loc.x, loc.y          # map frame (m)
     loc.size              # the object's horizontal extent (m), from the mask
     loc.range             # the robust depth used (m)
+    loc.cut               # the mask reaches the side of the image: only part of the object is in view
 
 The depth under a mask is noisy at its edges (mask pixels that fall on the background behind, or on
 an occluder in front) and has holes (0 = no return). So the mask is eroded a little (if enough of it
@@ -27,6 +28,7 @@ import numpy as np
 # how far behind the visible surface an object's centre lies, as a fraction of its measured width
 SURFACE_OFFSET = {"person": 0.35}
 DEFAULT_SURFACE_OFFSET = 0.25
+EDGE_PX = 1  # a mask this near the image's side is cut by it (a learnt mask may stop a pixel short)
 
 
 @dataclass
@@ -38,6 +40,7 @@ class Localized:
     range: float  # the median depth (m)
     pixels: int  # valid depth pixels used
     camera_point: np.ndarray  # (3,) in the optical frame, before the surface offset
+    cut: bool = False  # the mask reaches the image's left or right side: its centre is the visible part's
 
 
 def pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
@@ -102,7 +105,9 @@ def localize(mask: np.ndarray, depth: np.ndarray, intrinsics, camera_to_base: np
     ray = p_cam / np.linalg.norm(p_cam)
     p_obj = p_cam + ray * (k * size)
     p_map = transform(camera_to_map(camera_to_base, base_pose), p_obj)
-    return Localized(float(p_map[0]), float(p_map[1]), float(p_map[2]), size, z, int(len(us)), p_cam)
+    columns = np.flatnonzero(np.asarray(mask, bool).any(axis=0))
+    cut = bool(columns[0] <= EDGE_PX or columns[-1] >= mask.shape[1] - 1 - EDGE_PX)
+    return Localized(float(p_map[0]), float(p_map[1]), float(p_map[2]), size, z, int(len(us)), p_cam, cut)
 
 
 def localize_box_mean(box, depth: np.ndarray, intrinsics, camera_to_base, base_pose) -> Localized | None:

@@ -58,7 +58,7 @@ class FramePipeline:
             located.append((d, loc))
         distinct = one_per_object(located)
         counts["detections.same_object"] = len(located) - len(distinct)
-        tracks = self.tracker.update(stamp, [(d.label, loc.x, loc.y, loc.size) for d, loc in distinct])
+        tracks = self.tracker.update(stamp, [(d.label, loc.x, loc.y, loc.size, loc.cut) for d, loc in distinct])
         items = [(d, loc, tr) for (d, loc), tr in zip(distinct, tracks)]
         matched, unmatched = ground(constraints, items, self.similarity, label_of=lambda it: it[0].label)
 

@@ -2,14 +2,19 @@
 
     tracker = Tracker(gate=1.0, timeout=2.0)
     tracks = tracker.update(stamp, [(label, x, y, size), ...])   # -> one Track per measurement, same order
+    tracks = tracker.update(stamp, [(label, x, y, size, partial), ...])  # partial: cut by the image's side
 
 Each label is associated separately (a chair never continues a person's track). A measurement is
 matched to the track whose *predicted* position (x + v*dt) is nearest, by minimum total distance
 (scipy's linear_sum_assignment), only within `gate` metres (plus `gate_per_second` times the time
 since the track was last seen, so a briefly hidden walker is still caught). Unmatched measurements
 start new tracks with fresh ids. The filter is alpha-beta: position and velocity blend prediction and
-measurement; a track's second sighting sets its velocity from the two positions directly. Tracks not
-seen for `timeout` seconds (of frame time) are dropped, so a person who has left is forgotten.
+measurement; a track's second sighting sets its velocity from the two positions directly. A
+measurement of an object cut by the side of the image is *partial*: its centre is that of the part in
+view, which slides as the cut does (a standing person read 0.2 m/s, up to 0.7, while the robot
+turned), so it moves the position but sets no velocity and no size; a velocity comes from two whole
+views in a row. Tracks not seen for `timeout` seconds (of frame time) are dropped, so a person who
+has left is forgotten.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ class Track:
     size: float = 0.0
     last_seen: float = 0.0
     hits: int = 1
+    partial: bool = False  # its last measurement was cut by the image's side
+    moving: bool = False  # its velocity has been measured (from two whole views in a row)
 
     def predict(self, t: float) -> tuple[float, float]:
         dt = max(0.0, t - self.last_seen)
@@ -55,8 +62,8 @@ class Tracker:
         self.tracks.clear()
         self._last_t = None
 
-    def update(self, t: float, measurements: list[tuple[str, float, float, float]]) -> list[Track]:
-        """Associate this frame's measurements (label, x, y, size) at time t; returns their tracks."""
+    def update(self, t: float, measurements: list[tuple]) -> list[Track]:
+        """Associate this frame's measurements (label, x, y, size[, partial]) at time t; returns their tracks."""
         if self._last_t is not None and t < self._last_t - 1.0:
             self.reset()  # time went backwards (a replay restarted): start over
         self._last_t = t
@@ -78,19 +85,25 @@ class Tracker:
                         out[mi[r]] = self._correct(cand[c], t, *measurements[mi[r]][1:])
             for i in mi:
                 if out[i] is None:
-                    _, x, y, size = measurements[i]
-                    tr = Track(next(self._ids), label, float(x), float(y), size=float(size), last_seen=t)
+                    _, x, y, size, *partial = measurements[i]
+                    tr = Track(next(self._ids), label, float(x), float(y), size=float(size), last_seen=t,
+                               partial=bool(partial and partial[0]))
                     self.tracks.append(tr)
                     out[i] = tr
         return out  # type: ignore[return-value]
 
-    def _correct(self, tr: Track, t: float, x: float, y: float, size: float) -> Track:
+    def _correct(self, tr: Track, t: float, x: float, y: float, size: float, partial: bool = False) -> Track:
         dt = t - tr.last_seen
         px, py = tr.predict(t)
         rx, ry = x - px, y - py
-        if tr.hits == 1:
+        if partial:  # the part in view: nudge the position, measure nothing of the motion
+            tr.x, tr.y = px + self.alpha * rx, py + self.alpha * ry
+        elif tr.partial:  # whole again: where it is, as seen; the velocity waits for the next whole view
+            tr.x, tr.y = float(x), float(y)
+        elif not tr.moving:
             tr.vx, tr.vy = (x - tr.x) / dt, (y - tr.y) / dt
             tr.x, tr.y = float(x), float(y)
+            tr.moving = True
         else:
             tr.x, tr.y = px + self.alpha * rx, py + self.alpha * ry
             tr.vx += self.beta * rx / dt
@@ -98,7 +111,9 @@ class Tracker:
         speed = np.hypot(tr.vx, tr.vy)
         if speed > self.max_speed:  # a jump, not a walk
             tr.vx, tr.vy = tr.vx * self.max_speed / speed, tr.vy * self.max_speed / speed
-        tr.size = 0.7 * tr.size + 0.3 * float(size)
+        # a cut view only says the object is at least that wide
+        tr.size = max(tr.size, float(size)) if partial else 0.7 * tr.size + 0.3 * float(size)
+        tr.partial = partial
         tr.last_seen = t
         tr.hits += 1
         return tr
