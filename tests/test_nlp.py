@@ -319,12 +319,18 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("in case of fire go to the parking lot", "in case"),
                                         ("go to the cafe tomorrow", "tomorrow"), ("go to the cafe at 3 pm", "at 3 pm"),
                                         ("go to the library when I say so", "when i say"),
-                                        ("go to the cafe if you see Bob wave", "if you see bob")])
+                                        ("go to the cafe if you see Bob wave", "if you see bob"),
+                                        ("go to the cafe at 3", "at 3"), ("at 3 go to the library", "at 3"),
+                                        ("go to the cafe at noon", "at noon"),
+                                        # what is said with it is for then too: no zone on today's task
+                                        ("go to the cafe tomorrow and keep away from people", "tomorrow"),
+                                        ("if it rains go to the library and avoid people", "if it rains")])
 def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, text, when):
     """The robot cannot tell when it rains and keeps no timetable: such a goal is refused, with the
     condition in the reply (each started a task at once; a review)."""
     p = campus_parser.parse(text)
-    assert p.kind == "none" and f"a goal said for when {when!r}" in p.reason, p.reason
+    assert p.kind == "none" and f"for when {when!r}" in p.reason, p.reason
+    assert campus_parser.parse("go to the cafe and keep at 2 m from people").kind == "task"  # a distance
 
 
 @pytest.mark.parametrize("text", ["go to the cafe if you can", "if possible go to the library",

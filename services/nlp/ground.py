@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from services.nlp.embed import Embedder
-from services.nlp.text import english_vocabulary, words
+from services.nlp.text import DISTANCE_UNITS, english_vocabulary, words
 from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
@@ -106,9 +106,7 @@ _HALF = r"\s+and\s+a\s+half"
 _DISTANCE = re.compile(
     r"(?<![\w.])(?:" + _NUMBER + rf"(?P<half_d>{_HALF})?(?:\s*|-)"
     r"|\b(?P<word>" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + rf")(?P<half_w>{_HALF})?[\s-]+)"
-    rf"(?P<unit>m|metres|meters|metre|meter|cm|centimetres|centimeters|feet|foot|ft|yards|yard|yd)\b(?P<half_u>{_HALF}\b)?")
-_UNIT_M = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048,
-           "yards": 0.9144, "yard": 0.9144, "yd": 0.9144}
+    rf"(?P<unit>{'|'.join(sorted(DISTANCE_UNITS, key=len, reverse=True))})\b(?P<half_u>{_HALF}\b)?")
 
 
 @dataclass
@@ -428,7 +426,7 @@ class Grounder:
             number = float(comma) if said else _NUMBER_WORDS[m["word"]]
             if m["half_d"] or m["half_w"] or m["half_u"]:
                 number = math.copysign(abs(number) + 0.5, number)
-            value = number * _UNIT_M.get(m["unit"], 1.0)
+            value = number * DISTANCE_UNITS[m["unit"]]
             a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None

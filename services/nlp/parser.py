@@ -100,6 +100,7 @@ class Parser:
             phrases[i].label = "uninformative"  # a stop is neither a goal nor a constraint
         notes = []
         goals = []
+        later = ""  # a goal said on a condition or for later: what is said with it is for then too
         for i, p in enumerate(phrases):
             if p.label == "goal" and self._reads_as_constraint(p):
                 p.label = "constraint"  # "minding the coffee tables as you go": no place, an object to mind
@@ -118,6 +119,7 @@ class Parser:
                     else None, p.text)):
                 notes.append(f"ignored {p.text!r}: a goal said for when {when!r}: I go now or not at all, "
                              "so say it when it is time")
+                later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
             elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)
                                         and self.grounder.names_destination(p.text)):
                 goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
@@ -191,6 +193,8 @@ class Parser:
             kind, reason = "stop", ""
         elif doubt:
             kind, reason = "none", f"not acted on: {doubt}"
+        elif later and goal is None:  # "go to the cafe tomorrow and avoid people" adds no zone to today's task
+            kind, reason = "none", f"not acted on: {later}"
         elif unknown is not None:
             kind, reason = "none", f"unknown goal {unknown!r}{hint}: known places are {', '.join(known)}"
         elif constraints:

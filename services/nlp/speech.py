@@ -10,7 +10,7 @@ check by reading.
 
 from __future__ import annotations
 
-from services.nlp.text import words
+from services.nlp.text import DISTANCE_UNITS, words
 
 STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
 STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move",
@@ -134,7 +134,8 @@ _WILLING = {"can", "could", "would", "will", "might", "may", "don't", "dont", "d
 _POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no trouble", "not a problem", "convenient",
            "need be")
 _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tell you", "until i say", "in an hour",
-          "in a while", "in a bit")
+          "in a while", "in a bit", "at noon", "at midday", "at midnight", "this afternoon", "this evening",
+          "this morning", "half past", "quarter past", "quarter to")
 _CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
 
 
@@ -167,6 +168,9 @@ def condition(before: str | None, phrase: str) -> str | None:
     for i, w in enumerate(ws[1:], 1):
         if w in _CLOCK and ws[i - 1].isdigit():
             return " ".join(ws[max(i - 2, 0):i + 1])
+    for i, w in enumerate(ws[1:], 1):  # "at 3", "at 3:30"; "keep at 2 m from people" is a distance
+        if ws[i - 1] == "at" and w.isdigit() and not set(ws[i + 1:i + 2]) & DISTANCE_UNITS.keys():
+            return f"at {w}"
     return None
 
 

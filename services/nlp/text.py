@@ -36,6 +36,11 @@ CONJUNCTIONS = [
 ]
 PUNCTUATION = ",;.!?:"
 
+# metres per unit of a spoken distance ("2 m", "five feet")
+DISTANCE_UNITS = {"m": 1.0, "metres": 1.0, "meters": 1.0, "metre": 1.0, "meter": 1.0, "cm": 0.01, "centimetres": 0.01,
+                  "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048, "yards": 0.9144,
+                  "yard": 0.9144, "yd": 0.9144}
+
 
 @functools.cache
 def english_vocabulary() -> frozenset[str]:
