@@ -218,6 +218,20 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+@pytest.mark.parametrize("text, obj", [("keep away from the trash can", "the trash can"),  # was truck
+                                       ("avoid the wheelchair", "the wheelchair"),  # was chair
+                                       ("mind the wet floor", "wet floor"),  # was toilet
+                                       ("keep away from the trolleys", "the trolleys"),  # was suitcase
+                                       ("avoid the overflowing bins", "the overflowing bins")])  # was lost unsaid
+def test_a_thing_no_coco_label_names_gets_no_zone_round_something_else(campus_parser, text, obj):
+    p = campus_parser.parse(f"go to the cafe and {text}")
+    assert p.kind == "task" and [(c.object, c.label) for c in p.constraints] == [(obj, None)]
+    _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
+    assert f"ignored {obj!r}: not an object the camera can recognise" in status.reason
+    person = campus_parser.parse("go to the cafe and avoid the person in the wheelchair").constraints
+    assert [c.label for c in person] == ["person"]
+
+
 def test_a_constraint_on_what_perception_cannot_detect_is_left_out_and_named(parser):
     """The light model has learnt 15 of the 80 COCO labels: "keep away from the umbrellas" was taken,
     and the robot kept away from nothing without a word (a review)."""

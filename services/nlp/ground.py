@@ -203,6 +203,8 @@ class Grounder:
             for form in [label, *labels.get(label, [])]:
                 self.lexicon.setdefault(_form(form), label)
         self._lexicon_words = [f for f in self.lexicon if " " not in f]
+        # things no COCO label names: a similar label would put the zone round something else
+        self.no_label = {_form(f) for f in _load_json("no_coco_label.json")["objects"]} if use_lexicons else set()
         self._label_forms = [(lab, f) for f, lab in self.lexicon.items()] or [(lab, lab) for lab in coco.LABELS]
         self._label_vecs = embedder.encode([f for _, f in self._label_forms])
         radius = _load_json("radius_words.json") if use_lexicons else {"far": ["far", "well clear", "wide berth"]}
@@ -390,7 +392,8 @@ class Grounder:
                 if cur:
                     objects.append(cur)
                 cur = []
-            elif w in _OBJECT_STOP or (w.endswith("ing") and cur and w not in self.lexicon):
+            elif w in _OBJECT_STOP or (w.endswith("ing") and w not in self.lexicon
+                                       and any(x not in _DETERMINERS for x in cur)):  # "the overflowing bins"
                 if cur:
                     objects.append(cur)
                 cur = []
@@ -431,6 +434,15 @@ class Grounder:
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None
 
+    def _names_no_label(self, toks: list[str]) -> bool:
+        """Whether the object words' head is a thing no COCO label names ("the overflowing bins")."""
+        for n in (3, 2, 1):
+            head = " ".join(toks[-n:]) if len(toks) >= n else ""
+            if head and any(form in self.no_label for form in (head, head[:-1] if head.endswith("s") else "",
+                                                               head[:-2] if head.endswith("es") else "")):
+                return True
+        return False
+
     def ground_objects(self, objects: list[str]) -> list[ObjectMatch]:
         out: list[ObjectMatch | None] = []
         pending = []
@@ -444,6 +456,9 @@ class Grounder:
                         break
                 if label:
                     break
+            if not label and self._names_no_label(toks):  # "the trash can": no zone round trucks
+                out.append(ObjectMatch(obj, None, 1.0, "no label"))
+                continue
             how = "lexicon" if label else "spelling"
             if not label:  # "peopel", "pedestrains": a lexicon word misspelt, before any similarity
                 close = [difflib.get_close_matches(w, self._lexicon_words, n=1, cutoff=0.8) for w in toks

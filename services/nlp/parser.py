@@ -179,6 +179,9 @@ class Parser:
                 notes.append(f"ignored {phrase!r}: it tells about {matches[0].object if matches else 'something'}, "
                              "it does not ask to keep away")  # "I love dogs"
                 continue
+            if not matches:  # said, and lost without a word in the reply ("watch out!" asks no zone)
+                notes.append(f"ignored {phrase!r}: it names nothing to keep away from")
+                continue
             for om in [om for om in matches if self.grounder.names_a_place(phrase, om)]:
                 notes.append(f"ignored {om.object!r}: a place, not an object the camera can see")
                 matches.remove(om)  # "stay away from the library" is no zone round books
