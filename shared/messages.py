@@ -104,6 +104,8 @@ class Task:
             return None  # a cancel needs no goal
         if len(self.goal_xy) != 2 or not all(math.isfinite(v) for v in self.goal_xy):
             return f"task {self.task_id} has no usable goal {self.goal_xy!r}"
+        if len({c.id for c in self.constraints}) != len(self.constraints):  # each names one zone
+            return f"task {self.task_id}: two constraints share an id ({[c.id for c in self.constraints]})"
         for c in self.constraints:
             if not (math.isfinite(c.radius) and 0 < c.radius <= self.MAX_RADIUS):
                 return f"task {self.task_id}: constraint {c.id} ({c.label}) has radius {c.radius}, not in (0, {self.MAX_RADIUS:g}] m"

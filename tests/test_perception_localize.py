@@ -11,6 +11,7 @@ from services.perception.localize import (Localized, backproject, camera_to_map,
                                           one_per_object, pose_matrix, robust_depth, transform)
 from services.perception.segmenter import Detection
 from services.perception.testing import person_views
+from shared import messages
 
 INTR = (277.0, 277.0, 159.5, 119.5)
 
@@ -154,7 +155,6 @@ def test_a_person_cut_by_the_side_of_the_image_gets_no_phantom_velocity(campus):
     from services.perception.pipeline import FramePipeline
     from services.perception.testing import TruthSegmenter, face
     from services.perception.tracking import Tracker
-    from shared import messages
 
     people = [messages.Constraint(id=0, phrase="avoid people", object="people", label="person")]
     rng = np.random.default_rng(0)
@@ -185,3 +185,49 @@ def test_a_person_cut_by_the_side_of_the_image_gets_no_phantom_velocity(campus):
     assert len(cut_speeds) >= 10 and len(whole_speeds) >= 20
     assert max(cut_speeds) < 0.15, cut_speeds  # was 0.22 m/s on average, up to 0.7
     assert max(whole_speeds) < 0.15, whole_speeds
+
+
+def test_a_frame_larger_than_the_models_work_at_is_shrunk_with_its_intrinsics(campus):
+    """A 4096 x 3072 frame cost ~100 MB and ~0.2 s per detection (a review): it is shrunk by a whole
+    factor first, and an object is placed where it is in the frame as the camera gave it."""
+    from services.perception.pipeline import WORK_MAX_SIDE, working_size
+
+    frame, mask, truth, _ = person_views(campus, 1, np.random.default_rng(3), dist=(2.0, 3.0), min_area=1500,
+                                         clear_only=True)[0]
+    k = 12  # 3840 x 2880, as a high-resolution camera would see the same scene
+    big = [np.repeat(np.repeat(a, k, axis=0), k, axis=1) for a in (frame.color, frame.depth, mask)]
+    fx, fy, cx, cy = frame.intrinsics
+    intr = (fx * k, fy * k, (cx + 0.5) * k - 0.5, (cy + 0.5) * k - 0.5)
+    color, depth, small_intr = working_size(big[0], big[1], intr)
+    assert max(color.shape[:2]) <= WORK_MAX_SIDE and color.shape[:2] == depth.shape and color.dtype == np.uint8
+    f = big[0].shape[1] // color.shape[1]
+    small_mask = big[2][f // 2::f, f // 2::f][:depth.shape[0], :depth.shape[1]]
+    at = localize(small_mask, depth, small_intr, frame.camera_to_base, frame.robot_pose, "person")
+    ref = localize(mask, frame.depth, frame.intrinsics, frame.camera_to_base, frame.robot_pose, "person")
+    assert math.hypot(at.x - ref.x, at.y - ref.y) < 0.03 and math.hypot(at.x - truth[0], at.y - truth[1]) < 0.2
+    same = working_size(frame.color, frame.depth, frame.intrinsics)  # a camera's usual size: as it is
+    assert same[0] is frame.color and same[2] == frame.intrinsics
+
+
+def test_max_range_is_the_distance_to_the_object_not_its_depth():
+    """At the side of the image an object 15% farther than --max-range had the same depth (a review)."""
+    from services.perception.pipeline import FramePipeline
+
+    depth = np.zeros((240, 320), np.float32)
+    mask = np.zeros((240, 320), bool)
+    mask[60:200, 280:300] = True  # a person at the image's right side, 7.5 m deep: 8.3 m away
+    depth[mask] = 7.5
+
+    class OnePerson:
+        labels = frozenset({"person"})
+
+        def detect(self, color):
+            return [Detection("person", 0.9, np.array([280, 60, 300, 200], np.float32), mask)]
+
+    people = [messages.Constraint(id=0, phrase="avoid people", object="people", label="person")]
+    pipe = FramePipeline(OnePerson(), max_range=8.0)
+    out = pipe.run(np.zeros((240, 320, 3), np.uint8), depth, INTR, optical_to_base(), (0.0, 0.0, 0.0), 1.0, people)
+    assert out.constraints == [] and out.counts["detections.too_far"] == 1
+    out = FramePipeline(OnePerson(), max_range=9.0).run(np.zeros((240, 320, 3), np.uint8), depth, INTR,
+                                                         optical_to_base(), (0.0, 0.0, 0.0), 1.0, people)
+    assert len(out.constraints) == 1 and 8.0 < math.hypot(out.constraints[0].x, out.constraints[0].y) < 9.0

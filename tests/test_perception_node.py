@@ -123,6 +123,17 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         p.on_rgbd(dataclasses.replace(good, base_pose=[1.0]))
         p.on_rgbd(dataclasses.replace(good, camera_to_base=np.eye(3)))
         p.on_rgbd(dataclasses.replace(good, camera_to_base=np.full((4, 4), "x")))
+        # finite but implausible: each put objects at the robot itself (a lethal disc) or 1e300 m away
+        cam = np.asarray(good.camera_to_base, float)
+        p.on_rgbd(dataclasses.replace(good, camera_to_base=np.zeros((4, 4))))  # a transform never set
+        p.on_rgbd(dataclasses.replace(good, camera_to_base=cam.astype(complex)))
+        p.on_rgbd(dataclasses.replace(good, camera_to_base=np.diag([2.0, 2.0, 2.0, 1.0]) @ cam))  # scaled
+        p.on_rgbd(dataclasses.replace(good, base_pose=[1e300, 0.0, 0.0]))
+        p.on_rgbd(dataclasses.replace(good, fx=1e-300))
+        p.on_rgbd(dataclasses.replace(good, cx=1e300))
+        p.on_rgbd(dataclasses.replace(good, depth_scale=1e-300))
+        p.on_rgbd(dataclasses.replace(good, width=4096, height=1))  # crashed the model's resize
+        p.on_rgbd(dataclasses.replace(good, width=10, height=10))
         p.on_rgbd(dataclasses.replace(good, stamp=time.time() + 1e6))  # it would reset the tracker
         p.on_rgbd(dataclasses.replace(good, stamp=float("nan")))
         p.on_rgbd(dataclasses.replace(good, stamp=time.time() - 60.0))  # says nothing of where people are now
@@ -132,12 +143,13 @@ def test_bad_frames_and_empty_tasks_are_counted_drops(router, views):
         # the header, before decoding
         p.on_rgbd(dataclasses.replace(good, depth_png=with_size(good.depth_png, 20000, 20000)))
         assert sent.get("rgbd.bad_stamp") == 3
-        assert sent.get("rgbd.bad_depth_scale") == 4
+        assert sent.get("rgbd.bad_depth_scale") == 5
         assert sent.get("rgbd.corrupt") == 2
         assert sent.get("rgbd.size_mismatch") == 1
         assert sent.get("rgbd.too_large") == 1
-        assert sent.get("rgbd.bad_intrinsics") == 2
-        assert sent.get("rgbd.bad_pose") == 3
+        assert sent.get("rgbd.bad_intrinsics") == 4
+        assert sent.get("rgbd.bad_pose") == 7
+        assert sent.get("rgbd.bad_size") == 2
         assert sent.get("frames.processed") == 0
         # a task no node can act on (a zone of radius nan): refused, nothing is grounded for it
         p.on_task(task(radius=float("nan")))
@@ -213,7 +225,11 @@ def test_an_unusable_task_leaves_the_current_task(router, views):
         bad = [dataclasses.replace(task(task_id="other"), goal_xy=[nan, 0.0]),
                dataclasses.replace(task(task_id="good"), goal_xy=[1.0, 2.0, 3.0], revision=1),
                task(task_id="other", radius=nan),
-               task(task_id="other", radius=1e6)]
+               task(task_id="other", radius=1e6),
+               # two constraints with one id: the second's labels took the first's place in the
+               # grounding, and the person got no zone (a review)
+               dataclasses.replace(task(task_id="other"), constraints=task().constraints + [messages.Constraint(
+                   id=0, phrase="avoid the chairs", object="the chairs", label="chair", radius=0.5)])]
         for t in bad:
             p.on_task(messages.decode(messages.encode(t), messages.Task))  # as it comes off the wire
         assert pnode.counters.get("task.rejected") == len(bad)

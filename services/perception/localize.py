@@ -42,6 +42,12 @@ class Localized:
     camera_point: np.ndarray  # (3,) in the optical frame, before the surface offset
     cut: bool = False  # the mask reaches the image's left or right side: its centre is the visible part's
 
+    @property
+    def distance(self) -> float:
+        """Metres from the camera to the point seen, along the floor (`range` is along the optical
+        axis: at the side of a 60 degree image an object 15% farther has the same range)."""
+        return float(np.hypot(self.camera_point[0], self.camera_point[2]))
+
 
 def pose_matrix(x: float, y: float, yaw: float) -> np.ndarray:
     """4x4 of base_link in the map for a planar pose."""

@@ -17,12 +17,17 @@ one GroundedObjects, possibly with an empty list ("none seen in this frame").
 Bad input never stops the node; each is counted and logged (at most once a second per kind):
 `rgbd.corrupt` (an image that does not decode), `rgbd.size_mismatch` (colour/depth not the frame's
 size), `rgbd.too_large` (a frame or image header saying more than shared.images.MAX_PIXELS pixels,
-refused before decoding), `rgbd.bad_intrinsics` (fx or fy <= 0 or not finite), `rgbd.bad_pose`
-(camera_to_base or base_pose malformed), `task.rejected` (a task no node can act on: the current task
-stands), `task.empty` (a task with no constraints), `task.undetectable` (a task with a constraint label
-the model cannot detect: nlp had no answer from this node when it took it). Counters also hold
-`frames.processed`, `latency_ms.total` (decode to publish), `age_ms.total` (frame stamp to publish),
-`detections.total`, `detections.no_depth`, and the stats rates include `processed` (frames/s).
+refused before decoding), `rgbd.bad_size` (a side under 16 px, or one over 8 times the other),
+`rgbd.bad_intrinsics` (fx or fy not within 1..1e5 px, cx or cy far outside the image, or not finite),
+`rgbd.bad_pose` (camera_to_base no rigid transform, base_pose short, or either not finite, not real
+or beyond 1e5 m), `rgbd.bad_depth_scale` (not within 1e-6..1 m a unit), `rgbd.bad_stamp` (not finite,
+more than 1 s ahead of this host's clock or more than 10 s old), `rgbd.not_newer` (no newer than the
+newest frame processed, by less than 1 s), `task.rejected` (a task no node can act on: the current
+task stands), `task.empty` (a task with no constraints), `task.undetectable` (a task with a
+constraint label the model cannot detect: nlp had no answer from this node when it took it).
+Counters also hold `frames.processed`, `latency_ms.total` (decode to publish), `age_ms.total` (frame
+stamp to publish), `detections.total`, `detections.no_depth`, `detections.too_far`,
+`detections.same_object`, and the stats rates include `processed` (frames/s).
 """
 
 from __future__ import annotations
@@ -45,6 +50,32 @@ from .tracking import Tracker
 FUTURE_STAMP_S = 1.0
 MAX_FRAME_AGE_S = 10.0  # an older frame says nothing of where people are now (the navigator stops after 6 s)
 MAX_DEPTH_SCALE = 1.0  # m per depth unit (1 mm is usual)
+MIN_DEPTH_SCALE = 1e-6  # ... and below a micrometre it is a mistake (in float32 it may round to 0: "nobody there")
+MIN_SIDE, MAX_ASPECT = 16, 8  # px, and width / height either way: a 4096 x 1 frame crashed the model's resize
+MIN_FOCAL, MAX_FOCAL = 1.0, 1e5  # px: fx = 1e-300 put objects 1e301 m away
+MAX_POSE = 1e5  # m from the map origin, as onboard accepts
+
+
+def _pose_problem(camera_to_base, base_pose) -> str | None:
+    """Why the frame's poses are unusable (None: they are usable). An all-zero transform (one never
+    set) put every object at the robot itself, a lethal disc; a scaled one multiplied distances."""
+    try:
+        cam, base = np.asarray(camera_to_base), np.asarray(base_pose[:3])
+    except (TypeError, ValueError):  # an array of strings, say
+        return "not numbers"
+    if cam.dtype.kind not in "fiu" or base.dtype.kind not in "fiu":
+        return f"not real numbers ({cam.dtype}, {base.dtype})"
+    cam, base = cam.astype(np.float64), base.astype(np.float64)
+    if cam.size != 16 or base.size < 3 or not np.isfinite(cam).all() or not np.isfinite(base).all():
+        return "camera_to_base is not 4 x 4, or base_pose not (x, y, yaw), or not finite"
+    cam = cam.reshape(4, 4)
+    rot = cam[:3, :3]
+    if not (np.allclose(cam[3], [0, 0, 0, 1], atol=1e-6) and np.allclose(rot.T @ rot, np.eye(3), atol=1e-3)
+            and np.linalg.det(rot) > 0):
+        return "camera_to_base is no rigid transform (a rotation and a translation)"
+    if max(abs(base[0]), abs(base[1]), *np.abs(cam[:3, 3])) > MAX_POSE:
+        return f"a position beyond {MAX_POSE:g} m"
+    return None
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -128,16 +159,17 @@ class Perception:
 
     def on_rgbd(self, frame: messages.RGBDFrame) -> None:
         t0 = time.time()
-        if not (np.isfinite([frame.fx, frame.fy, frame.cx, frame.cy]).all() and frame.fx > 0 and frame.fy > 0):
-            return self.drop("rgbd.bad_intrinsics", fx=frame.fx, fy=frame.fy)
-        try:
-            cam, base = np.asarray(frame.camera_to_base, np.float64), np.asarray(frame.base_pose[:3], np.float64)
-        except (TypeError, ValueError):  # an array of strings, say
-            return self.drop("rgbd.bad_pose")
-        if cam.size != 16 or base.size < 3 or not np.isfinite(cam).all() or not np.isfinite(base).all():
-            return self.drop("rgbd.bad_pose")
-        cam = cam.reshape(4, 4)
-        if not (np.isfinite(frame.depth_scale) and 0 < frame.depth_scale <= MAX_DEPTH_SCALE):
+        w, h = frame.width, frame.height
+        if min(w, h) < MIN_SIDE or max(w, h) > MAX_ASPECT * min(w, h):  # the model's resize would give 0 px
+            return self.drop("rgbd.bad_size", width=w, height=h)
+        if not (np.isfinite([frame.fx, frame.fy, frame.cx, frame.cy]).all()
+                and MIN_FOCAL <= frame.fx <= MAX_FOCAL and MIN_FOCAL <= frame.fy <= MAX_FOCAL
+                and -w <= frame.cx <= 2 * w and -h <= frame.cy <= 2 * h):
+            return self.drop("rgbd.bad_intrinsics", fx=frame.fx, fy=frame.fy, cx=frame.cx, cy=frame.cy)
+        if (problem := _pose_problem(frame.camera_to_base, frame.base_pose)) is not None:
+            return self.drop("rgbd.bad_pose", problem=problem)
+        cam = np.asarray(frame.camera_to_base, np.float64).reshape(4, 4)
+        if not (np.isfinite(frame.depth_scale) and MIN_DEPTH_SCALE <= frame.depth_scale <= MAX_DEPTH_SCALE):
             return self.drop("rgbd.bad_depth_scale", depth_scale=frame.depth_scale)  # or every depth reads 0: "nobody"
         age = time.time() - frame.stamp
         if not (np.isfinite(frame.stamp) and -FUTURE_STAMP_S <= age <= MAX_FRAME_AGE_S):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from shared import messages
@@ -22,6 +23,26 @@ from .tracking import Tracker
 # (a person so tall in view is within about 4 m): no depth there means nearer than the sensor's
 # minimum range. A small one is beyond the sensor's maximum range, and too far to matter.
 NEAR_HEIGHT = 0.5
+
+
+# The largest side the models work at (resnet50 resizes to at most 1333 px, the light model to 320):
+# a 4096 x 3072 frame is shrunk to this first, or its masks, pasted at full size, took ~100 MB and
+# ~0.2 s each (a review: 30 detections, 3 GB and 6 s a frame).
+WORK_MAX_SIDE = 1333
+
+
+def working_size(color: np.ndarray, depth: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Colour, depth and intrinsics shrunk by a whole factor f so that no side exceeds WORK_MAX_SIDE
+    (unchanged if none does): colour by area, depth by the pixel nearest each block's centre, so that
+    no depth is invented across an object's edge. Pixel u' covers u = f u' + (f - 1) / 2."""
+    f = -(-max(color.shape[:2]) // WORK_MAX_SIDE)
+    if f <= 1:
+        return color, depth, intrinsics
+    h, w = color.shape[0] // f, color.shape[1] // f
+    small = cv2.resize(color[:h * f, :w * f], (w, h), interpolation=cv2.INTER_AREA)
+    o = (f - 1) / 2
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    return small, depth[f // 2:h * f:f, f // 2:w * f:f], (fx / f, fy / f, (cx - o) / f, (cy - o) / f)
 
 
 @dataclass
@@ -45,12 +66,13 @@ class FramePipeline:
 
     def run(self, color: np.ndarray, depth: np.ndarray, intrinsics, camera_to_base: np.ndarray, base_pose,
             stamp: float, constraints) -> Grounded:
+        color, depth, intrinsics = working_size(color, depth, intrinsics)
         dets = self.seg.detect(color)
         counts = {"detections.total": len(dets), "detections.no_depth": 0, "detections.too_far": 0}
         located, no_depth = [], []
         for d in dets:
             loc = localize(d.mask, depth, intrinsics, camera_to_base, base_pose, d.label)
-            if loc is None or loc.range > self.max_range:
+            if loc is None or loc.distance > self.max_range:
                 counts["detections.no_depth" if loc is None else "detections.too_far"] += 1
                 if loc is None and d.box[3] - d.box[1] >= NEAR_HEIGHT * depth.shape[0]:
                     no_depth.append(d)  # seen big: too near for the sensor (a small one is beyond its range)
