@@ -76,3 +76,9 @@ def test_a_view_cut_by_the_image_side_moves_the_track_but_measures_no_velocity()
     assert (d.x, d.vx, d.partial) == (0.0, 0.0, False)
     e = tr.update(0.4, [("person", 0.1, 0.0, 0.45)])[0]  # two whole views in a row: now it walks
     assert abs(e.vx - 1.0) < 1e-6
+
+
+def test_a_new_tracker_does_not_reuse_the_ids_of_one_before_it():
+    """A restarted perception's track 1 replaced the zone of the old track 1 in onboard (a review)."""
+    first = {Tracker().update(0.0, [("person", 0.0, 0.0, 0.4)])[0].track_id for _ in range(20)}
+    assert len(first) == 20

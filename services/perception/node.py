@@ -130,8 +130,8 @@ class Perception:
                         return self.drop("task.malformed", error=str(e))
                     self.node.log.info("task recovered from nlp", task_id=task.task_id, revision=task.revision)
                     return self.on_task(task)
-            if replies or self.task is not None:
-                return  # nlp answered that it holds none, or a task came meanwhile
+            if replies:
+                return  # nlp answered that it holds none (a task said meanwhile waits in the queue)
             if attempt < tries - 1:
                 time.sleep(pause)
 

@@ -20,6 +20,7 @@ has left is forgotten.
 from __future__ import annotations
 
 import itertools
+import secrets
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +56,10 @@ class Tracker:
         self.gate, self.timeout, self.alpha, self.beta = gate, timeout, alpha, beta
         self.gate_per_second, self.max_speed = gate_per_second, max_speed
         self.tracks: list[Track] = []
-        self._ids = itertools.count(1)
+        # ids go on from where a perception before this one may have left them: onboard keys its
+        # zones by track id, and a restarted perception's track 1 took the zone of the old track 1
+        # (someone else, maybe close behind the robot) before it had timed out
+        self._ids = itertools.count(1 + secrets.randbelow(2**30))
         self._last_t: float | None = None
 
     def reset(self) -> None:
