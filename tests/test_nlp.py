@@ -425,7 +425,7 @@ def test_an_object_listed_with_a_known_one_is_named_when_ignored(parser):
     p = parser.parse("go to the cafe and avoid the people and the puddles")
     _, status = TaskBook().apply(p, messages.Instruction(text=p.text))
     assert [c.label for c in p.constraints] == ["person", None]
-    assert "1 constraint(s); ignored 'the puddles'" in status.reason
+    assert "goal cafe, keep 0.8 m from person ('the people'); ignored 'the puddles'" in status.reason
 
 
 def test_decimal_distances_are_one_token(parser):
@@ -438,11 +438,12 @@ def test_a_constraint_said_again_is_kept_once_with_the_larger_radius(parser):
     book = TaskBook()
     ins = lambda t: messages.Instruction(text=t)  # noqa: E731
     t1, s1 = book.apply(parser.parse("go to the cafe and avoid the dogs and keep away from the dogs"), ins(""))
-    assert [c.label for c in t1.constraints] == ["dog"] and "1 constraint(s)" in s1.reason
+    assert [c.label for c in t1.constraints] == ["dog"] and "keep 0.8 m from dog ('the dogs')" in s1.reason
     none, s2 = book.apply(parser.parse("and avoid the dogs"), ins(""))
     assert none is None and "nothing new" in s2.reason and book.task.revision == 1
     t3, s3 = book.apply(parser.parse("keep 3 m from the dogs"), ins(""))
-    assert [(c.id, c.radius) for c in t3.constraints] == [(0, 3.0)] and "widened 1" in s3.reason
+    assert [(c.id, c.radius) for c in t3.constraints] == [(0, 3.0)] and "now keep 3 m from dog" in s3.reason
+    assert "(widened 1)" in s3.reason
 
 
 def test_a_place_named_stop_is_a_goal_not_a_stop(campus_parser):

@@ -329,7 +329,7 @@ class TaskBook:
             self.task = messages.Task(
                 task_id=uuid.uuid4().hex[:8], revision=1, goal_place=parse.goal["place"], goal_xy=parse.goal["xy"],
                 constraints=_merge([], grounded), instruction=parse.text, instruction_id=instruction.id)
-            reason = f"goal {parse.goal['place']}, {len(self.task.constraints)} constraint(s){note}"
+            reason = f"goal {parse.goal['place']}, {_zones(self.task.constraints) or 'no constraints'}{note}"
             return self.task, status(messages.State.PLANNING, reason, self.task.task_id)
         if parse.kind == "followup":
             if self.task is None or not self.task.active:
@@ -342,12 +342,19 @@ class TaskBook:
                                     "the current task goes on", self.task.task_id)
             old = self.task.constraints
             widened = sum(a != b for a, b in zip(merged, old))
-            said = f"added {len(merged) - len(old)} constraint(s)" + (f", widened {widened}" if widened else "")
+            said = f"now {_zones(merged)}" + (f" (widened {widened})" if widened else "")
             self.task = _revise(self.task, instruction=instruction, constraints=merged)
             return self.task, status(messages.State.PLANNING, said + note, self.task.task_id)
         running = self.task is not None and self.task.active
         return None, status(messages.State.FAILED, parse.reason + ("; the current task goes on" if running else ""),
                             self.task.task_id if running else "")
+
+
+def _zones(constraints) -> str:
+    """What the robot will keep away from, as the reply says it: the label the camera looks for and
+    the words said, so that a label that is not what was meant shows ("keep 0.8 m from person ('the
+    kids')")."""
+    return "; ".join(f"keep {c.radius:g} m from {c.label} ({c.object!r})" for c in constraints)
 
 
 def _merge(constraints: list[messages.Constraint], results: list[ConstraintResult]) -> list[messages.Constraint]:
