@@ -232,6 +232,34 @@ def test_a_thing_no_coco_label_names_gets_no_zone_round_something_else(campus_pa
     assert [c.label for c in person] == ["person"]
 
 
+@pytest.mark.parametrize("text", ["go to the cafe and ignore the people", "go to the cafe, don't worry about the people",
+                                  "go to the cafe, no need to avoid people", "go to the cafe and don't avoid people"])
+def test_a_zone_said_to_be_needless_is_not_made(campus_parser, text):
+    """Each made a zone round people, against what was said (a review)."""
+    p = campus_parser.parse(text)
+    assert p.kind == "task" and p.constraints == [] and p.waived == ["person"]
+    _, status = TaskBook().apply(p, messages.Instruction(text=text))
+    assert "no zone round" in status.reason and "asks for none" in status.reason
+    assert [c.label for c in campus_parser.parse("go to the cafe and don't ignore the people").constraints] == ["person"]
+
+
+def test_a_zone_waived_later_is_taken_off_and_its_id_never_given_again(campus_parser):
+    book = TaskBook()
+    ins = lambda t: messages.Instruction(text=t, id=uuid.uuid4().hex[:6])  # noqa: E731
+    say = lambda t: book.apply(campus_parser.parse(t), ins(t))  # noqa: E731
+    t1, _ = say("go to the cafe, avoid the people and the chairs")
+    assert [(c.id, c.label) for c in t1.constraints] == [(0, "person"), (1, "chair")]
+    t2, s2 = say("you can ignore the chairs now")
+    assert t2.revision == 2 and [(c.id, c.label) for c in t2.constraints] == [(0, "person")]
+    assert "now keep 0.8 m from person" in s2.reason
+    t3, _ = say("and keep away from the dogs")  # not id 1: onboard would carry the chairs' zones over to it
+    assert [(c.id, c.label) for c in t3.constraints] == [(0, "person"), (2, "dog")]
+    none, s4 = say("ignore the bikes")  # nothing to take off
+    assert none is None and "nothing new" in s4.reason and book.task == t3
+    t5, s5 = say("don't worry about people or dogs")
+    assert t5.constraints == [] and "now no constraints" in s5.reason and t5.active
+
+
 def test_a_constraint_on_what_perception_cannot_detect_is_left_out_and_named(parser):
     """The light model has learnt 15 of the 80 COCO labels: "keep away from the umbrellas" was taken,
     and the robot kept away from nothing without a word (a review)."""

@@ -139,6 +139,24 @@ _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tel
 _CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
 
 
+# A zone waived, not asked for: "ignore the people", "don't worry about the chairs", "no need to avoid
+# people". Said first in its phrase ("don't ignore the people" asks for the zone).
+_WAIVERS = ("ignore", "you can ignore", "feel free to ignore", "don't worry about", "dont worry about",
+            "do not worry about", "no need to avoid", "no need to worry about", "no need to keep away from",
+            "no need to stay away from", "don't bother avoiding", "don't avoid", "dont avoid", "do not avoid",
+            "you don't have to avoid", "you don't need to avoid", "you needn't avoid", "you can pass near",
+            "it's fine to pass near", "it's ok to pass near", "you may pass near")
+
+
+def waives(phrase: str) -> bool:
+    """Whether a constraint-like phrase says its objects need no zone ("you can ignore the chairs")."""
+    ws = words(phrase)
+    while ws and ws[0] in LEAD_INS | {"but", "also", "and"} and not " ".join(ws).startswith("no need"):
+        ws = ws[1:]
+    low = " ".join(ws)
+    return any(low.startswith(w + " ") for w in _WAIVERS)
+
+
 def opens_with_condition(phrase: str) -> bool:
     """"if it rains", "unless ...", "in case of fire": a phrase that is a condition, whatever its label."""
     ws = words(phrase)
