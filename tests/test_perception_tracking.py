@@ -71,11 +71,39 @@ def test_a_view_cut_by_the_image_side_moves_the_track_but_measures_no_velocity()
     b = tr.update(0.1, [("person", 0.1, 0.0, 0.2, True)])[0]  # the part in view: its centre is off
     assert b is a and b.vx == 0.0 and 0.0 < b.x < 0.1 and b.size == 0.45  # nudged; not a narrower person
     c = tr.update(0.2, [("person", 0.15, 0.0, 0.25, True)])[0]
-    assert c.vx == 0.0 and c.partial
-    d = tr.update(0.3, [("person", 0.0, 0.0, 0.45)])[0]  # whole again: where it is; no speed from the cut views
-    assert (d.x, d.vx, d.partial) == (0.0, 0.0, False)
-    e = tr.update(0.4, [("person", 0.1, 0.0, 0.45)])[0]  # two whole views in a row: now it walks
-    assert abs(e.vx - 1.0) < 1e-6
+    assert c.vx == 0.0 and c.cut
+    d = tr.update(0.3, [("person", 0.0, 0.0, 0.45)])[0]  # whole again: the filter goes on from the last whole view
+    assert (d.x, d.vx, d.cut) == (0.0, 0.0, False)
+    e = tr.update(0.4, [("person", 0.1, 0.0, 0.45)])[0]
+    assert abs(e.vx - 0.2) < 1e-9  # alpha-beta from whole views: 0 + beta * 0.1 m / 0.1 s
+
+
+def test_cut_views_neither_keep_an_old_speed_nor_hide_a_new_one():
+    """Review (M2 of the thirty-fifth session): a walker who stopped while cut kept 1 m/s for ever,
+    and one walking while the mask flickered cut / whole read 0 m/s."""
+    tr = Tracker()
+    for k in range(6):  # walking at 1 m/s, whole
+        walker = tr.update(0.1 * k, [("person", 0.1 * k, 0.0, 0.45)])[0]
+    assert abs(walker.vx - 1.0) < 1e-6
+    for k in range(6, 20):  # stopped at the image's side, seen cut
+        walker = tr.update(0.1 * k, [("person", 0.5, 0.0, 0.2, True)])[0]
+    assert walker.speed == 0.0  # after cut_hold (1 s) the old speed says nothing
+    walker = tr.update(2.0, [("person", 0.55, 0.0, 0.45)])[0]
+    assert walker.speed == 0.0 and not walker.moving  # whole again after a long cut: a fresh start
+    assert tr.update(2.1, [("person", 0.55, 0.0, 0.45)])[0].speed == 0.0
+
+    flicker = Tracker()
+    for k in range(30):  # 1 m/s, every other view cut (and its centre off by 0.1 m)
+        cut = k % 2 == 1
+        x = 0.1 * k - (0.1 if cut else 0.0)
+        track = flicker.update(0.1 * k, [("person", x, 0.0, 0.45, cut)])[0]
+    assert abs(track.vx - 1.0) < 0.05 and abs(track.vy) < 1e-9
+
+    hidden = Tracker()  # no cut views: a walker hidden for 1.5 s keeps its filter (the gate widens)
+    for k in range(6):
+        hidden.update(0.1 * k, [("person", 0.1 * k, 0.0, 0.45)])
+    back = hidden.update(2.0, [("person", 2.0, 0.0, 0.45)])[0]
+    assert back.moving and abs(back.vx - 1.0) < 1e-6
 
 
 def test_a_new_tracker_does_not_reuse_the_ids_of_one_before_it():

@@ -16,7 +16,7 @@ from shared import keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 QUEUE = 100  # instructions waiting to be read
-DETECTOR_WAIT = 1.0  # s for perception's label list (on loopback it answers in about a millisecond)
+DETECTOR_WAIT = 0.5  # s for perception's label list (on loopback it answers in a few ms; slower, nothing is checked)
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -40,10 +40,16 @@ def run(args: argparse.Namespace) -> int:
         for answer in node.session.get(keys.service(args.robot, "perception/labels"), timeout=DETECTOR_WAIT):
             if answer.ok:
                 try:
-                    return messages.decode(answer.ok.payload.to_bytes(), messages.DetectorInfo)
+                    info = messages.decode(answer.ok.payload.to_bytes(), messages.DetectorInfo)
                 except messages.DecodeError as e:
+                    info, error = None, str(e)
+                else:  # a model that detects nothing is no model: every constraint would go
+                    error = "" if info.labels else "an empty label list"
+                if error:
                     node.counters.inc("detector.malformed")
-                    node.warn_limited("detector.malformed", "perception's label list dropped", error=str(e))
+                    node.warn_limited("detector.malformed", "perception's label list dropped", error=error)
+                    continue
+                return info
         return None
 
     def reply(state: messages.State, reason: str, instruction_id: str = "") -> None:
@@ -59,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         ins.id = ins.id or uuid.uuid4().hex[:12]
         reply(messages.State.PARSING, f"parsing {ins.text[:80]!r}", ins.id)
         parse = parser.parse(ins.text)
-        task, status = book.apply(parse, ins, detector() if any(c.label for c in parse.constraints) else None)
+        asks = parse.kind in ("task", "followup") and any(c.label for c in parse.constraints)  # a stop waits for no one
+        task, status = book.apply(parse, ins, detector() if asks else None)
         if task is not None:
             task_pub.put(task)
         status_pub.put(status)

@@ -12,9 +12,11 @@ start new tracks with fresh ids. The filter is alpha-beta: position and velocity
 measurement; a track's second sighting sets its velocity from the two positions directly. A
 measurement of an object cut by the side of the image is *partial*: its centre is that of the part in
 view, which slides as the cut does (a standing person read 0.2 m/s, up to 0.7, while the robot
-turned), so it moves the position but sets no velocity and no size; a velocity comes from two whole
-views in a row. Tracks not seen for `timeout` seconds (of frame time) are dropped, so a person who
-has left is forgotten.
+turned). So the filter runs on whole views only, from one to the next across any cut views between
+them; a cut view moves the published position but not the filter, nor the size. A track seen only
+cut for over `cut_hold` seconds has no velocity (the one seen last says nothing any more), and its
+next whole view starts the filter afresh. Tracks not seen for `timeout` seconds (of frame time) are
+dropped, so a person who has left is forgotten.
 """
 
 from __future__ import annotations
@@ -38,8 +40,9 @@ class Track:
     size: float = 0.0
     last_seen: float = 0.0
     hits: int = 1
-    partial: bool = False  # its last measurement was cut by the image's side
-    moving: bool = False  # its velocity has been measured (from two whole views in a row)
+    moving: bool = False  # its velocity has been measured (from two whole views)
+    whole: tuple[float, float, float] | None = None  # the filter's (t, x, y) at its last whole view
+    cut: bool = False  # seen cut by the image's side since that view
 
     def predict(self, t: float) -> tuple[float, float]:
         dt = max(0.0, t - self.last_seen)
@@ -52,8 +55,9 @@ class Track:
 
 class Tracker:
     def __init__(self, gate: float = 1.0, timeout: float = 2.0, alpha: float = 0.5, beta: float = 0.2,
-                 gate_per_second: float = 1.0, max_speed: float = 3.0):
+                 gate_per_second: float = 1.0, max_speed: float = 3.0, cut_hold: float = 1.0):
         self.gate, self.timeout, self.alpha, self.beta = gate, timeout, alpha, beta
+        self.cut_hold = cut_hold
         self.gate_per_second, self.max_speed = gate_per_second, max_speed
         self.tracks: list[Track] = []
         # ids go on from where a perception before this one may have left them: onboard keys its
@@ -90,34 +94,42 @@ class Tracker:
             for i in mi:
                 if out[i] is None:
                     _, x, y, size, *partial = measurements[i]
+                    cut = bool(partial and partial[0])
                     tr = Track(next(self._ids), label, float(x), float(y), size=float(size), last_seen=t,
-                               partial=bool(partial and partial[0]))
+                               whole=None if cut else (t, float(x), float(y)), cut=cut)
                     self.tracks.append(tr)
                     out[i] = tr
         return out  # type: ignore[return-value]
 
     def _correct(self, tr: Track, t: float, x: float, y: float, size: float, partial: bool = False) -> Track:
-        dt = t - tr.last_seen
-        px, py = tr.predict(t)
-        rx, ry = x - px, y - py
-        if partial:  # the part in view: nudge the position, measure nothing of the motion
-            tr.x, tr.y = px + self.alpha * rx, py + self.alpha * ry
-        elif tr.partial:  # whole again: where it is, as seen; the velocity waits for the next whole view
-            tr.x, tr.y = float(x), float(y)
-        elif not tr.moving:
-            tr.vx, tr.vy = (x - tr.x) / dt, (y - tr.y) / dt
-            tr.x, tr.y = float(x), float(y)
-            tr.moving = True
+        if partial:  # the part in view: nudge the published position, measure nothing of the motion
+            px, py = tr.predict(t)
+            tr.x, tr.y = px + self.alpha * (x - px), py + self.alpha * (y - py)
+            tr.cut = True
+            if tr.whole is None or t - tr.whole[0] > self.cut_hold:
+                tr.vx = tr.vy = 0.0
+            tr.size = max(tr.size, float(size))  # a cut view only says the object is at least that wide
         else:
-            tr.x, tr.y = px + self.alpha * rx, py + self.alpha * ry
-            tr.vx += self.beta * rx / dt
-            tr.vy += self.beta * ry / dt
+            if tr.whole is None or tr.cut and t - tr.whole[0] > self.cut_hold:  # the first, or after a long cut
+                tr.x, tr.y, tr.moving = float(x), float(y), False
+                tr.vx = tr.vy = 0.0
+            else:
+                t0, x0, y0 = tr.whole
+                dt = t - t0
+                if not tr.moving:
+                    tr.vx, tr.vy = (x - x0) / dt, (y - y0) / dt
+                    tr.x, tr.y, tr.moving = float(x), float(y), True
+                else:
+                    px, py = x0 + tr.vx * dt, y0 + tr.vy * dt
+                    rx, ry = x - px, y - py
+                    tr.x, tr.y = px + self.alpha * rx, py + self.alpha * ry
+                    tr.vx += self.beta * rx / dt
+                    tr.vy += self.beta * ry / dt
+            tr.whole, tr.cut = (t, tr.x, tr.y), False
+            tr.size = 0.7 * tr.size + 0.3 * float(size)
         speed = np.hypot(tr.vx, tr.vy)
         if speed > self.max_speed:  # a jump, not a walk
             tr.vx, tr.vy = tr.vx * self.max_speed / speed, tr.vy * self.max_speed / speed
-        # a cut view only says the object is at least that wide
-        tr.size = max(tr.size, float(size)) if partial else 0.7 * tr.size + 0.3 * float(size)
-        tr.partial = partial
         tr.last_seen = t
         tr.hits += 1
         return tr
