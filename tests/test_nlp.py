@@ -218,11 +218,24 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+def test_and_a_half_joins_a_number_only_after_one(campus_parser):
+    """"and a half" after "the chairs" is no number: the phrase splits there (a review)."""
+    p = campus_parser.parse("keep 30 cm from the chairs and a half metre from people and go to the cafe")
+    assert [(c.label, c.radius) for c in p.constraints] == [("chair", 0.3), ("person", 0.5)]
+
+
+@pytest.mark.parametrize("text", ["go to the school at 42 main street", "go to the cafe at 100 percent speed",
+                                  "go to the cafe at 2 km/h"])
+def test_a_number_after_at_that_is_no_time_moves_the_robot(campus_parser, text):
+    assert campus_parser.parse(text).kind == "task"
+
+
 @pytest.mark.parametrize("text, obj", [("keep away from the trash can", "the trash can"),  # was truck
                                        ("avoid the wheelchair", "the wheelchair"),  # was chair
                                        ("mind the wet floor", "wet floor"),  # was toilet
                                        ("keep away from the trolleys", "the trolleys"),  # was suitcase
-                                       ("avoid the overflowing bins", "the overflowing bins")])  # was lost unsaid
+                                       ("avoid the overflowing bins", "the overflowing bins"),  # was lost unsaid
+                                       ("avoid the building", "the building")])  # an -ing noun: was person
 def test_a_thing_no_coco_label_names_gets_no_zone_round_something_else(campus_parser, text, obj):
     p = campus_parser.parse(f"go to the cafe and {text}")
     assert p.kind == "task" and [(c.object, c.label) for c in p.constraints] == [(obj, None)]
@@ -644,7 +657,10 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and keep two and a half metres from people", "person", 2.5),  # no "and" to split at
     ("go to the cafe and keep 1 and a half m from people", "person", 1.5),
     ("go to the cafe keeping a metre and a half from people", "person", 1.5),
-    ("go to the cafe and stay a few metres from people", "person", 3.0)])
+    ("go to the cafe and stay a few metres from people", "person", 3.0),
+    # the review of the first version: only the last word before the unit was read (0.5 m, 0.3 m)
+    ("go to the cafe and keep a hundred and fifty centimetres from people", "person", 1.5),
+    ("go to the cafe and keep one hundred and twenty centimetres from people", "person", 1.2)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from services.nlp.embed import Embedder
-from services.nlp.text import DISTANCE_UNITS, english_vocabulary, words
+from services.nlp.text import DISTANCE_UNITS, NUMBER_WORDS, english_vocabulary, number_value, words
 from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
@@ -83,21 +83,6 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
 
 
-def _number_words() -> dict[str, float]:
-    """The numbers a person says for a distance: "a", "two", "fifteen", "twenty-five", "a hundred"."""
-    units = "one two three four five six seven eight nine".split()
-    teens = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
-    tens = "twenty thirty forty fifty sixty seventy eighty ninety".split()
-    out: dict[str, float] = {"half a": 0.5, "a couple of": 2, "couple of": 2, "a few": 3, "a": 1, "a hundred": 100, "one hundred": 100}
-    out.update({w: i + 1 for i, w in enumerate(units)})
-    out.update({w: i + 10 for i, w in enumerate(teens)})
-    for i, t in enumerate(tens):
-        out[t] = 10 * (i + 2)
-        out.update({f"{t}{sep}{u}": 10 * (i + 2) + k + 1 for k, u in enumerate(units) for sep in (" ", "-")})
-    return out
-
-
-_NUMBER_WORDS = _number_words()
 # a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read as 5);
 # then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap"); a half said
 # before or after the unit ("two and a half metres", "a metre and a half") adds half a unit
@@ -105,7 +90,7 @@ _NUMBER = r"(?P<digits>-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?
 _HALF = r"\s+and\s+a\s+half"
 _DISTANCE = re.compile(
     r"(?<![\w.])(?:" + _NUMBER + rf"(?P<half_d>{_HALF})?(?:\s*|-)"
-    r"|\b(?P<word>" + "|".join(sorted(_NUMBER_WORDS, key=len, reverse=True)) + rf")(?P<half_w>{_HALF})?[\s-]+)"
+    rf"|\b(?P<word>{NUMBER_WORDS})(?P<half_w>{_HALF})?[\s-]+)"
     rf"(?P<unit>{'|'.join(sorted(DISTANCE_UNITS, key=len, reverse=True))})\b(?P<half_u>{_HALF}\b)?")
 
 
@@ -426,7 +411,7 @@ class Grounder:
         if m:
             said = m["digits"] or ""
             comma = said.replace(",", ".") if re.fullmatch(r"-?\d+,\d{1,2}", said) else said.replace(",", "")
-            number = float(comma) if said else _NUMBER_WORDS[m["word"]]
+            number = float(comma) if said else number_value(m["word"])
             if m["half_d"] or m["half_w"] or m["half_u"]:
                 number = math.copysign(abs(number) + 0.5, number)
             value = number * DISTANCE_UNITS[m["unit"]]

@@ -10,7 +10,7 @@ check by reading.
 
 from __future__ import annotations
 
-from services.nlp.text import DISTANCE_UNITS, words
+from services.nlp.text import words
 
 STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
 STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move",
@@ -135,8 +135,9 @@ _POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no tro
            "need be")
 _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tell you", "until i say", "in an hour",
           "in a while", "in a bit", "at noon", "at midday", "at midnight", "this afternoon", "this evening",
-          "this morning", "half past", "quarter past", "quarter to")
+          "this morning", "half past", "quarter past")
 _CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
+_AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly"} | MOTION | LEAD_INS
 
 
 # A zone waived, not asked for: "ignore the people", "don't worry about the chairs", "no need to avoid
@@ -186,8 +187,8 @@ def condition(before: str | None, phrase: str) -> str | None:
     for i, w in enumerate(ws[1:], 1):
         if w in _CLOCK and ws[i - 1].isdigit():
             return " ".join(ws[max(i - 2, 0):i + 1])
-    for i, w in enumerate(ws[1:], 1):  # "at 3", "at 3:30"; "keep at 2 m from people" is a distance
-        if ws[i - 1] == "at" and w.isdigit() and not set(ws[i + 1:i + 2]) & DISTANCE_UNITS.keys():
+    for i, w in enumerate(ws[1:], 1):  # "at 3", "at 3 go to ..."; not "at 2 m", "at 42 main street"
+        if ws[i - 1] == "at" and w.isdigit() and int(w) <= 24 and (ws[i + 1:i + 2] == [] or ws[i + 1] in _AFTER_A_TIME):
             return f"at {w}"
     return None
 

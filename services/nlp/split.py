@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import re
 
-from services.nlp.text import CONJUNCTIONS, PUNCTUATION
+from services.nlp.text import CONJUNCTIONS, DISTANCE_UNITS, PUNCTUATION, is_number
 
 # a number ("1.5 m", "1,000 m", "-5 m") is one token: its point is no full stop, its comma no pause
 _TOKEN = re.compile(r"(?<![A-Za-z0-9])-?\d+(?:[.,]\d+)+|(?<![A-Za-z0-9])-\d+|[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
@@ -81,6 +81,15 @@ def _split_run_on(sep: str, piece: list[int], lower: list[str]) -> list[tuple[st
     return out
 
 
+def _inside_a_number(lower: list[str], i: int) -> bool:
+    """Whether the "and" at token i is part of a number: "a hundred and fifty", "two and a half
+    metres", "a metre and a half" (not "the chairs and a half-open door")."""
+    before, after = lower[i - 1] if i else "", lower[i + 1:i + 3]
+    if before == "hundred" and after and is_number(after[0]):
+        return True
+    return after == ["a", "half"] and (is_number(before) or before in DISTANCE_UNITS)
+
+
 def split_phrases(text: str) -> list[str]:
     """The phrases of `text`, each a substring of it, in order; separators are dropped."""
     toks = _tokens(text)
@@ -95,7 +104,7 @@ def split_phrases(text: str) -> list[str]:
             continue
         else:
             match = next((c for c in _CONJ if lower[i:i + len(c)] == c), None)
-            if match == ["and"] and lower[i + 1:i + 3] == ["a", "half"]:  # "two and a half metres": a number
+            if match == ["and"] and _inside_a_number(lower, i):
                 match = None
             if match is None:
                 pieces[-1][1].append(i)

@@ -36,6 +36,40 @@ CONJUNCTIONS = [
 ]
 PUNCTUATION = ",;.!?:"
 
+# Numbers said in words, for distances: "two", "fifteen", "twenty-five", "a hundred and fifty",
+# "half a", "a couple of", "a few". NUMBER_WORDS matches one (a regular expression, longest first).
+_UNITS = "one two three four five six seven eight nine".split()
+_TEENS = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
+_TENS = "twenty thirty forty fifty sixty seventy eighty ninety".split()
+_BELOW_100 = rf"(?:(?:{'|'.join(_TENS)})(?:[\s-](?:{'|'.join(_UNITS)}))?|{'|'.join(_TEENS)}|{'|'.join(_UNITS)})"
+_FIXED = {"half a": 0.5, "a half": 0.5, "a couple of": 2, "couple of": 2, "a few": 3, "a": 1}
+NUMBER_WORDS = (rf"(?:(?:a|{'|'.join(_UNITS)})\s+hundred(?:(?:\s+and)?\s+{_BELOW_100})?|{_BELOW_100}"
+                rf"|{'|'.join(_FIXED)})")
+_VALUE = {w: i + 1 for i, w in enumerate(_UNITS)} | {w: i + 10 for i, w in enumerate(_TEENS)} | {
+    w: 10 * (i + 2) for i, w in enumerate(_TENS)}
+
+
+def number_value(said: str) -> float:
+    """The value of a number NUMBER_WORDS matched: "a hundred and fifty" -> 150."""
+    said = " ".join(said.split())
+    if said in _FIXED:
+        return _FIXED[said]
+    total = 0.0
+    for w in re.split(r"[\s-]+", said):
+        if w == "hundred":
+            total = max(total, 1) * 100
+        elif w in _VALUE:
+            total += _VALUE[w]
+        elif w == "a":
+            total += 1
+    return total
+
+
+def is_number(word: str) -> bool:
+    """A word that is (part of) a number: "2", "1.5", "two", "hundred"."""
+    return bool(re.fullmatch(r"-?\d+(?:[.,]\d+)*", word)) or word in _VALUE or word == "hundred"
+
+
 # metres per unit of a spoken distance ("2 m", "five feet")
 DISTANCE_UNITS = {"m": 1.0, "metres": 1.0, "meters": 1.0, "metre": 1.0, "meter": 1.0, "cm": 0.01, "centimetres": 0.01,
                   "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048, "yards": 0.9144,
