@@ -245,34 +245,6 @@ def test_a_thing_no_coco_label_names_gets_no_zone_round_something_else(campus_pa
     assert [c.label for c in person] == ["person"]
 
 
-@pytest.mark.parametrize("text", ["go to the cafe and ignore the people", "go to the cafe, don't worry about the people",
-                                  "go to the cafe, no need to avoid people", "go to the cafe and don't avoid people"])
-def test_a_zone_said_to_be_needless_is_not_made(campus_parser, text):
-    """Each made a zone round people, against what was said (a review)."""
-    p = campus_parser.parse(text)
-    assert p.kind == "task" and p.constraints == [] and p.waived == ["person"]
-    _, status = TaskBook().apply(p, messages.Instruction(text=text))
-    assert "no zone round" in status.reason and "asks for none" in status.reason
-    assert [c.label for c in campus_parser.parse("go to the cafe and don't ignore the people").constraints] == ["person"]
-
-
-def test_a_zone_waived_later_is_taken_off_and_its_id_never_given_again(campus_parser):
-    book = TaskBook()
-    ins = lambda t: messages.Instruction(text=t, id=uuid.uuid4().hex[:6])  # noqa: E731
-    say = lambda t: book.apply(campus_parser.parse(t), ins(t))  # noqa: E731
-    t1, _ = say("go to the cafe, avoid the people and the chairs")
-    assert [(c.id, c.label) for c in t1.constraints] == [(0, "person"), (1, "chair")]
-    t2, s2 = say("you can ignore the chairs now")
-    assert t2.revision == 2 and [(c.id, c.label) for c in t2.constraints] == [(0, "person")]
-    assert "now keep 0.8 m from person" in s2.reason
-    t3, _ = say("and keep away from the dogs")  # not id 1: onboard would carry the chairs' zones over to it
-    assert [(c.id, c.label) for c in t3.constraints] == [(0, "person"), (2, "dog")]
-    none, s4 = say("ignore the bikes")  # nothing to take off
-    assert none is None and "nothing new" in s4.reason and book.task == t3
-    t5, s5 = say("don't worry about people or dogs")
-    assert t5.constraints == [] and "now no constraints" in s5.reason and t5.active
-
-
 def test_a_constraint_on_what_perception_cannot_detect_is_left_out_and_named(parser):
     """The light model has learnt 15 of the 80 COCO labels: "keep away from the umbrellas" was taken,
     and the robot kept away from nothing without a word (a review)."""
@@ -377,6 +349,9 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the cafe if you see Bob wave", "if you see bob"),
                                         ("go to the cafe at 3", "at 3"), ("at 3 go to the library", "at 3"),
                                         ("go to the cafe at noon", "at noon"),
+                                        ("go to the cafe at a quarter to 5", "quarter to 5"),
+                                        ("go to the cafe at 5pm", "at 5pm"),
+                                        ("go to the cafe at 3 then the library", "at 3"),  # both for then
                                         # what is said with it is for then too: no zone on today's task
                                         ("go to the cafe tomorrow and keep away from people", "tomorrow"),
                                         ("if it rains go to the library and avoid people", "if it rains")])
@@ -544,14 +519,19 @@ def test_the_service_over_zenoh(router):
             pub = node.publisher(keys.INSTRUCTION)
             assert pub.wait_for_subscribers(10.0)
             # perception's answer to "what can you detect?": nlp asks it before taking a constraint
+            can_see = ["chair", "person"]
             node.queryable(keys.service("tb1", "perception/labels"),
-                           lambda _payload: messages.DetectorInfo(model="light", labels=["chair", "person"]))
+                           lambda _payload: messages.DetectorInfo(model="light", labels=list(can_see)))
             pub.put(messages.Instruction(text="go to the canteen and keep away from people and dogs", id="i1"))
             assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
             assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"
             assert [c.label for c in tasks[0].constraints] == ["person"]
             said = next(s.reason for s in statuses if s.instruction_id == "i1" and s.state == messages.State.PLANNING)
             assert "'dogs' (dog): perception's light model cannot detect it" in said
+            can_see[:] = ["not a label"]  # a broken answer checks nothing, rather than drop every constraint
+            pub.put(messages.Instruction(text="go to the lift and keep away from people", id="i2"))
+            assert wait_until(lambda: (node.spin_once(0.05), len(tasks) == 2)[1], 30.0), output(nlp)
+            assert [c.label for c in tasks[1].constraints] == ["person"]
             pub.put(b"go to the moon")  # plain text, as `zenoh put` sends it
             pub.put(b"\x81\xa2_t\xa3Bad")  # malformed msgpack
             assert wait_until(lambda: (node.spin_once(0.05),
@@ -559,16 +539,16 @@ def test_the_service_over_zenoh(router):
             reasons = [s.reason for s in statuses if s.state == messages.State.FAILED]
             assert any("unknown goal 'moon'" in r and "restaurant" in r for r in reasons)
             assert any("malformed" in r for r in reasons)
-            assert len(tasks) == 1  # neither moved the robot
+            assert len(tasks) == 2  # neither moved the robot
             replies = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go to the lift", timeout=10))
             result = json.loads(messages.decode(replies[0].ok.payload.to_bytes(), messages.ParseResult).result_json)
             assert result["goal"]["place"] == "lift"
             held = list(node.session.get(keys.service("tb1", "nlp/task"), timeout=10))  # for a perception restarted
-            assert messages.decode(held[0].ok.payload.to_bytes(), messages.Task) == tasks[0]
+            assert messages.decode(held[0].ok.payload.to_bytes(), messages.Task) == tasks[-1]
             long = list(node.session.get(keys.service("tb1", "nlp/parse"), payload=b"go " * 100_000, timeout=10))
             answer = messages.decode(long[0].ok.payload.to_bytes(), messages.ParseResult)
             assert len(answer.text) < 100 and "too long" in answer.result_json  # not 300 kB echoed back
-            assert len(tasks) == 1  # a query does not change the task
+            assert len(tasks) == 2  # a query does not change the task
     finally:
         stop(nlp)
 

@@ -12,7 +12,7 @@ import uuid
 
 from services.nlp.embed import shared_embedder
 from services.nlp.parser import Parser, TaskBook, load_places
-from shared import keys, messages
+from shared import coco, keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 QUEUE = 100  # instructions waiting to be read
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
                 except messages.DecodeError as e:
                     info, error = None, str(e)
                 else:  # a model that detects nothing is no model: every constraint would go
-                    error = "" if info.labels else "an empty label list"
+                    error = "" if set(info.labels) & set(coco.LABELS) else f"no COCO label in {info.labels[:5]!r}"
                 if error:
                     node.counters.inc("detector.malformed")
                     node.warn_limited("detector.malformed", "perception's label list dropped", error=error)

@@ -52,7 +52,6 @@ class Parse:
     unknown_goal: str | None = None  # the goal words that matched no place
     known_places: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # what was said and not acted on, for the reply
-    waived: list[str] = field(default_factory=list)  # labels said to need no zone ("ignore the chairs")
 
     def to_json(self) -> dict:
         """The evaluation interface's shape (see the README), with what the service makes of it: the
@@ -65,7 +64,6 @@ class Parse:
             "kind": self.kind,
             "reason": self.reason,
             "notes": self.notes,
-            "waived": self.waived,
         }
 
 
@@ -102,7 +100,7 @@ class Parser:
             phrases[i].label = "uninformative"  # a stop is neither a goal nor a constraint
         notes = []
         goals = []
-        later = ""  # a goal said on a condition or for later: what is said with it is for then too
+        later, carried = "", ""  # a goal said on a condition or for later: what is said with it is for then too
         for i, p in enumerate(phrases):
             if p.label == "goal" and self._reads_as_constraint(p):
                 p.label = "constraint"  # "minding the coffee tables as you go": no place, an object to mind
@@ -118,10 +116,11 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
-                    else None, p.text)):
+                    else None, p.text) or ("" if "now" in words(p.text) else carried)):
                 notes.append(f"ignored {p.text!r}: a goal said for when {when!r}: I go now or not at all, "
                              "so say it when it is time")
                 later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
+                carried = when  # a goal said after it is for then too: "at 3 go to the cafe, then the library"
             elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)
                                         and self.grounder.names_destination(p.text)):
                 goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
@@ -152,7 +151,7 @@ class Parser:
                     hint = f" (did you mean the {spelt}? say its name to go there)"
             elif not doubt:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
-        constraints, waived = [], set()
+        constraints = []
         for i, p in enumerate(phrases):
             if p.label == "constraint" and id(p) not in corrections:
                 phrase = p.text
@@ -171,11 +170,6 @@ class Parser:
                 # "don't go to the library", read as a constraint: no object of it is one the camera
                 # knows, so it is the negated goal it looks like ("don't go near the people" grounds)
                 notes.append(f"ignored {phrase!r}: a goal said with a negation")
-                continue
-            if speech.waives(phrase) and any(om.label for om in matches):  # "ignore the people"
-                waived.update(om.label for om in matches if om.label)
-                notes.append(f"no zone round {', '.join(om.object for om in matches if om.label)}: "
-                             f"{phrase!r} asks for none")
                 continue
             said_relation = bool(self.grounder.relation(phrase)[1])  # "avoid", "keep away", ...
             if not any(om.label for om in matches) and not said_relation:
@@ -207,13 +201,13 @@ class Parser:
             kind, reason = "none", f"not acted on: {later}"
         elif unknown is not None:
             kind, reason = "none", f"unknown goal {unknown!r}{hint}: known places are {', '.join(known)}"
-        elif constraints or waived:
+        elif constraints:
             kind, reason = "followup", ""
         elif notes:
             kind, reason = "none", f"not understood: {'; '.join(notes)}"
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
-        return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes, sorted(waived))
+        return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
 
     def _referent(self, text: str, phrase: str, pronoun: ObjectMatch) -> ObjectMatch:
         """What "them" or "it" stands for: the last object the instruction named before it, outside
@@ -305,7 +299,6 @@ class TaskBook:
 
     def __init__(self):
         self.task: messages.Task | None = None
-        self.next_id = 0  # the running task's next constraint id: none is given twice in a task
 
     def apply(self, parse: Parse, instruction: messages.Instruction,
               detector: messages.DetectorInfo | None = None) -> tuple[messages.Task | None, messages.Status]:
@@ -333,29 +326,25 @@ class TaskBook:
                 return cancel, status(messages.State.IDLE, "stopped")
             self.task = _revise(self.task, active=False, instruction=instruction)
             return self.task, status(messages.State.IDLE, "task cancelled", self.task.task_id)
-        grounded = [c for c in grounded if c.label not in parse.waived]  # "avoid people, no, ignore them"
         if parse.kind == "task":
             self.task = messages.Task(
                 task_id=uuid.uuid4().hex[:8], revision=1, goal_place=parse.goal["place"], goal_xy=parse.goal["xy"],
                 constraints=_merge([], grounded), instruction=parse.text, instruction_id=instruction.id)
-            self.next_id = len(self.task.constraints)
             reason = f"goal {parse.goal['place']}, {_zones(self.task.constraints) or 'no constraints'}{note}"
             return self.task, status(messages.State.PLANNING, reason, self.task.task_id)
         if parse.kind == "followup":
             if self.task is None or not self.task.active:
                 return None, status(messages.State.FAILED, "no task is running: say where to go first")
-            if not grounded and not parse.waived:
+            if not grounded:
                 return None, status(messages.State.FAILED, f"no constraint could be grounded{note}", self.task.task_id)
-            old = self.task.constraints
-            kept = [c for c in old if c.label not in parse.waived]  # "you can ignore the chairs now"
-            merged = _merge(kept, grounded, next_id=self.next_id)
-            if merged == old:
+            merged = _merge(self.task.constraints, grounded)
+            if merged == self.task.constraints:
                 return None, status(messages.State.FAILED, f"nothing new: those constraints are set already{note}; "
                                     "the current task goes on", self.task.task_id)
-            widened = sum(a != b for a, b in zip(merged, kept))
-            said = f"now {_zones(merged) or 'no constraints'}" + (f" (widened {widened})" if widened else "")
+            old = self.task.constraints
+            widened = sum(a != b for a, b in zip(merged, old))
+            said = f"now {_zones(merged)}" + (f" (widened {widened})" if widened else "")
             self.task = _revise(self.task, instruction=instruction, constraints=merged)
-            self.next_id = max([self.next_id - 1] + [c.id for c in merged]) + 1
             return self.task, status(messages.State.PLANNING, said + note, self.task.task_id)
         running = self.task is not None and self.task.active
         return None, status(messages.State.FAILED, parse.reason + ("; the current task goes on" if running else ""),
@@ -369,19 +358,16 @@ def _zones(constraints) -> str:
     return "; ".join(f"keep {c.radius:g} m from {c.label} ({c.object!r})" for c in constraints)
 
 
-def _merge(constraints: list[messages.Constraint], results: list[ConstraintResult],
-           next_id: int = 0) -> list[messages.Constraint]:
+def _merge(constraints: list[messages.Constraint], results: list[ConstraintResult]) -> list[messages.Constraint]:
     """The constraints with the new ones added; one already set for the same label is kept once, with
     the larger radius: each becomes one zone round every object of its label, whatever the words
-    ("avoid people", then "keep away from people", is one constraint). New ones are numbered from
-    `next_id` on, past every id the task has had: onboard keys its zones by id, and a waived one's
-    id given to another label would carry its zones over."""
+    ("avoid people", then "keep away from people", is one constraint)."""
     out = list(constraints)
     for c in results:
         same = next((k for k, e in enumerate(out) if e.label == c.label), None)
         if same is None:
-            out.append(messages.Constraint(id=max([next_id - 1] + [e.id for e in out]) + 1, phrase=c.phrase,
-                                           object=c.object, label=c.label, relation=c.relation, radius=c.radius))
+            out.append(messages.Constraint(id=len(out), phrase=c.phrase, object=c.object, label=c.label,
+                                           relation=c.relation, radius=c.radius))
         elif c.radius > out[same].radius:
             out[same] = replace(out[same], phrase=c.phrase, radius=c.radius)
     return out

@@ -10,6 +10,8 @@ check by reading.
 
 from __future__ import annotations
 
+import re
+
 from services.nlp.text import words
 
 STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
@@ -137,25 +139,25 @@ _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tel
           "in a while", "in a bit", "at noon", "at midday", "at midnight", "this afternoon", "this evening",
           "this morning", "half past", "quarter past")
 _CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
-_AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly"} | MOTION | LEAD_INS
+# a clock's time in digits: "at 3", "at 5pm", "at 7 30", "at a quarter to 5". Hours in words ("by nine",
+# "at two") and "by" were tried: "I have to be at the school by nine, can we go" asks to go now
+_AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly"} | MOTION | LEAD_INS | _CLOCK
 
 
-# A zone waived, not asked for: "ignore the people", "don't worry about the chairs", "no need to avoid
-# people". Said first in its phrase ("don't ignore the people" asks for the zone).
-_WAIVERS = ("ignore", "you can ignore", "feel free to ignore", "don't worry about", "dont worry about",
-            "do not worry about", "no need to avoid", "no need to worry about", "no need to keep away from",
-            "no need to stay away from", "don't bother avoiding", "don't avoid", "dont avoid", "do not avoid",
-            "you don't have to avoid", "you don't need to avoid", "you needn't avoid", "you can pass near",
-            "it's fine to pass near", "it's ok to pass near", "you may pass near")
+def _hour(w: str) -> bool:
+    return w.isdigit() and int(w) <= 24 or bool(re.fullmatch(r"\d{1,2}(?:am|pm)", w))
 
 
-def waives(phrase: str) -> bool:
-    """Whether a constraint-like phrase says its objects need no zone ("you can ignore the chairs")."""
-    ws = words(phrase)
-    while ws and ws[0] in LEAD_INS | {"but", "also", "and"} and not " ".join(ws).startswith("no need"):
-        ws = ws[1:]
-    low = " ".join(ws)
-    return any(low.startswith(w + " ") for w in _WAIVERS)
+def _clock_time(ws: list[str]) -> str | None:
+    """The clock time said in these words ("at 3", "at 5pm", "quarter to 5"), or None: "at 2 m",
+    "at 42 main street", "at one of the tables" are none."""
+    for i, w in enumerate(ws[:-1]):
+        nxt, after = ws[i + 1], ws[i + 2:i + 3]
+        if w in ("past", "to") and i and ws[i - 1] in ("quarter", "half") and _hour(nxt):
+            return " ".join(ws[i - 1:i + 2])
+        if w == "at" and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or after[0].isdigit()):
+            return f"at {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30")
+    return None
 
 
 def opens_with_condition(phrase: str) -> bool:
@@ -187,10 +189,7 @@ def condition(before: str | None, phrase: str) -> str | None:
     for i, w in enumerate(ws[1:], 1):
         if w in _CLOCK and ws[i - 1].isdigit():
             return " ".join(ws[max(i - 2, 0):i + 1])
-    for i, w in enumerate(ws[1:], 1):  # "at 3", "at 3 go to ..."; not "at 2 m", "at 42 main street"
-        if ws[i - 1] == "at" and w.isdigit() and int(w) <= 24 and (ws[i + 1:i + 2] == [] or ws[i + 1] in _AFTER_A_TIME):
-            return f"at {w}"
-    return None
+    return _clock_time(ws)
 
 
 def _cue_ends(ws: list[str]) -> list[int]:

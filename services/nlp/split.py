@@ -29,7 +29,7 @@ _CLAUSE_STARTERS = {
     "thanks", "thank", "okay", "ok", "well", "um", "uh", "like", "robot", "hey", "now", "just", "then",
     "stop", "cancel", "avoiding", "keeping", "staying", "watching", "minding", "not", "no", "if",
     "when", "once", "after", "before", "let's", "lets", "can", "could", "would", "will", "need",
-    "want", "i'd", "i'm", "careful", "pass", "turn", "follow", "use", "wait", "slow", "ignore",
+    "want", "i'd", "i'm", "careful", "pass", "turn", "follow", "use", "wait", "slow",
 }
 
 

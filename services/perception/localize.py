@@ -44,8 +44,9 @@ class Localized:
 
     @property
     def distance(self) -> float:
-        """Metres from the camera to the point seen, along the floor (`range` is along the optical
-        axis: at the side of a 60 degree image an object 15% farther has the same range)."""
+        """Metres from the camera to the point seen, leaving out its height in the image (along the
+        floor for a level camera); `range` is along the optical axis, up to 13% shorter at the side
+        of a 60 degree image."""
         return float(np.hypot(self.camera_point[0], self.camera_point[2]))
 
 
