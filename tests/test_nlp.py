@@ -640,7 +640,8 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     ("go to the cafe and stay a few metres from people", "person", 3.0),
     # the review of the first version: only the last word before the unit was read (0.5 m, 0.3 m)
     ("go to the cafe and keep a hundred and fifty centimetres from people", "person", 1.5),
-    ("go to the cafe and keep one hundred and twenty centimetres from people", "person", 1.2)])
+    ("go to the cafe and keep one hundred and twenty centimetres from people", "person", 1.2),
+    ("go to the cafe and keep one point five metres from people", "person", 1.5)])  # was "five metres"
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason

@@ -37,14 +37,14 @@ CONJUNCTIONS = [
 PUNCTUATION = ",;.!?:"
 
 # Numbers said in words, for distances: "two", "fifteen", "twenty-five", "a hundred and fifty",
-# "half a", "a couple of", "a few". NUMBER_WORDS matches one (a regular expression, longest first).
+# "one point five", "half a", "a couple of", "a few". NUMBER_WORDS matches one (a regular expression, longest first).
 _UNITS = "one two three four five six seven eight nine".split()
 _TEENS = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
 _TENS = "twenty thirty forty fifty sixty seventy eighty ninety".split()
 _BELOW_100 = rf"(?:(?:{'|'.join(_TENS)})(?:[\s-](?:{'|'.join(_UNITS)}))?|{'|'.join(_TEENS)}|{'|'.join(_UNITS)})"
 _FIXED = {"half a": 0.5, "a half": 0.5, "a couple of": 2, "couple of": 2, "a few": 3, "a": 1}
-NUMBER_WORDS = (rf"(?:(?:a|{'|'.join(_UNITS)})\s+hundred(?:(?:\s+and)?\s+{_BELOW_100})?|{_BELOW_100}"
-                rf"|{'|'.join(_FIXED)})")
+NUMBER_WORDS = (rf"(?:(?:a|{'|'.join(_UNITS)})\s+hundred(?:(?:\s+and)?\s+{_BELOW_100})?"
+                rf"|(?:zero|{_BELOW_100})\s+point\s+(?:zero|{'|'.join(_UNITS)})|{_BELOW_100}|{'|'.join(_FIXED)})")
 _VALUE = {w: i + 1 for i, w in enumerate(_UNITS)} | {w: i + 10 for i, w in enumerate(_TEENS)} | {
     w: 10 * (i + 2) for i, w in enumerate(_TENS)}
 
@@ -54,6 +54,9 @@ def number_value(said: str) -> float:
     said = " ".join(said.split())
     if said in _FIXED:
         return _FIXED[said]
+    if " point " in said:  # "one point five": one decimal
+        whole, tenth = said.split(" point ", 1)
+        return (0.0 if whole == "zero" else number_value(whole)) + _VALUE.get(tenth, 0) / 10
     total = 0.0
     for w in re.split(r"[\s-]+", said):
         if w == "hundred":
