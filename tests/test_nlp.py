@@ -519,9 +519,9 @@ def test_the_service_over_zenoh(router):
             pub = node.publisher(keys.INSTRUCTION)
             assert pub.wait_for_subscribers(10.0)
             # perception's answer to "what can you detect?": nlp asks it before taking a constraint
-            can_see = ["chair", "person"]
+            can_see, asked = ["chair", "person"], []
             node.queryable(keys.service("tb1", "perception/labels"),
-                           lambda _payload: messages.DetectorInfo(model="light", labels=list(can_see)))
+                           lambda _payload: asked.append(1) or messages.DetectorInfo(model="light", labels=list(can_see)))
             pub.put(messages.Instruction(text="go to the canteen and keep away from people and dogs", id="i1"))
             assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
             assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"
@@ -549,6 +549,9 @@ def test_the_service_over_zenoh(router):
             answer = messages.decode(long[0].ok.payload.to_bytes(), messages.ParseResult)
             assert len(answer.text) < 100 and "too long" in answer.result_json  # not 300 kB echoed back
             assert len(tasks) == 2  # a query does not change the task
+            pub.put(messages.Instruction(text="stop, watch out for the car", id="s1"))  # names an object
+            assert wait_until(lambda: (node.spin_once(0.05), len(tasks) == 3)[1], 30.0), output(nlp)
+            assert not tasks[-1].active and len(asked) == 2  # a stop waits for no answer from perception
     finally:
         stop(nlp)
 
