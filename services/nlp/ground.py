@@ -81,8 +81,6 @@ _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange p
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
 MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought inside (and the reply says so)
-
-
 # a number as said or typed: "2", "1.5", "1,5" (a decimal comma), "1,000", "2.5e1", "-5" (read as 5);
 # then the unit, after a space, nothing or a hyphen ("2 m", "2m", "a 2-metre gap"); a half said
 # before or after the unit ("two and a half metres", "a metre and a half") adds half a unit
