@@ -584,7 +584,7 @@ def test_a_stop_at_the_end_of_a_burst_is_read_and_every_instruction_answered(rou
         stop(nlp)
 
 
-# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 777 instructions.
+# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 793 instructions.
 
 @pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])
 def test_wait_after_a_goal_is_part_of_it(parser, text):
@@ -644,7 +644,11 @@ def test_the_place_gone_to_is_the_goal(parser, text, place):
     # the review of the first version: only the last word before the unit was read (0.5 m, 0.3 m)
     ("go to the cafe and keep a hundred and fifty centimetres from people", "person", 1.5),
     ("go to the cafe and keep one hundred and twenty centimetres from people", "person", 1.2),
-    ("go to the cafe and keep one point five metres from people", "person", 1.5)])  # was "five metres"
+    ("go to the cafe and keep one point five metres from people", "person", 1.5),  # was "five metres"
+    # a smaller unit after the metres or feet: "fifty" was dropped (1 m) and read as an object
+    ("go to the cafe and keep one metre fifty from people", "person", 1.5),
+    ("go to the cafe and keep 1 m 20 cm away from people", "person", 1.2),
+    ("go to the cafe and keep five feet six away from people", "person", 1.676)])
 def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == "cafe", p.reason
@@ -652,7 +656,11 @@ def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
 
 
 @pytest.mark.parametrize("text", ["I went to the library yesterday", "the bus stop is always crowded",
-                                  "I used to go to the school", "the people at the cafe are loud"])
+                                  "I used to go to the school", "the people at the cafe are loud",
+                                  # someone's own going, told (these moved the robot)
+                                  "I'm going to the library", "we're heading to the cafe",
+                                  "they're going to the playground", "I'm gonna go to the cafe",
+                                  "I'll go to the garden myself"])
 def test_what_is_told_about_a_place_moves_nothing(campus_parser, text):
     p = campus_parser.parse(text)
     assert p.kind == "none" and "it tells about a place" in p.reason, p.reason
@@ -670,7 +678,9 @@ def test_no_annotated_goal_phrase_reads_as_telling():
 
 @pytest.mark.parametrize("text, place", [("I want to go to the library", "library"),
                                          ("here is the plan, you go to the library", "library"),
-                                         ("the cafe was closed, so take me to the library", "library")])
+                                         ("the cafe was closed, so take me to the library", "library"),
+                                         ("I'm going to need you to go to the library", "library"),
+                                         ("I'm going to the library, can you take me there", "library")])
 def test_a_request_said_with_telling_words_still_goes(campus_parser, text, place):
     p = campus_parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == place, p.reason
@@ -698,7 +708,7 @@ def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_
 
 
 def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():
-    """models/nlp/data/spoken.jsonl: 777 instructions written to break the parser, on the campus and lab
+    """models/nlp/data/spoken.jsonl: 793 instructions written to break the parser, on the campus and lab
     maps. Stops, take-backs, questions and corrections must all come out right; the rest no worse."""
     from models.nlp import spoken
 

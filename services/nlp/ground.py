@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from services.nlp.embed import Embedder
-from services.nlp.text import DISTANCE_UNITS, NUMBER_WORDS, english_vocabulary, number_value, words
+from services.nlp.text import BELOW_100, DISTANCE_UNITS, NUMBER_WORDS, english_vocabulary, number_value, words
 from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
@@ -86,10 +86,15 @@ MIN_RADIUS, MAX_RADIUS = 0.3, 5.0  # m: a spoken distance outside is brought ins
 # before or after the unit ("two and a half metres", "a metre and a half") adds half a unit
 _NUMBER = r"(?P<digits>-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?(?:e[+-]?\d+)?)"
 _HALF = r"\s+and\s+a\s+half"
+# the smaller unit after a whole one, before what the distance is from: "one metre fifty from people"
+# (cm), "five feet six away" (inches); not "2 m, 5 dogs"
+_SUB_UNITS = {1.0: 0.01, 0.3048: 0.0254}
+_SUB = (rf"\s+(?:(?P<sub_d>\d{{1,2}})(?![\w.,])|(?P<sub_w>{BELOW_100})\b)"
+        r"(?:\s*(?:cm|centimetres|centimeters|inches|inch)\b)?(?=\s*(?:from|away|off|clear|between|$|[,.;!?]))")
 _DISTANCE = re.compile(
     r"(?<![\w.])(?:" + _NUMBER + rf"(?P<half_d>{_HALF})?(?:\s*|-)"
     rf"|\b(?P<word>{NUMBER_WORDS})(?P<half_w>{_HALF})?[\s-]+)"
-    rf"(?P<unit>{'|'.join(sorted(DISTANCE_UNITS, key=len, reverse=True))})\b(?P<half_u>{_HALF}\b)?")
+    rf"(?P<unit>{'|'.join(sorted(DISTANCE_UNITS, key=len, reverse=True))})\b(?:(?P<half_u>{_HALF}\b)|{_SUB})?")
 
 
 @dataclass
@@ -413,6 +418,8 @@ class Grounder:
             if m["half_d"] or m["half_w"] or m["half_u"]:
                 number = math.copysign(abs(number) + 0.5, number)
             value = number * DISTANCE_UNITS[m["unit"]]
+            if sub := m["sub_d"] or m["sub_w"]:
+                value += (float(sub) if m["sub_d"] else number_value(sub)) * _SUB_UNITS.get(DISTANCE_UNITS[m["unit"]], 0)
             a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None

@@ -112,7 +112,7 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "uninformative" and i not in stops and speech.negated_motion(p.text):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
-            elif p.label == "goal" and speech.tells(p.text):
+            elif p.label == "goal" and speech.tells(p.text) and not self._asked_after(p, phrases[i + 1:]):
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
@@ -235,6 +235,13 @@ class Parser:
         g = self.grounder
         return (not g.places_named(p.text) and not g.names_destination(p.text) and bool(g.relation(p.text)[1])
                 and bool(g.lexicon_objects(words(p.text))))
+
+    def _asked_after(self, told: PhraseResult, later: list[PhraseResult]) -> bool:
+        """Whether a later phrase asks to go "there", to the one place just told about: "I'm going to the
+        library, can you take me there" (not "the cafe is next to the school, go there")."""
+        return len(self.grounder.places_named(told.text)) == 1 and any(
+            q.label != "constraint" and "there" in words(q.text) and speech.asks(q.text)
+            and not self.grounder.places_named(q.text) for q in later)
 
     def _says_more(self, p: PhraseResult) -> bool:
         """A goal, a constraint with its relation ("don't hit anyone") or a phrase naming a place: more than

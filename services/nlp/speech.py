@@ -276,6 +276,11 @@ _ASKS = {"want", "wanna", "need", "needs", "please", "pls", "plz", "could", "can
          "let's", "lets", "destination", "goal", "possible", "wondering", "appreciate", "better", "ought", "gotta",
          "i'd", "id"}
 _ASKS_PHRASES = ("take me", "bring me", "get me", "have to", "has to", "got to", "time to")
+# someone's own going, told: "I'm going to the library", "we're heading to the cafe", "she's walking
+# to the fountain", "I'll go there myself"; not "you're" (said to the robot) and not "I'm going to need you to ..."
+_BE = {"am", "i'm", "im", "we're", "they're", "he's", "she's", "is", "are"}
+_GOING = {"going", "heading", "walking", "driving", "travelling", "traveling", "gonna"}
+_ON_ONES_OWN = {"myself", "ourselves", "alone"}
 # talk about things, said with no relation ("avoid", "keep away"): an opinion, a time past, or a
 # quality ("dogs are cute"); "a bike is coming", "the corridor is full of people" are warnings
 _TIME_PAST = ("yesterday", "ago", "last week", "last night", "last time", "last year", "this morning", "used to")
@@ -290,19 +295,27 @@ def _asks(ws: list[str]) -> bool:
     low = " " + " ".join(ws) + " "
     if _ASKS & set(ws) or any(f" {p} " in low for p in _ASKS_PHRASES):
         return True
+    if _ON_ONES_OWN & set(ws):
+        return False  # "I'll go to the garden myself"
     for i, w in enumerate(ws):
-        if w in MOTION and (i == 0 or ws[i - 1] != "to"):
+        if w in MOTION and (i == 0 or ws[i - 1] not in ("to", "gonna")):
             return True  # "go to ...", "so head to ...", not "I used to go to ..."
         if (w in MOTION or w in _WENT) and i > 0 and ws[i - 1] == "you":
             return True  # "here is the plan, you go to ...", "I'd be glad if you went to ..."
     return False
 
 
+def asks(phrase: str) -> bool:
+    """Whether a phrase asks for something: "can you take me there", "go to ...", "I need to ..."."""
+    return _asks(words(phrase))
+
+
 def tells(phrase: str) -> bool:
     """Whether a goal phrase tells something about a place rather than asks to go there: "I went to
     the library yesterday", "the bus stop is always crowded", "the people at the cafe are loud"."""
     ws = words(phrase)
-    return bool(_TELLING & set(ws)) and not _asks(ws)
+    own_going = any(a in _BE and b in _GOING for a, b in zip(ws, ws[1:])) or bool(_ON_ONES_OWN & set(ws))
+    return bool(own_going or _TELLING & set(ws)) and not _asks(ws)
 
 
 def small_talk(phrase: str) -> bool:

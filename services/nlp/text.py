@@ -41,10 +41,10 @@ PUNCTUATION = ",;.!?:"
 _UNITS = "one two three four five six seven eight nine".split()
 _TEENS = "ten eleven twelve thirteen fourteen fifteen sixteen seventeen eighteen nineteen".split()
 _TENS = "twenty thirty forty fifty sixty seventy eighty ninety".split()
-_BELOW_100 = rf"(?:(?:{'|'.join(_TENS)})(?:[\s-](?:{'|'.join(_UNITS)}))?|{'|'.join(_TEENS)}|{'|'.join(_UNITS)})"
+BELOW_100 = rf"(?:(?:{'|'.join(_TENS)})(?:[\s-](?:{'|'.join(_UNITS)}))?|{'|'.join(_TEENS)}|{'|'.join(_UNITS)})"
 _FIXED = {"half a": 0.5, "a half": 0.5, "a couple of": 2, "couple of": 2, "a few": 3, "a": 1}
-NUMBER_WORDS = (rf"(?:(?:a|{'|'.join(_UNITS)})\s+hundred(?:(?:\s+and)?\s+{_BELOW_100})?"
-                rf"|(?:zero|{_BELOW_100})\s+point\s+(?:zero|{'|'.join(_UNITS)})|{_BELOW_100}|{'|'.join(_FIXED)})")
+NUMBER_WORDS = (rf"(?:(?:a|{'|'.join(_UNITS)})\s+hundred(?:(?:\s+and)?\s+{BELOW_100})?"
+                rf"|(?:zero|{BELOW_100})\s+point\s+(?:zero|{'|'.join(_UNITS)})|{BELOW_100}|{'|'.join(_FIXED)})")
 _VALUE = {w: i + 1 for i, w in enumerate(_UNITS)} | {w: i + 10 for i, w in enumerate(_TEENS)} | {
     w: 10 * (i + 2) for i, w in enumerate(_TENS)}
 
