@@ -351,6 +351,10 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the cafe at noon", "at noon"),
                                         ("go to the cafe at a quarter to 5", "quarter to 5"),
                                         ("go to the cafe at 5pm", "at 5pm"),
+                                        # hours in words, "after", and minutes in words went at once
+                                        ("go to the cafe at five", "at five"), ("at seven go to the cafe", "at seven"),
+                                        ("go to the cafe after 5", "after 5"), ("go to the cafe after lunch", "after lunch"),
+                                        ("go to the garden in five minutes", "in five minutes"),
                                         ("go to the cafe at 3 then the library", "at 3"),  # both for then
                                         # what is said with it is for then too: no zone on today's task
                                         ("go to the cafe tomorrow and keep away from people", "tomorrow"),
@@ -361,6 +365,7 @@ def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, te
     p = campus_parser.parse(text)
     assert p.kind == "none" and f"for when {when!r}" in p.reason, p.reason
     assert campus_parser.parse("go to the cafe and keep at 2 m from people").kind == "task"  # a distance
+    assert campus_parser.parse("take me to the cafe by five please").kind == "task"  # a time to be there by
 
 
 @pytest.mark.parametrize("text", ["go to the cafe if you can", "if possible go to the library",
@@ -584,7 +589,7 @@ def test_a_stop_at_the_end_of_a_burst_is_read_and_every_instruction_answered(rou
         stop(nlp)
 
 
-# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 793 instructions.
+# What a phrase does beyond its label (services/nlp/speech.py), from an audit of 804 instructions.
 
 @pytest.mark.parametrize("text", ["go to the cafe for me and wait", "go to the cafe and wait for me there"])
 def test_wait_after_a_goal_is_part_of_it(parser, text):
@@ -708,7 +713,7 @@ def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_
 
 
 def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():
-    """models/nlp/data/spoken.jsonl: 793 instructions written to break the parser, on the campus and lab
+    """models/nlp/data/spoken.jsonl: 804 instructions written to break the parser, on the campus and lab
     maps. Stops, take-backs, questions and corrections must all come out right; the rest no worse."""
     from models.nlp import spoken
 

@@ -3,7 +3,7 @@
     python -m models.nlp.spoken            # counts by group
     python -m models.nlp.spoken --show wrong-move
 
-793 instructions, each with what must come of it, written down before it was run: stops, take-backs,
+804 instructions, each with what must come of it, written down before it was run: stops, take-backs,
 negations, questions, corrections, two places, places not on the map, typos, distances, run-on
 speech, nonsense, and (round 3) statements about places and things, which move nothing, beside the
 wants and warnings that look like them. `expect` (and any of `also_ok`) is "task:PLACE:LABELS", "followup:LABELS", "stop"

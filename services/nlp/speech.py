@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import re
 
-from services.nlp.text import words
+from services.nlp.text import is_number, words
 
 STOP_WORDS = {"stop", "cancel", "halt", "abort", "freeze", "pause", "quit", "brake", "emergency", "whoa"}
 STOP_PHRASES = ("never mind", "nevermind", "forget it", "that's enough", "thats enough", "don't move", "dont move",
@@ -137,15 +137,17 @@ _POLITE = ("possible", "ok", "okay", "alright", "all right", "too much", "no tro
            "need be")
 _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tell you", "until i say", "in an hour",
           "in a while", "in a bit", "at noon", "at midday", "at midnight", "this afternoon", "this evening",
-          "this morning", "half past", "quarter past")
-_CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes"
-# a clock's time in digits: "at 3", "at 5pm", "at 7 30", "at a quarter to 5". Hours in words ("by nine",
-# "at two") and "by" were tried: "I have to be at the school by nine, can we go" asks to go now
+          "this morning", "half past", "quarter past", "after lunch", "after dinner", "after breakfast",
+          "after work", "after class", "after school")
+_CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes", "in five minutes"
+# a clock's time: "at 3", "at five", "after 5pm", "at 7 30", "at a quarter to 5". "by" is a time to be
+# there, not to set off: "I have to be at the school by nine, can we go" asks to go now
 _AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly"} | MOTION | LEAD_INS | _CLOCK
+_HOUR_WORDS = set("one two three four five six seven eight nine ten eleven twelve".split())
 
 
 def _hour(w: str) -> bool:
-    return w.isdigit() and int(w) <= 24 or bool(re.fullmatch(r"\d{1,2}(?:am|pm)", w))
+    return w.isdigit() and int(w) <= 24 or w in _HOUR_WORDS or bool(re.fullmatch(r"\d{1,2}(?:am|pm)", w))
 
 
 def _clock_time(ws: list[str]) -> str | None:
@@ -155,8 +157,8 @@ def _clock_time(ws: list[str]) -> str | None:
         nxt, after = ws[i + 1], ws[i + 2:i + 3]
         if w in ("past", "to") and i and ws[i - 1] in ("quarter", "half") and _hour(nxt):
             return " ".join(ws[i - 1:i + 2])
-        if w == "at" and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or after[0].isdigit()):
-            return f"at {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30")
+        if w in ("at", "after") and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or is_number(after[0])):
+            return f"{w} {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30")
     return None
 
 
@@ -187,7 +189,7 @@ def condition(before: str | None, phrase: str) -> str | None:
         if f" {c} " in low:
             return c
     for i, w in enumerate(ws[1:], 1):
-        if w in _CLOCK and ws[i - 1].isdigit():
+        if w in _CLOCK and is_number(ws[i - 1]):
             return " ".join(ws[max(i - 2, 0):i + 1])
     return _clock_time(ws)
 
