@@ -1,5 +1,6 @@
 """Ways bad or untimely input could make the robot move when it must not (found in review)."""
 
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -301,3 +302,122 @@ def test_perception_words_the_navigator_cannot_use_do_not_release_it(campus, mes
         st, out = _cycle(st, sim, t)
         assert out.cmd.v == 0.0, (k, st.reason)
     assert st.constraints_stamp is None and "constraints stale" in st.reason
+
+
+# -- the onboard review of the thirty-sixth session: old, reordered or foreign input ----------------
+
+@pytest.mark.parametrize("then", ["a newer task", "nlp's cancel of whatever runs"])
+def test_a_late_copy_of_a_task_the_robot_has_left_starts_nothing(campus, then):
+    sim, st = _constrained(campus)
+    first = st.task
+    nxt = (replace(task((30.0, 13.8)), task_id="t2") if then == "a newer task" else
+           m.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False, stamp=0.5))
+    st, _ = core.step(st, core.Inputs(now=0.5, task=nxt))
+    st, _ = core.step(st, core.Inputs(now=0.6, task=first))  # a re-send, or a replay onto the live key
+    assert st.task is nxt  # before the fix the robot drove to the fountain again, after "stop" too
+
+
+def test_the_zones_kept_over_frames_are_bounded(campus):
+    """Untracked objects (track id -1) were kept by their frame's stamp: 20 frames of 500 each kept
+    10,000 zones, and one cycle took half a second. The i-th untracked object of a frame now takes the
+    place of the one before; a flood of ever new track ids keeps the newest MAX_ZONES."""
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+
+    def flood(t, track=lambda i: -1):
+        objects = [m.GroundedObject(constraint_id=0, label="person", x=x + 30 + i % 7, y=y + i % 11, radius=0.8,
+                                    confidence=0.9, track_id=track(i)) for i in range(core.MAX_OBJECTS)]
+        return core.step(st, core.Inputs(now=t, constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
+                                                                               objects=objects)))[1]
+    for k in range(20):
+        assert not flood(0.01 * k).rejected
+    assert len(st.camera_discs) == core.MAX_OBJECTS
+    for k in range(20, 40):
+        out = flood(0.01 * k, track=lambda i, k=k: k * core.MAX_OBJECTS + i)
+    assert len(st.camera_discs) == core.MAX_ZONES and "forgotten" in out.rejected[0]
+    assert min(d.stamp for d in st.camera_discs.values()) == pytest.approx(0.38)  # the newest two frames
+
+
+def test_input_out_of_order_does_not_take_the_place_of_newer_input(campus):
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+
+    def frame(t, px):
+        return m.GroundedObjects(task_id="t1", frame_stamp=t, objects=[m.GroundedObject(
+            constraint_id=0, label="person", x=px, y=y, radius=0.8, confidence=0.9, track_id=7)])
+    st, _ = core.step(st, core.Inputs(now=1.0, constraints=frame(1.0, x + 2.0)))
+    st, out = core.step(st, core.Inputs(now=1.01, constraints=frame(0.5, x + 6.0)))  # overtaken on the way
+    assert out.rejected and st.camera_discs[(0, 7)].x == x + 2.0 and st.constraints_stamp == 1.0
+    st, _ = core.step(st, core.Inputs(now=2.0, odom=m.Odometry(x=x + 1.0, y=y, yaw=0.0, stamp=2.0)))
+    st, out = core.step(st, core.Inputs(now=2.01, odom=m.Odometry(x=x, y=y, yaw=0.0, stamp=1.5)))
+    assert out.rejected and st.odom.x == x + 1.0
+    st, out = core.step(st, core.Inputs(now=20.0, odom=m.Odometry(x=x, y=y, yaw=0.0, stamp=10.0)))
+    assert not out.rejected and st.odom.stamp == 10.0  # far older: a clock stepped back, taken afresh
+
+
+def test_a_clock_stepped_back_makes_no_input_fresh(campus):
+    sim, st = _constrained(campus)
+    x, y, _ = campus.robot_start
+    person = m.GroundedObject(constraint_id=0, label="person", x=x + 5, y=y, radius=0.8, confidence=0.9, track_id=1)
+    for k in range(30):
+        st, _ = core.step(st, core.Inputs(now=1000 + 0.1 * k, constraints=m.GroundedObjects(
+            task_id="t1", frame_stamp=1000 + 0.1 * k, objects=[person])))
+        st, out = _cycle(st, sim, 1000 + 0.1 * k)
+    assert out.cmd.v > 0
+    # the laser and odometry fall silent, and the clock steps back 10 s (an NTP step): they read 8 s old
+    # then, not -8 s, and the robot drove on blind for 10 s
+    st, out = core.step(st, core.Inputs(now=st.scan_stamp - 8.0, tick=True))
+    assert out.cmd.v == 0.0 and out.cmd.w == 0.0
+    v = _check(SafetySupervisor(), now=0.0, scan_stamp=0.0, odom_stamp=0.0, has_constraints=True, constraints_stamp=8.0)
+    assert v.scale == 0.0 and "constraints stale" in v.reason
+
+
+def test_a_task_for_a_place_of_another_map_is_refused():
+    campus, lab = load_world("campus"), load_world("lab")
+    st = core.make_state(campus.static_occupancy, places={p.name: p.xy for p in campus.places})
+    desk = lab.place("information desk")
+    st, out = core.step(st, core.Inputs(now=0.0, task=replace(task(desk.xy), goal_place=desk.name)))
+    assert st.task is None and out.reply.state == m.State.FAILED
+    assert "no place of this robot's map" in out.reply.reason and "fountain" in out.reply.reason
+    st, out = core.step(st, core.Inputs(now=0.0, task=replace(task(desk.xy), goal_place="fountain")))
+    assert st.task is None and "not at (5, 6.6)" in out.reply.reason  # a campus name at lab coordinates
+    fountain = campus.place("fountain")
+    for goal_place in ("fountain", ""):  # "": a goal by its coordinates alone
+        st, out = core.step(st, core.Inputs(now=0.0, task=replace(task(fountain.xy), goal_place=goal_place)))
+        assert st.task is not None and st.mode == m.State.PLANNING and not out.rejected
+
+
+def test_the_obstacle_layer_puts_a_scan_where_it_was_seen_from():
+    """It was drawn at the tick's pose: a robot turning at 1.5 rad/s for the 0.05 s between a scan and
+    the tick moved a return 3 m ahead by 0.22 m in the costmap A* plans on."""
+    occ = np.zeros((200, 200), bool)
+    st = core.make_state(OccupancyMap(occ, np.zeros_like(occ), 0.05, (0.0, 0.0, 0.0)), core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task((9.0, 5.0))))
+    amin, inc = -np.pi / 2, np.pi / 511
+    ranges = np.full(512, 6.0, np.float32)
+    ranges[np.abs(amin + inc * np.arange(512)) < 0.03] = 3.0  # a post 3 m ahead, at (8, 5)
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=5.0, y=5.0, yaw=0.0, stamp=0.0)))
+    st, _ = core.step(st, core.Inputs(now=0.0, scan=m.LaserScan(angle_min=amin, angle_increment=inc, range_max=6.0,
+                                                                ranges=ranges, stamp=0.0)))
+    st, _ = core.step(st, core.Inputs(now=0.05, odom=m.Odometry(x=5.0, y=5.0, yaw=0.075, w=1.5, stamp=0.05)))
+    st, _ = core.step(st, core.Inputs(now=0.06, tick=True))
+    assert np.hypot(*(st.costmap.layer("obstacles").points.mean(axis=0) - (8.0, 5.0))) < 0.05
+
+
+def test_a_dropped_scan_leaves_the_policy_frames_as_they_were(campus):
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["fountain"].xy)))
+    for k in range(5):
+        st, _ = _cycle(st, sim, 0.1 * k)
+    good = sensor_inputs(sim, 0.5).scan
+    st, out = core.step(st, core.Inputs(now=0.5, scan=replace(good, ranges=np.full(100, 3.0, np.float32))))
+    assert out.rejected and len(st.scans) == 3  # it emptied them: the policy then saw one frame, and no motion
+
+
+def test_constraints_in_another_frame_are_dropped_and_counted(campus):
+    sim, st = _constrained(campus)
+    msg = m.GroundedObjects(task_id="t1", frame_stamp=0.0, frame="odom", objects=[m.GroundedObject(
+        constraint_id=0, label="person", x=1.0, y=1.0, radius=0.8, confidence=0.9, track_id=1)])
+    st, out = core.step(st, core.Inputs(now=0.0, constraints=msg))
+    assert out.rejected == ["constraints: in the frame 'odom'; the planner works in 'map' only"] and not st.camera_discs

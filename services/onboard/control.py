@@ -253,12 +253,15 @@ class SafetySupervisor:
         cfg = self.config
         if not task_active:
             return Verdict(0.0, False, "no active task")
-        if scan is None or scan_stamp is None or now - scan_stamp > cfg.scan_timeout:
+        # Inputs are stamped no later than they came, so a stamp ahead of now is a clock that stepped
+        # back: how old the input is cannot be told, and it counts as stale.
+        if scan is None or scan_stamp is None or abs(now - scan_stamp) > cfg.scan_timeout:
             return Verdict(0.0, False, "scan stale" if scan_stamp is not None else "no scan yet")
-        if odom_stamp is None or now - odom_stamp > cfg.odom_timeout:
+        if odom_stamp is None or abs(now - odom_stamp) > cfg.odom_timeout:
             return Verdict(0.0, False, "odometry stale" if odom_stamp is not None else "no odometry yet")
         if has_constraints:
             age = math.inf if constraints_stamp is None else now - constraints_stamp
+            age = math.inf if age < -cfg.scan_timeout else age
             if age > cfg.constraints_stop_after:
                 return Verdict(0.0, True, "constraints stale: turning in place only")
             if age > cfg.constraints_slow_after:

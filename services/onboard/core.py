@@ -126,6 +126,7 @@ class State:
     frame_stamp: float | None = None  # when the newest frame began
     scan_stamp: float | None = None
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
+    scan_pose: tuple | None = None  # the odometry pose it was taken at
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
     # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
     unobserved: tuple | None = None
@@ -152,10 +153,14 @@ class State:
     sent_status: tuple | None = None
     cycles: int = 0
     plans: collections.Counter = field(default_factory=collections.Counter)  # why each plan was made
+    # the ids of the tasks the robot has left (replaced or cancelled): a late copy of one starts nothing
+    left_tasks: collections.OrderedDict = field(default_factory=collections.OrderedDict)
+    # this map's places (name -> xy), where the node knows them: a goal named for another map is refused
+    places: dict | None = None
 
 
 def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
-               controller: Controller | None = None) -> State:
+               controller: Controller | None = None, places: dict | None = None) -> State:
     config = config or NavConfig()
     if config.costmap.constraint_hold < config.supervisor.constraints_stop_after:
         raise ValueError(f"constraint_hold ({config.costmap.constraint_hold} s) must be at least constraints_stop_after "
@@ -163,7 +168,7 @@ def make_state(occupancy: OccupancyMap, config: NavConfig | None = None,
     controller = controller or make_controller(config.controller)
     return State(config, LayeredCostmap(config.costmap, occupancy), GlobalPlanner(occupancy, config.planner),
                  controller, SafetySupervisor(config.supervisor),
-                 scans=collections.deque(maxlen=getattr(controller, "frames", 3)))
+                 scans=collections.deque(maxlen=getattr(controller, "frames", 3)), places=places)
 
 
 # -- inputs ------------------------------------------------------------------------------------
@@ -173,14 +178,38 @@ def _finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
+PLACE_TOLERANCE = 1.0  # m between a task's goal and the place of that name on this map
+LEFT_TASKS_KEPT = 256
+
+
+def _place_problem(s: State, task: m.Task) -> str | None:
+    """A goal named for a place this map does not have there: nlp runs on another map."""
+    if s.places is None or not task.active or not task.goal_place:
+        return None  # no places known, a cancel, or a goal by coordinates alone
+    xy = s.places.get(task.goal_place)
+    if xy is None:
+        return (f"task: the goal {task.goal_place!r} is no place of this robot's map (its places: "
+                f"{', '.join(sorted(s.places))}): is nlp running another map?")
+    if math.hypot(task.goal_xy[0] - xy[0], task.goal_xy[1] - xy[1]) > PLACE_TOLERANCE:
+        return (f"task: the goal {task.goal_place!r} is at ({xy[0]:.1f}, {xy[1]:.1f}) on this robot's map, not at "
+                f"({task.goal_xy[0]:.3g}, {task.goal_xy[1]:.3g}): is nlp running another map?")
+    return None
+
+
 def _on_task(s: State, task: m.Task, now: float) -> str | None:
     """Returns why the task was dropped, if it was: one the robot cannot act on (a goal of NaN) leaves
     the current task running, like any other unusable sample."""
-    if (problem := task.problem()) is not None:
+    if (problem := task.problem() or _place_problem(s, task)) is not None:
         return problem
     if s.task is not None and task.task_id == s.task.task_id and task.revision < s.task.revision:
         return None  # a late copy of an older revision (a replay, a re-send): the newer one stands
+    if task.task_id in s.left_tasks and (s.task is None or task.task_id != s.task.task_id):
+        return None  # a late copy of a task the robot has left: after "stop", or a newer task, it stays left
     if s.task is None or task.task_id != s.task.task_id:
+        if s.task is not None and s.task.task_id:  # "" is nlp's cancel of whatever runs: never left behind
+            s.left_tasks[s.task.task_id] = None
+            while len(s.left_tasks) > LEFT_TASKS_KEPT:
+                s.left_tasks.popitem(last=False)
         # A new task: nothing perception said about the old one counts (constraint ids restart at 0).
         s.camera_discs, s.constraints_stamp, s.task_since = {}, None, now
         s.constraint_of_track, s.unconfirmed = {}, {}
@@ -201,6 +230,13 @@ MAX_OBJECT_COORD = 1e5  # m from the map origin: far beyond any map, far below t
 MAX_OBJECT_SPEED = 20.0  # m/s
 MAX_OBJECT_RADIUS = m.Task.MAX_RADIUS  # m
 MAX_OBJECTS = 500  # in one frame: the detectors keep at most 100 detections
+MAX_ZONES = 2 * MAX_OBJECTS  # kept over frames: the newest, where a sender floods ever new track ids
+LATE = 1.0  # s: a sample at most this much older than the one held came late, and is dropped; one much
+# older is a clock that stepped back or a sender that restarted, and starts afresh
+
+
+def _late(held: float | None, stamp: float) -> bool:
+    return held is not None and 0.0 < held - stamp <= LATE
 MAX_ODOM_SPEED, MAX_ODOM_TURN = 20.0, 50.0  # m/s, rad/s: beyond any ground robot, odometry that says more is broken
 
 
@@ -214,27 +250,37 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
     if s.task is None or msg.task_id != s.task.task_id:
         return None  # perception still answering an older task (or a message for no task at all)
     if msg.frame != "map":
-        return None  # the planner works in the map frame only
+        return f"constraints: in the frame {msg.frame!r}; the planner works in 'map' only"
     if not _finite(msg.frame_stamp):
         return "constraints: frame_stamp is not a finite number"
     if len(msg.objects) > MAX_OBJECTS:
         return f"constraints: {len(msg.objects)} objects in one frame, more than {MAX_OBJECTS}"
     stamp = min(msg.frame_stamp, now)  # a stamp from the future counts as now (or it would never expire)
+    if _late(s.constraints_stamp, stamp):
+        return "constraints: a frame older than the one held (out of order): its people were somewhere else"
     bad = 0
     for i, o in enumerate(msg.objects):
         if not (_finite(o.x, o.y, o.vx, o.vy, o.radius) and 0 < o.radius <= MAX_OBJECT_RADIUS
                 and max(abs(o.x), abs(o.y)) <= MAX_OBJECT_COORD and math.hypot(o.vx, o.vy) <= MAX_OBJECT_SPEED):
             bad += 1  # one inf, or 1e18, overflows the costmap's cells and empties it; one nan breaks the plan
             continue
-        key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")
-        s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
+        # an untracked object is the i-th of its frame: the next frame's i-th takes its place
+        key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"untracked/{i}")
+        held = s.camera_discs.get(key)
+        if held is None or not _late(held.stamp, stamp):
+            s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
     if msg.unplaced:
         s.unplaced_at = now
     if not bad and not msg.unplaced:
         s.constraints_stamp = stamp
     _forget_old_discs(s, now)
-    return (f"constraints: {bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "
-            f"{MAX_OBJECT_SPEED:.0f} m/s and a radius in (0, {MAX_OBJECT_RADIUS:.0f}] m") if bad else None
+    problems = [f"{bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "
+                f"{MAX_OBJECT_SPEED:.0f} m/s and a radius in (0, {MAX_OBJECT_RADIUS:.0f}] m"] if bad else []
+    if len(s.camera_discs) > MAX_ZONES:  # never from perception, whose tracks live on; a flood would stall the loop
+        newest = sorted(s.camera_discs.items(), key=lambda kd: kd[1].stamp)[-MAX_ZONES:]
+        problems.append(f"{len(s.camera_discs) - MAX_ZONES} zone(s) over the {MAX_ZONES} kept, the oldest, forgotten")
+        s.camera_discs = dict(newest)
+    return "constraints: " + "; ".join(problems) if problems else None
 
 
 def _forget_old_discs(s: State, now: float) -> None:
@@ -265,13 +311,16 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if problem:
         return problem
     ranges = np.asarray(scan.ranges, np.float32)
-    if s.scans and len(s.scans[-1]) != len(ranges):
-        s.scans.clear()  # a different laser layout: do not stack it with the old one
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     check = getattr(s.controller, "scan_problem", None)  # the RL policy reads only the laser it was trained with
     mismatch = check(laser, len(ranges)) if check else None
     if mismatch:
         return f"scan: {mismatch}"
+    stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
+    if _late(s.scan_stamp, stamp):
+        return "scan: older than the scan held (out of order)"
+    if s.scans and len(s.scans[-1]) != len(ranges):
+        s.scans.clear()  # a different laser layout: do not stack it with the old one
     layer = s.costmap.layer("constraints")
     seen = ranges
     if getattr(s.controller, "zones_in_scan", False) and layer is not None and s.odom is not None:
@@ -280,7 +329,6 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
         layer.set(list(s.camera_discs.values()) + s.laser_discs, now, s.constraints_stamp)
         seen = draw_discs(ranges, (s.odom.x, s.odom.y, s.odom.yaw), laser, layer.active(),
                           standoff=getattr(s.controller, "zone_standoff", 0.0))
-    stamp = min(scan.stamp, now)  # a stamp from the future counts as now: staleness still shows
     if s.scans and s.frame_stamp is not None and 0.0 <= stamp - s.frame_stamp < 0.75 * FRAME_PERIOD:
         s.scans[-1] = seen  # a faster laser: the newest frame is renewed, and the frames stay as far apart
     else:
@@ -296,6 +344,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if hasattr(s.controller, "laser"):
         s.controller.laser = laser
     s.last_scan = scan
+    s.scan_pose = (s.odom.x, s.odom.y, s.odom.yaw) if s.odom is not None else None
     return None
 
 
@@ -557,8 +606,8 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
         layer.set(list(s.camera_discs.values()) + s.laser_discs, now, s.constraints_stamp)
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
-    if obstacles is not None and scan is not None:
-        obstacles.set_scan(pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_max)
+    if obstacles is not None and scan is not None:  # its returns where they were seen from, not the tick's pose
+        obstacles.set_scan(s.scan_pose or pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_max)
     grid = s.costmap.update(pose)
     out.costmap = grid
     out.timing["costmap"] = time.perf_counter() - t0
@@ -653,6 +702,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         elif abs(odom.v) > MAX_ODOM_SPEED or abs(odom.w) > MAX_ODOM_TURN:  # fed to the policy as it is
             out.rejected.append(f"odom: a velocity beyond any robot's ({MAX_ODOM_SPEED:.0f} m/s, "
                                 f"{MAX_ODOM_TURN:.0f} rad/s)")
+        elif _late(s.odom.stamp if s.odom else None, min(odom.stamp, inputs.now)):
+            out.rejected.append("odom: older than the pose held (out of order)")
         else:
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom

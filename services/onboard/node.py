@@ -108,8 +108,7 @@ class Onboard:
             self.send(keys.CMD_VEL, messages.VelocityCommand(v=0.0, w=0.0, stamp=now), now)  # fail stopped
             raise  # counted and logged by the node
         self.publish(out, now)
-        if out.costmap is not None:
-            self.last_grid = out.costmap
+        self.last_grid = out.costmap  # None once the task ends: no old window re-sent as new
         if out.timing:
             self.node.counters.inc("cycle_ms_total", int(1e3 * sum(out.timing.values())))
 
@@ -148,7 +147,7 @@ def default_record_path() -> Path:
 
 def run(args: argparse.Namespace) -> int:
     world = load_world(args.world)
-    state = core.make_state(world.static_occupancy, nav_config(args))
+    state = core.make_state(world.static_occupancy, nav_config(args), places={p.name: p.xy for p in world.places})
     node = Node("onboard", args.robot, config_from_args(args), log_level=args.log_level)
     path = None if args.no_record else Path(args.record) if args.record else default_record_path()
     writer = LogWriter(path, metadata={"robot": args.robot, "world": args.world, "planner": args.planner,
