@@ -89,6 +89,38 @@ def test_say_ends_when_someone_else_cancels_its_task(router):
     assert "cancelled by another instruction: 'hold on'" in output(say)
 
 
+@pytest.mark.parametrize("then", ["a follow-up", "a new goal"])
+def test_say_follows_its_task_through_someone_elses_instruction(router, then):
+    """A follow-up ("keep away from people") revises our task, and the navigator's statuses then carry
+    the follow-up's instruction id: say waited out its timeout for an arrival it had dropped. A new goal
+    replaces our task: say waited too, where it should end with 3, cancelled."""
+    with router.node("nlp") as nlp:
+        task_pub, status_pub = nlp.publisher(keys.TASK), nlp.publisher(keys.STATUS)
+
+        def answer(ins: messages.Instruction) -> None:
+            task_pub.wait_for_subscribers(5.0)
+            status_pub.wait_for_subscribers(5.0)
+            task_pub.put(messages.Task(task_id="t6", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                       instruction=ins.text, instruction_id=ins.id))
+            time.sleep(0.3)
+            if then == "a follow-up":
+                task_pub.put(messages.Task(task_id="t6", revision=2, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                           instruction="keep away from people", instruction_id="other"))
+                status_pub.put(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t6",
+                                               instruction_id="other", reason="within 0.3 m of the goal"))
+            else:
+                task_pub.put(messages.Task(task_id="t7", revision=1, goal_place="garden", goal_xy=[5.0, 4.0],
+                                           instruction="go to the garden", instruction_id="other"))
+
+        nlp.subscribe(keys.INSTRUCTION, answer)
+        say = router.spawn("say", "go to the cafe", "--timeout", "20")
+        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+    if then == "a follow-up":
+        assert say.returncode == 0 and "onboard: arrived (within 0.3 m of the goal)" in output(say), output(say)
+    else:
+        assert say.returncode == 3 and "cancelled by another instruction: 'go to the garden'" in output(say), output(say)
+
+
 def test_say_gives_up_when_no_navigator_drives_its_task(router):
     """nlp answers, but no onboard node is alive: say ends, rather than wait out its timeout."""
     with router.node("nlp") as nlp:
@@ -408,4 +440,4 @@ def test_info_counts_undecodable_samples_per_channel_and_says_why_a_file_is_cut(
     cut.write_bytes(path.read_bytes()[:-40])
     out = subprocess.run(snhi_cmd("info", str(cut)), cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
-    assert "truncated: read up to the last complete chunk (the file ends mid-record" in out.stdout
+    assert "truncated or corrupt: read up to the first chunk that is cut short or does not read (the file ends mid-record" in out.stdout

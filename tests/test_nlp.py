@@ -218,6 +218,27 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+def test_a_task_the_navigator_has_ended_takes_no_follow_up(parser):
+    """After the robot arrived, "keep away from people" revised the finished task and the robot planned
+    and drove again; a stop revised it to "cancelled", and a refusal said "the current task goes on"."""
+    book = TaskBook()
+    ins = lambda t: messages.Instruction(text=t, id=uuid.uuid4().hex[:6])  # noqa: E731
+    t1, _ = book.apply(parser.parse("go to the cafe"), ins("go to the cafe"))
+    book.navigator_said(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="another"))
+    book.navigator_said(messages.Status(node="nlp", state=messages.State.FAILED, task_id=t1.task_id))
+    assert not book.over  # another task's end, and nlp's own reply, end nothing
+    book.navigator_said(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id=t1.task_id))
+    none, s = book.apply(parser.parse("and avoid the dogs"), ins("and avoid the dogs"))
+    assert none is None and "no task is running" in s.reason
+    _, s = book.apply(parser.parse("go to the moon"), ins("go to the moon"))
+    assert "the current task goes on" not in s.reason
+    cancel, s = book.apply(parser.parse("stop"), ins("stop"))  # still a stop, of whatever runs
+    assert cancel.task_id == "" and not cancel.active and s.state == messages.State.IDLE
+    t2, _ = book.apply(parser.parse("go to the cafe"), ins("go to the cafe"))  # a new task takes them again
+    t3, _ = book.apply(parser.parse("and avoid the dogs"), ins("and avoid the dogs"))
+    assert t3.task_id == t2.task_id != t1.task_id and t3.revision == 2
+
+
 def test_and_a_half_joins_a_number_only_after_one(campus_parser):
     """"and a half" after "the chairs" is no number: the phrase splits there (a review)."""
     p = campus_parser.parse("keep 30 cm from the chairs and a half metre from people and go to the cafe")

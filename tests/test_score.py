@@ -68,10 +68,13 @@ def log(tmp_path):
         put(keys.STATUS, messages.Status(node="onboard", state=messages.State.ARRIVED, reason="within 0.3 m",
                                          task_id="t1"), 104.0)
         put(keys.STATUS, messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t1"), 104.2)
-        # a second task, cancelled by a stop
+        # a stop said after the arrival (an nlp that did not know) cancels nothing: t1 arrived
+        put(keys.TASK, messages.Task(task_id="t1", revision=2, goal_place="hall", goal_xy=[7.0, 12.0], active=False,
+                                     instruction="stop", stamp=104.3), 104.3)
+        # a second task, cancelled by a stop sent past nlp (task id "": whatever runs)
         put(keys.TASK, messages.Task(task_id="t2", revision=1, goal_place="lift", goal_xy=[32.1, 8.0],
                                      instruction="go to the lift", stamp=104.5), 104.5)
-        put(keys.TASK, messages.Task(task_id="t2", revision=2, goal_place="lift", goal_xy=[32.1, 8.0], active=False,
+        put(keys.TASK, messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False,
                                      instruction="stop", stamp=105.0), 105.0)
     return path
 

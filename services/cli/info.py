@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(s["start"])) if s["start"] else "-"
     print(f"{s['path']}: {s['messages']} messages, {s['duration']:.2f} s from {start}")
     if s["truncated"]:
-        print(f"  truncated: read up to the last complete chunk ({s['error']})")
+        print(f"  truncated or corrupt: read up to the first chunk that is cut short or does not read ({s['error']})")
     width = max((len(k) for k in s["channels"]), default=0)
     for key, ch in s["channels"].items():
         rate = ch["count"] / s["duration"] if s["duration"] > 0 else 0.0

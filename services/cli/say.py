@@ -87,9 +87,13 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
                 if not task.active:
                     done["cancelled"] = task.instruction
+            elif task_ids:  # another task took its place ("go to the garden"), or a stop sent past nlp
+                print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
+                done["cancelled"] = task.instruction
 
         def on_status(st: messages.Status) -> None:
-            if st.instruction_id and st.instruction_id != ins.id:
+            ours = st.node == "onboard" and st.task_id in task_ids  # the robot's state of our task, revised or not
+            if st.instruction_id and st.instruction_id != ins.id and not ours:
                 return  # a reply to someone else's instruction, even about our task ("go to the moon": refused)
             if st.instruction_id != ins.id and st.task_id not in task_ids:
                 if st.task_id and len(early) < 64:

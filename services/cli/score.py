@@ -143,20 +143,26 @@ class Truth:
 def task_windows(log: Log) -> list[dict]:
     """Each task nlp started: its first and last revision, and when and how it ended."""
     tasks: dict[str, dict] = {}
+    ends = []  # (time, task id or "" for whatever runs, outcome, reason, revision), in the order they came
     for r in log[keys.TASK]:
         t = r.msg
         if t.active and t.task_id not in tasks:
             tasks[t.task_id] = {"first": t, "last": t, "start": r.t, "end": None, "outcome": None, "reason": ""}
-        elif t.task_id in tasks and tasks[t.task_id]["end"] is None:
-            w = tasks[t.task_id]
-            w["last"] = t
-            if not t.active:
-                w["end"], w["outcome"], w["reason"] = r.t, "cancelled", f"cancelled by {t.instruction!r}"
+        elif t.task_id in tasks or not t.task_id:  # a revision; "": a stop sent past nlp, or by a restarted one
+            ends.append((r.t, t.task_id, None if t.active else "cancelled", f"cancelled by {t.instruction!r}", t))
     for r in log[keys.STATUS]:
         st = r.msg
-        w = tasks.get(st.task_id)
-        if st.node == "onboard" and st.final and w is not None and w["end"] is None and r.t >= w["start"]:
-            w["end"], w["outcome"], w["reason"] = r.t, st.state.value, st.reason
+        if st.node == "onboard" and st.final and st.task_id in tasks:
+            ends.append((r.t, st.task_id, st.state.value, st.reason, None))
+    for t, task_id, outcome, reason, revision in sorted(ends, key=lambda e: e[0]):
+        begun = [w for w in tasks.values() if w["start"] <= t]
+        for w in ([tasks[task_id]] if task_id else [max(begun, key=lambda w: w["start"])] if begun else []):
+            if w["end"] is not None or t < w["start"]:
+                continue  # over already (a stop after the arrival cancels nothing), or not begun
+            if revision is not None and task_id:
+                w["last"] = revision
+            if outcome is not None:
+                w["end"], w["outcome"], w["reason"] = t, outcome, reason
     ordered = sorted(tasks.values(), key=lambda w: w["start"])
     last_t = max((recs[-1].t for recs in log.by_topic.values() if recs), default=0.0)
     for w, after in zip(ordered, ordered[1:] + [None]):

@@ -91,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
     node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b, queue_size=QUEUE, drop_oldest=True,
                    on_drop=on_dropped)
 
+    node.subscribe(keys.STATUS, book.navigator_said)  # a task that arrived takes no follow-up
+
     def on_task_query(_payload: bytes | None) -> messages.Task:  # a restarted perception asks (zenoh's thread)
         if book.task is None:
             raise LookupError("no task has been said yet")

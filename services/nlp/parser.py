@@ -306,6 +306,14 @@ class TaskBook:
 
     def __init__(self):
         self.task: messages.Task | None = None
+        self.over = False  # the navigator said the task ended (arrived, failed): no follow-up revives it
+
+    def navigator_said(self, st: messages.Status) -> None:
+        """The navigator's word on the task: once it has arrived or failed, a follow-up ("keep away from
+        people") is no reason to drive again, and a refusal does not say "the current task goes on"."""
+        if (st.node == "onboard" and self.task is not None and st.task_id == self.task.task_id
+                and st.state in (messages.State.ARRIVED, messages.State.FAILED)):
+            self.over = True
 
     def apply(self, parse: Parse, instruction: messages.Instruction,
               detector: messages.DetectorInfo | None = None) -> tuple[messages.Task | None, messages.Status]:
@@ -327,20 +335,22 @@ class TaskBook:
                      f"(it detects {', '.join(detector.labels)})")
         note += "".join(f"; {n}" for n in parse.notes if parse.kind != "none")
         if parse.kind == "stop":
-            if self.task is None:  # we may have restarted while the robot drives: cancel whatever runs
+            if self.task is None or self.over:  # we may have restarted while the robot drives: cancel whatever runs
                 cancel = messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False,
                                        instruction=parse.text, instruction_id=instruction.id)
                 return cancel, status(messages.State.IDLE, "stopped")
             self.task = _revise(self.task, active=False, instruction=instruction)
             return self.task, status(messages.State.IDLE, "task cancelled", self.task.task_id)
         if parse.kind == "task":
+            self.over = False
             self.task = messages.Task(
                 task_id=uuid.uuid4().hex[:8], revision=1, goal_place=parse.goal["place"], goal_xy=parse.goal["xy"],
                 constraints=_merge([], grounded), instruction=parse.text, instruction_id=instruction.id)
             reason = f"goal {parse.goal['place']}, {_zones(self.task.constraints) or 'no constraints'}{note}"
             return self.task, status(messages.State.PLANNING, reason, self.task.task_id)
+        running = self.task is not None and self.task.active and not self.over
         if parse.kind == "followup":
-            if self.task is None or not self.task.active:
+            if not running:
                 return None, status(messages.State.FAILED, "no task is running: say where to go first")
             if not grounded:
                 return None, status(messages.State.FAILED, f"no constraint could be grounded{note}", self.task.task_id)
@@ -353,7 +363,6 @@ class TaskBook:
             said = f"now {_zones(merged)}" + (f" (widened {widened})" if widened else "")
             self.task = _revise(self.task, instruction=instruction, constraints=merged)
             return self.task, status(messages.State.PLANNING, said + note, self.task.task_id)
-        running = self.task is not None and self.task.active
         return None, status(messages.State.FAILED, parse.reason + ("; the current task goes on" if running else ""),
                             self.task.task_id if running else "")
 

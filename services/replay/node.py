@@ -103,11 +103,12 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
         pub.put(payload)
         sent += 1
     if result.truncated:
-        node.log.warning("log ends early (truncated)", path=path, error=result.error)
+        node.log.warning("log ends early (truncated, or a chunk that does not read)", path=path, error=result.error)
     return sent
 
 
 def run(args: argparse.Namespace) -> int:
+    summarize(args.file)  # a missing file, or one that is no MCAP, is said in one line before a session opens
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
         mixed = mixed_keys(args.file, node.live_nodes("*", wait=1.0), args.keys, args.to_robot)
