@@ -192,7 +192,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(shown)}", flush=True)
             port = _router_port(spec.zenoh) if spec.id == "router" else None
             if port and not _wait_port(port, 10.0):
-                print(f"snhi up: the router did not open port {port}; see {logdir}/router.log", file=sys.stderr)
+                log.flush()
+                said = [ln for ln in (logdir / "router.log").read_text(errors="replace").splitlines() if ln.strip()]
+                why = f":\n  {said[-1][-300:]}" if said and p.poll() is not None else ""  # "Cannot assign requested address"
+                print(f"snhi up: the router did not open port {port}{why}\nsee {logdir}/router.log", file=sys.stderr)
                 return 1
         PIDFILE.parent.mkdir(parents=True, exist_ok=True)
         PIDFILE.write_text(json.dumps({"pid": os.getpid(), "logdir": str(logdir),
