@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import signal
@@ -344,6 +345,66 @@ def test_down_signals_only_the_children_that_run_snhi(tmp_path):
     finally:
         stop(launcher)
         child.kill()
+
+
+def _with_nodes(tmp_path, **cmds) -> None:
+    """The small dataflow with some nodes' commands replaced, or nodes added (id -> command)."""
+    path = tmp_path / "deploy/dataflow.yaml"
+    flow = yaml.safe_load(path.read_text())
+    for node in flow["nodes"]:
+        node["cmd"] = cmds.pop(node["id"], node["cmd"])
+    flow["nodes"] += [{"id": i, "host": "robot", "cmd": c} for i, c in cmds.items()]
+    path.write_text(yaml.safe_dump(flow))
+
+
+def test_down_during_start_up_stops_what_started_and_starts_no_more(tmp_path):
+    """run/up.json was written once every node had started, after the router's wait of up to 10 s: a
+    `snhi down` in that window said "nothing is running", and the dataflow then came up."""
+    _small_dataflow(tmp_path)
+    _with_nodes(tmp_path, router=f"sh -c 'sleep 3; exec \"$0\" -m services.cli router \"$@\"' {sys.executable}")
+    up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+    try:
+        assert wait_until(lambda: "started router" in output(up), 30.0), output(up)
+        down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert down.returncode == 0 and "snhi down: stopped" in down.stdout, down.stdout
+        assert up.wait(30) == 0, output(up)
+    finally:
+        stop(up)
+    assert "started recorder" not in output(up) and not (tmp_path / "run/up.json").exists()
+
+
+def test_down_stops_what_a_node_forked(tmp_path):
+    """A node's command that forks (a driver's launch script): only the child itself was signalled."""
+    _small_dataflow(tmp_path)
+    _with_nodes(tmp_path, driver="sh -c 'sleep 377; echo done'")
+    up = spawn_logged(snhi_cmd("up"), cwd=tmp_path)
+    try:
+        assert wait_until(lambda: "snhi up: running" in output(up), 60.0), output(up)
+        assert wait_until(lambda: subprocess.run(["pgrep", "-f", "^sleep 377$"], capture_output=True).returncode == 0)
+        subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, timeout=60)
+        up.wait(30)
+    finally:
+        stop(up)
+        left = subprocess.run(["pgrep", "-f", "^sleep 377$"], capture_output=True, text=True).stdout.split()
+        for pid in left:
+            os.kill(int(pid), signal.SIGKILL)
+    assert not left
+
+
+def test_an_unreadable_or_stale_run_file_blocks_neither_up_nor_down(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run/up.json").write_text("")  # an `up` killed while it wrote the file
+    down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert down.returncode == 0 and "did not read" in down.stdout and not (tmp_path / "run/up.json").exists()
+    # the pid of a `snhi up` killed long ago, since gone to another snhi process: its start time differs
+    other = spawn_logged(snhi_cmd("router", "--listen", f"tcp/127.0.0.1:{free_port()}"))
+    try:
+        (tmp_path / "run/up.json").write_text(json.dumps({"pid": other.pid, "logdir": "x", "children": {},
+                                                          "started": {str(other.pid): 1}}))
+        down = subprocess.run(snhi_cmd("down"), cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert "stale" in down.stdout and other.poll() is None, down.stdout
+    finally:
+        stop(other)
 
 
 def test_up_stops_every_node_when_the_router_exits(tmp_path):

@@ -44,21 +44,41 @@ def _router_port(config_file: str) -> int | None:
     return int(digits) if digits else None
 
 
-def _wait_port(port: int, timeout: float) -> bool:
+def _wait_port(port: int, timeout: float, give_up=lambda: False) -> bool:
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    while time.monotonic() < end and not give_up():
         if _port_open(port):
             return True
         time.sleep(0.1)
     return False
 
 
+def read_state() -> dict | None:
+    """run/up.json, or None when there is none, or it does not read (an `up` killed while writing it)."""
+    try:
+        state = json.loads(PIDFILE.read_text())
+        int(state["pid"]), dict(state["children"])
+        return state
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def write_state(logdir: Path, children: list) -> None:
+    """run/up.json, written whole or not at all: the launcher's pid, the nodes started so far, and
+    when each began (a pid a killed `up` left may since belong to anyone)."""
+    pids = {"up": os.getpid(), **{n: p.pid for n, p in children}}
+    state = {"pid": os.getpid(), "logdir": str(logdir), "children": {n: p.pid for n, p in children},
+             "started": {str(pid): start_time(pid) for pid in pids.values()}}
+    PIDFILE.parent.mkdir(parents=True, exist_ok=True)
+    tmp = PIDFILE.with_suffix(".tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, PIDFILE)
+
+
 def running() -> dict | None:
     """The state file of a `snhi up` still running here, or None."""
-    if not PIDFILE.exists():
-        return None
-    state = json.loads(PIDFILE.read_text())
-    return state if is_ours(state["pid"]) else None
+    state = read_state()
+    return state if state is not None and is_ours(state["pid"], state) else None
 
 
 def is_alive(pid: int) -> bool:
@@ -69,14 +89,26 @@ def is_alive(pid: int) -> bool:
         return False
 
 
-def is_ours(pid: int) -> bool:
-    """Whether pid runs snhi (`snhi ...` or `python -m services.cli ...`): the pids in a run/up.json
-    left by a killed `snhi up` may since have gone to other processes."""
+def start_time(pid: int) -> int | None:
+    """When the process began (clock ticks after boot; Linux), None where that is not known."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def is_ours(pid: int, state: dict | None = None) -> bool:
+    """Whether pid runs snhi (`snhi ...` or `python -m services.cli ...`) and, given the run/up.json
+    it is from, is the very process started then: the pids a killed `snhi up` left may since have
+    gone to other processes, snhi ones too."""
     if not Path("/proc/self").is_dir():  # not Linux: alive is the best we know
         return is_alive(pid)
     try:
         argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
     except OSError:  # gone
+        return False
+    began = (state or {}).get("started", {}).get(str(pid))
+    if began is not None and start_time(pid) != began:
         return False
     return any(a == b"services.cli" or os.path.basename(a) == b"snhi" for a in argv)
 
@@ -101,12 +133,19 @@ def _stop(children: list[tuple[str, subprocess.Popen]], grace: float = 5.0) -> N
     """SIGTERM the nodes in reverse start order (the router last), SIGKILL what outlives the grace."""
     for _, p in reversed(children):
         if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
+            _killpg(p.pid, signal.SIGTERM)  # the child leads its own group: what it forked goes too
             try:
                 p.wait(grace)
             except subprocess.TimeoutExpired:
-                p.kill()
+                _killpg(p.pid, signal.SIGKILL)
                 p.wait()
+
+
+def _killpg(pgid: int, sig: int) -> None:
+    try:
+        os.killpg(pgid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 class _ReadyWatch:
@@ -178,7 +217,10 @@ def run(args: argparse.Namespace) -> int:
     watcher = None
     print(f"snhi up: robot {robot}, profile {args.profile}, host {args.host}; logs in {logdir}/", flush=True)
     try:
+        write_state(logdir, children)  # from the start: a `snhi down` during start-up finds us
         for spec in specs:
+            if stopping["flag"]:  # Ctrl-C or `snhi down` while starting: start no more
+                return 0
             shown = [a.format(logdir=logdir, robot=robot) for a in spec.cmd]
             # "snhi": the snhi of this very install, wherever PATH points
             cmd = [sys.executable, "-m", "services.cli"] + shown[1:] if shown[0] == "snhi" else list(shown)
@@ -189,17 +231,17 @@ def run(args: argparse.Namespace) -> int:
                                  start_new_session=True,  # Ctrl-C reaches us, and we stop them in order
                                  preexec_fn=_die_with(os.getpid()))
             children.append((spec.id, p))
+            write_state(logdir, children)
             print(f"  started {spec.id:<12} pid {p.pid:<7} {' '.join(shown)}", flush=True)
             port = _router_port(spec.zenoh) if spec.id == "router" else None
-            if port and not _wait_port(port, 10.0):
+            if port and not _wait_port(port, 10.0, give_up=lambda: stopping["flag"]):
+                if stopping["flag"]:
+                    return 0
                 log.flush()
                 said = [ln for ln in (logdir / "router.log").read_text(errors="replace").splitlines() if ln.strip()]
                 why = f":\n  {said[-1][-300:]}" if said and p.poll() is not None else ""  # "Cannot assign requested address"
                 print(f"snhi up: the router did not open port {port}{why}\nsee {logdir}/router.log", file=sys.stderr)
                 return 1
-        PIDFILE.parent.mkdir(parents=True, exist_ok=True)
-        PIDFILE.write_text(json.dumps({"pid": os.getpid(), "logdir": str(logdir),
-                                       "children": {n: p.pid for n, p in children}}))
         print("snhi up: running; Ctrl-C or `just down` stops everything", flush=True)
         watcher = _ReadyWatch(robot, specs)
         exited: set[str] = set()
@@ -220,6 +262,6 @@ def run(args: argparse.Namespace) -> int:
         if watcher is not None:
             watcher.close()
         _stop(children)
-        if PIDFILE.exists() and json.loads(PIDFILE.read_text()).get("pid") == os.getpid():
+        if (state := read_state()) is not None and state["pid"] == os.getpid():
             PIDFILE.unlink()
         print("snhi up: stopped", flush=True)

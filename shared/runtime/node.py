@@ -268,7 +268,9 @@ class Node:
         now = time.monotonic()
         for timer in self._timers:
             if now >= timer[0]:
-                timer[0] = max(timer[0] + timer[1], now)  # never try to catch up a backlog
+                timer[0] += timer[1]
+                if timer[0] <= now:  # late by a period or more: the next call a whole period on, no backlog
+                    timer[0] = now + timer[1]
                 self._call("timer", lambda _i, fn=timer[2]: fn(), None)
 
     def _call(self, name: str, fn: Callable, arg: Any) -> None:
