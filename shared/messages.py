@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import reprlib
 import time
 import types
 import typing
@@ -386,7 +387,7 @@ def _convert(value: Any, hint: Any, where: str) -> Any:
         try:
             return hint(value)
         except ValueError:
-            raise DecodeError(f"{where}: {value!r} is not one of {[m.value for m in hint]}") from None
+            raise DecodeError(f"{where}: {reprlib.repr(value)} is not one of {[m.value for m in hint]}") from None
     if origin is list:
         if not isinstance(value, list):
             raise DecodeError(f"{where}: expected a list")
@@ -432,11 +433,11 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
     name, version = body.get("_t"), body.get("_v")
     cls = _REGISTRY.get(name) if isinstance(name, str) else None
     if cls is None:
-        raise DecodeError(f"unknown message type {name!r}")
+        raise DecodeError(f"unknown message type {reprlib.repr(name)}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"expected {expected.__name__}, got {name}")
     if version != cls.SCHEMA_VERSION:
-        raise DecodeError(f"{name} schema version {version!r}, this build speaks {cls.SCHEMA_VERSION}")
+        raise DecodeError(f"{name} schema version {reprlib.repr(version)}, this build speaks {cls.SCHEMA_VERSION}")
     msg = _build(cls, body, name)
     stamp = getattr(msg, "stamp", None)
     if stamp is not None and not math.isfinite(stamp):

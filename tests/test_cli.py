@@ -112,6 +112,9 @@ def test_say_follows_its_task_through_someone_elses_instruction(router, then):
             else:
                 task_pub.put(messages.Task(task_id="t7", revision=1, goal_place="garden", goal_xy=[5.0, 4.0],
                                            instruction="go to the garden", instruction_id="other"))
+                # ours ends once the navigator takes it: one it drops ("another map") leaves ours running
+                status_pub.put(messages.Status(node="onboard", state=messages.State.PLANNING, task_id="t7",
+                                               instruction_id="other"))
 
         nlp.subscribe(keys.INSTRUCTION, answer)
         say = router.spawn("say", "go to the cafe", "--timeout", "20")

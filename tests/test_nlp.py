@@ -218,6 +218,30 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     assert none is None and "no task is running" in s5.reason
 
 
+@pytest.mark.parametrize("text, kind", [
+    # a review of the own-going rule: what it brought back to life, and what it refused
+    ("the cafe is crowded, never go there", "none"), ("I went to the library yesterday, never go there", "none"),
+    ("I'm going to the library, go there later", "none"), ("I'm just going to the library", "none"),
+    ("we're all going to the cafe", "none"), ("I'm on my way to the library", "none"),
+    ("go to the library alone", "task"), ("I'm going to ask you to go to the cafe", "task"),
+    ("I'm going to the cafe, follow me", "task"),
+    # later times: spans need an "in", "it's after five" is now, "ten past three" is later
+    ("hurry, we have five minutes, go to the bus stop", "task"), ("it's after five, go to the cafe", "task"),
+    ("go to the cafe at ten past three", "none"), ("go to the cafe in half an hour", "none"),
+    ("go to the cafe in a couple of minutes", "none"), ("go to the cafe in five mins", "none")])
+def test_told_going_and_later_times_as_a_review_found_them(campus_parser, text, kind):
+    p = campus_parser.parse(text)
+    assert p.kind == kind, p.reason
+
+
+@pytest.mark.parametrize("text, radius", [("keep 5 ft 6 in from people", 1.676), ("keep -1 m 50 from people", 1.5),
+                                          ("keep one metre 6 inches from people", 1.152),
+                                          ("keep one metre and fifty centimetres from people", 1.5)])
+def test_a_smaller_unit_said_is_the_one_counted(campus_parser, text, radius):
+    p = campus_parser.parse(f"go to the cafe and {text}")
+    assert [round(c.radius, 3) for c in p.constraints] == [radius]
+
+
 def test_a_task_the_navigator_has_ended_takes_no_follow_up(parser):
     """After the robot arrived, "keep away from people" revised the finished task and the robot planned
     and drove again; a stop revised it to "cancelled", and a refusal said "the current task goes on"."""
@@ -234,6 +258,10 @@ def test_a_task_the_navigator_has_ended_takes_no_follow_up(parser):
     assert "the current task goes on" not in s.reason
     cancel, s = book.apply(parser.parse("stop"), ins("stop"))  # still a stop, of whatever runs
     assert cancel.task_id == "" and not cancel.active and s.state == messages.State.IDLE
+    book.over = False
+    book.navigator_said(messages.Status(node="onboard", state=messages.State.FAILED, task_id=t1.task_id))
+    book.navigator_said(messages.Status(node="onboard", state=messages.State.NAVIGATING, task_id=t1.task_id))
+    assert not book.over  # a revision that crossed the end's word drives it again
     t2, _ = book.apply(parser.parse("go to the cafe"), ins("go to the cafe"))  # a new task takes them again
     t3, _ = book.apply(parser.parse("and avoid the dogs"), ins("and avoid the dogs"))
     assert t3.task_id == t2.task_id != t1.task_id and t3.revision == 2

@@ -318,24 +318,20 @@ def test_a_late_copy_of_a_task_the_robot_has_left_starts_nothing(campus, then):
 
 
 def test_the_zones_kept_over_frames_are_bounded(campus):
-    """Untracked objects (track id -1) were kept by their frame's stamp: 20 frames of 500 each kept
-    10,000 zones, and one cycle took half a second. The i-th untracked object of a frame now takes the
-    place of the one before; a flood of ever new track ids keeps the newest MAX_ZONES."""
+    """The zones of untracked objects (track id -1), or of ever new track ids, were kept for seconds
+    whatever their number: 20 frames of 500 kept 10,000, and one cycle took half a second. The newest
+    MAX_ZONES are kept, and the rest counted."""
     sim, st = _constrained(campus)
     x, y, _ = campus.robot_start
-
-    def flood(t, track=lambda i: -1):
-        objects = [m.GroundedObject(constraint_id=0, label="person", x=x + 30 + i % 7, y=y + i % 11, radius=0.8,
-                                    confidence=0.9, track_id=track(i)) for i in range(core.MAX_OBJECTS)]
-        return core.step(st, core.Inputs(now=t, constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
-                                                                               objects=objects)))[1]
     for k in range(20):
-        assert not flood(0.01 * k).rejected
-    assert len(st.camera_discs) == core.MAX_OBJECTS
-    for k in range(20, 40):
-        out = flood(0.01 * k, track=lambda i, k=k: k * core.MAX_OBJECTS + i)
+        t = 0.01 * k
+        objects = [m.GroundedObject(constraint_id=0, label="person", x=x + 30 + i % 7, y=y + i % 11, radius=0.8,
+                                    confidence=0.9, track_id=-1 if k < 10 else k * core.MAX_OBJECTS + i)
+                   for i in range(core.MAX_OBJECTS)]
+        st, out = core.step(st, core.Inputs(now=t, constraints=m.GroundedObjects(task_id="t1", frame_stamp=t,
+                                                                                 objects=objects)))
     assert len(st.camera_discs) == core.MAX_ZONES and "forgotten" in out.rejected[0]
-    assert min(d.stamp for d in st.camera_discs.values()) == pytest.approx(0.38)  # the newest two frames
+    assert min(d.stamp for d in st.camera_discs.values()) == pytest.approx(0.18)  # the newest two frames
 
 
 def test_input_out_of_order_does_not_take_the_place_of_newer_input(campus):

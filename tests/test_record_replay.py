@@ -229,3 +229,14 @@ def test_a_recorder_of_ones_own_is_told_apart_from_the_dataflows_in_status(route
     finally:
         for proc in (dataflows, mine, named):
             assert stop(proc) == 0, output(proc)
+
+
+def test_two_recorders_never_share_a_file(tmp_path):
+    """Two started in the same second wrote the same <time>.mcap, the second truncating the first."""
+    from services.recorder.node import claim
+
+    first = claim(tmp_path / "20261224-120000.mcap", renumber=True)
+    second = claim(tmp_path / "20261224-120000.mcap", renumber=True)
+    assert (first.name, second.name) == ("20261224-120000.mcap", "20261224-120000-2.mcap")
+    with pytest.raises(ValueError, match="exists"):  # an --out given twice: the first recording stays
+        claim(first, renumber=False)

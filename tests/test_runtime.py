@@ -99,6 +99,37 @@ def test_a_full_queue_drops_the_newest_or_the_oldest_and_says_which(router, drop
         assert rx.counters.get("odom.dropped") == 7
 
 
+def test_a_queue_holds_a_bounded_number_of_bytes(router, monkeypatch):
+    """The recorder queues 100,000 samples: 600 samples of 1 MB, faster than it writes, took 500 MB."""
+    from shared.runtime import node as runtime_node
+
+    monkeypatch.setattr(runtime_node, "QUEUE_BYTES", 3 << 20)
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        got = []
+        rx.subscribe("snhi/tb1/junk", got.append, queue_size=100_000, name="junk")
+        pub = tx.publisher("snhi/tb1/junk")
+        assert pub.wait_for_subscribers(10.0)
+        for i in range(10):  # nothing is read while they arrive
+            pub.put(bytes([i]) * (1 << 20))
+        assert wait_until(lambda: rx.counters.get("junk.received") == 10)
+        rx.spin_once(0.0)
+        assert [item[1][0] for item in got] == [0, 1, 2] and rx.counters.get("junk.dropped") == 7
+
+
+def test_a_timer_late_by_a_period_does_not_fire_twice_at_once(router):
+    with router.node("timed") as node:
+        calls = []
+
+        def tick():
+            calls.append(time.monotonic())
+            if len(calls) == 1:
+                time.sleep(0.25)  # a slow call: the next is due at once, the one after a period later
+        node.every(0.1, tick)
+        node.spin(0.8)
+        gaps = [b - a for a, b in zip(calls[1:], calls[2:])]
+        assert gaps and min(gaps) > 0.05, gaps
+
+
 def test_timers_run_on_the_loop(router):
     with router.node("timed") as node:
         ticks = []

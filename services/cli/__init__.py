@@ -19,7 +19,7 @@ COMMANDS = {
     "up": ("services.launcher.up", "start the dataflow of deploy/dataflow.yaml (what `just up` runs)"),
     "down": ("services.launcher.down", "stop what `snhi up` started"),
     "router": ("services.router.node", "run the local zenoh router"),
-    "record": ("services.recorder.node", "record snhi/** to an MCAP file"),
+    "record": ("services.recorder.node", "record snhi/<robot>/** (--all-robots: snhi/**) to an MCAP file"),
     "replay": ("services.replay.node", "publish an MCAP log back onto zenoh"),
     "info": ("services.cli.info", "channels, counts and time span of an MCAP log"),
     "score": ("services.cli.score", "score a log recorded with the simulator against its truth, task by task"),

@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         # The task (from nlp) and the statuses (from onboard) come on different keys, from different
         # processes, so a status can overtake its task: keep it until we know whether the task is ours.
         early: dict[str, list[messages.Status]] = {}
+        others: dict[str, str] = {}  # another instruction's task, said while ours runs -> that instruction
 
         def on_task(task: messages.Task) -> None:
             if task.instruction_id == ins.id:
@@ -87,15 +88,22 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
                 if not task.active:
                     done["cancelled"] = task.instruction
-            elif task_ids:  # another task took its place ("go to the garden"), or a stop sent past nlp
-                print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
-                done["cancelled"] = task.instruction
+            elif task_ids:  # another task ("go to the garden"), or a stop sent past nlp: ours ends once the
+                print(f"{describe(task)} (said: {task.instruction!r})", flush=True)  # navigator takes it
+                others[task.task_id] = task.instruction
+                for st in early.pop(task.task_id, []):
+                    on_status(st)
 
         def on_status(st: messages.Status) -> None:
+            if st.node == "onboard" and st.task_id in others:
+                if st.state != messages.State.FAILED:  # it took the other task (one it dropped leaves ours running)
+                    done["cancelled"] = others[st.task_id]
+                return
             ours = st.node == "onboard" and st.task_id in task_ids  # the robot's state of our task, revised or not
-            if st.instruction_id and st.instruction_id != ins.id and not ours:
+            other_task = st.node == "onboard" and st.task_id and st.task_id not in task_ids  # may be kept: below
+            if st.instruction_id and st.instruction_id != ins.id and not ours and not other_task:
                 return  # a reply to someone else's instruction, even about our task ("go to the moon": refused)
-            if st.instruction_id != ins.id and st.task_id not in task_ids:
+            if st.instruction_id != ins.id and st.task_id not in task_ids:  # a task not known yet: ours, or another
                 if st.task_id and len(early) < 64:
                     kept = early.setdefault(st.task_id, [])
                     kept[:] = kept[-7:] + [st]  # heartbeats repeat: the last few say enough
@@ -104,7 +112,9 @@ def run(args: argparse.Namespace) -> int:
             if last_said.get(st.node) != line:
                 last_said[st.node] = line
                 print(line, flush=True)
-            if st.final:
+            if st.final and st.state == messages.State.IDLE and st.instruction_id not in ("", ins.id):
+                done["cancelled"] = "someone else's instruction"  # their stop: its idle may overtake nlp's cancel
+            elif st.final:
                 done["final"] = st
 
         # an instruction said before the nlp node is up is lost (other nodes, the recorder, may

@@ -88,9 +88,10 @@ _NUMBER = r"(?P<digits>-?(?:\d{1,3}(?:,\d{3})+|\d+(?:,\d{1,2}(?!\d))?)(?:\.\d+)?
 _HALF = r"\s+and\s+a\s+half"
 # the smaller unit after a whole one, before what the distance is from: "one metre fifty from people"
 # (cm), "five feet six away" (inches); not "2 m, 5 dogs"
-_SUB_UNITS = {1.0: 0.01, 0.3048: 0.0254}
-_SUB = (rf"\s+(?:(?P<sub_d>\d{{1,2}})(?![\w.,])|(?P<sub_w>{BELOW_100})\b)"
-        r"(?:\s*(?:cm|centimetres|centimeters|inches|inch)\b)?(?=\s*(?:from|away|off|clear|between|$|[,.;!?]))")
+_SUB_UNITS = {1.0: 0.01, 0.3048: 0.0254}  # what a bare number after metres, or feet, counts in
+_SUB_UNIT_WORDS = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "in": 0.0254, "inches": 0.0254, "inch": 0.0254}
+_SUB = (rf"(?:\s+and)?\s+(?:(?P<sub_d>\d{{1,2}})(?![\w.,])|(?P<sub_w>{BELOW_100})\b)"
+        r"(?:\s*(?P<sub_u>cm|centimetres|centimeters|inches|inch|in)\b)?(?=\s*(?:from|away|off|clear|between|$|[,.;!?]))")
 _DISTANCE = re.compile(
     r"(?<![\w.])(?:" + _NUMBER + rf"(?P<half_d>{_HALF})?(?:\s*|-)"
     rf"|\b(?P<word>{NUMBER_WORDS})(?P<half_w>{_HALF})?[\s-]+)"
@@ -419,7 +420,8 @@ class Grounder:
                 number = math.copysign(abs(number) + 0.5, number)
             value = number * DISTANCE_UNITS[m["unit"]]
             if sub := m["sub_d"] or m["sub_w"]:
-                value += (float(sub) if m["sub_d"] else number_value(sub)) * _SUB_UNITS.get(DISTANCE_UNITS[m["unit"]], 0)
+                per = _SUB_UNIT_WORDS[m["sub_u"]] if m["sub_u"] else _SUB_UNITS.get(DISTANCE_UNITS[m["unit"]], 0)
+                value = math.copysign(abs(value) + (float(sub) if m["sub_d"] else number_value(sub)) * per, value)
             a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)
         return (FAR_RADIUS if any(f" {f} " in low for f in self.far_words) else DEFAULT_RADIUS), None

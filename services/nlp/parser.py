@@ -112,7 +112,7 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "uninformative" and i not in stops and speech.negated_motion(p.text):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
-            elif p.label == "goal" and speech.tells(p.text) and not self._asked_after(p, phrases[i + 1:]):
+            elif p.label == "goal" and speech.tells(p.text) and not self._asked_after(text, p, phrases[i + 1:]):
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
@@ -236,12 +236,15 @@ class Parser:
         return (not g.places_named(p.text) and not g.names_destination(p.text) and bool(g.relation(p.text)[1])
                 and bool(g.lexicon_objects(words(p.text))))
 
-    def _asked_after(self, told: PhraseResult, later: list[PhraseResult]) -> bool:
-        """Whether a later phrase asks to go "there", to the one place just told about: "I'm going to the
-        library, can you take me there" (not "the cafe is next to the school, go there")."""
-        return len(self.grounder.places_named(told.text)) == 1 and any(
-            q.label != "constraint" and "there" in words(q.text) and speech.asks(q.text)
-            and not self.grounder.places_named(q.text) for q in later)
+    def _asked_after(self, text: str, told: PhraseResult, later: list[PhraseResult]) -> bool:
+        """Whether someone's own going, told, is followed by a plain request to go along there, to the
+        one place it names: "I'm going to the library, can you take me there", "..., follow me" (not
+        "the cafe is next to the school, go there", nor "..., never go there", "..., go there later")."""
+        if not (speech.own_going(words(told.text)) and len(self.grounder.places_named(told.text)) == 1):
+            return False
+        return any(q.label != "constraint" and speech.asks_along(q.text) and not self.grounder.places_named(q.text)
+                   and not (speech.negated(q.text) or speech.negated_motion(q.text) or speech.question(text, q.text)
+                            or speech.condition(None, q.text)) for q in later)
 
     def _says_more(self, p: PhraseResult) -> bool:
         """A goal, a constraint with its relation ("don't hit anyone") or a phrase naming a place: more than
@@ -311,9 +314,11 @@ class TaskBook:
     def navigator_said(self, st: messages.Status) -> None:
         """The navigator's word on the task: once it has arrived or failed, a follow-up ("keep away from
         people") is no reason to drive again, and a refusal does not say "the current task goes on"."""
-        if (st.node == "onboard" and self.task is not None and st.task_id == self.task.task_id
-                and st.state in (messages.State.ARRIVED, messages.State.FAILED)):
-            self.over = True
+        if st.node == "onboard" and self.task is not None and st.task_id == self.task.task_id:
+            if st.state in (messages.State.ARRIVED, messages.State.FAILED):
+                self.over = True
+            elif st.state in (messages.State.PLANNING, messages.State.NAVIGATING, messages.State.BLOCKED):
+                self.over = False  # a revision that crossed the end's word drives it again
 
     def apply(self, parse: Parse, instruction: messages.Instruction,
               detector: messages.DetectorInfo | None = None) -> tuple[messages.Task | None, messages.Status]:

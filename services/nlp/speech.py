@@ -139,10 +139,13 @@ _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tel
           "in a while", "in a bit", "at noon", "at midday", "at midnight", "this afternoon", "this evening",
           "this morning", "half past", "quarter past", "after lunch", "after dinner", "after breakfast",
           "after work", "after class", "after school")
-_CLOCK = {"am", "pm", "o'clock", "oclock", "minutes", "hours"}  # "at 3 pm", "in 10 minutes", "in five minutes"
+_CLOCK = {"am", "pm", "o'clock", "oclock"}  # "at 3 pm", "at five o'clock"
+# "in 10 minutes", "in five mins", "in a couple of hours", "wait 5 minutes"; not "we have five minutes, go"
+_SPAN = {"minutes", "minute", "mins", "min", "hours", "hour", "hrs", "hr"}
+_SPAN_BEFORE = {"in", "wait", "within"}
 # a clock's time: "at 3", "at five", "after 5pm", "at 7 30", "at a quarter to 5". "by" is a time to be
 # there, not to set off: "I have to be at the school by nine, can we go" asks to go now
-_AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly"} | MOTION | LEAD_INS | _CLOCK
+_AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly", "in"} | MOTION | LEAD_INS | _CLOCK
 _HOUR_WORDS = set("one two three four five six seven eight nine ten eleven twelve".split())
 
 
@@ -155,10 +158,13 @@ def _clock_time(ws: list[str]) -> str | None:
     "at 42 main street", "at one of the tables" are none."""
     for i, w in enumerate(ws[:-1]):
         nxt, after = ws[i + 1], ws[i + 2:i + 3]
-        if w in ("past", "to") and i and ws[i - 1] in ("quarter", "half") and _hour(nxt):
-            return " ".join(ws[i - 1:i + 2])
-        if w in ("at", "after") and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or is_number(after[0])):
-            return f"{w} {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30")
+        if w in ("past", "to") and i and (ws[i - 1] in ("quarter", "half") or is_number(ws[i - 1])) and _hour(nxt):
+            return " ".join(ws[i - 1:i + 2])  # "quarter to 5", "ten past three"
+        if w == "at" and nxt == "half" and after and _hour(after[0]):
+            return f"at half {after[0]}"  # "at half five"
+        if (w in ("at", "after") and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or is_number(after[0]))
+                and ws[max(i - 2, 0):i] not in (["it's", ""], ["it", "is"]) and (i == 0 or ws[i - 1] not in ("it's", "its"))):
+            return f"{w} {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30"); not "it's after five"
     return None
 
 
@@ -191,6 +197,12 @@ def condition(before: str | None, phrase: str) -> str | None:
     for i, w in enumerate(ws[1:], 1):
         if w in _CLOCK and is_number(ws[i - 1]):
             return " ".join(ws[max(i - 2, 0):i + 1])
+        if w in _SPAN:  # a span from now: "in 10 minutes", "in a couple of hours", "in half an hour"
+            k = i - 1
+            while k > 0 and (is_number(ws[k]) or ws[k] in ("a", "an", "couple", "of", "few", "half", "and")):
+                k -= 1
+            if k < i - 1 and ws[k] in _SPAN_BEFORE:
+                return " ".join(ws[k:i + 1])
     return _clock_time(ws)
 
 
@@ -280,9 +292,13 @@ _ASKS = {"want", "wanna", "need", "needs", "please", "pls", "plz", "could", "can
 _ASKS_PHRASES = ("take me", "bring me", "get me", "have to", "has to", "got to", "time to")
 # someone's own going, told: "I'm going to the library", "we're heading to the cafe", "she's walking
 # to the fountain", "I'll go there myself"; not "you're" (said to the robot) and not "I'm going to need you to ..."
-_BE = {"am", "i'm", "im", "we're", "they're", "he's", "she's", "is", "are"}
-_GOING = {"going", "heading", "walking", "driving", "travelling", "traveling", "gonna"}
+_BE = {"am", "i'm", "im", "we're", "they're", "he's", "she's", "is", "are", "be"}
+_GOING = {"going", "heading", "walking", "driving", "travelling", "traveling", "gonna", "taking", "off"}
+_BETWEEN = {"just", "also", "all", "both", "still", "now", "actually", "then", "only", "probably", "really", "soon"}
+_OWN_PHRASES = ("on my way", "on our way", "about to go", "about to head", "take the bus", "take the train",
+                "take a taxi")
 _ON_ONES_OWN = {"myself", "ourselves", "alone"}
+_FIRST_PERSON = {"i", "i'm", "im", "i'll", "ill", "we", "we're", "we'll", "i've", "we've", "i'd"}
 # talk about things, said with no relation ("avoid", "keep away"): an opinion, a time past, or a
 # quality ("dogs are cute"); "a bike is coming", "the corridor is full of people" are warnings
 _TIME_PAST = ("yesterday", "ago", "last week", "last night", "last time", "last year", "this morning", "used to")
@@ -297,9 +313,11 @@ def _asks(ws: list[str]) -> bool:
     low = " " + " ".join(ws) + " "
     if _ASKS & set(ws) or any(f" {p} " in low for p in _ASKS_PHRASES):
         return True
-    if _ON_ONES_OWN & set(ws):
-        return False  # "I'll go to the garden myself"
+    if _ON_ONES_OWN & set(ws) and _FIRST_PERSON & set(ws):
+        return False  # "I'll go to the garden myself"; not "go to the library alone"
     for i, w in enumerate(ws):
+        if w in MOTION and i >= 2 and ws[i - 2:i] == ["you", "to"] or w in ("send", "sending") and ws[i + 1:i + 2] == ["you"]:
+            return True  # "I'm going to ask you to go to ...", "we're going to send you to ..."
         if w in MOTION and (i == 0 or ws[i - 1] not in ("to", "gonna")):
             return True  # "go to ...", "so head to ...", not "I used to go to ..."
         if (w in MOTION or w in _WENT) and i > 0 and ws[i - 1] == "you":
@@ -307,17 +325,29 @@ def _asks(ws: list[str]) -> bool:
     return False
 
 
-def asks(phrase: str) -> bool:
-    """Whether a phrase asks for something: "can you take me there", "go to ...", "I need to ..."."""
-    return _asks(words(phrase))
+_ALONG = ("follow me", "come with me", "come along", "let's go", "lets go", "lead the way", "meet me there")
+
+
+def asks_along(phrase: str) -> bool:
+    """Whether a phrase asks to go there, or to come along: "can you take me there", "follow me"."""
+    ws = words(phrase)
+    low = " " + " ".join(ws) + " "
+    return "there" in ws and _asks(ws) or any(f" {a} " in low for a in _ALONG)
 
 
 def tells(phrase: str) -> bool:
     """Whether a goal phrase tells something about a place rather than asks to go there: "I went to
     the library yesterday", "the bus stop is always crowded", "the people at the cafe are loud"."""
     ws = words(phrase)
-    own_going = any(a in _BE and b in _GOING for a, b in zip(ws, ws[1:])) or bool(_ON_ONES_OWN & set(ws))
-    return bool(own_going or _TELLING & set(ws)) and not _asks(ws)
+    return bool(own_going(ws) or _TELLING & set(ws)) and not _asks(ws)
+
+
+def own_going(ws: list[str]) -> bool:
+    """Someone's own going told: "I'm (just) going to ...", "we're on our way to ...", "I'll go there myself"."""
+    bare = [w for w in ws if w not in _BETWEEN]
+    low = " " + " ".join(ws) + " "
+    return (any(a in _BE and b in _GOING for a, b in zip(bare, bare[1:]))
+            or bool(_FIRST_PERSON & set(ws)) and (bool(_ON_ONES_OWN & set(ws)) or any(f" {p} " in low for p in _OWN_PHRASES)))
 
 
 def small_talk(phrase: str) -> bool:

@@ -264,8 +264,7 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
                 and max(abs(o.x), abs(o.y)) <= MAX_OBJECT_COORD and math.hypot(o.vx, o.vy) <= MAX_OBJECT_SPEED):
             bad += 1  # one inf, or 1e18, overflows the costmap's cells and empties it; one nan breaks the plan
             continue
-        # an untracked object is the i-th of its frame: the next frame's i-th takes its place
-        key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"untracked/{i}")
+        key = (o.constraint_id, o.track_id if o.track_id >= 0 else f"{msg.frame_stamp}/{i}")  # untracked: this frame's
         held = s.camera_discs.get(key)
         if held is None or not _late(held.stamp, stamp):
             s.camera_discs[key] = Disc(o.x, o.y, o.radius, stamp, o.vx, o.vy, o.label, key)
@@ -276,7 +275,7 @@ def _on_constraints(s: State, msg: m.GroundedObjects, now: float) -> str | None:
     _forget_old_discs(s, now)
     problems = [f"{bad} object(s) without a position within {MAX_OBJECT_COORD:.0f} m, a speed up to "
                 f"{MAX_OBJECT_SPEED:.0f} m/s and a radius in (0, {MAX_OBJECT_RADIUS:.0f}] m"] if bad else []
-    if len(s.camera_discs) > MAX_ZONES:  # never from perception, whose tracks live on; a flood would stall the loop
+    if len(s.camera_discs) > MAX_ZONES:  # never from perception, whose objects are tracked; a flood would stall the loop
         newest = sorted(s.camera_discs.items(), key=lambda kd: kd[1].stamp)[-MAX_ZONES:]
         problems.append(f"{len(s.camera_discs) - MAX_ZONES} zone(s) over the {MAX_ZONES} kept, the oldest, forgotten")
         s.camera_discs = dict(newest)

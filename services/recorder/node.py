@@ -1,4 +1,5 @@
-"""The recorder node: every sample under snhi/** into one MCAP file, flushed every second."""
+"""The recorder node: every sample under snhi/<robot>/** (`--all-robots`: snhi/**) into one MCAP file,
+flushed every second."""
 
 from __future__ import annotations
 
@@ -26,12 +27,24 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                                        "dataflow's recorder, which `snhi up` names by its id)")
 
 
-def default_path() -> Path:
-    return Path("logs/records") / time.strftime("%Y%m%d-%H%M%S.mcap")
+def claim(path: Path, *, renumber: bool) -> Path:
+    """The file to record into, created here so that no other recorder takes it too: two started in the
+    same second each get their own (`renumber`: <time>-2.mcap); an --out that exists is refused."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        candidate = path if n == 1 else path.with_name(f"{path.stem}-{n}{path.suffix}")
+        try:
+            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            return candidate
+        except FileExistsError:
+            if not renumber:
+                raise ValueError(f"{path} exists: remove it, or record to another --out") from None
+    raise ValueError(f"{path}: no free name beside it")
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out) if args.out else default_path()
+    out = claim(Path(args.out) if args.out else Path("logs/records") / time.strftime("%Y%m%d-%H%M%S.mcap"),
+                renumber=not args.out)
     # the dataflow's recorder is named by its id; another one, a user's own, must not share its keys
     name = args.name or os.environ.get(NODE_ID_ENV) or f"recorder-{os.getpid()}"
     node = Node(name, args.robot, config_from_args(args), log_level=args.log_level)

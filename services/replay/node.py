@@ -94,9 +94,11 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
         if not fast:
             if t0_log is None:
                 t0_log, t0_wall = sample.log_time, time.monotonic()
-            delay = t0_wall + (sample.log_time - t0_log) / rate - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            due = t0_wall + (sample.log_time - t0_log) / rate
+            while not node.stopping and (delay := due - time.monotonic()) > 0:
+                time.sleep(min(delay, 0.1))  # Ctrl-C stops a replay waiting for a sample minutes away
+            if node.stopping:
+                break
         payload = sample.payload
         if restamped:
             payload = restamp(payload, sample.log_time, time.time(), 1.0 if fast else rate)

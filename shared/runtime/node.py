@@ -96,6 +96,8 @@ class Publisher:
 
 
 _NOTHING = object()  # no sample was dropped
+QUEUE_BYTES = 256 << 20  # a subscription's queue holds at most this much payload: a flood of big samples is dropped
+MAX_FIELD = 500  # characters of a warning's field: one huge bad sample makes no huge log line
 
 
 class _Subscription:
@@ -103,7 +105,8 @@ class _Subscription:
                  drop_oldest: bool = False, on_drop: Callable[[Any], None] | None = None):
         self.name, self.handler, self.latest, self.queue_size = name, handler, latest, queue_size
         self.drop_oldest, self.on_drop = drop_oldest, on_drop
-        self.pending: collections.deque = collections.deque()
+        self.pending: collections.deque = collections.deque()  # (item, its payload's bytes)
+        self.queued_bytes = 0
 
 
 class Node:
@@ -189,7 +192,7 @@ class Node:
                     self.counters.inc(f"{sub.name}.malformed")
                     self.warn_limited(sub.name, "dropped malformed sample", key=str(sample.key_expr), error=str(e))
                     return
-            self._offer(sub, item)
+            self._offer(sub, item, len(payload))
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
@@ -223,24 +226,27 @@ class Node:
 
     # -- the loop ------------------------------------------------------------------------------
 
-    def _offer(self, sub: _Subscription, item: Any) -> None:
+    def _offer(self, sub: _Subscription, item: Any, nbytes: int = 0) -> None:
         dropped = _NOTHING
         with self._wake:
             if sub.latest:
                 if sub.pending:
-                    sub.pending.clear()
+                    sub.queued_bytes -= sub.pending.pop()[1]
                     self.counters.inc(f"{sub.name}.dropped")  # replaced by a newer sample
                 else:
                     self._ready.append(sub)
-                sub.pending.append(item)
-            elif len(sub.pending) >= sub.queue_size:
+                sub.pending.append((item, nbytes))
+                sub.queued_bytes += nbytes
+            elif len(sub.pending) >= sub.queue_size or sub.pending and sub.queued_bytes + nbytes > QUEUE_BYTES:
                 self.counters.inc(f"{sub.name}.dropped")
                 dropped = item
                 if sub.drop_oldest:  # the queue keeps its length, so `_ready` keeps one entry per item
-                    dropped = sub.pending.popleft()
-                    sub.pending.append(item)
+                    dropped, old_bytes = sub.pending.popleft()
+                    sub.pending.append((item, nbytes))
+                    sub.queued_bytes += nbytes - old_bytes
             else:
-                sub.pending.append(item)
+                sub.pending.append((item, nbytes))
+                sub.queued_bytes += nbytes
                 self._ready.append(sub)
             self._wake.notify()
         if dropped is not _NOTHING and sub.on_drop is not None:
@@ -262,7 +268,9 @@ class Node:
             batch = []
             while self._ready:
                 sub = self._ready.popleft()
-                batch.append((sub, sub.pending.popleft()))
+                item, nbytes = sub.pending.popleft()
+                sub.queued_bytes -= nbytes
+                batch.append((sub, item))
         for sub, item in batch:
             self._call(sub.name, sub.handler, item)
         now = time.monotonic()
@@ -368,4 +376,6 @@ class Node:
         now = time.monotonic()
         if now - self._last_warning.get(what, -1e9) >= 1.0:
             self._last_warning[what] = now
-            self.log.warning(event, **fields)
+            # nor one huge bad sample, whose value an error message may quote
+            self.log.warning(event, **{k: v[:MAX_FIELD] + "..." if isinstance(v, str) and len(v) > MAX_FIELD else v
+                                       for k, v in fields.items()})
