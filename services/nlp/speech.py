@@ -163,7 +163,7 @@ def _clock_time(ws: list[str]) -> str | None:
         if w == "at" and nxt == "half" and after and _hour(after[0]):
             return f"at half {after[0]}"  # "at half five"
         if (w in ("at", "after") and _hour(nxt) and (not after or after[0] in _AFTER_A_TIME or is_number(after[0]))
-                and ws[max(i - 2, 0):i] not in (["it's", ""], ["it", "is"]) and (i == 0 or ws[i - 1] not in ("it's", "its"))):
+                and ws[max(i - 2, 0):i] != ["it", "is"] and (i == 0 or ws[i - 1] not in ("it's", "its"))):
             return f"{w} {nxt}"  # at its end, before a verb, or with its minutes ("at 7 30"); not "it's after five"
     return None
 
