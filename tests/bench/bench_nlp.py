@@ -59,4 +59,7 @@ def run(quick: bool = False) -> dict:
                      "word-for-word check of similar places left it at 1.9-2.0 over three runs; later that day, on "
                      "a slower machine (split + classify 1.4 ms against 0.65 ms), the rules for what is only told "
                      "(\"I went to the library\") took it to 2.4 over three runs, against 2.2-2.3 over two runs of "
-                     "the code before them there and then."}
+                     "the code before them there and then. The thirty-fifth session's rules (distances in words, "
+                     "later times, the no-label lexicon, \"did you mean\") left it at 2.2; the thirty-sixth's (own "
+                     "going told, later times in words, smaller units) gave 2.3-3.2 over three runs against "
+                     "2.7 over two of the code before them, run back to back on a loaded machine: within its noise."}
