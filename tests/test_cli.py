@@ -125,6 +125,27 @@ def test_say_follows_its_task_through_someone_elses_instruction(router, then):
         assert say.returncode == 3 and "cancelled by another instruction: 'go to the garden'" in output(say), output(say)
 
 
+def test_say_is_not_ended_by_the_old_revisions_arrival(router):
+    """Our follow-up revises a task that was arriving: the navigator's word on the old revision (said
+    for another instruction) overtakes nlp's revision, and ended say with 0 while the robot drove on."""
+    with router.node("nlp") as nlp:
+        task_pub, status_pub = nlp.publisher(keys.TASK), nlp.publisher(keys.STATUS)
+
+        def answer(ins: messages.Instruction) -> None:
+            task_pub.wait_for_subscribers(5.0)
+            status_pub.wait_for_subscribers(5.0)
+            status_pub.put(messages.Status(node="onboard", state=messages.State.ARRIVED, task_id="t5",
+                                           instruction_id="other"))
+            time.sleep(0.3)
+            task_pub.put(messages.Task(task_id="t5", revision=2, goal_place="cafe", goal_xy=[3.0, 4.0],
+                                       instruction=ins.text, instruction_id=ins.id))
+
+        nlp.subscribe(keys.INSTRUCTION, answer)
+        say = router.spawn("say", "also keep away from people", "--timeout", "4")
+        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+    assert say.returncode == 1 and "no final reply within 4 s" in output(say), output(say)
+
+
 def test_say_gives_up_when_no_navigator_drives_its_task(router):
     """nlp answers, but no onboard node is alive: say ends, rather than wait out its timeout."""
     with router.node("nlp") as nlp:

@@ -228,7 +228,11 @@ def test_follow_ups_revise_the_task_and_stop_cancels_it(parser):
     # later times: spans need an "in", "it's after five" is now, "ten past three" is later
     ("hurry, we have five minutes, go to the bus stop", "task"), ("it's after five, go to the cafe", "task"),
     ("go to the cafe at ten past three", "none"), ("go to the cafe in half an hour", "none"),
-    ("go to the cafe in a couple of minutes", "none"), ("go to the cafe in five mins", "none")])
+    ("go to the cafe in a couple of minutes", "none"), ("go to the cafe in five mins", "none"),
+    # a third review: delays with a word between, and a negated "follow me"
+    ("go to the cafe after 10 minutes", "none"), ("go to the cafe in about 10 minutes", "none"),
+    ("wait for 10 minutes then go to the cafe", "none"), ("go to the cafe for ten minutes", "task"),
+    ("I'm going to the cafe, you needn't follow me", "none")])
 def test_told_going_and_later_times_as_a_review_found_them(campus_parser, text, kind):
     p = campus_parser.parse(text)
     assert p.kind == kind, p.reason
@@ -236,7 +240,8 @@ def test_told_going_and_later_times_as_a_review_found_them(campus_parser, text, 
 
 @pytest.mark.parametrize("text, radius", [("keep 5 ft 6 in from people", 1.676), ("keep -1 m 50 from people", 1.5),
                                           ("keep one metre 6 inches from people", 1.152),
-                                          ("keep one metre and fifty centimetres from people", 1.5)])
+                                          ("keep one metre and fifty centimetres from people", 1.5),
+                                          ("keep 2 metres and 30 cm away from people", 2.3)])  # split at "and": 0.3
 def test_a_smaller_unit_said_is_the_one_counted(campus_parser, text, radius):
     p = campus_parser.parse(f"go to the cafe and {text}")
     assert [round(c.radius, 3) for c in p.constraints] == [radius]

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
                 task_ids.add(task.task_id)
                 print(describe(task), flush=True)
                 for st in early.pop(task.task_id, []):
-                    on_status(st)
+                    if st.instruction_id in ("", ins.id):  # not another's revision of it, still on its way
+                        on_status(st)
             elif task.task_id in task_ids:  # our task, revised or cancelled by someone else ("hold on")
                 print(f"{describe(task)} (said: {task.instruction!r})", flush=True)
                 if not task.active:

@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from services.nlp.embed import Embedder
-from services.nlp.text import BELOW_100, DISTANCE_UNITS, NUMBER_WORDS, english_vocabulary, number_value, words
+from services.nlp.text import (BELOW_100, DISTANCE_UNITS, NUMBER_WORDS, SMALL_UNITS, english_vocabulary, number_value,
+                               words)
 from shared import coco
 
 DATA = Path(__file__).resolve().parents[2] / "models" / "nlp" / "data"
@@ -89,7 +90,6 @@ _HALF = r"\s+and\s+a\s+half"
 # the smaller unit after a whole one, before what the distance is from: "one metre fifty from people"
 # (cm), "five feet six away" (inches); not "2 m, 5 dogs"
 _SUB_UNITS = {1.0: 0.01, 0.3048: 0.0254}  # what a bare number after metres, or feet, counts in
-_SUB_UNIT_WORDS = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "in": 0.0254, "inches": 0.0254, "inch": 0.0254}
 _SUB = (rf"(?:\s+and)?\s+(?:(?P<sub_d>\d{{1,2}})(?![\w.,])|(?P<sub_w>{BELOW_100})\b)"
         r"(?:\s*(?P<sub_u>cm|centimetres|centimeters|inches|inch|in)\b)?(?=\s*(?:from|away|off|clear|between|$|[,.;!?]))")
 _DISTANCE = re.compile(
@@ -420,7 +420,7 @@ class Grounder:
                 number = math.copysign(abs(number) + 0.5, number)
             value = number * DISTANCE_UNITS[m["unit"]]
             if sub := m["sub_d"] or m["sub_w"]:
-                per = _SUB_UNIT_WORDS[m["sub_u"]] if m["sub_u"] else _SUB_UNITS.get(DISTANCE_UNITS[m["unit"]], 0)
+                per = SMALL_UNITS[m["sub_u"]] if m["sub_u"] else _SUB_UNITS.get(DISTANCE_UNITS[m["unit"]], 0)
                 value = math.copysign(abs(value) + (float(sub) if m["sub_d"] else number_value(sub)) * per, value)
             a = float(np.clip(abs(value), MIN_RADIUS, MAX_RADIUS))  # "-5 m": a stray sign, the larger zone is safer
             return a, (value if a != value else None)

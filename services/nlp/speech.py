@@ -142,7 +142,9 @@ _LATER = ("later", "tomorrow", "tonight", "next week", "when i say", "when i tel
 _CLOCK = {"am", "pm", "o'clock", "oclock"}  # "at 3 pm", "at five o'clock"
 # "in 10 minutes", "in five mins", "in a couple of hours", "wait 5 minutes"; not "we have five minutes, go"
 _SPAN = {"minutes", "minute", "mins", "min", "hours", "hour", "hrs", "hr"}
-_SPAN_BEFORE = {"in", "wait", "within"}
+_SPAN_BEFORE = {"in", "wait", "within", "after"}
+_SPAN_FILLERS = {"a", "an", "couple", "of", "few", "half", "and", "or", "to", "about", "around", "roughly", "the", "next",
+                 "another", "for", "like", "maybe"}  # "in about 10 minutes", "wait for 5 minutes"; not "for 10 minutes"
 # a clock's time: "at 3", "at five", "after 5pm", "at 7 30", "at a quarter to 5". "by" is a time to be
 # there, not to set off: "I have to be at the school by nine, can we go" asks to go now
 _AFTER_A_TIME = {"sharp", "today", "tonight", "please", "and", "then", "or", "so", "exactly", "in"} | MOTION | LEAD_INS | _CLOCK
@@ -199,7 +201,7 @@ def condition(before: str | None, phrase: str) -> str | None:
             return " ".join(ws[max(i - 2, 0):i + 1])
         if w in _SPAN:  # a span from now: "in 10 minutes", "in a couple of hours", "in half an hour"
             k = i - 1
-            while k > 0 and (is_number(ws[k]) or ws[k] in ("a", "an", "couple", "of", "few", "half", "and")):
+            while k > 0 and (is_number(ws[k]) or ws[k] in _SPAN_FILLERS):
                 k -= 1
             if k < i - 1 and ws[k] in _SPAN_BEFORE:
                 return " ".join(ws[k:i + 1])
@@ -326,12 +328,15 @@ def _asks(ws: list[str]) -> bool:
 
 
 _ALONG = ("follow me", "come with me", "come along", "let's go", "lets go", "lead the way", "meet me there")
+_NOT_ALONG = {"needn't", "neednt", "nobody", "no", "without", "stop", "never", "not", "don't", "dont"}
 
 
 def asks_along(phrase: str) -> bool:
     """Whether a phrase asks to go there, or to come along: "can you take me there", "follow me"."""
     ws = words(phrase)
     low = " " + " ".join(ws) + " "
+    if _NOT_ALONG & set(ws):
+        return False  # "you needn't follow me", "no one should come with me"
     return "there" in ws and _asks(ws) or any(f" {a} " in low for a in _ALONG)
 
 

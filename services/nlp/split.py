@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import re
 
-from services.nlp.text import CONJUNCTIONS, DISTANCE_UNITS, PUNCTUATION, is_number
+from services.nlp.text import CONJUNCTIONS, DISTANCE_UNITS, PUNCTUATION, SMALL_UNITS, is_number
 
 # a number ("1.5 m", "1,000 m", "-5 m") is one token: its point is no full stop, its comma no pause
 _TOKEN = re.compile(r"(?<![A-Za-z0-9])-?\d+(?:[.,]\d+)+|(?<![A-Za-z0-9])-\d+|[A-Za-z0-9]+(?:['’][A-Za-z]+)?|[^\sA-Za-z0-9]")
@@ -87,6 +87,8 @@ def _inside_a_number(lower: list[str], i: int) -> bool:
     before, after = lower[i - 1] if i else "", lower[i + 1:i + 3]
     if before == "hundred" and after and is_number(after[0]):
         return True
+    if before in DISTANCE_UNITS and len(after) == 2 and is_number(after[0]) and after[1] in SMALL_UNITS:
+        return True  # "2 metres and 30 cm"
     return after == ["a", "half"] and (is_number(before) or before in DISTANCE_UNITS)
 
 

@@ -73,6 +73,8 @@ def is_number(word: str) -> bool:
     return bool(re.fullmatch(r"-?\d+(?:[.,]\d+)*", word)) or word in _VALUE or word == "hundred"
 
 
+# metres per unit said after a whole one: "one metre and 30 cm", "five feet six inches"
+SMALL_UNITS = {"cm": 0.01, "centimetres": 0.01, "centimeters": 0.01, "in": 0.0254, "inches": 0.0254, "inch": 0.0254}
 # metres per unit of a spoken distance ("2 m", "five feet")
 DISTANCE_UNITS = {"m": 1.0, "metres": 1.0, "meters": 1.0, "metre": 1.0, "meter": 1.0, "cm": 0.01, "centimetres": 0.01,
                   "centimeters": 0.01, "feet": 0.3048, "foot": 0.3048, "ft": 0.3048, "yards": 0.9144,

@@ -95,7 +95,6 @@ class Publisher:
                 pass
 
 
-_NOTHING = object()  # no sample was dropped
 QUEUE_BYTES = 256 << 20  # a subscription's queue holds at most this much payload: a flood of big samples is dropped
 MAX_FIELD = 500  # characters of a warning's field: one huge bad sample makes no huge log line
 
@@ -227,7 +226,7 @@ class Node:
     # -- the loop ------------------------------------------------------------------------------
 
     def _offer(self, sub: _Subscription, item: Any, nbytes: int = 0) -> None:
-        dropped = _NOTHING
+        dropped = []
         with self._wake:
             if sub.latest:
                 if sub.pending:
@@ -237,21 +236,25 @@ class Node:
                     self._ready.append(sub)
                 sub.pending.append((item, nbytes))
                 sub.queued_bytes += nbytes
-            elif len(sub.pending) >= sub.queue_size or sub.pending and sub.queued_bytes + nbytes > QUEUE_BYTES:
-                self.counters.inc(f"{sub.name}.dropped")
-                dropped = item
-                if sub.drop_oldest:  # the queue keeps its length, so `_ready` keeps one entry per item
-                    dropped, old_bytes = sub.pending.popleft()
-                    sub.pending.append((item, nbytes))
-                    sub.queued_bytes += nbytes - old_bytes
+            elif not sub.drop_oldest and (len(sub.pending) >= sub.queue_size
+                                          or sub.pending and sub.queued_bytes + nbytes > QUEUE_BYTES):
+                dropped.append(item)
             else:
                 sub.pending.append((item, nbytes))
                 sub.queued_bytes += nbytes
                 self._ready.append(sub)
+                # drop_oldest: the oldest go until both bounds hold again (the newest may be "stop")
+                while len(sub.pending) > 1 and (len(sub.pending) > sub.queue_size or sub.queued_bytes > QUEUE_BYTES):
+                    old, old_bytes = sub.pending.popleft()
+                    sub.queued_bytes -= old_bytes
+                    self._ready.remove(sub)  # `_ready` keeps one entry per item
+                    dropped.append(old)
+            if dropped:
+                self.counters.inc(f"{sub.name}.dropped", len(dropped))
             self._wake.notify()
-        if dropped is not _NOTHING and sub.on_drop is not None:
+        for d in dropped if sub.on_drop is not None else ():
             try:
-                sub.on_drop(dropped)
+                sub.on_drop(d)
             except Exception as e:  # a failed reply must not take the subscriber down
                 self.warn_limited(f"{sub.name}.on_drop", "drop callback failed", error=repr(e))
 
