@@ -91,8 +91,6 @@ def run(args: argparse.Namespace) -> int:
     node.subscribe(keys.INSTRUCTION, on_instruction, decode=lambda b: b, queue_size=QUEUE, drop_oldest=True,
                    on_drop=on_dropped)
 
-    node.subscribe(keys.STATUS, book.navigator_said)  # a task that arrived takes no follow-up
-
     def on_task_query(_payload: bytes | None) -> messages.Task:  # a restarted perception asks (zenoh's thread)
         if book.task is None:
             raise LookupError("no task has been said yet")
@@ -104,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     # (seen in CI: a listener that subscribed first never got "ready"); give them a moment.
     status_pub.wait_for_subscribers(3.0)
     reply(messages.State.IDLE, f"ready: {len(places)} places")
+    # after "ready": a subscriber of our own would count as one for the wait above, and the put be lost
+    node.subscribe(keys.STATUS, book.navigator_said)  # a task that arrived takes no follow-up
     node.log.info("ready", places=len(places))
     try:
         node.spin()
