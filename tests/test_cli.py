@@ -35,6 +35,14 @@ def test_zenoh_cli_put_of_plain_text_reaches_a_subscriber_as_an_instruction(rout
     assert got[0].text == "go to the cafe" and got[0].source == "text"
 
 
+def _say_to_a_stand_in(router, nlp, answer, *args: str, wait: float = 30.0):
+    """`snhi say ARGS` to a stand-in nlp node that answers each instruction with `answer`; the ended say."""
+    nlp.subscribe(keys.INSTRUCTION, answer)
+    say = router.spawn("say", *args)
+    assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], wait), output(say)
+    return say
+
+
 @pytest.mark.parametrize("status_first", [False, True], ids=["task-first", "status-first"])
 def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
     """A stand-in for nlp + onboard answers the instruction; `snhi say` follows the task to its end,
@@ -60,9 +68,7 @@ def test_say_prints_the_replies_and_ends_with_the_task(router, status_first):
                 time.sleep(0.3)
                 task_pub.put(task)
 
-        nlp.subscribe(keys.INSTRUCTION, answer)
-        say = router.spawn("say", "go to the cafe", "--timeout", "20")
-        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+        say = _say_to_a_stand_in(router, nlp, answer, "go to the cafe", "--timeout", "20")
     text = output(say)
     assert say.returncode == 0, text
     assert "task t7 r1: goal cafe at (3.00, 4.00)" in text
@@ -82,9 +88,7 @@ def test_say_ends_when_someone_else_cancels_its_task(router):
             task_pub.put(messages.Task(task_id="t8", revision=2, goal_place="cafe", goal_xy=[3.0, 4.0], active=False,
                                        instruction="hold on", instruction_id="other"))
 
-        nlp.subscribe(keys.INSTRUCTION, answer)
-        say = router.spawn("say", "go to the cafe", "--timeout", "20")
-        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+        say = _say_to_a_stand_in(router, nlp, answer, "go to the cafe", "--timeout", "20")
     assert say.returncode == 3, output(say)
     assert "task t8 r2: cancelled; constraints: none (said: 'hold on')" in output(say)
     assert "cancelled by another instruction: 'hold on'" in output(say)
@@ -116,9 +120,7 @@ def test_say_follows_its_task_through_someone_elses_instruction(router, then):
                 status_pub.put(messages.Status(node="onboard", state=messages.State.PLANNING, task_id="t7",
                                                instruction_id="other"))
 
-        nlp.subscribe(keys.INSTRUCTION, answer)
-        say = router.spawn("say", "go to the cafe", "--timeout", "20")
-        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+        say = _say_to_a_stand_in(router, nlp, answer, "go to the cafe", "--timeout", "20")
     if then == "a follow-up":
         assert say.returncode == 0 and "onboard: arrived (within 0.3 m of the goal)" in output(say), output(say)
     else:
@@ -140,9 +142,7 @@ def test_say_is_not_ended_by_the_old_revisions_arrival(router):
             task_pub.put(messages.Task(task_id="t5", revision=2, goal_place="cafe", goal_xy=[3.0, 4.0],
                                        instruction=ins.text, instruction_id=ins.id))
 
-        nlp.subscribe(keys.INSTRUCTION, answer)
-        say = router.spawn("say", "also keep away from people", "--timeout", "4")
-        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 30.0), output(say)
+        say = _say_to_a_stand_in(router, nlp, answer, "also keep away from people", "--timeout", "4")
     assert say.returncode == 1 and "no final reply within 4 s" in output(say), output(say)
 
 
@@ -156,9 +156,7 @@ def test_say_gives_up_when_no_navigator_drives_its_task(router):
             task_pub.put(messages.Task(task_id="t9", revision=1, goal_place="cafe", goal_xy=[3.0, 4.0],
                                        instruction=ins.text, instruction_id=ins.id))
 
-        nlp.subscribe(keys.INSTRUCTION, answer)
-        say = router.spawn("say", "go to the cafe", "--timeout", "120")
-        assert wait_until(lambda: (nlp.spin_once(0.05), say.poll() is not None)[1], 60.0), output(say)
+        say = _say_to_a_stand_in(router, nlp, answer, "go to the cafe", "--timeout", "120", wait=60.0)
     assert say.returncode == 1, output(say)
     assert "no navigator (onboard) of robot 'tb1' has been alive for 10 s: nothing drives the task" in output(say)
 
