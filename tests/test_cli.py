@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from shared import keys, mcaplog, messages
+from shared.runtime.config import MAX_MESSAGE_BYTES
 from tests.conftest import ROOT, free_port, output, snhi_cmd, spawn_logged, stop, wait_until
 
 ZENOH = shutil.which("zenoh") or str(Path(sys.executable).parent / "zenoh")
@@ -321,6 +322,7 @@ def test_every_zenoh_config_has_multicast_off_and_explicit_endpoints(path):
     endpoints = json.loads(conf.get_json("listen/endpoints")) + json.loads(conf.get_json("connect/endpoints"))
     assert endpoints and all(e.startswith("tcp/") for e in endpoints)
     assert all(":0" not in e or e.endswith(":0") for e in endpoints)
+    assert json.loads(conf.get_json("transport/link/rx/max_message_size")) == MAX_MESSAGE_BYTES
     if path.parent.name == "zenoh":  # the local (default) configs: loopback only
         assert all(e.startswith("tcp/127.0.0.1:") for e in endpoints)
 

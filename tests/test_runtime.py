@@ -116,6 +116,23 @@ def test_a_queue_holds_a_bounded_number_of_bytes(router, monkeypatch):
         assert [item[1][0] for item in got] == [0, 1, 2] and rx.counters.get("junk.dropped") == 7
 
 
+def test_a_sample_over_the_message_size_is_dropped_and_the_link_stays_up(router):
+    """zenoh's default would take up to 1 GiB; the configs cap a sample at MAX_MESSAGE_BYTES."""
+    from shared.runtime.config import MAX_MESSAGE_BYTES
+
+    with router.node("receiver") as rx, router.node("sender") as tx:
+        got = []
+        rx.subscribe("snhi/tb1/junk", got.append, name="junk")
+        pub = tx.publisher("snhi/tb1/junk")
+        assert pub.wait_for_subscribers(10.0)
+        for payload in (b"a", b"b" * (MAX_MESSAGE_BYTES + 1), b"c"):
+            pub.put(payload)
+        assert wait_until(lambda: (rx.spin_once(0.05), len(got) == 2)[1])
+        time.sleep(0.5)  # the big one, had it passed, would be in by now
+        rx.spin_once(0.0)
+        assert [item[1] for item in got] == [b"a", b"c"]
+
+
 def test_a_timer_late_by_a_period_does_not_fire_twice_at_once(router):
     with router.node("timed") as node:
         calls = []

@@ -14,6 +14,9 @@ import zenoh
 
 ROUTER_PORT = 7447
 ROUTER_ENDPOINT = f"tcp/127.0.0.1:{ROUTER_PORT}"
+# a larger sample is dropped on arrival and the link stays up: a camera frame is a few MB, and zenoh's
+# own default (1 GiB) lets one bad sender fill a node's memory. The deploy/zenoh files say the same.
+MAX_MESSAGE_BYTES = 16 << 20
 
 
 def _set(conf: zenoh.Config, path: str, value) -> None:
@@ -44,6 +47,7 @@ def make_config(
         _set(conf, "scouting/multicast/enabled", False)
         _set(conf, "connect/endpoints", [ROUTER_ENDPOINT])
         _set(conf, "listen/endpoints", ["tcp/127.0.0.1:0"])
+        _set(conf, "transport/link/rx/max_message_size", MAX_MESSAGE_BYTES)
     if mode is not None:
         _set(conf, "mode", mode)
     if connect is not None:
