@@ -78,6 +78,27 @@ def test_obstacle_layer_marks_laser_returns():
     assert np.argwhere(grid.data == LETHAL).tolist() == [[9, 15]]  # x 0.8, y 0.4997
 
 
+def test_readings_of_zero_or_under_range_min_are_no_obstacle():
+    """Many lasers send 0 for no return: it was a lethal cell at the robot's own centre (a review)."""
+    cm = small(("obstacles",), obstacle_max_range=5.0)
+    ranges = np.full(512, 6.0, np.float32)
+    ranges[[10, 100, 300]] = 0.0
+    ranges[[50, 400]] = 0.08  # the robot's own body, under range_min
+    ranges[255] = 0.3
+    cm.layer("obstacles").set_scan((0.5, 0.5, 0.0), ranges, -math.pi / 2, math.pi / 511, 6.0, range_min=0.12)
+    grid = cm.update((0.5, 0.5, 0.0))
+    assert np.argwhere(grid.data == LETHAL).tolist() == [[9, 15]]
+
+
+@pytest.mark.parametrize("radius", [0.01, 0.02, 0.03])
+def test_a_zone_smaller_than_a_cell_still_marks_the_cell_it_is_in(radius):
+    """A disc holding no cell centre painted nothing: its zone was gone from the local costmap."""
+    cm = small(("constraints",))
+    cm.layer("constraints").set([Disc(0.5, 0.5, radius, stamp=0.0)], now=0.0)  # centre on a cell corner
+    grid = cm.update((0.5, 0.5, 0.0))
+    assert (grid.data == LETHAL).sum() >= 1 and grid.zone.any()
+
+
 def test_inflation_matches_nav2_formula():
     cfg = dict(inscribed_radius=0.18, inflation_radius=0.6, cost_scaling_factor=3.0)
     cm = small(("constraints", "inflation"), **cfg)

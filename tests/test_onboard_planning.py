@@ -9,7 +9,7 @@ import pytest
 from services.onboard.planning import (GlobalPlanner, GlobalPlannerConfig, astar, free_cells, local_plan,
                                        path_cost, step_costs)
 from services.onboard.costmap import Grid
-from shared.world import load_world
+from shared.world import OccupancyMap, load_world
 
 
 @pytest.fixture(scope="module", params=["campus", "lab"])
@@ -75,6 +75,78 @@ def test_constraint_discs_push_the_plan_around():
     r = planner.plan(start, goal, [disc])
     assert r.path is not None
     assert np.hypot(r.path[:, 0] - disc[0], r.path[:, 1] - disc[1]).min() >= disc[2] + 0.2
+
+
+def test_a_goal_inside_a_zone_is_not_moved_out_of_it():
+    """Moved 1 m out of a chair's zone, the goal was kept after the chair had gone: the robot
+    stopped 1 m short and said it was within 0.3 m (a review)."""
+    w = load_world("campus")
+    planner = GlobalPlanner(w.static_occupancy)
+    r = planner.plan((24.0, 13.8), (27.5, 13.8), [(27.6, 13.8, 0.6)])
+    assert r.path is None and r.reason == "the goal is inside a constraint zone" and r.goal == (27.5, 13.8)
+
+
+def _two_rooms() -> OccupancyMap:
+    occ = np.ones((100, 200), bool)  # 5 x 10 m at 0.05 m
+    occ[10:90, 10:95] = False  # room A
+    occ[10:90, 105:190] = False  # room B, behind a 0.5 m wall with no door
+    return OccupancyMap(occ, np.zeros_like(occ), 0.05, (0.0, 0.0, 0.0))
+
+
+def test_a_goal_no_path_reaches_is_refused_at_once_and_zones_that_close_the_way_are_a_retry():
+    """RRT cannot prove there is no path: it searched its whole second, again every 2 s while a chair
+    closed a corridor, and a goal in a closed room stayed 'blocked' for ever (a review)."""
+    planner = GlobalPlanner(_two_rooms())
+    walled = planner.plan((2.5, 2.5), (7.5, 2.5))
+    assert walled.path is None and walled.goal is None and "no path on the map" in walled.reason
+    assert walled.seconds < 0.5 * planner.config.time_limit  # not RRT's time-out: it never ran
+    wall_of_chairs = [(2.75, y, 0.6) for y in (0.8, 2.0, 3.2, 4.4)]  # across room A
+    across = planner.plan((1.0, 2.5), (4.4, 2.5), wall_of_chairs)
+    assert across.path is None and across.goal == (4.4, 2.5) and "close every way" in across.reason
+
+
+def test_a_task_to_a_closed_room_fails_with_a_final_word():
+    from services.onboard import core
+    from shared import messages as m
+
+    st = core.make_state(_two_rooms(), core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, task=m.Task(task_id="t", revision=1, goal_place="",
+                                                            goal_xy=[7.5, 2.5], active=True, stamp=0.0)))
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=2.5, y=2.5, yaw=0.0, stamp=0.0)))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    assert st.mode == m.State.FAILED and out.status.reason == "no path on the map leads from the robot to the goal"
+
+
+def test_the_local_plan_has_room_to_go_round_the_zone_ahead():
+    """A* searched 1 m beyond robot and goal: no way round a person 0.8 m zone straight ahead fit in."""
+    from services.onboard import core
+    from shared import messages as m
+
+    occ = np.zeros((200, 200), bool)  # open floor, 10 x 10 m
+    st = core.make_state(OccupancyMap(occ, np.zeros_like(occ), 0.05, (-5.0, -5.0, 0.0)),
+                         core.NavConfig(controller="pursuit"))
+    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=m.Task(task_id="t", revision=1, goal_place="", goal_xy=[4.0, 0.0],
+                                                            constraints=[person], active=True, stamp=0.0)))
+    seen = m.GroundedObject(constraint_id=0, label="person", x=1.25, y=0.0, radius=0.8, confidence=0.9, track_id=1)
+    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t", frame_stamp=0.0,
+                                                                              objects=[seen])))
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=0.0, y=0.0, yaw=0.0, stamp=0.0)))
+    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
+    local = out.local_path.poses
+    assert local[-1][0] > 2.0 and np.hypot(local[:, 0] - 1.25, local[:, 1]).min() >= 0.8
+
+
+@pytest.mark.parametrize("seed", [0, -1])
+def test_a_seed_ompl_would_not_take_still_gives_the_same_plan(seed):
+    """OMPL ignores 0 once its generator exists (the plan then depended on what planned before in
+    the process) and rejects a negative seed (every plan raised)."""
+    w = load_world("lab")
+    start, goal = w.robot_start[:2], w.semantic["kitchen"].xy
+    first = GlobalPlanner(w.static_occupancy, GlobalPlannerConfig(seed=seed)).plan(start, goal).path
+    GlobalPlanner(w.static_occupancy, GlobalPlannerConfig(seed=7)).plan(start, goal)
+    again = GlobalPlanner(w.static_occupancy, GlobalPlannerConfig(seed=seed)).plan(start, goal).path
+    assert first is not None and np.array_equal(first, again)
 
 
 # -- A* ----------------------------------------------------------------------------------------

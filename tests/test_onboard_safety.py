@@ -159,6 +159,19 @@ def test_escaping_a_zone_never_squeezes_through_a_gap_narrower_than_the_robot():
     assert reached
 
 
+@pytest.mark.parametrize("robot_y", [4.22, 4.14, 5.0])
+def test_a_robot_near_a_wall_in_no_zone_plans_through_none(robot_y):
+    """A start in a wall's band made every zone joined to that band passable (a review: 0.75 m from
+    a person whose zone is 0.8 m)."""
+    occ = np.ones((200, 400), bool)
+    occ[80:120, :] = False  # a 2 m corridor between walls at y = 4 and y = 6
+    omap = OccupancyMap(occ, np.zeros_like(occ), 0.05, (0.0, 0.0, 0.0))
+    cm = LayeredCostmap(CostmapConfig(), omap)
+    cm.layer("constraints").set([Disc(6.3, 5.0, 0.8, stamp=0.0, label="person")], now=0.0)
+    xy, _ = planning.local_plan(cm.update((5.0, robot_y, 0.0)), (5.0, robot_y), (7.8, 5.0))
+    assert np.hypot(xy[:, 0] - 6.3, xy[:, 1] - 5.0).min() >= 0.8
+
+
 def _constrained(campus):
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
     st = core.make_state(campus.static_occupancy)

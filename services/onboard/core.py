@@ -606,7 +606,8 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     obstacles = s.costmap.layer("obstacles")
     scan = s.last_scan
     if obstacles is not None and scan is not None:  # its returns where they were seen from, not the tick's pose
-        obstacles.set_scan(s.scan_pose or pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_max)
+        obstacles.set_scan(s.scan_pose or pose, scan.ranges, scan.angle_min, scan.angle_increment, scan.range_max,
+                           scan.range_min)
     grid = s.costmap.update(pose)
     out.costmap = grid
     out.timing["costmap"] = time.perf_counter() - t0
@@ -634,8 +635,12 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     # Local plan: A* from the robot's cell to the intermediate goal's cell.
     t1 = time.perf_counter()
     target = _local_goal(s, grid, pose)
+    # the search window must hold a way round the widest zone: 1 m beyond start and goal is not
+    # enough for the default 0.8 m radius
+    widest = max((a for _, _, a in layer.active()), default=0.0) if layer is not None else 0.0
     local, reached = planning.local_plan(grid, pose[:2], target, weight=cfg.astar_weight,
                                          downsample=cfg.astar_downsample,
+                                         pad=max(1.0, widest + cfg.costmap.inscribed_radius + 0.3),
                                          inscribed_radius=cfg.costmap.inscribed_radius)
     out.local_path = m.Path(poses=local.astype(np.float32), kind="local", stamp=now)
     out.timing["astar"] = time.perf_counter() - t1

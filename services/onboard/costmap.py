@@ -213,7 +213,9 @@ class ConstraintLayer(Layer):
             if sub[0] >= sub[1] or sub[2] >= sub[3]:
                 continue
             xs, ys = master.cell_centres(sub)
-            inside = (xs - x) ** 2 + (ys - y) ** 2 <= a * a
+            # at least the cell the centre is in: a disc smaller than a cell may hold no cell centre
+            reach = max(a, master.resolution / math.sqrt(2.0))
+            inside = (xs - x) ** 2 + (ys - y) ** 2 <= reach * reach
             view = master.data[sub[0]:sub[1], sub[2]:sub[3]]
             master.zone[sub[0]:sub[1], sub[2]:sub[3]] |= inside & (view != LETHAL)
             view[inside] = LETHAL
@@ -229,9 +231,11 @@ class ObstacleLayer(Layer):
         self.max_range = max_range
         self.points = np.zeros((0, 2))
 
-    def set_scan(self, pose, ranges: np.ndarray, angle_min: float, angle_increment: float, range_max: float):
+    def set_scan(self, pose, ranges: np.ndarray, angle_min: float, angle_increment: float, range_max: float,
+                 range_min: float = 0.0):
         r = np.asarray(ranges, np.float64)
-        ok = np.isfinite(r) & (r < min(self.max_range, range_max - 1e-3))
+        # 0 or under range_min is no reading (many drivers send 0 for no return): not an obstacle at the robot
+        ok = np.isfinite(r) & (r > 0) & (r >= range_min) & (r < min(self.max_range, range_max - 1e-3))
         a = pose[2] + angle_min + angle_increment * np.nonzero(ok)[0]
         self.points = np.stack([pose[0] + r[ok] * np.cos(a), pose[1] + r[ok] * np.sin(a)], axis=-1)
 

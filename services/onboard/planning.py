@@ -78,6 +78,11 @@ def nearest_free(free: np.ndarray, occupancy: OccupancyMap, xy, limit: float) ->
     return (float(centres[i, 0]), float(centres[i, 1])) if d[i] <= limit else None
 
 
+def _parts(free: np.ndarray) -> np.ndarray:
+    """The free space's 8-connected parts: cells a continuous path can join share a label (0: blocked)."""
+    return cv2.connectedComponents(free.astype(np.uint8), connectivity=8)[1]
+
+
 def densify(points: np.ndarray, spacing: float) -> np.ndarray:
     """Resample a polyline at (about) `spacing`, keeping its vertices' shape."""
     pts = np.asarray(points, np.float64)
@@ -99,6 +104,7 @@ class GlobalPlanner:
             raise ValueError(f"planner {config.planner!r}: use rrtconnect or rrtstar")
         self.map, self.config = occupancy, config
         self.static_free = free_cells(occupancy, config.clearance)
+        self.static_parts = _parts(self.static_free)
         self.plans = 0
 
     def plan(self, start, goal, discs: list[tuple[float, float, float]] = ()) -> PlanResult:
@@ -109,17 +115,34 @@ class GlobalPlanner:
         t0 = time.perf_counter()
         cfg, m = self.config, self.map
         free = free_cells(m, cfg.clearance, discs) if discs else self.static_free
-        goal_ok = nearest_free(free, m, goal, cfg.goal_snap_limit)
+        # Out of walls only: a goal moved out of a zone would be kept after the object has gone.
+        goal_ok = nearest_free(self.static_free, m, goal, cfg.goal_snap_limit)
         if goal_ok is None:
             return PlanResult(None, f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is inside an obstacle and no free "
                                     f"cell lies within {cfg.goal_snap_limit} m")
+        goal_rc = tuple(m.world_to_cell(goal_ok))
+        if discs and not free[goal_rc]:  # the caller may plan without the discs and let the local plan cope
+            return PlanResult(None, "the goal is inside a constraint zone", goal_ok)
         # The robot may stand closer to a wall than the clearance: start from the nearest free cell.
         start_ok = nearest_free(free, m, start, cfg.goal_snap_limit)
         if start_ok is None:
             # the goal is fine: a caller may try again once the robot (or its localisation) has moved
             return PlanResult(None, f"start ({start[0]:.2f}, {start[1]:.2f}) has no free cell nearby", goal=goal_ok)
+        # RRT cannot prove that no path exists, and would search for its whole time limit: ask the grid.
+        start_rc = tuple(m.world_to_cell(start_ok))
+        if self.static_parts[start_rc] != self.static_parts[goal_rc]:
+            return PlanResult(None, "no path on the map leads from the robot to the goal", None, start_ok,
+                              time.perf_counter() - t0)  # the map does not change: a final answer
+        if discs:
+            parts = _parts(free)
+            if parts[start_rc] != parts[goal_rc]:  # the zones may move on: the caller may try again
+                return PlanResult(None, "constraint zones close every way to the goal", goal_ok, start_ok,
+                                  time.perf_counter() - t0)
 
-        ou.RNG.setSeed(cfg.seed + self.plans)  # deterministic given the inputs and the plan count
+        # OMPL takes seeds 1 .. 2^32 - 1 (it ignores 0 once its generator exists): deterministic given
+        # the inputs and the plan count
+        seed = cfg.seed + self.plans
+        ou.RNG.setSeed(seed if 1 <= seed < 2 ** 32 else 1 + seed % (2 ** 32 - 1))
         self.plans += 1
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
@@ -182,26 +205,22 @@ def step_costs(cost: np.ndarray, weight: float) -> np.ndarray:
 
 
 def astar(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int], weight: float = 3.0,
-          escape: bool = True, hard: np.ndarray | None = None) -> tuple[np.ndarray | None, bool]:
+          escape: bool | np.ndarray = True) -> tuple[np.ndarray | None, bool]:
     """8-connected A* over a costmap. Moving into a cell costs its length (1 or √2 cells) times
     1 + weight·cost/252, so inflation is a soft cost; cells at 253 or more are impassable.
 
     Returns (path as (N, 2) [row, col] from start to goal, reached). If the goal cannot be reached
     the path ends at the expanded cell closest to it (reached=False), so the robot still moves the
-    right way. With `escape`, a start inside the inscribed/lethal zone may leave it: those cells
-    cost 50× instead of infinity for as long as the search has not yet left them. `hard` marks the
-    cells it may never cross even then (default: every lethal cell; pass walls and laser returns so
-    that the robot can also leave a lethal constraint zone).
+    right way. With `escape`, a start inside the inscribed/lethal zone may leave it: the cells of
+    `escape` (a mask), or by default the blocked cells joined to the start without crossing a lethal
+    one, cost 50× instead of infinity.
     """
     h, w = cost.shape
     mult = step_costs(cost, weight).ravel()
-    if escape and not np.isfinite(mult[start[0] * w + start[1]]):
-        # Let the robot leave a zone it is already in (a person walked up to it): only the
-        # connected blocked blob around the start becomes passable, at a high price.
-        blocked = (cost >= INSCRIBED).astype(np.uint8)
-        _, labels = cv2.connectedComponents(blocked, connectivity=8)
-        never = cost >= LETHAL if hard is None else hard
-        blob = ((labels == labels[start]) & ~never).ravel()  # never through a wall
+    if escape is not False and not np.isfinite(mult[start[0] * w + start[1]]):
+        if escape is True:
+            escape = _joined(((cost >= INSCRIBED) & (cost < LETHAL)), start)
+        blob = escape.ravel().copy()
         blob[start[0] * w + start[1]] = True
         mult = mult.copy()
         mult[blob] = 50.0
@@ -294,6 +313,33 @@ def pool_max(cost: np.ndarray, factor: int) -> np.ndarray:
     return cost[:h, :w].reshape(h // factor, factor, w // factor, factor).max(axis=(1, 3))
 
 
+def _joined(cells: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """The 8-connected part of a mask that holds `start` (empty when start is not in it)."""
+    labels = cv2.connectedComponents(cells.astype(np.uint8), connectivity=8)[1]
+    return (labels == labels[start]) & cells
+
+
+def _escape_cells(grid, cost, start, window, downsample: int, inscribed_radius: float) -> np.ndarray:
+    """The (pooled) cells a robot standing on a blocked cell may cross to get out: the zone it stands
+    in with the band round it, and the few cells round where it stands. Never a wall or a laser
+    return, nor, away from the robot, a cell closer to one than its radius (it would not fit); nor
+    another zone joined to its own only through a wall's band."""
+    r0, r1, c0, c1 = window
+    blocked = cost >= INSCRIBED
+    walls = pool_max((grid.data[r0:r1, c0:c1] >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)
+    k = int(math.ceil(inscribed_radius / (grid.resolution * downsample)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    too_close = cv2.dilate(walls, disc).astype(bool)
+    here = np.zeros_like(blocked)
+    here[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = True
+    here &= blocked & ~walls.astype(bool)  # where the robot stands it may be that close already
+    zone = pool_max(grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)
+    zone = cv2.dilate(zone, disc).astype(bool) & blocked  # the zones and their bands
+    if not zone[start]:
+        return here  # walls or a laser return alone: just step away from them
+    return _joined((zone & ~too_close) | here, start)
+
+
 def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int = 2,
                pad: float = 1.0, inscribed_radius: float = 0.18) -> tuple[np.ndarray, bool]:
     """A* on the part of the costmap that spans start and goal (padded), max-pooled by `downsample`:
@@ -310,7 +356,6 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
     r0 = max(0, int((ys[0] - oy) / res) // downsample * downsample)
     c1, r1 = min(w, int((xs[1] - ox) / res) + 1), min(h, int((ys[1] - oy) / res) + 1)
     cost = pool_max(grid.data[r0:r1, c0:c1], downsample)
-    data = grid.data[r0:r1, c0:c1]
     cres = res * downsample
     ch, cw = cost.shape
 
@@ -319,19 +364,15 @@ def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int 
                 int(np.clip((xy[0] - ox) / res - c0, 0, cw * downsample - 1)) // downsample)
 
     start, goal = cell(start_xy), cell(goal_xy)
-    hard = None  # what an escape from a blocked start may never cross; only then is it needed
+    escape = True
     if cost[start] >= INSCRIBED:
-        walls = pool_max((data >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)  # and laser returns
-        k = int(math.ceil(inscribed_radius / cres))
-        too_close = cv2.dilate(walls, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))).astype(bool)
-        too_close[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = False
-        hard = walls.astype(bool) | too_close  # where the robot stands it may be that close already
+        escape = _escape_cells(grid, cost, start, (r0, r1, c0, c1), downsample, inscribed_radius)
     if cost[goal] >= INSCRIBED:
         rows, cols = np.nonzero(cost < INSCRIBED)
         if len(rows):
             k = int(np.argmin((rows - goal[0]) ** 2 + (cols - goal[1]) ** 2))
             goal = (int(rows[k]), int(cols[k]))
-    cells, reached = astar(cost, start, goal, weight, hard=hard)
+    cells, reached = astar(cost, start, goal, weight, escape)
     xy = np.stack([ox + c0 * res + (cells[:, 1] + 0.5) * cres, oy + r0 * res + (cells[:, 0] + 0.5) * cres], axis=-1)
     xy[0] = start_xy[:2]
     return xy, reached
