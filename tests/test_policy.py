@@ -557,6 +557,41 @@ def test_sensed_orca_is_reproducible():
         assert runs[0][key] == runs[1][key] or (math.isnan(runs[0][key]) and math.isnan(runs[1][key]))
 
 
+def test_episodes_are_shared_out_by_slot_not_by_when_they_end():
+    """Each slot ran ceil(episodes / robots) and the last to end were cut: the long ones and the
+    timeouts (a review: 4 timeouts of 90 s dropped from the campus's default 100)."""
+    import collections
+
+    from services.policy_eval import eval as ev
+
+    rows, _ = ev.seed_rows(ev.StopController(), "circle_crossing5", episodes=13, seed=0, max_steps=60)
+    assert collections.Counter(r["slot"] for r in rows) == {i: 2 if i < 3 else 1 for i in range(10)}
+
+
+def test_path_and_nearest_person_count_the_episodes_last_step():
+    """The done step's move and state were lost to the reset: paths 7.68 m where 7.70 m is the least
+    possible, and a collision with a person never read as contact (a review)."""
+    from services.policy_eval import eval as ev
+
+    rows, _ = ev.seed_rows(ev.StopController(), "circle_crossing5", episodes=10, seed=0, max_steps=250)
+    done = [r["path"] for r in rows if r["success"]]
+    assert done and min(done) >= 8.0 - 0.3  # start and goal 8 m apart, arrival within 0.3 m
+    rows, _ = ev.seed_rows(ev.StopController(), "circle_crossing10", episodes=20, seed=0, max_steps=250,
+                           invisible=True)
+    hits = sorted(r["min_person"] for r in rows if r["hit_what"] == "person")
+    assert hits and hits[len(hits) // 2] < 0.0  # most overlap at the end (contact is judged within the step)
+
+
+def test_orca_gives_a_seed_its_own_figures_whatever_it_ran_before():
+    from services.policy_eval import eval as ev
+
+    ctrl = ev.OrcaController()
+    first, again = (ev.evaluate(ctrl, "circle_crossing10", episodes=10, seed=1, max_steps=250, invisible=True)
+                    for _ in range(2))
+    assert first["success"] > 0
+    assert all(first[k] == again[k] for k in ("success", "collision", "time_to_goal", "min_person_dist"))
+
+
 def test_seeds_pool_their_episodes():
     """Several seeds: each runs its own episodes, and the pooled rates are their episode-weighted mean."""
     from services.policy_eval import eval as ev

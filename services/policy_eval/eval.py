@@ -41,8 +41,11 @@ Wilson intervals (and, in brackets, the collisions with a person who came from o
 view: behind the robot for a 180 deg laser), mean time to goal and path length (over successes),
 the minimum distance between the robot's and a person's edge (mean over episodes of the
 per-episode minimum), and the fraction of time closer than 0.2 m (edge to edge, i.e. 0.2 m + radii
-centre to centre) to a person. Episodes are counted per robot: each robot slot runs exactly
-ceil(episodes / robots) episodes, so short episodes are not over-represented.
+centre to centre) to a person; both count each episode's last state, where a collision is. Episodes
+are counted per robot: the slots share them out by slot (episodes // robots each, one more for the
+first episodes % robots), not by when they end, so short episodes are not over-represented. One
+seed gives the same first episode in every slot to every controller; later episodes depend on when
+earlier ones ended, so two controllers' figures are not paired episode by episode.
 """
 
 from __future__ import annotations
@@ -315,8 +318,7 @@ class OrcaController:
     name = "orca"
 
     def __init__(self, time_horizon: float = 3.0, margin: float = 0.05, jitter: float = 0.05, seed: int = 0):
-        self.time_horizon, self.margin, self.jitter = time_horizon, margin, jitter
-        self.rng = np.random.default_rng(seed)  # perturbs preferred velocities: breaks symmetric deadlocks
+        self.time_horizon, self.margin, self.jitter, self.seed = time_horizon, margin, jitter, seed
 
     def _new_sim(self, env, scene):
         import pyrvo
@@ -345,6 +347,8 @@ class OrcaController:
         sim.set_agent_radius(agent, float(radius) + 0.02)
 
     def reset(self, env, obs):
+        # perturbs preferred velocities (breaks symmetric deadlocks); reseeded, so a run is its seed's
+        self.rng = np.random.default_rng(self.seed)
         self.sims = []
         for scene in env.scenes:
             sim = self._new_sim(env, scene)
@@ -408,6 +412,7 @@ class SensedOrcaController(OrcaController):
     def reset(self, env, obs):
         # Every narrow cluster is a body to ORCA: the shield's flat-cluster filter (min_bulge) also drops
         # slivers of people and robots, and cost ORCA collisions (4.2% against 2.7% in the campus)
+        self.rng = np.random.default_rng(self.seed)
         self.tracker = env.shield(all_round=self.all_round, min_bulge=0.0)
         # One ORCA problem per robot, what it alone sees. Each keeps a pool of agents for the tracks,
         # unused ones parked far away: pyrvo's clear_agents leaves its agent tree pointing at freed
@@ -487,7 +492,8 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
     obs = env.reset(seed=seed)
     controller.reset(env, obs)
     N = env.num_envs
-    quota = math.ceil(episodes / N)
+    # each slot's number of episodes, chosen by slot index (not by when episodes end): `episodes` in all
+    quota = episodes // N + (np.arange(N) < episodes % N)
     count = np.zeros(N, np.int64)
     path = np.zeros(N)
     min_person = np.full(N, np.inf)
@@ -498,7 +504,7 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
     hit_what = [""] * N  # what the episode's collision was with: person, object, wall, robot
     hit_still = np.zeros(N, bool)  # the robot stood (under STILL m/s, before and during the step) when hit
     hit_blind = np.zeros(N, bool)  # the person hit does not react to robots (the campus's children, --invisible)
-    step_cap = quota * cfg.max_steps + 10
+    step_cap = int(quota.max()) * cfg.max_steps + 10
     for _ in range(step_cap):
         if (count >= quota).all():
             break
@@ -525,10 +531,12 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
         fresh = done | env.restarted  # episodes that start this step: with a done, or at a new round
         path += np.where(fresh, 0.0, np.linalg.norm(xy - prev_xy, axis=1))
         for i in np.nonzero(done)[0]:
-            if count[i] < quota:
+            if count[i] < quota[i]:
                 inf = infos[i]
+                path[i] += float(np.hypot(*(inf["terminal_pose"][:2] - prev_xy[i])))  # the episode's last step
+                min_person[i] = min(min_person[i], inf["terminal_person_gap"])  # and its last state
                 steps = inf["episode"]["l"]
-                rows.append({"success": inf["is_success"], "collision": inf["collided"],
+                rows.append({"slot": int(i), "success": inf["is_success"], "collision": inf["collided"],
                              "timeout": inf["TimeLimit.truncated"], "time": steps * cfg.dt, "path": path[i],
                              "min_person": float(min_person[i]) if has_people else float("nan"),
                              "close_frac": float(close_steps[i] / steps) if has_people else float("nan"),
@@ -541,7 +549,7 @@ def _episodes(controller, cfg: VecEnvConfig, has_people: bool, episodes: int, se
             hit_still[i] = hit_blind[i] = False
         controller.observe(env, obs, fresh)
         prev_xy = xy
-    return rows[:episodes]
+    return rows
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -372,12 +372,14 @@ class VecEnv:
         infos = [{} for _ in range(self.num_envs)]
         done = np.nonzero(terminated | truncated)[0]
         if len(done):
+            term_pose, term_gap = self.poses, self.person_gaps()  # before any reset: the episode's last state
             for i in done:
                 infos[i] = {
                     "terminal_observation": {k: v[i].copy() for k, v in obs.items()},
                     "episode": {"r": float(self.returns[i]), "l": int(self.steps[i])},
                     "is_success": bool(arrived[i]), "collided": bool(collided[i]),
                     "TimeLimit.truncated": bool(truncated[i]),
+                    "terminal_pose": term_pose[i].copy(), "terminal_person_gap": float(term_gap[i]),
                 }
             if self._rounds:
                 self._park(done)
