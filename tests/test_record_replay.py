@@ -240,3 +240,16 @@ def test_two_recorders_never_share_a_file(tmp_path):
     assert (first.name, second.name) == ("20261224-120000.mcap", "20261224-120000-2.mcap")
     with pytest.raises(ValueError, match="exists"):  # an --out given twice: the first recording stays
         claim(first, renumber=False)
+
+
+def test_ctrl_c_while_a_long_log_is_read_ends_the_replay_in_one_line(monkeypatch, capsys):
+    """The log is read before the replay's session and its Ctrl-C handler are up: that Ctrl-C was a traceback."""
+    from services import cli
+    from services.replay import node as replay_node
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(replay_node, "summarize", interrupted)
+    assert cli.main(["replay", "long.mcap"]) == 130
+    assert capsys.readouterr().err == "snhi replay: interrupted\n"

@@ -69,6 +69,9 @@ def run_command(name: str, argv: list[str] | None = None) -> int:
     except zenoh.ZError as e:  # a session that does not open: nothing listens there, or the address is in use
         print(f"snhi {name}: {_without_source_location(str(e))}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handler is up (reading a long log, say)
+        print(f"snhi {name}: interrupted", file=sys.stderr)
+        return 130
 
 
 def _without_source_location(message: str) -> str:

@@ -56,11 +56,11 @@ def restamp(payload: bytes, log_time: float, now: float, rate: float = 1.0) -> b
     return messages.encode(dataclasses.replace(msg, **moved))
 
 
-def mixed_keys(path: str, live: set[tuple[str, str]], patterns=None, to_robot: str | None = None) -> list[str]:
-    """The keys the replay would publish that a live node publishes as well, each with that node:
-    replayed, they would mix with its own (a live robot could move on a recorded command)."""
+def mixed_keys(channels, live: set[tuple[str, str]], patterns=None, to_robot: str | None = None) -> list[str]:
+    """The keys of the log's channels the replay would publish that a live node publishes as well, each
+    with that node: replayed, they would mix with its own (a live robot could move on a recorded command)."""
     mixed = []
-    for key in summarize(path)["channels"]:
+    for key in channels:
         topic = keys.topic_for_key(key)
         if topic is None or not key_matches(key, patterns):
             continue
@@ -110,10 +110,11 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
 
 
 def run(args: argparse.Namespace) -> int:
-    summarize(args.file)  # a missing file, or one that is no MCAP, is said in one line before a session opens
+    # read once, before a session opens: a missing file, or one that is no MCAP, is said in one line
+    channels = summarize(args.file)["channels"]
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
-        mixed = mixed_keys(args.file, node.live_nodes("*", wait=1.0), args.keys, args.to_robot)
+        mixed = mixed_keys(channels, node.live_nodes("*", wait=1.0), args.keys, args.to_robot)
         if mixed:
             print("snhi replay: nothing replayed: live nodes publish keys of this log, and the replay would mix "
                   "with them:\n  " + "\n  ".join(mixed) + "\nstop them (`just down`), or leave their keys out "
