@@ -117,26 +117,6 @@ def test_a_task_to_a_closed_room_fails_with_a_final_word():
     assert st.mode == m.State.FAILED and out.status.reason == "no path on the map leads from the robot to the goal"
 
 
-def test_the_local_plan_has_room_to_go_round_the_zone_ahead():
-    """A* searched 1 m beyond robot and goal: no way round a person 0.8 m zone straight ahead fit in."""
-    from services.onboard import core
-    from shared import messages as m
-
-    occ = np.zeros((200, 200), bool)  # open floor, 10 x 10 m
-    st = core.make_state(OccupancyMap(occ, np.zeros_like(occ), 0.05, (-5.0, -5.0, 0.0)),
-                         core.NavConfig(controller="pursuit"))
-    person = m.Constraint(id=0, phrase="keep away from people", object="people", label="person", radius=0.8)
-    st, _ = core.step(st, core.Inputs(now=0.0, task=m.Task(task_id="t", revision=1, goal_place="", goal_xy=[4.0, 0.0],
-                                                            constraints=[person], active=True, stamp=0.0)))
-    seen = m.GroundedObject(constraint_id=0, label="person", x=1.25, y=0.0, radius=0.8, confidence=0.9, track_id=1)
-    st, _ = core.step(st, core.Inputs(now=0.0, constraints=m.GroundedObjects(task_id="t", frame_stamp=0.0,
-                                                                              objects=[seen])))
-    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=0.0, y=0.0, yaw=0.0, stamp=0.0)))
-    st, out = core.step(st, core.Inputs(now=0.0, tick=True))
-    local = out.local_path.poses
-    assert local[-1][0] > 2.0 and np.hypot(local[:, 0] - 1.25, local[:, 1]).min() >= 0.8
-
-
 @pytest.mark.parametrize("seed", [0, -1])
 def test_a_seed_ompl_would_not_take_still_gives_the_same_plan(seed):
     """OMPL ignores 0 once its generator exists (the plan then depended on what planned before in

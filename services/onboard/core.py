@@ -635,12 +635,11 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     # Local plan: A* from the robot's cell to the intermediate goal's cell.
     t1 = time.perf_counter()
     target = _local_goal(s, grid, pose)
-    # the search window must hold a way round the widest zone: 1 m beyond start and goal is not
-    # enough for the default 0.8 m radius
-    widest = max((a for _, _, a in layer.active()), default=0.0) if layer is not None else 0.0
+    # 1 m beyond robot and goal: not enough room to go round a 0.8 m zone straight ahead at once, but the
+    # window moves with the robot, which gets round. A wider one (always, or where this finds no way)
+    # sent the policy on detours among the playground's children (eval-nav: 10 collisions in 130 runs, not 6).
     local, reached = planning.local_plan(grid, pose[:2], target, weight=cfg.astar_weight,
                                          downsample=cfg.astar_downsample,
-                                         pad=max(1.0, widest + cfg.costmap.inscribed_radius + 0.3),
                                          inscribed_radius=cfg.costmap.inscribed_radius)
     out.local_path = m.Path(poses=local.astype(np.float32), kind="local", stamp=now)
     out.timing["astar"] = time.perf_counter() - t1
