@@ -365,6 +365,11 @@ def test_a_stop_word_that_describes_the_people_is_no_stop(parser):
                          [("go to the cafe, just kidding", "taken back: 'just kidding'"),
                           ("go to the cafe, just kidding, and keep away from the school", "taken back: 'just kidding'"),
                           ("go to the cafe? no, don't", "taken back: \"no don't\""),
+                          # a fourth writer's take-backs went (thirty-seventh session)
+                          ("go to the cafe, oh wait, don't bother", "taken back: \"don't bother\""),
+                          ("take me to the cafe, nope, disregard", "taken back: 'nope disregard'"),
+                          ("go to the cafe. ugh, nah, forget about it", "taken back: 'forget about it'"),
+                          ("go to the cafe... actually, I'll go myself", "taken back: \"i'll go myself\""),
                           ("go to the cafe or the school", "which place?"),
                           ("go to the school and the cafe", "which place?")])
 def test_a_goal_negated_taken_back_or_left_open_is_refused_with_the_reason(parser, text, why):
@@ -399,7 +404,7 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the library if it rains", "if it rains"),
                                         ("in case of fire go to the parking lot", "in case"),
                                         ("go to the cafe tomorrow", "tomorrow"), ("go to the cafe at 3 pm", "at 3 pm"),
-                                        ("go to the library when I say so", "when i say"),
+                                        ("go to the library when I say so", "when i say so"),
                                         ("go to the cafe if you see Bob wave", "if you see bob"),
                                         ("go to the cafe at 3", "at 3"), ("at 3 go to the library", "at 3"),
                                         ("go to the cafe at noon", "at noon"),
@@ -410,6 +415,10 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the cafe after 5", "after 5"), ("go to the cafe after lunch", "after lunch"),
                                         ("go to the garden in five minutes", "in five minutes"),
                                         ("go to the cafe at 3 then the library", "at 3"),  # both for then
+                                        # after an event, once or when something happens
+                                        ("after the meeting, head to the library", "after the meeting"),
+                                        ("go to the cafe once the rush is over", "once the rush is"),
+                                        ("go to the garden when it stops raining", "when it stops raining"),
                                         # what is said with it is for then too: no zone on today's task
                                         ("go to the cafe tomorrow and keep away from people", "tomorrow"),
                                         ("if it rains go to the library and avoid people", "if it rains")])
@@ -426,7 +435,9 @@ def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, te
                                   "go to the cafe in case someone needs help", "If you'd be so good, go to the library",
                                   "it would please me if you went to the library", "go to the cafe if need be",
                                   # forbidding that describes, not forbids (a review)
-                                  "go to the cafe where smoking is forbidden", "it is no longer raining, go to the cafe"])
+                                  "go to the cafe where smoking is forbidden", "it is no longer raining, go to the cafe",
+                                  "go to the cafe at once", "go to the cafe once more",
+                                  "go to the library when you're ready", "goto teh cafe"])
 def test_a_goal_said_politely_or_with_a_reason_is_no_condition(campus_parser, text):
     assert campus_parser.parse(text).kind == "task"
 
@@ -436,7 +447,8 @@ def test_a_goal_said_politely_or_with_a_reason_is_no_condition(campus_parser, te
                                          ("go to the cafe, I changed my mind, go to the lift", "lift"),
                                          ("take me to the cafe, sorry, I mean the lift", "lift"),
                                          ("go to the school no wait the lift", "lift"),
-                                         ("go to the cafe or rather the school", "school")])
+                                         ("go to the cafe or rather the school", "school"),
+                                         ("go to the cafe, actually no, make it the school", "school")])
 def test_a_correction_names_the_place_meant(parser, text, place):
     p = parser.parse(text)
     assert p.kind == "task" and p.goal["place"] == place, (p.kind, p.goal, p.reason)
@@ -767,7 +779,7 @@ def test_a_place_said_as_a_thing_to_avoid_is_no_zone(parser, lab_parser, campus_
 
 
 def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says():
-    """models/nlp/data/spoken.jsonl: 804 instructions written to break the parser, on the campus and lab
+    """models/nlp/data/spoken.jsonl: 1,007 instructions written to break the parser, on the campus and lab
     maps. Stops, take-backs, questions and corrections must all come out right; the rest no worse."""
     from models.nlp import spoken
 
@@ -779,7 +791,7 @@ def test_spoken_instructions_move_the_robot_wrongly_no_more_than_the_report_says
     for group in ("stop", "takeback", "question", "correction", "two", "typo", "distance", "plain", "lab",
                   "statement-object", "want"):
         assert by[group]["wrong move"] == 0, [r["text"] for r in results if r["group"] == group and r["verdict"] == "wrong move"]
-    for path in (spoken.HELD_OUT, spoken.STATEMENTS):  # by other writers, never tuned on
+    for path in (spoken.HELD_OUT, spoken.STATEMENTS, spoken.SPEECH):  # by other writers, never tuned on
         held_out = spoken.counts(spoken.score(path=path))["all"]
         row = next(line for line in report.splitlines() if line.startswith(f"| {path.name}"))
         assert held_out["wrong move"] <= int(row.split("|")[4])

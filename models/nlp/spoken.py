@@ -3,10 +3,12 @@
     python -m models.nlp.spoken            # counts by group
     python -m models.nlp.spoken --show wrong-move
 
-804 instructions, each with what must come of it, written down before it was run: stops, take-backs,
+1,007 instructions, each with what must come of it, written down before it was run: stops, take-backs,
 negations, questions, corrections, two places, places not on the map, typos, distances, run-on
 speech, nonsense, and (round 3) statements about places and things, which move nothing, beside the
-wants and warnings that look like them. `expect` (and any of `also_ok`) is "task:PLACE:LABELS", "followup:LABELS", "stop"
+wants and warnings that look like them. Round 5 (203 cases) is a fourth writer's, who saw neither
+the rules nor the other sets: it was scored once as written (185 of 220 ok, 24 wrong moves) and
+has been a development set since. `expect` (and any of `also_ok`) is "task:PLACE:LABELS", "followup:LABELS", "stop"
 or "none"; LABELS is a comma list of COCO labels, each with "@radius" where a distance was said, or
 "*" for any. A verdict is "wrong move" where the robot would move when it must not, go to another
 place, drop or shrink a constraint that was asked for, or drive on after a stop; "refused" where a
@@ -17,6 +19,9 @@ set, and disagrees with it on one point: "from the library to the cafe" and "the
 fountain" are refused there, gone to here). Keep it held out: do not tune the rules on it. So is
 `--statements`: statements_heldout.jsonl, 180 statements about places and things ("I went to the
 library yesterday", "go to the cafe, I love dogs") and the wants and warnings that look like them.
+And `--speech`: speech_heldout.jsonl, 200 instructions as a speech recogniser would write them (no
+capitals, few commas, slips such as "print a room"), from elderly, child, busy and non-native
+speakers, hedged, mixed with talk, for later, with distances, by a fifth writer.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ HELD_OUT = Path(__file__).parent / "data" / "spoken_heldout.jsonl"
 # 180 statements about places and things, and the requests and warnings like them, written by a third
 # writer who saw neither the rules nor the other sets (thirty-third session); never tuned on
 STATEMENTS = Path(__file__).parent / "data" / "statements_heldout.jsonl"
+# 200 spoken instructions as a recogniser transcribes them, by a fifth writer who saw neither the rules nor
+# the other sets (thirty-seventh session, scored once before that session's rules were written); never tuned on
+SPEECH = Path(__file__).parent / "data" / "speech_heldout.jsonl"
 
 
 def _expected(spec: str) -> tuple[str, str | None, dict | str]:
@@ -108,8 +116,10 @@ def main() -> None:
     ap.add_argument("--show", choices=["wrong-move", "refused", "other"], help="list the cases of a verdict")
     ap.add_argument("--held-out", action="store_true", help=f"score {HELD_OUT.name} instead")
     ap.add_argument("--statements", action="store_true", help=f"score {STATEMENTS.name} instead")
+    ap.add_argument("--speech", action="store_true", help=f"score {SPEECH.name} instead")
     args = ap.parse_args()
-    results = score(path=HELD_OUT if args.held_out else STATEMENTS if args.statements else DATA)
+    results = score(path=HELD_OUT if args.held_out else STATEMENTS if args.statements else SPEECH if args.speech
+                    else DATA)
     for group, c in sorted(counts(results).items(), key=lambda kv: kv[0] == "all"):
         print(f"{group:<12} {sum(c.values()):>4} cases: " + ", ".join(f"{v} {k}" for k, v in sorted(c.items())))
     show = (args.show or "").replace("-", " ")

@@ -32,6 +32,7 @@ from torch import nn
 
 from models.nlp.spoken import DATA as SPOKEN
 from models.nlp.spoken import HELD_OUT as SPOKEN_HELD_OUT
+from models.nlp.spoken import SPEECH as SPEECH_HELD_OUT
 from models.nlp.spoken import STATEMENTS as STATEMENTS_HELD_OUT
 from models.nlp.spoken import counts as spoken_counts
 from models.nlp.spoken import score as spoken_score
@@ -243,7 +244,7 @@ def plot(results: list[dict], path: Path) -> None:
 
 
 def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals,
-           spoken_sets: tuple[list[dict], list[dict], list[dict]], data: Phrases, seconds) -> str:
+           spoken_sets: tuple[list[dict], list[dict], list[dict], list[dict]], data: Phrases, seconds) -> str:
     lines = ["# Phrase classifier: training report", "",
              f"`just train-nlp` ({seconds:.0f} s on {args.threads} CPU threads; seeds {args.seed}–{args.seed + args.seeds - 1} "
              f"for each network, {args.epochs} epochs, Adam lr {args.lr}, batch {args.batch_size}, embedding "
@@ -291,7 +292,7 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
               "\"bus station\"). With the lexicons off this refuses synonyms too (\"the rest area\" for the rest "
               "region), which is the column's cost.", "", "Some errors:", ""]
     lines += [f"- `{e['text']}`: want {e['want']}, got {e['got']}" for e in e2e["errors"][:15]]
-    spoken, held_out, statements = spoken_sets  # the development set and the two held-out ones, scored
+    spoken, held_out, statements, speech = spoken_sets  # the development set and the three held-out ones, scored
     by = spoken_counts(spoken)
     verdicts = ["ok", "wrong move", "refused", "other"]
     lines += ["", "## Spoken instructions written to break the parser (`python -m models.nlp.spoken`)", "",
@@ -301,10 +302,14 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
               "set: the rules of services/nlp/speech.py were written against it, so its figures are optimistic. "
               "data/spoken_heldout.jsonl was written afterwards by a second writer who saw neither (`--held-out`), "
               "data/statements_heldout.jsonl (statements about places and things, and the wants and warnings like "
-              "them) by a third (`--statements`).", "",
+              "them) by a third (`--statements`), data/speech_heldout.jsonl (instructions as a speech recogniser "
+              "writes them, from several kinds of speaker) by a fifth (`--speech`). The fourth writer's 203 cases are "
+              "the development set's round 5, scored once before its rules were written (185 of 220 ok, 24 wrong "
+              "moves).", "",
               "| set | instructions | " + " | ".join(verdicts) + " |", "|---|---|" + "---|" * len(verdicts)]
     for name, results in (("spoken.jsonl (development)", spoken), ("spoken_heldout.jsonl (held out)", held_out),
-                          ("statements_heldout.jsonl (held out)", statements)):
+                          ("statements_heldout.jsonl (held out)", statements),
+                          ("speech_heldout.jsonl (held out)", speech)):
         c = spoken_counts(results)["all"]
         lines.append(f"| {name} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
     lines += ["", "The development set by group:", "",
@@ -312,7 +317,8 @@ def report(args: Args, kept: list[dict], runs: dict[str, list[dict]], e2e, goals
     for group, c in sorted(by.items(), key=lambda kv: (kv[0] == "all", -kv[1]["wrong move"], kv[0])):
         lines.append(f"| {group} | {sum(c.values())} | " + " | ".join(str(c[v]) for v in verdicts) + " |")
     for title, results in (("Wrong moves left, development set:", spoken), ("Wrong moves, held-out set:", held_out),
-                           ("Wrong moves, held-out statements:", statements)):
+                           ("Wrong moves, held-out statements:", statements),
+                           ("Wrong moves, held-out speech:", speech)):
         lines += ["", title, ""]
         lines += [f"- `{r['text']}` ({r['map']}): expected {r['expect']}, got {r['got']['kind']}"
                   f"{' ' + r['got']['place'] if r['got']['place'] else ''} {sorted(r['got']['labels'])}"
@@ -350,7 +356,7 @@ def main() -> None:
     print(f"end to end: goal {e2e['goal_acc']:.3f}, constraints {e2e['constraint_acc']:.3f}", flush=True)
     goals = goal_grounding_check(all_rows, embedder)
     spoken = [spoken_score(model.Classifier(chosen, embedder), embedder, path)
-              for path in (SPOKEN, SPOKEN_HELD_OUT, STATEMENTS_HELD_OUT)]
+              for path in (SPOKEN, SPOKEN_HELD_OUT, STATEMENTS_HELD_OUT, SPEECH_HELD_OUT)]
     print(f"spoken instructions: {[spoken_counts(s)['all'] for s in spoken]}", flush=True)
     model.save(chosen, out / "phrase_classifier.pt", {r["kind"]: r["final_acc"] for r in kept})
     plot(kept, out / "loss_curves.png")

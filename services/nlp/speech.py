@@ -42,9 +42,12 @@ _FORBIDDING_ALONE = ("no circumstances", "refrain", "forbidden", "not allowed", 
 _RETRACTIONS = ("just kidding", "only kidding", "kidding", "joking", "jk", "scratch that", "ignore that",
                 "forget that", "disregard that", "take that back", "changed my mind", "second thought", "or not",
                 "not really", "don't go there", "dont go there", "do not go there")
-_HESITATIONS = {"no", "nah", "nope", "wait", "don't", "dont", "not"}  # ending an instruction: "go to the cafe, no"
+_HESITATIONS = {"no", "nah", "nope", "wait", "don't", "dont", "not", "disregard"}  # ending it: "go to the cafe, no"
+# ... and these, ending what is said after the goal: "go to the lift, oh, don't bother"
+_TAKE_BACK_ENDS = ("don't bother", "dont bother", "forget about it", "forget about that", "i'll go myself",
+                   "ill go myself", "i'll do it myself")
 _FILLERS = {"um", "uh", "hmm", "hm", "er", "erm", "oh", "well", "lol", "haha", "ok", "okay", "so", "please", "robot"}
-CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "or rather")
+CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "make it", "or rather")
 # a cue followed by these is no correction: "instead of the library", "wait at the fountain", "sorry to ask"
 _NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "here", "there", "me", "need", "reason",
                   "one", "longer", "matter"}  # "no one at the cafe"
@@ -124,7 +127,10 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
 
 # A goal said on a condition, or for later, is not one to go to now: the robot cannot tell when it
 # rains, and keeps no timetable ("if it rains go to the library", "go to the cafe tomorrow").
-_CONDITIONS = {"if", "unless", "whenever"}
+_CONDITIONS = {"if", "unless", "whenever", "once", "when"}  # "go to the garden when it stops raining"
+_NOT_A_CONDITION = {("at", "once"), ("once", "more"), ("once", "again"), ("when", "ready")}  # "at once": now
+# after an event rather than a clock: "after the meeting, head to the library" ("after 5" is a time below)
+_AFTER_AN_EVENT = {"the", "my", "our", "your", "his", "her", "their", "this"}
 _CONDITIONS_BEFORE = ("in case", "in the event", "in an emergency")  # after a goal "in case" gives a reason
 # ... unless it is only politeness: the listener's will or means ("if you can", "if you'd be so good",
 # "if you don't mind", "it would please me if you went"), not what they see ("if you see Bob wave"),
@@ -184,6 +190,10 @@ def condition(before: str | None, phrase: str) -> str | None:
     ws = said + goal
     low = " " + " ".join(ws) + " "
     for i, w in enumerate(ws):
+        if (ws[i - 1] if i else "", w) in _NOT_A_CONDITION or (w, ws[i + 1] if i + 1 < len(ws) else "") in _NOT_A_CONDITION:
+            continue
+        if w == "after" and ws[i + 1:i + 2] and ws[i + 1] in _AFTER_AN_EVENT and len(ws) > i + 2:
+            return " ".join(ws[i:i + 3])  # "after the meeting"
         if w in _CONDITIONS:
             clause = " " + " ".join(ws[i + 1:i + 7]) + " "
             listener = ws[i + 1:i + 2] == ["you"] and ws[i + 2:i + 3] and ws[i + 2] in _WILLING
@@ -241,6 +251,9 @@ def taken_back(tail: list[str]) -> str | None:
     if said:
         return said
     rest = [w for w in tail if w not in _FILLERS]
+    end = next((r for r in _TAKE_BACK_ENDS if (" " + " ".join(rest)).endswith(" " + r)), None)
+    if end:
+        return end
     if rest and rest[-1] in _HESITATIONS and not (rest[-1] == "wait" and rest[-2:-1] == ["and"]):  # "and wait"
         return " ".join(rest[-2:]) if len(rest) > 1 and rest[-2] in _HESITATIONS else rest[-1]
     return None

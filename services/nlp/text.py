@@ -23,9 +23,13 @@ def plain(text: str) -> str:
     return "".join(c for c in unicodedata.normalize("NFKD", text) if not unicodedata.combining(c))
 
 
+# slips of typing said often enough to read as meant: "goto teh cafe"
+_SLIPS = {"goto": ["go", "to"], "teh": ["the"], "hte": ["the"]}
+
+
 def words(text: str) -> list[str]:
     """Lower-case word tokens ("Don't" -> "don't")."""
-    return [w.replace("’", "'") for w in WORD.findall(text.lower())]
+    return [x for w in WORD.findall(text.lower()) for x in _SLIPS.get(w, [w.replace("’", "'")])]
 
 
 # Where the paper splits a sentence: commas and conjunctions. Multi-word ones are matched first.
