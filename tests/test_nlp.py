@@ -404,7 +404,7 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
                                         ("go to the library if it rains", "if it rains"),
                                         ("in case of fire go to the parking lot", "in case"),
                                         ("go to the cafe tomorrow", "tomorrow"), ("go to the cafe at 3 pm", "at 3 pm"),
-                                        ("go to the library when I say so", "when i say so"),
+                                        ("go to the library when I say so", "when i say"),
                                         ("go to the cafe if you see Bob wave", "if you see bob"),
                                         ("go to the cafe at 3", "at 3"), ("at 3 go to the library", "at 3"),
                                         ("go to the cafe at noon", "at noon"),

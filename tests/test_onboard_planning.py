@@ -82,8 +82,11 @@ def test_a_goal_inside_a_zone_is_not_moved_out_of_it():
     stopped 1 m short and said it was within 0.3 m (a review)."""
     w = load_world("campus")
     planner = GlobalPlanner(w.static_occupancy)
-    r = planner.plan((24.0, 13.8), (27.5, 13.8), [(27.6, 13.8, 0.6)])
-    assert r.path is None and r.reason == "the goal is inside a constraint zone" and r.goal == (27.5, 13.8)
+    chair, bench = (27.6, 13.8, 0.6), (25.75, 13.8, 0.6)  # a chair over the goal, a bench on the way
+    r = planner.plan((24.0, 13.8), (27.5, 13.8), [chair, bench])
+    assert r.goal == (27.5, 13.8) and np.allclose(r.path[-1], r.goal)
+    # the zone over the goal is left to the local plan, and no other is given up for it (a review)
+    assert np.hypot(r.path[:, 0] - bench[0], r.path[:, 1] - bench[1]).min() >= bench[2] + 0.2
 
 
 def _two_rooms() -> OccupancyMap:
@@ -115,6 +118,18 @@ def test_a_task_to_a_closed_room_fails_with_a_final_word():
     st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(x=2.5, y=2.5, yaw=0.0, stamp=0.0)))
     st, out = core.step(st, core.Inputs(now=0.0, tick=True))
     assert st.mode == m.State.FAILED and out.status.reason == "no path on the map leads from the robot to the goal"
+
+
+def test_a_robot_in_a_corner_the_clearance_cuts_off_still_plans():
+    """At (0.68, 0.68) in the lab the robot fits (0.187 m from the walls) but the nearest cell with
+    the clearance is a pocket of six: the start comes from the goal's part in sight instead. A pose
+    inside a wall waits (blocked) for the localisation rather than failing the task."""
+    w = load_world("lab")
+    planner = GlobalPlanner(w.static_occupancy)
+    corner = planner.plan((0.68, 0.68), w.semantic["kitchen"].xy)
+    assert corner.path is not None, corner.reason
+    walled = planner.plan((0.9, 0.9), w.semantic["kitchen"].xy)
+    assert walled.path is None and walled.goal is not None
 
 
 @pytest.mark.parametrize("seed", [0, -1])

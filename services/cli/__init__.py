@@ -69,9 +69,6 @@ def run_command(name: str, argv: list[str] | None = None) -> int:
     except zenoh.ZError as e:  # a session that does not open: nothing listens there, or the address is in use
         print(f"snhi {name}: {_without_source_location(str(e))}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:  # Ctrl-C before a command's own handler is up (reading a long log, say)
-        print(f"snhi {name}: interrupted", file=sys.stderr)
-        return 130
 
 
 def _without_source_location(message: str) -> str:
@@ -87,4 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv[0] not in COMMANDS:
         print(f"snhi: unknown command {argv[0]!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    return run_command(argv[0], argv[1:])
+    try:
+        return run_command(argv[0], argv[1:])
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handler is up (importing, reading a long log)
+        print(f"snhi {argv[0]}: interrupted", file=sys.stderr)
+        return 130

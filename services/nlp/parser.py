@@ -116,7 +116,7 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
-                    else None, p.text) or ("" if "now" in words(p.text) else carried)):
+                    else None, p.text, self.grounder.place_forms) or ("" if "now" in words(p.text) else carried)):
                 notes.append(f"ignored {p.text!r}: a goal said for when {when!r}: I go now or not at all, "
                              "so say it when it is time")
                 later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
@@ -180,6 +180,10 @@ class Parser:
                 notes.append(f"ignored {phrase!r}: it tells about {matches[0].object if matches else 'something'}, "
                              "it does not ask to keep away")  # "I love dogs"
                 continue
+            if not said_relation and self._tells_where(text, phrase, phrases):
+                notes.append(f"ignored {phrase!r}: it tells where {matches[0].object if matches else 'something'} "
+                             "is, it does not ask to keep away")  # "there's a cat sleeping in the garden"
+                continue
             if not matches:  # said, and lost without a word in the reply ("watch out!" asks no zone)
                 notes.append(f"ignored {phrase!r}: it names nothing to keep away from")
                 continue
@@ -208,6 +212,15 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
+
+    def _tells_where(self, text: str, phrase: str, phrases: list[PhraseResult]) -> bool:
+        """Whether a constraint phrase with no relation says where things are, at a place of the map,
+        with nothing in the instruction that warns or asks for room: "lots of potted plants in the rest
+        region", "someone left a suitcase in the hall"; not "there's a dog on your left" (here and now),
+        nor "careful, there are dogs at the garden" or "there are people at the cafe, avoid them"."""
+        if not self.grounder.places_named(phrase) or speech.WARNING_WORDS & set(words(text)):
+            return False
+        return not any(self.grounder.relation(q.text)[1] for q in phrases if q.text != phrase)
 
     def _referent(self, text: str, phrase: str, pronoun: ObjectMatch) -> ObjectMatch:
         """What "them" or "it" stands for: the last object the instruction named before it, outside
@@ -244,7 +257,7 @@ class Parser:
             return False
         return any(q.label != "constraint" and speech.asks_along(q.text) and not self.grounder.places_named(q.text)
                    and not (speech.negated(q.text) or speech.negated_motion(q.text) or speech.question(text, q.text)
-                            or speech.condition(None, q.text)) for q in later)
+                            or speech.condition(None, q.text, self.grounder.place_forms)) for q in later)
 
     def _says_more(self, p: PhraseResult) -> bool:
         """A goal, a constraint with its relation ("don't hit anyone") or a phrase naming a place: more than

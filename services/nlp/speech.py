@@ -47,7 +47,8 @@ _HESITATIONS = {"no", "nah", "nope", "wait", "don't", "dont", "not", "disregard"
 _TAKE_BACK_ENDS = ("don't bother", "dont bother", "forget about it", "forget about that", "i'll go myself",
                    "ill go myself", "i'll do it myself")
 _FILLERS = {"um", "uh", "hmm", "hm", "er", "erm", "oh", "well", "lol", "haha", "ok", "okay", "so", "please", "robot"}
-CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "make it", "or rather")
+CORRECTIONS = ("no", "wait", "sorry", "i mean", "actually", "rather", "instead", "make that", "make it the",
+               "or rather")  # "make it the library"; not "make it quick past the fountain"
 # a cue followed by these is no correction: "instead of the library", "wait at the fountain", "sorry to ask"
 _NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "here", "there", "me", "need", "reason",
                   "one", "longer", "matter"}  # "no one at the cafe"
@@ -129,8 +130,12 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
 # rains, and keeps no timetable ("if it rains go to the library", "go to the cafe tomorrow").
 _CONDITIONS = {"if", "unless", "whenever", "once", "when"}  # "go to the garden when it stops raining"
 _NOT_A_CONDITION = {("at", "once"), ("once", "more"), ("once", "again"), ("when", "ready")}  # "at once": now
-# after an event rather than a clock: "after the meeting, head to the library" ("after 5" is a time below)
-_AFTER_AN_EVENT = {"the", "my", "our", "your", "his", "her", "their", "this"}
+# "when"/"once" on the robot's own going is no condition on the world: "text me when you've arrived",
+# "slow down when there are people"
+_ON_THE_WAY = {"you", "you've", "youve", "you're", "youre", "you'll", "we", "we've", "we're", "i", "i've", "there"}
+# after an event rather than a clock or a place: "after the meeting, head to the library" ("after 5" is
+# a time below; "after the fountain, turn left" is a place)
+_AFTER_AN_EVENT = {"the", "my", "our", "your", "his", "her", "their"}
 _CONDITIONS_BEFORE = ("in case", "in the event", "in an emergency")  # after a goal "in case" gives a reason
 # ... unless it is only politeness: the listener's will or means ("if you can", "if you'd be so good",
 # "if you don't mind", "it would please me if you went"), not what they see ("if you see Bob wave"),
@@ -182,10 +187,11 @@ def opens_with_condition(phrase: str) -> bool:
     return bool(ws) and (ws[0] in _CONDITIONS or any(" ".join(ws).startswith(c) for c in _CONDITIONS_BEFORE))
 
 
-def condition(before: str | None, phrase: str) -> str | None:
+def condition(before: str | None, phrase: str, place_forms: list[str] = ()) -> str | None:
     """The condition or the later time a goal phrase is said with (None: it is for now), from the
     phrase itself and the one said just before it: "if it rains", "unless it rains", "in case of fire",
-    "tomorrow", "at 3 pm"; not "if you can" or "if possible"."""
+    "tomorrow", "at 3 pm", "after the meeting"; not "if you can", "if possible", "when you arrive" or,
+    with the map's `place_forms`, "after the fountain"."""
     said, goal = words(before or ""), words(phrase)
     ws = said + goal
     low = " " + " ".join(ws) + " "
@@ -193,7 +199,12 @@ def condition(before: str | None, phrase: str) -> str | None:
         if (ws[i - 1] if i else "", w) in _NOT_A_CONDITION or (w, ws[i + 1] if i + 1 < len(ws) else "") in _NOT_A_CONDITION:
             continue
         if w == "after" and ws[i + 1:i + 2] and ws[i + 1] in _AFTER_AN_EVENT and len(ws) > i + 2:
-            return " ".join(ws[i:i + 3])  # "after the meeting"
+            after = " ".join(ws[i + 2:])
+            if not any(after == f or after.startswith(f + " ") for f in place_forms):
+                return " ".join(ws[i:i + 3])  # "after the meeting"
+            continue
+        if w in ("when", "once") and ws[i + 1:i + 2] and ws[i + 1] in _ON_THE_WAY:
+            continue
         if w in _CONDITIONS:
             clause = " " + " ".join(ws[i + 1:i + 7]) + " "
             listener = ws[i + 1:i + 2] == ["you"] and ws[i + 2:i + 3] and ws[i + 2] in _WILLING
@@ -366,6 +377,9 @@ def own_going(ws: list[str]) -> bool:
     low = " " + " ".join(ws) + " "
     return (any(a in _BE and b in _GOING for a, b in zip(bare, bare[1:]))
             or bool(_FIRST_PERSON & set(ws)) and (bool(_ON_ONES_OWN & set(ws)) or any(f" {p} " in low for p in _OWN_PHRASES)))
+
+
+WARNING_WORDS = {"careful", "carefully", "watch", "look", "mind", "beware", "caution", "danger", "warning", "alert"}
 
 
 def small_talk(phrase: str) -> bool:

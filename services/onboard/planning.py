@@ -114,15 +114,16 @@ class GlobalPlanner:
 
         t0 = time.perf_counter()
         cfg, m = self.config, self.map
-        free = free_cells(m, cfg.clearance, discs) if discs else self.static_free
         # Out of walls only: a goal moved out of a zone would be kept after the object has gone.
         goal_ok = nearest_free(self.static_free, m, goal, cfg.goal_snap_limit)
         if goal_ok is None:
             return PlanResult(None, f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is inside an obstacle and no free "
                                     f"cell lies within {cfg.goal_snap_limit} m")
+        # A zone over the goal cannot be planned round: the local plan copes with it. Every other one
+        # still shapes the route.
+        discs = [(x, y, a) for x, y, a in discs if math.hypot(goal_ok[0] - x, goal_ok[1] - y) > a + cfg.clearance]
+        free = free_cells(m, cfg.clearance, discs) if discs else self.static_free
         goal_rc = tuple(m.world_to_cell(goal_ok))
-        if discs and not free[goal_rc]:  # the caller may plan without the discs and let the local plan cope
-            return PlanResult(None, "the goal is inside a constraint zone", goal_ok)
         # The robot may stand closer to a wall than the clearance: start from the nearest free cell.
         start_ok = nearest_free(free, m, start, cfg.goal_snap_limit)
         if start_ok is None:
@@ -130,7 +131,17 @@ class GlobalPlanner:
             return PlanResult(None, f"start ({start[0]:.2f}, {start[1]:.2f}) has no free cell nearby", goal=goal_ok)
         # RRT cannot prove that no path exists, and would search for its whole time limit: ask the grid.
         start_rc = tuple(m.world_to_cell(start_ok))
-        if self.static_parts[start_rc] != self.static_parts[goal_rc]:
+        goal_part = self.static_parts[goal_rc]
+        if self.static_parts[start_rc] != goal_part:
+            # snapped into a pocket of the clearance (a room's corner): start from the goal's part, if
+            # it lies within reach and in sight (not behind a thin wall)
+            near = nearest_free(free & (self.static_parts == goal_part), m, start, cfg.goal_snap_limit)
+            if near is not None and m.line_of_sight(start[:2], near):
+                start_ok, start_rc = near, tuple(m.world_to_cell(near))
+        if self.static_parts[start_rc] != goal_part:
+            if not self._stands_free(start):  # in a wall's band or a wall (localisation?): it may yet move
+                return PlanResult(None, "no path leads to the goal from where the robot is said to be", goal_ok,
+                                  start_ok, time.perf_counter() - t0)
             return PlanResult(None, "no path on the map leads from the robot to the goal", None, start_ok,
                               time.perf_counter() - t0)  # the map does not change: a final answer
         if discs:
@@ -180,6 +191,11 @@ class GlobalPlanner:
         pts = np.array([(p.getState(i)[0], p.getState(i)[1]) for i in range(p.getStateCount())])
         pts = np.vstack([[start[0], start[1]], pts]) if np.hypot(*(pts[0] - start[:2])) > 1e-6 else pts
         return PlanResult(densify(pts, cfg.spacing), "", goal_ok, start_ok, time.perf_counter() - t0)
+
+    def _stands_free(self, xy) -> bool:
+        rc = self.map.world_to_cell(xy)
+        h, w = self.static_free.shape
+        return bool(0 <= rc[0] < h and 0 <= rc[1] < w and self.static_free[rc[0], rc[1]])
 
     def segment_free(self, path: np.ndarray, discs=()) -> bool:
         """True when every pose of a (dense) path is in free space (for tests and checks)."""
@@ -330,14 +346,20 @@ def _escape_cells(grid, cost, start, window, downsample: int, inscribed_radius: 
     k = int(math.ceil(inscribed_radius / (grid.resolution * downsample)))
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     too_close = cv2.dilate(walls, disc).astype(bool)
+    zone = pool_max(grid.zone[r0:r1, c0:c1], downsample).astype(bool)  # lethal for a zone alone
+    # the zone the robot stands in or at (its band): its zone cells within the robot's radius of it
+    labels = cv2.connectedComponents(zone.astype(np.uint8), connectivity=8)[1]
+    reach = np.zeros_like(zone)
+    reach[max(0, start[0] - k):start[0] + k + 1, max(0, start[1] - k):start[1] + k + 1] = True
+    own_cells = np.isin(labels, np.unique(labels[zone & reach])) & zone
+    others = zone & ~own_cells
+    own = cv2.dilate(own_cells.astype(np.uint8), disc).astype(bool) & blocked & ~others
+    others = cv2.dilate(others.astype(np.uint8), disc).astype(bool) & ~own  # the others, with their bands
     here = np.zeros_like(blocked)
     here[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = True
-    here &= blocked & ~walls.astype(bool)  # where the robot stands it may be that close already
-    zone = pool_max(grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)
-    zone = cv2.dilate(zone, disc).astype(bool) & blocked  # the zones and their bands
-    if not zone[start]:
-        return here  # walls or a laser return alone: just step away from them
-    return _joined((zone & ~too_close) | here, start)
+    # where the robot stands it may be that close to a wall already; but not in another zone
+    here &= blocked & ~walls.astype(bool) & ~others
+    return _joined((own & ~too_close) | here, start)
 
 
 def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int = 2,

@@ -14,9 +14,10 @@ import zenoh
 
 ROUTER_PORT = 7447
 ROUTER_ENDPOINT = f"tcp/127.0.0.1:{ROUTER_PORT}"
-# a larger sample is dropped on arrival and the link stays up: a camera frame is a few MB, and zenoh's
-# own default (1 GiB) lets one bad sender fill a node's memory. The deploy/zenoh files say the same.
-MAX_MESSAGE_BYTES = 16 << 20
+# a larger sample is dropped on arrival and the link stays up: the largest frame perception takes
+# (4096 x 4096 RGB-D) is about 18 MiB, and zenoh's own default (1 GiB) lets one bad sender fill a node's
+# memory. The deploy/zenoh files say the same.
+MAX_MESSAGE_BYTES = 64 << 20
 
 
 def _set(conf: zenoh.Config, path: str, value) -> None:
