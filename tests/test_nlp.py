@@ -437,9 +437,26 @@ def test_a_goal_for_a_condition_or_for_later_moves_nothing_now(campus_parser, te
                                   # forbidding that describes, not forbids (a review)
                                   "go to the cafe where smoking is forbidden", "it is no longer raining, go to the cafe",
                                   "go to the cafe at once", "go to the cafe once more",
-                                  "go to the library when you're ready", "goto teh cafe"])
+                                  "go to the library when you're ready", "goto teh cafe",
+                                  # a review: a place, or the robot's own arrival, is no later time
+                                  "go to the cafe after the fountain", "go to the cafe text me when you've arrived"])
 def test_a_goal_said_politely_or_with_a_reason_is_no_condition(campus_parser, text):
     assert campus_parser.parse(text).kind == "task"
+
+
+def test_make_it_corrects_only_to_a_place_said_after_it(campus_parser):
+    assert campus_parser.parse("go to the cafe, actually no, make it the school").goal["place"] == "school"
+    assert campus_parser.parse("go to the cafe and make it quick past the fountain").goal["place"] == "cafe"
+
+
+@pytest.mark.parametrize("text, zone", [("there's a cat sleeping in the garden", False),
+                                        ("someone left a suitcase by the school", False),
+                                        ("there's a dog on your left", True),  # here and now: a warning
+                                        ("there are people at the cafe, avoid them", True)])
+def test_things_said_to_be_at_a_place_with_nothing_that_warns_add_no_zone(campus_parser, text, zone):
+    p = campus_parser.parse(text)
+    assert (p.kind == "followup") == zone, (p.kind, p.reason)
+    assert zone or "it tells where" in p.reason
 
 
 @pytest.mark.parametrize("text, place", [("go to the cafe, no, the school", "school"),
