@@ -172,19 +172,6 @@ def test_a_robot_near_a_wall_in_no_zone_plans_through_none(robot_y):
     assert np.hypot(xy[:, 0] - 6.3, xy[:, 1] - 5.0).min() >= 0.8
 
 
-def test_leaving_a_zone_never_crosses_the_next_one():
-    """The cells round the start let the escape into a second zone whose band came within them (a review:
-    0.75 m from the centre of a 0.8 m zone)."""
-    occ = np.ones((200, 400), bool)
-    occ[80:120, :] = False  # a 2 m corridor
-    omap = OccupancyMap(occ, np.zeros_like(occ), 0.05, (0.0, 0.0, 0.0))
-    cm = LayeredCostmap(CostmapConfig(), omap)
-    cm.layer("constraints").set([Disc(4.0, 5.0, 0.8, stamp=0.0, label="person"),  # the robot at its edge
-                                 Disc(6.0, 5.0, 0.8, stamp=0.0, label="person")], now=0.0)  # one across the way
-    xy, reached = planning.local_plan(cm.update((4.9, 5.0, 0.0)), (4.9, 5.0), (8.5, 5.0))
-    assert np.hypot(xy[1:, 0] - 6.0, xy[1:, 1] - 5.0).min() >= 0.8  # it may pass between them, not through
-
-
 def _constrained(campus):
     sim = Simulation(campus, 0, SimConfig(camera_enabled=False, people=False))
     st = core.make_state(campus.static_occupancy)

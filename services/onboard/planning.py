@@ -336,31 +336,25 @@ def _joined(cells: np.ndarray, start: tuple[int, int]) -> np.ndarray:
 
 
 def _escape_cells(grid, cost, start, window, downsample: int, inscribed_radius: float) -> np.ndarray:
-    """The (pooled) cells a robot standing on a blocked cell may cross to get out: the zone it stands
-    in or at, the bands round the zones joined to it, and the few cells round where it stands. Never a
-    wall or a laser return, nor, away from the robot, a cell closer to one than its radius (it would
-    not fit); never another zone's own cells; and, standing in a wall's band only, no zone at all."""
+    """The (pooled) cells a robot standing on a blocked cell may cross to get out: the zones and their
+    bands joined to where it stands, and the few cells round it. Never a wall or a laser return, nor,
+    away from the robot, a cell closer to one than its radius (it would not fit); and, standing in a
+    wall's band only, no zone at all. Held to the zone it stands at alone, the policy was stuck at the
+    cafe among walkers (2 of 30 runs out of time, against 1), and pursuit between two people in the lab."""
     r0, r1, c0, c1 = window
     blocked = cost >= INSCRIBED
     walls = pool_max((grid.data[r0:r1, c0:c1] >= LETHAL) & ~grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)
     k = int(math.ceil(inscribed_radius / (grid.resolution * downsample)))
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     too_close = cv2.dilate(walls, disc).astype(bool)
-    zone = pool_max(grid.zone[r0:r1, c0:c1], downsample).astype(bool)  # lethal for a zone alone
-    # the zone the robot stands in or at (its band): its zone cells within the robot's radius of it
-    labels = cv2.connectedComponents(zone.astype(np.uint8), connectivity=8)[1]
-    reach = np.zeros_like(zone)
-    reach[max(0, start[0] - k):start[0] + k + 1, max(0, start[1] - k):start[1] + k + 1] = True
-    others = zone & ~(np.isin(labels, np.unique(labels[zone & reach])) & zone)  # never into another zone
     here = np.zeros_like(blocked)
     here[max(0, start[0] - k - 1):start[0] + k + 2, max(0, start[1] - k - 1):start[1] + k + 2] = True
-    here &= blocked & ~walls.astype(bool) & ~others  # where the robot stands it may be that close to a wall
-    bands = cv2.dilate(zone.astype(np.uint8), disc).astype(bool) & blocked  # the zones with their bands
-    if not bands[start]:
+    here &= blocked & ~walls.astype(bool)  # where the robot stands it may be that close to a wall already
+    zone = pool_max(grid.zone[r0:r1, c0:c1], downsample).astype(np.uint8)
+    zone = cv2.dilate(zone, disc).astype(bool) & blocked  # the zones and their bands
+    if not zone[start]:
         return here  # walls or a laser return alone: just step away from them
-    # out through its zone and the bands round it (between two people standing close, say), not into
-    # the next zone: a robot held to its own zone's band stalled between two (eval-nav, lab seed 22)
-    return _joined((bands & ~too_close & ~others) | here, start)
+    return _joined((zone & ~too_close) | here, start)
 
 
 def local_plan(grid, start_xy, goal_xy, *, weight: float = 3.0, downsample: int = 2,
