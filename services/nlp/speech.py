@@ -196,7 +196,8 @@ def condition(before: str | None, phrase: str, place_forms: list[str] = ()) -> s
     ws = said + goal
     low = " " + " ".join(ws) + " "
     for i, w in enumerate(ws):
-        if (ws[i - 1] if i else "", w) in _NOT_A_CONDITION or (w, ws[i + 1] if i + 1 < len(ws) else "") in _NOT_A_CONDITION:
+        before_w, after_w = ws[i - 1] if i else "", ws[i + 1] if i + 1 < len(ws) else ""
+        if (before_w, w) in _NOT_A_CONDITION or (w, after_w) in _NOT_A_CONDITION:
             continue
         if w == "after" and ws[i + 1:i + 2] and ws[i + 1] in _AFTER_AN_EVENT and len(ws) > i + 2:
             after = " ".join(ws[i + 2:])
