@@ -107,7 +107,7 @@ def test_a_queue_holds_a_bounded_number_of_bytes(router, monkeypatch):
     with router.node("receiver") as rx, router.node("sender") as tx:
         got = []
         rx.subscribe("snhi/tb1/junk", got.append, queue_size=100_000, name="junk")
-        pub = tx.publisher("snhi/tb1/junk")
+        pub = tx.publisher("snhi/tb1/junk", block=True)  # the sender drops nothing: the receiver is tested
         assert pub.wait_for_subscribers(10.0)
         for i in range(10):  # nothing is read while they arrive
             pub.put(bytes([i]) * (1 << 20))
@@ -123,7 +123,7 @@ def test_a_sample_over_the_message_size_is_dropped_and_the_link_stays_up(router)
     with router.node("receiver") as rx, router.node("sender") as tx:
         got = []
         rx.subscribe("snhi/tb1/junk", got.append, name="junk")
-        pub = tx.publisher("snhi/tb1/junk")
+        pub = tx.publisher("snhi/tb1/junk", block=True)  # the sender drops nothing: the receiver is tested
         assert pub.wait_for_subscribers(10.0)
         for payload in (b"a", b"b" * (MAX_MESSAGE_BYTES + 1), b"c"):
             pub.put(payload)
