@@ -145,6 +145,21 @@ def test_far_words_and_spoken_distances_set_the_radius(parser):
     assert near < far and metres == 2.0
 
 
+@pytest.mark.parametrize("text, radii", [
+    ("keep away from the tv, like a metre", {"tv": 1.0}),
+    ("go to the cafe and keep away from people, at least 2 metres please", {"person": 2.0}),
+    ("keep 1 m from people, like 3 metres", {"person": 1.0}),  # the phrase's own distance holds
+    ("avoid the dogs, like 2 metres, and stay away from the benches", {"dog": 2.0, "bench": 0.8}),
+])
+def test_a_distance_said_on_its_own_is_the_constraint_befores(parser, text, radii):
+    assert {c.label: c.radius for c in parser.parse(text).constraints} == radii
+
+
+def test_a_distance_said_with_nothing_to_keep_it_from_is_not_understood(parser):
+    p = parser.parse("like 2 metres")
+    assert p.kind == "none" and "a distance, and nothing said before it" in p.reason
+
+
 def test_unknown_goal_is_refused_with_the_known_places(parser):
     p = parser.parse("go to the moon")
     assert p.kind == "none" and p.goal is None
@@ -170,6 +185,7 @@ def test_a_place_the_map_lacks_is_refused_not_replaced_by_a_similar_one(lab_pars
 @pytest.mark.parametrize("text, place", [
     ("go to the tea shop", None), ("go to my house", None), ("go to the bar", None), ("go to the bus", None),
     ("go to the flower shop", None), ("go to the pizza place", None), ("go to the office 204", None),
+    ("go to the dean's office", None), ("go to Bob's cafe", None), ("let's go to the cafe", "cafe"),
     ("go to the main libary", "library"), ("head to the caf", "cafe"),
 ])
 def test_a_place_close_in_meaning_is_not_the_place(campus_parser, text, place):
@@ -397,6 +413,13 @@ def test_a_negation_with_any_apostrophe_and_a_question_with_a_contraction_move_n
     p = campus_parser.parse(text)
     assert p.kind == "none" and p.goal is None, (p.kind, p.goal)
     assert campus_parser.parse("can you go to the library?").goal["place"] == "library"
+
+
+@pytest.mark.parametrize("text, place", [("can the fountain sing?", None), ("will the cafe be open?", None),
+                                         ("could the robot go to the cafe?", "cafe"),
+                                         ("can the turtlebot go to the library?", "library")])
+def test_a_question_about_a_thing_is_no_request_and_one_to_the_robot_by_name_is(campus_parser, text, place):
+    assert (campus_parser.parse(text).goal or {}).get("place") == place
 
 
 @pytest.mark.parametrize("text, when", [("if it rains go to the library", "if it rains"),
@@ -748,7 +771,8 @@ def test_a_goal_keeps_the_constraint_said_with_it(parser, text, label, radius):
                                   # someone's own going, told (these moved the robot)
                                   "I'm going to the library", "we're heading to the cafe",
                                   "they're going to the playground", "I'm gonna go to the cafe",
-                                  "I'll go to the garden myself"])
+                                  "I'll go to the garden myself", "I'm also going to the cafe",
+                                  "I'll take the bus to the school"])
 def test_what_is_told_about_a_place_moves_nothing(campus_parser, text):
     p = campus_parser.parse(text)
     assert p.kind == "none" and "it tells about a place" in p.reason, p.reason

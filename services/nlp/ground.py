@@ -49,6 +49,9 @@ _GOAL_NOISE = set("""
 _HEAD_NOUNS = set("""room box machine meter paper depot gym station shop store house hall building centre center desk
     door entrance lobby yard field court club bar park garage roof floor corner wall sign stand counter window gate
     tower supply truck van""".split())
+# "'s" words that are no one's: "let's go to the cafe", "that's the library"
+_NOT_POSSESSIVE = {"let's", "that's", "it's", "what's", "here's", "there's", "where's", "he's", "she's", "who's",
+                   "how's", "one's"}
 _TO = {"to", "2", "towards", "toward", "into", "reach", "find", "visit", "for", "at"}  # before the place gone to
 _BESIDE = {"next", "close", "near", "up", "due", "according"}  # "next to the thrift shop" is no destination
 _DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
@@ -144,6 +147,21 @@ def _by_first_word(forms) -> dict[str, list[str]]:
         if form:
             out.setdefault(form.split()[0], []).append(form)
     return out
+
+
+# what a distance said in a phrase of its own may come with: "keep away from the tv, like a metre"
+_DISTANCE_HEDGES = set("""like say about around roughly approximately some maybe at least or so ish please a good
+    minimum min of keep stay give them it that away back off clear distance space""".split())
+
+
+def says_distance(phrase: str) -> bool:
+    return bool(_DISTANCE.search(phrase.lower()))
+
+
+def bare_distance(phrase: str) -> bool:
+    """Whether the phrase says a distance and nothing else ("like a metre", "at least 2 m please")."""
+    low = phrase.lower()
+    return says_distance(low) and all(w in _DISTANCE_HEDGES for w in words(_DISTANCE.sub(" ", low)))
 
 
 def _no_distance(phrase: str) -> str:
@@ -301,7 +319,10 @@ class Grounder:
         verbatim = [(len(f), i, f) for i, f in self._forms if f" {f} " in low]
         if verbatim:
             _, i, form = self._destination(low, verbatim)
-            rest = low.split(f" {form} ", 1)[1]  # what is said after the place's name
+            before, rest = low.split(f" {form} ", 1)  # what is said before and after the place's name
+            whose = before.split()[-1:]
+            if whose and whose[0].endswith("'s") and whose[0] not in _NOT_POSSESSIVE:
+                return GoalMatch(None, None, 0.0, f"{whose[0]} {form}")  # "the dean's office": one of its own
             after = rest.split()[:1]
             if after and (after[0] in self.lexicon or after[0] in _HEAD_NOUNS
                           or after[0].isdigit() and not _DISTANCE.match(rest.strip())):

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from services.nlp import model, speech
 from services.nlp.embed import Embedder
-from services.nlp.ground import GOAL_THRESHOLD, MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch
+from services.nlp.ground import (GOAL_THRESHOLD, MAX_RADIUS, MIN_RADIUS, Grounder, ObjectMatch, bare_distance,
+                                 says_distance)
 from services.nlp.split import split_phrases
 from services.nlp.text import english_vocabulary, plain, words
 from shared import messages
@@ -112,7 +113,8 @@ class Parser:
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
             elif p.label == "uninformative" and i not in stops and speech.negated_motion(p.text):
                 notes.append(f"ignored {p.text!r}: a goal said with a negation")
-            elif p.label == "goal" and speech.tells(p.text) and not self._asked_after(text, p, phrases[i + 1:]):
+            elif p.label == "goal" and speech.tells(told := speech.with_subject(p.text, phrases[i - 1].text if i else ""))\
+                    and not self._asked_after(text, told, phrases[i + 1:]):
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
             elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
@@ -153,6 +155,10 @@ class Parser:
                 goal = {"place": m.place, "xy": [float(m.xy[0]), float(m.xy[1])], "score": round(m.score, 4)}
         constraints = []
         for i, p in enumerate(phrases):
+            if bare_distance(p.text):  # the distance of the constraint before it, or of nothing
+                if not (i and constraints and constraints[-1].phrase in phrases[i - 1].text):
+                    notes.append(f"ignored {p.text!r}: a distance, and nothing said before it to keep it from")
+                continue
             if p.label == "constraint" and id(p) not in corrections:
                 phrase = p.text
             elif goal is not None and i == at and (tail := self._constraint_after_place(p.text)):
@@ -190,7 +196,9 @@ class Parser:
             for om in [om for om in matches if self.grounder.names_a_place(phrase, om)]:
                 notes.append(f"ignored {om.object!r}: a place, not an object the camera can see")
                 matches.remove(om)  # "stay away from the library" is no zone round books
-            radius, said = self.grounder.radius(phrase)
+            radius, said = self.grounder.radius(
+                phrases[i + 1].text if i + 1 < len(phrases) and bare_distance(phrases[i + 1].text)
+                and not says_distance(phrase) else phrase)  # "keep away from the tv, like a metre"
             if said is not None:
                 notes.append(f"{said:g} m said, {radius:g} m kept (a zone is {MIN_RADIUS:g} to {MAX_RADIUS:g} m)")
             for om in matches:
@@ -249,11 +257,11 @@ class Parser:
         return (not g.places_named(p.text) and not g.names_destination(p.text) and bool(g.relation(p.text)[1])
                 and bool(g.lexicon_objects(words(p.text))))
 
-    def _asked_after(self, text: str, told: PhraseResult, later: list[PhraseResult]) -> bool:
+    def _asked_after(self, text: str, told: str, later: list[PhraseResult]) -> bool:
         """Whether someone's own going, told, is followed by a plain request to go along there, to the
         one place it names: "I'm going to the library, can you take me there", "..., follow me" (not
         "the cafe is next to the school, go there", nor "..., never go there", "..., go there later")."""
-        if not (speech.own_going(words(told.text)) and len(self.grounder.places_named(told.text)) == 1):
+        if not (speech.own_going(words(told)) and len(self.grounder.places_named(told)) == 1):
             return False
         return any(q.label != "constraint" and speech.asks_along(q.text) and not self.grounder.places_named(q.text)
                    and not (speech.negated(q.text) or speech.negated_motion(q.text) or speech.question(text, q.text)

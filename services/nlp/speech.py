@@ -56,6 +56,8 @@ _NOT_AFTER_CUE = {"of", "than", "about", "for", "at", "to", "until", "till", "he
 _ASKING = {"should", "did", "does", "why", "how", "when", "have", "has", "was", "were", "am"}
 _ASKING_WITH_MARK = {"what", "where", "who", "is", "are", "what's", "whats", "where's", "wheres", "who's", "whos"}
 # ... only with a question mark ("what I want is ...")
+_THING_DETERMINERS = {"the", "a", "an", "this", "that", "these", "those"}
+_ROBOT = {"robot", "turtlebot", "bot", "robo", "machine"}  # the listener, named: "could the robot go to ...?"
 _PRONOUNS = {"i", "you", "we", "they"}  # "do you know where the post office is"
 # ... unless it asks for something: "is it possible to go to ...?", "how about going to ...?"
 _REQUESTS = ("could", "can", "would", "will", "possible", "how about", "what about", "why don't you", "why not",
@@ -295,6 +297,10 @@ def question(text: str, phrase: str) -> bool:
     low = " " + " ".join(ws) + " "
     if ws[:2] in (["can", "i"], ["could", "i"], ["may", "i"]) and "you" not in ws:
         return True  # the speaker asks leave for themselves: "can I go to the library?"
+    said = words(sentence)
+    if (said[0] in ("can", "could", "will", "would") and said[1:2] and said[1] in _THING_DETERMINERS
+            and not set(said[2:3]) & _ROBOT and "you" not in said and sentence.rstrip().endswith("?")):
+        return True  # it asks about a thing, not the listener: "can the fountain sing?", "will the cafe be open?"
     why = ws[0] == "why" and not any(f" {r} " in low for r in ("why don't you", "why not"))
     if not why and any(f" {r} " in low for r in _REQUESTS):  # "why would you go there?" asks
         return False
@@ -345,8 +351,9 @@ def _asks(ws: list[str]) -> bool:
     for i, w in enumerate(ws):
         if w in MOTION and i >= 2 and ws[i - 2:i] == ["you", "to"] or w in ("send", "sending") and ws[i + 1:i + 2] == ["you"]:
             return True  # "I'm going to ask you to go to ...", "we're going to send you to ..."
-        if w in MOTION and (i == 0 or ws[i - 1] not in ("to", "gonna")):
-            return True  # "go to ...", "so head to ...", not "I used to go to ..."
+        if w in MOTION and (i == 0 or ws[i - 1] not in ("to", "gonna")) and not any(
+                (" " + " ".join(ws[i:]) + " ").startswith(f" {p} ") for p in _OWN_PHRASES):
+            return True  # "go to ...", "so head to ...", not "I used to go to ...", "I'll take the bus to ..."
         if (w in MOTION or w in _WENT) and i > 0 and ws[i - 1] == "you":
             return True  # "here is the plan, you go to ...", "I'd be glad if you went to ..."
     return False
@@ -363,6 +370,13 @@ def asks_along(phrase: str) -> bool:
     if _NOT_ALONG & set(ws):
         return False  # "you needn't follow me", "no one should come with me"
     return "there" in ws and _asks(ws) or any(f" {a} " in low for a in _ALONG)
+
+
+def with_subject(phrase: str, before: str) -> str:
+    """The phrase with the one said before it when that is only who speaks of their going: "I'm",
+    split from "also going to the cafe"."""
+    said = words(before)
+    return f"{before} {phrase}" if said and set(said) <= _BE | _FIRST_PERSON | _BETWEEN else phrase
 
 
 def tells(phrase: str) -> bool:
