@@ -155,6 +155,20 @@ def test_a_distance_said_on_its_own_is_the_constraint_befores(parser, text, radi
     assert {c.label: c.radius for c in parser.parse(text).constraints} == radii
 
 
+def test_a_place_whose_name_holds_a_label_is_a_place(campus_parser):
+    p = campus_parser.parse("go to the office building and avoid the bus stop")
+    assert p.goal["place"] == "office building" and p.constraints == []  # no zone round buses
+    assert [c.label for c in campus_parser.parse("mind the buses at the bus stop").constraints] == ["bus"]
+
+
+@pytest.mark.parametrize("text, place", [("mind the bus at the bus stop", None),
+                                         ("avoid people on your way to the cafe", "cafe"),
+                                         ("keep away from people on the way to the library", "library")])
+def test_a_constraint_said_at_a_place_goes_nowhere_and_one_on_the_way_to_it_goes_there(campus_parser, text, place):
+    p = campus_parser.parse(text)
+    assert (p.goal or {}).get("place") == place and p.constraints, (p.kind, p.goal)
+
+
 def test_a_distance_said_with_nothing_to_keep_it_from_is_not_understood(parser):
     p = parser.parse("like 2 metres")
     assert p.kind == "none" and "a distance, and nothing said before it" in p.reason

@@ -262,14 +262,14 @@ class Grounder:
         """Where the words name a place, of this map or not."""
         return self._spans(ws, self._any_by_first)
 
-    def _gone_to(self, ws: list[str], spans: list[tuple[int, int, str]]) -> list[tuple[int, int, str]]:
+    def _gone_to(self, ws: list[str], spans: list[tuple[int, int, str]], to=_TO) -> list[tuple[int, int, str]]:
         """The spans said right after "to" ("from the library to the cafe"), not "next to" one."""
         out = []
         for k, end, form in spans:
             j = k - 1
             while j >= 0 and ws[j] in _DETERMINERS:
                 j -= 1
-            if j >= 0 and ws[j] in _TO and not (j > 0 and ws[j - 1] in _BESIDE):
+            if j >= 0 and ws[j] in to and not (j > 0 and ws[j - 1] in _BESIDE):
                 out.append((k, end, form))
         return out
 
@@ -281,23 +281,25 @@ class Grounder:
         gone_to = self._gone_to(ws, self._spans(ws, _by_first_word(f for _, _, f in verbatim)))
         return next((v for v in verbatim if v[2] == gone_to[0][2]), max(verbatim)) if gone_to else max(verbatim)
 
-    def names_destination(self, phrase: str) -> bool:
-        """Whether a phrase names a place of this map after "to": "go to the cafe away from people"."""
+    def names_destination(self, phrase: str, *, at: bool = True) -> bool:
+        """Whether a phrase names a place of this map after "to": "go to the cafe away from people"
+        (and after "at" unless not `at`: "mind the bus at the bus stop" goes nowhere)."""
         ws = words(phrase)
-        return bool(self._gone_to(ws, self._spans(ws, self._here_by_first)))
+        return bool(self._gone_to(ws, self._spans(ws, self._here_by_first), _TO if at else _TO - {"at"}))
 
     def names_a_place(self, phrase: str, obj: ObjectMatch) -> bool:
         """Whether an object of a constraint is a place's name, of this map or not: "stay away from the
         library" (no zone round books), "mind the information desk". A label's own name is the object
-        ("don't hit the toilet"), unless it is said only inside the name of the place gone to ("go to the
-        bus stop 5 feet from people" is no zone round buses); one said apart from the place is the object
-        too ("the desk at the information desk")."""
+        ("don't hit the toilet"), unless it is said only inside a longer place name ("avoid the bus
+        stop") or inside the name of the place gone to ("go to the bus stop 5 feet from people" is no zone
+        round buses); one said apart from the place is the object too ("the desk at the information desk")."""
         ws, ow = words(phrase), [w for w in words(obj.object) if w not in _DETERMINERS]
         if not ow or obj.label is None:
             return False
         spans = self.place_spans(ws)
         if any(w in (obj.label, obj.label + "s") for w in ow):
-            spans = self._gone_to(ws, spans)
+            gone = self._gone_to(ws, spans)
+            spans = [s for s in spans if s in gone or s[1] - s[0] > len(ow)]
         said = [k for k in range(len(ws) - len(ow) + 1) if ws[k:k + len(ow)] == ow]
         return bool(said) and all(any(a <= k and k + len(ow) <= b for a, b, _ in spans) for k in said)
 

@@ -123,9 +123,10 @@ class Parser:
                              "so say it when it is time")
                 later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
                 carried = when  # a goal said after it is for then too: "at 3 go to the cafe, then the library"
-            elif p.label == "goal" or (p.label == "constraint" and speech.opens_with_motion(p.text)
-                                        and self.grounder.names_destination(p.text)):
-                goals.append((i, p))  # "go to the cafe away from people": a goal, and a constraint too
+            elif p.label == "goal" or (p.label == "constraint" and self.grounder.names_destination(p.text) and (
+                    speech.opens_with_motion(p.text) or speech.on_the_way_to(p.text) and not speech.tells(p.text)
+                    and self.grounder.relation(p.text)[1])):
+                goals.append((i, p))  # "go to the cafe away from people", "avoid people on your way to the cafe"
         goal, unknown, hint, at, doubt = None, None, "", -1, ""
         corrections: set[int] = set()  # the phrases that name the place meant
         if goals:
@@ -252,10 +253,16 @@ class Parser:
         return " ".join(tail) if tail and g.relation(" ".join(tail))[1] and g.lexicon_objects(tail) else None
 
     def _reads_as_constraint(self, p: PhraseResult) -> bool:
-        """A goal phrase that names no place but an object, after a relation: a constraint."""
+        """A goal phrase with an object after a relation, that names no place gone to and no place
+        before the relation: a constraint ("minding the coffee tables", "mind the bus at the bus stop";
+        not "the cafe away from people")."""
         g = self.grounder
-        return (not g.places_named(p.text) and not g.names_destination(p.text) and bool(g.relation(p.text)[1])
-                and bool(g.lexicon_objects(words(p.text))))
+        ws, (_, after) = words(p.text), g.relation(p.text)
+        if not after or not g.lexicon_objects(ws):
+            return False
+        if not g.places_named(p.text):
+            return not g.names_destination(p.text)
+        return not g.names_destination(p.text, at=False) and min(a for a, _, _ in g.place_spans(ws)) >= after
 
     def _asked_after(self, text: str, told: str, later: list[PhraseResult]) -> bool:
         """Whether someone's own going, told, is followed by a plain request to go along there, to the

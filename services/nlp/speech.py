@@ -112,6 +112,12 @@ def opens_with_motion(phrase: str) -> bool:
     return bool(ws) and ws[0] in MOTION
 
 
+def on_the_way_to(phrase: str) -> bool:
+    """"avoid people on your way to the cafe": a constraint phrase that also says where to go."""
+    low = " " + " ".join(words(phrase)) + " "
+    return any(f" {w} to " in low for w in ("way", "route"))
+
+
 def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     """Whether the phrase said before a goal negates it: "don't you dare, go to the fountain", "do not,
     under any circumstances, go ...", "go anywhere but the cafe". One that `says_more` (a constraint
