@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 
+import services.sim  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is first imported: run alone, headless)
+
 pytest.importorskip("mujoco")
 
 from services.sim import SimConfig, Simulation  # noqa: E402

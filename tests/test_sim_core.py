@@ -19,6 +19,10 @@ def test_commands_clipped_and_acceleration_limited():
     assert np.allclose(v, [[1.0 * 0.05, 3.0 * 0.05]])  # a_max * dt, alpha_max * dt
 
 
+def test_non_finite_commands_stop_the_robot():
+    assert clip_command([[np.nan, np.nan], [np.inf, -np.inf], [-np.inf, np.inf]], RobotConfig()).tolist() == [[0, 0]] * 3
+
+
 def test_integrate_arc_and_straight():
     p = integrate(np.array([[0.0, 0.0, 0.0]]), np.array([[1.0, 0.0]]), 0.5)
     assert np.allclose(p, [[0.5, 0.0, 0.0]])
@@ -76,6 +80,45 @@ def test_collision_with_person(tmp_path):
     for _ in range(200):
         events += sim.step(0.7, 0.0)
     assert events and events[0]["what"] == "person" and events[0]["label"] == "person"
+
+
+def test_a_person_who_walks_into_the_robot_does_not_stop_it_turning(tmp_path):
+    group = {"name": "kid", "count": 1, "spawn": [4.4, 3.9, 4.6, 4.1], "goals": [[1.0, 4.0]], "speed": [1.0, 1.0],
+             "radius": 0.2, "react_to_robot": False}
+    sim = Simulation(make_world(tmp_path, pedestrians=[group], robot_start=(3.0, 4.0, 0.0)),
+                     config=SimConfig(camera_enabled=False))
+    sim.set_people(np.array([[4.5, 4.0, -1.0, 0.0]]))
+    events, overlapping_turns = [], 0
+    for _ in range(40):
+        yaw = sim.robot_pose[2]
+        events += sim.step(0.0, 1.8)  # turn in place while the child walks through
+        p = sim.people()[0]
+        if math.hypot(p[0] - 3.0, p[1] - 4.0) < p[4] + 0.18:
+            overlapping_turns += abs(sim.robot_pose[2] - yaw) > 0.01
+            assert tuple(sim.robot_pose[:2]) == (3.0, 4.0)
+    assert overlapping_turns > 3 and [e["what"] for e in events] == ["person"]
+
+
+def test_laser_noise_changes_no_episode(tmp_path):
+    """Noise has a stream of its own: how often the lasers are read changes neither the crowd nor the
+    robots' next starts and goals."""
+    from services.sim.laser import LaserConfig
+    from services.sim.vec_env import VecEnv, VecEnvConfig
+
+    def goals(noise, rear):
+        env = VecEnv(VecEnvConfig(scenario="campus", num_robots=4, max_steps=30, route_lookahead=2.5,
+                                  own_crowd_streams=True, laser=LaserConfig(noise_std=noise)))
+        env.reset(seed=0)
+        seen = []
+        for _ in range(70):
+            env.step(np.zeros((4, 2)))
+            if rear:
+                env.rear_scans()
+            seen.append(env.goal.copy())
+        return np.array(seen)
+
+    base = goals(0.0, False)
+    assert all(np.array_equal(goals(noise, rear), base) for noise, rear in ((0.0, True), (0.02, False), (0.02, True)))
 
 
 def test_laser_wall_at_known_distance(tmp_path):

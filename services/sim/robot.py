@@ -18,8 +18,8 @@ class RobotConfig:
 
 
 def clip_command(cmd: np.ndarray, cfg: RobotConfig) -> np.ndarray:
-    """Clip (R, 2) [v, w] commands to the velocity limits; NaN commands become 0."""
-    cmd = np.nan_to_num(np.asarray(cmd, np.float64).reshape(-1, 2))
+    """Clip (R, 2) [v, w] commands to the velocity limits; non-finite commands become 0 (not full speed)."""
+    cmd = np.nan_to_num(np.asarray(cmd, np.float64).reshape(-1, 2), nan=0.0, posinf=0.0, neginf=0.0)
     return np.stack([np.clip(cmd[:, 0], cfg.v_min, cfg.v_max), np.clip(cmd[:, 1], -cfg.w_max, cfg.w_max)], 1)
 
 

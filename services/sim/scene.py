@@ -37,10 +37,15 @@ class Scene:
         self._cull_at = np.full((n_robots, 2), np.inf)
         self._cull: list = [None] * n_robots
         self.rng = np.random.default_rng(0)
+        self.noise_rng = self.rng
 
     # -- lifecycle --------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, robot_poses: np.ndarray):
         self.rng = rng
+        # laser noise from a stream of its own, spawned (which draws nothing from rng): how often the
+        # lasers are read must change neither the crowd nor the robots' next starts and goals
+        seq = getattr(rng.bit_generator, "seed_seq", None)
+        self.noise_rng = np.random.default_rng(seq.spawn(1)[0]) if seq is not None else rng
         self.pose = np.array(robot_poses, np.float64).reshape(self.n_robots, 3)
         self.vel[:] = 0.0
         self.time = 0.0
@@ -72,14 +77,18 @@ class Scene:
         events = []
         hits = self._hits(prop[:, :2], active)
         for r in range(self.n_robots):
-            if hits[r]:
+            if not hits[r]:
+                continue
+            # the robot stops where it was, so it never penetrates; a turn in place moves no part of a
+            # round base, so it stays possible when a person who does not see the robot walks into it
+            if vel[r, 0] != 0.0:
                 vel[r] = 0.0
-                prop[r] = self.pose[r]  # the robot stops where it was: it never penetrates
-                for key, info in hits[r].items():
-                    if key not in self._contacts[r]:
-                        self.collisions[r] += 1
-                        events.append({"time": round(self.time, 6), "robot": r, **info,
-                                       "position": (float(self.pose[r, 0]), float(self.pose[r, 1]))})
+                prop[r] = self.pose[r]
+            for key, info in hits[r].items():
+                if key not in self._contacts[r]:
+                    self.collisions[r] += 1
+                    events.append({"time": round(self.time, 6), "robot": r, **info,
+                                   "position": (float(self.pose[r, 0]), float(self.pose[r, 1]))})
         # A contact lasts while the robot stays within CONTACT_MARGIN of what it hit, so creeping
         # forward against a wall (stop, accelerate, stop, ...) counts as one collision, not many.
         touching = [r for r in range(self.n_robots) if self._contacts[r] or hits[r]]
@@ -167,7 +176,7 @@ class Scene:
             circles.append(np.concatenate([self.pose[others, :2], np.full((others.sum(), 1), self.robot_cfg.radius)], 1))
         circles = np.concatenate(circles)
         near = np.hypot(circles[:, 0] - pose[0], circles[:, 1] - pose[1]) < cfg.range_max + circles[:, 2]
-        return laser.scan(pose, self.statics.segments[si], circles[near], self.rng)
+        return laser.scan(pose, self.statics.segments[si], circles[near], self.noise_rng)
 
     def people(self) -> np.ndarray:
         return self.crowd.state if self.crowd.n else np.zeros((0, 5))
