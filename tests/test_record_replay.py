@@ -238,6 +238,7 @@ def test_two_recorders_never_share_a_file(tmp_path):
     first = claim(tmp_path / "20261224-120000.mcap", renumber=True)
     second = claim(tmp_path / "20261224-120000.mcap", renumber=True)
     assert (first.name, second.name) == ("20261224-120000.mcap", "20261224-120000-2.mcap")
+    assert not first.stat().st_mode & 0o111  # a log, not a program
     with pytest.raises(ValueError, match="exists"):  # an --out given twice: the first recording stays
         claim(first, renumber=False)
 

@@ -74,6 +74,9 @@ def log(tmp_path):
         # a second task, cancelled by a stop sent past nlp (task id "": whatever runs)
         put(keys.TASK, messages.Task(task_id="t2", revision=1, goal_place="lift", goal_xy=[32.1, 8.0],
                                      instruction="go to the lift", stamp=104.5), 104.5)
+        # the navigator's reply to the stop reached the recorder a little before the stop itself
+        put(keys.STATUS, messages.Status(node="onboard", state=messages.State.IDLE, reason="task cancelled",
+                                         task_id="t2"), 104.9996)
         put(keys.TASK, messages.Task(task_id="", revision=0, goal_place="", goal_xy=[], active=False,
                                      instruction="stop", stamp=105.0), 105.0)
     return path

@@ -150,9 +150,12 @@ def task_windows(log: Log) -> list[dict]:
             tasks[t.task_id] = {"first": t, "last": t, "start": r.t, "end": None, "outcome": None, "reason": ""}
         elif t.task_id in tasks or not t.task_id:  # a revision; "": a stop sent past nlp, or by a restarted one
             ends.append((r.t, t.task_id, None if t.active else "cancelled", f"cancelled by {t.instruction!r}", t))
+    stops = [(r.t, r.msg.task_id) for r in log[keys.TASK] if not r.msg.active]
     for r in log[keys.STATUS]:
         st = r.msg
         if st.node == "onboard" and st.final and st.task_id in tasks:
+            if st.state == m.State.IDLE and any(abs(t - r.t) < 1.0 and i in (st.task_id, "") for t, i in stops):
+                continue  # the stop it obeyed says how the task ended, whichever reached the recorder first
             ends.append((r.t, st.task_id, st.state.value, st.reason, None))
     for t, task_id, outcome, reason, revision in sorted(ends, key=lambda e: e[0]):
         begun = [w for w in tasks.values() if w["start"] <= t]

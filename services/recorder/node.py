@@ -34,7 +34,7 @@ def claim(path: Path, *, renumber: bool) -> Path:
     for n in range(1, 1000):
         candidate = path if n == 1 else path.with_name(f"{path.stem}-{n}{path.suffix}")
         try:
-            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))  # not executable (umask applies)
             return candidate
         except FileExistsError:
             if not renumber:
