@@ -169,6 +169,14 @@ def test_a_constraint_said_at_a_place_goes_nowhere_and_one_on_the_way_to_it_goes
     assert (p.goal or {}).get("place") == place and p.constraints, (p.kind, p.goal)
 
 
+@pytest.mark.parametrize("text, place, labels", [("the cafe away from people", "cafe", ["person"]),
+                                                 ("cafe please, keep 2 m from the dogs", "cafe", ["dog"]),
+                                                 ("people at the cafe, avoid them", None, ["person"])])
+def test_a_place_said_first_is_gone_to_and_an_object_said_to_be_there_is_not(campus_parser, text, place, labels):
+    p = campus_parser.parse(text)
+    assert (p.goal or {}).get("place") == place and sorted({c.label for c in p.constraints}) == labels, (p.kind, p.goal)
+
+
 def test_a_distance_said_with_nothing_to_keep_it_from_is_not_understood(parser):
     p = parser.parse("like 2 metres")
     assert p.kind == "none" and "a distance, and nothing said before it" in p.reason

@@ -52,6 +52,10 @@ _HEAD_NOUNS = set("""room box machine meter paper depot gym station shop store h
 # "'s" words that are no one's: "let's go to the cafe", "that's the library"
 _NOT_POSSESSIVE = {"let's", "that's", "it's", "what's", "here's", "there's", "where's", "he's", "she's", "who's",
                    "how's", "one's"}
+_POLITE_WORDS = {"please", "pls", "now", "then"}
+# a relation's first word, said right after a place's name: "the cafe away from people"
+_OPENS_A_RELATION = {"away", "avoid", "avoiding", "keep", "keeping", "stay", "staying", "steer", "steering", "clear",
+                     "far", "mind", "minding", "careful", "watch", "watching", "without", "distance"}
 _TO = {"to", "2", "towards", "toward", "into", "reach", "find", "visit", "for", "at"}  # before the place gone to
 _BESIDE = {"next", "close", "near", "up", "due", "according"}  # "next to the thrift shop" is no destination
 _DETERMINERS = {"the", "a", "an", "any", "all", "those", "these", "that", "this", "some", "my", "your", "every",
@@ -280,6 +284,24 @@ class Grounder:
         ws = low.split()
         gone_to = self._gone_to(ws, self._spans(ws, _by_first_word(f for _, _, f in verbatim)))
         return next((v for v in verbatim if v[2] == gone_to[0][2]), max(verbatim)) if gone_to else max(verbatim)
+
+    def opens_with_object_at(self, ws: list[str]) -> bool:
+        """Whether the words open with an object the camera knows, said to be somewhere: "people at the
+        cafe", "the dogs near the fountain"."""
+        k = next((i for i, w in enumerate(ws) if w not in _DETERMINERS | _SIZE_COLOUR), len(ws))
+        found = [o.split() for o, _ in self.lexicon_objects(ws)]
+        first = next((o for o in found if ws[k:k + len(o)] == o), None)
+        return first is not None and ws[k + len(first):k + len(first) + 1] in (["at"], ["in"], ["near"], ["by"],
+                                                                              ["around"], ["outside"], ["inside"])
+
+    def opens_with_place(self, phrase: str) -> bool:
+        """Whether a phrase opens with the name of a place of this map and goes straight on to what to
+        keep from: "the cafe away from people", "stairs, 1 m from people" (a goal and a constraint)."""
+        ws = words(_no_distance(phrase))
+        k = next((i for i, w in enumerate(ws) if w not in _DETERMINERS | _POLITE_WORDS), len(ws))
+        end = next((b for a, b, _ in self._spans(ws, self._here_by_first) if a == k), None)
+        rest = [w for w in ws[end:] if w not in _POLITE_WORDS] if end else []
+        return bool(rest) and rest[0] in _OPENS_A_RELATION and bool(self.relation(" ".join(rest))[1])
 
     def names_destination(self, phrase: str, *, at: bool = True) -> bool:
         """Whether a phrase names a place of this map after "to": "go to the cafe away from people"

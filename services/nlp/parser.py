@@ -123,10 +123,8 @@ class Parser:
                              "so say it when it is time")
                 later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
                 carried = when  # a goal said after it is for then too: "at 3 go to the cafe, then the library"
-            elif p.label == "goal" or (p.label == "constraint" and self.grounder.names_destination(p.text) and (
-                    speech.opens_with_motion(p.text) or speech.on_the_way_to(p.text) and not speech.tells(p.text)
-                    and self.grounder.relation(p.text)[1])):
-                goals.append((i, p))  # "go to the cafe away from people", "avoid people on your way to the cafe"
+            elif p.label == "goal" or p.label == "constraint" and self._also_a_goal(p):
+                goals.append((i, p))
         goal, unknown, hint, at, doubt = None, None, "", -1, ""
         corrections: set[int] = set()  # the phrases that name the place meant
         if goals:
@@ -252,12 +250,23 @@ class Parser:
         tail = ws[spans[-1][1]:] if spans else []
         return " ".join(tail) if tail and g.relation(" ".join(tail))[1] and g.lexicon_objects(tail) else None
 
+    def _also_a_goal(self, p: PhraseResult) -> bool:
+        """A constraint phrase that says where to go as well: "go to the cafe away from people", "avoid
+        people on your way to the cafe", "the cafe away from people"."""
+        g = self.grounder
+        if g.opens_with_place(p.text):
+            return True
+        return g.names_destination(p.text) and (speech.opens_with_motion(p.text) or speech.on_the_way_to(p.text)
+                                                and not speech.tells(p.text) and bool(g.relation(p.text)[1]))
+
     def _reads_as_constraint(self, p: PhraseResult) -> bool:
         """A goal phrase with an object after a relation, that names no place gone to and no place
         before the relation: a constraint ("minding the coffee tables", "mind the bus at the bus stop";
-        not "the cafe away from people")."""
+        not "the cafe away from people"). So is one that says where an object is ("people at the cafe")."""
         g = self.grounder
         ws, (_, after) = words(p.text), g.relation(p.text)
+        if g.opens_with_object_at(ws):
+            return True
         if not after or not g.lexicon_objects(ws):
             return False
         if not g.places_named(p.text):
