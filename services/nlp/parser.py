@@ -271,7 +271,8 @@ class Parser:
             return False
         if not g.places_named(p.text):
             return not g.names_destination(p.text)
-        return not g.names_destination(p.text, at=False) and min(a for a, _, _ in g.place_spans(ws)) >= after
+        return not g.names_destination(p.text, at=False) and min(
+            (a for a, _, _ in g.place_spans(ws)), default=after) >= after
 
     def _asked_after(self, text: str, told: str, later: list[PhraseResult]) -> bool:
         """Whether someone's own going, told, is followed by a plain request to go along there, to the
