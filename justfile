@@ -69,15 +69,15 @@ say TEXT *ARGS:
 status:
     @snhi status
 
-# publish a recorded MCAP log back onto zenoh, e.g. just replay logs/latest/all.mcap --rate 2
+# publish a recorded MCAP log back onto zenoh, e.g. just replay logs/latest/all*.mcap --rate 2
 [no-exit-message]
 replay FILE *ARGS:
     @snhi replay "$@"
 
-# what an MCAP log holds
+# what an MCAP log holds (a split one: give its parts, all*.mcap)
 [no-exit-message]
-info FILE:
-    @snhi info "$1"
+info +FILES:
+    @snhi info "$@"
 
 # a log recorded with the simulator, task by task against its truth: outcome, zones, collisions, perception
 [no-exit-message]

@@ -5,24 +5,37 @@ their log time (when recorded) and publish time (the record's own stamp). Chunks
 and `flush()` closes the open chunk, so a recorder that flushes every second and is then killed
 with SIGKILL leaves a file that reads back up to its last complete chunk.
 
-Reading: `read_raw(path)` yields every sample in file order and stops quietly at a truncated end;
-`read_messages(path)` decodes them to records (for tests and tools), passing over the samples that
-are not records (the dataflow drops and counts those too, and the recorder keeps what it was sent);
-`summarize(path)` counts. A file that does not start as an MCAP file raises NotMcapError.
+A long recording is split, as rosbag2 splits a bag: with `split_seconds` or `split_bytes` the writer
+closes the file it writes and goes on in a part beside it (run.mcap, run.1.mcap, run.2.mcap, ...),
+so that no file grows without end and the writer's index, which the mcap library keeps in memory
+until a file closes, stays small. Each part is a whole MCAP file; its "snhi" metadata names its
+series and its place in it, and sequence numbers run on across parts. `keep_bytes` bounds the
+disk a series takes: at each split the oldest parts are deleted until the rest hold no more.
+
+Reading: `read_raw(paths)` yields every sample in recorded order and stops quietly at a truncated
+end; `paths` is one file or several, in any order (a shell glob of a split recording's parts), and
+`recording(paths)` is that order. `read_messages(paths)` decodes the samples to records (for tests
+and tools), passing over those that are not records (the dataflow drops and counts those too, and
+the recorder keeps what it was sent); `summarize(paths)` counts, and `left_out(paths)` names the
+parts of the same recording that lie beside the files named and were not named. A file that does
+not start as an MCAP file raises NotMcapError.
 """
 
 from __future__ import annotations
 
+import argparse
 import fnmatch
+import re
 import struct
 import time
-from collections.abc import Iterable, Iterator
+import uuid
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Message
+from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -33,19 +46,75 @@ ENCODING = "msgpack"  # the instruction key may also carry plain UTF-8 text, sto
 PROFILE = "snhi"
 
 
+Paths = str | Path | Sequence[str | Path]  # one log file, or the parts of one recording
+
+
+def part_path(first: Path, number: int) -> Path:
+    """The name of a split recording's part `number` (the first part, 0, is the file named)."""
+    return first if number == 0 else first.with_name(f"{first.stem}.{number}{first.suffix}")
+
+
 class LogWriter:
-    def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library="snhi")
-        if metadata:
-            self._writer.add_metadata("snhi", {k: str(v) for k, v in metadata.items()})
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[int, int] = {}
+    """Writes samples to `path`, and, with `split_seconds` (of log time) or `split_bytes`, to parts
+    beside it (see the module's doc). A part ends at the first sample past either bound; `keep_bytes`
+    then deletes the oldest closed parts until those left hold no more than that, so the series
+    takes at most keep_bytes and the part being written. `on_part(new_path, deleted_paths)` is
+    told of each new part."""
+
+    def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None,
+                 split_seconds: float | None = None, split_bytes: int | None = None,
+                 keep_bytes: int | None = None, on_part: Callable[[Path, list[Path]], None] | None = None):
+        for name, bound in (("split_seconds", split_seconds), ("split_bytes", split_bytes), ("keep_bytes", keep_bytes)):
+            if bound is not None and bound <= 0:
+                raise ValueError(f"{name} must be positive")
+        self.first = Path(path)
+        self.first.parent.mkdir(parents=True, exist_ok=True)
+        self._chunk_size = chunk_size
+        self._split_seconds, self._split_bytes, self._keep_bytes = split_seconds, split_bytes, keep_bytes
+        self._on_part = on_part
+        self._metadata = {k: str(v) for k, v in (metadata or {}).items()}
+        self._metadata.update(series=uuid.uuid4().hex, series_started=repr(time.time()), first=self.first.stem)
+        self._sequence: dict[str, int] = {}  # per key, on across parts
+        self.parts: list[Path] = []  # the parts on disk, oldest first
+        self._part_number = 0
         self.count = 0
         self.closed = False
+        self._open(self.first, exclusive=False)  # the first file may have been claimed (created empty) by the caller
+
+    def _open(self, path: Path, *, exclusive: bool) -> None:
+        self.path = path
+        self._file = open(path, "xb" if exclusive else "wb")
+        self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="snhi")
+        self._writer.add_metadata("snhi", {**self._metadata, "part": str(self._part_number)})
+        self.parts.append(path)
+        self._channels: dict[str, int] = {}
+        self._part_start: float | None = None  # the log time of the part's first sample
+
+    def _split_due(self, log_time: float) -> bool:
+        if self._part_start is None:
+            return False
+        return (self._split_seconds is not None and log_time - self._part_start >= self._split_seconds
+                or self._split_bytes is not None and self._file.tell() >= self._split_bytes)
+
+    def _next_part(self) -> None:
+        self._finish()
+        self._part_number += 1
+        number = self._part_number
+        while True:  # a name taken by someone else's file is passed over; the part number stays in the metadata
+            try:
+                self._open(part_path(self.first, number), exclusive=True)
+                break
+            except FileExistsError:
+                number += 1
+        deleted = []
+        if self._keep_bytes is not None:
+            while len(self.parts) > 1 and sum(p.stat().st_size for p in self.parts[:-1] if p.exists()) > self._keep_bytes:
+                oldest = self.parts.pop(0)
+                oldest.unlink(missing_ok=True)
+                deleted.append(oldest)
+        if self._on_part is not None:
+            self._on_part(self.path, deleted)
 
     def _channel(self, key: str) -> int:
         cid = self._channels.get(key)
@@ -54,7 +123,6 @@ class LogWriter:
             meta = {"type": topic.type.__name__} if topic else {}
             cid = self._writer.register_channel(topic=key, message_encoding=ENCODING, schema_id=0, metadata=meta)
             self._channels[key] = cid
-            self._sequence[cid] = 0
         return cid
 
     def write(self, key: str, payload: bytes, log_time: float | None = None, publish_time: float | None = None) -> None:
@@ -64,20 +132,26 @@ class LogWriter:
             publish_time = messages.peek(payload)[1]
         if publish_time is None or not 0 <= publish_time < 1.8e10:  # a nanosecond count must fit 64 bits
             publish_time = log_time
-        cid = self._channel(key)
-        self._sequence[cid] += 1
-        self._writer.add_message(cid, log_time=int(log_time * 1e9), data=bytes(payload),
-                                 publish_time=int(publish_time * 1e9), sequence=self._sequence[cid])
+        if self._split_due(log_time):
+            self._next_part()
+        if self._part_start is None:
+            self._part_start = log_time
+        self._sequence[key] = sequence = self._sequence.get(key, 0) + 1
+        self._writer.add_message(self._channel(key), log_time=int(log_time * 1e9), data=bytes(payload),
+                                 publish_time=int(publish_time * 1e9), sequence=sequence)
         self.count += 1
 
     def flush(self) -> None:
         """End the open chunk and push it to the OS: what a crash after this can no longer lose."""
         self._writer.flush()
 
+    def _finish(self) -> None:
+        self._writer.finish()
+        self._file.close()
+
     def close(self) -> None:
         if not self.closed:
-            self._writer.finish()
-            self._file.close()
+            self._finish()
             self.closed = True
 
     def __enter__(self) -> "LogWriter":
@@ -85,6 +159,29 @@ class LogWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def add_split_args(parser: argparse.ArgumentParser) -> None:
+    """The options of a node that records: how its log is split into parts, and how much it keeps."""
+    parser.add_argument("--split-minutes", type=float, default=60.0, metavar="MIN",
+                        help="go on in a new part after this long (default %(default)s; 0: never)")
+    parser.add_argument("--split-mb", type=float, default=1024.0, metavar="MB",
+                        help="go on in a new part once a file holds this much (default %(default)s; 0: never)")
+    parser.add_argument("--keep-mb", type=float, metavar="MB",
+                        help="delete the oldest parts while the others hold more than this (default: keep all)")
+
+
+def split_options(args: argparse.Namespace) -> dict:
+    """LogWriter's keywords from add_split_args' options."""
+    if min(args.split_minutes, args.split_mb, args.keep_mb or 0) < 0:
+        raise ValueError("--split-minutes, --split-mb and --keep-mb cannot be negative")
+    return {"split_seconds": args.split_minutes * 60 or None, "split_bytes": int(args.split_mb * 1e6) or None,
+            "keep_bytes": int(args.keep_mb * 1e6) if args.keep_mb is not None else None}
+
+
+def log_parts(log) -> Callable[[Path, list[Path]], None]:
+    """An `on_part` for a node: its log says where the recording goes on, and which parts were deleted."""
+    return lambda path, deleted: log.info("recording", path=str(path), deleted=[str(d) for d in deleted])
 
 
 @dataclass
@@ -113,7 +210,7 @@ def key_matches(key: str, patterns: Iterable[str] | None) -> bool:
 class ReadResult:
     truncated: bool = False
     error: str = ""
-    channels: dict[int, str] = field(default_factory=dict)
+    keys: set[str] = field(default_factory=set)  # the keys of every channel read
     undecodable: list[tuple[str, str]] = field(default_factory=list)  # read_messages: (key, why) passed over
 
 
@@ -121,12 +218,91 @@ class NotMcapError(ValueError):
     pass
 
 
-def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
+@dataclass(frozen=True)
+class PartInfo:
+    series: str  # "" for a file written before logs were split, or by another tool
+    started: float  # when the series' first part was opened
+    first: str  # the first part's file name, without .mcap
+    part: int
+
+
+def part_info(path: str | Path) -> PartInfo:
+    """Which recording a file belongs to and its place in it, from the "snhi" metadata written at
+    its start (read without going through its chunks)."""
+    with open(path, "rb") as f:
+        if not MAGIC.startswith(f.read(len(MAGIC))):  # an empty or shorter file may still be being written
+            raise NotMcapError(f"{path}: not an MCAP file")
+        f.seek(0)
+        try:
+            for record in StreamReader(f, validate_crcs=True).records:
+                if isinstance(record, Metadata) and record.name == "snhi" and "series" in record.metadata:
+                    m = record.metadata
+                    return PartInfo(m["series"], float(m["series_started"]), m["first"], int(m["part"]))
+                if isinstance(record, (Chunk, Message)):  # the metadata comes before any sample
+                    break
+        except Exception:  # cut short before its metadata: a file of its own
+            pass
+    return PartInfo("", 0.0, Path(path).stem, 0)
+
+
+def recording(paths: Paths) -> list[Path]:
+    """The files in the order they were recorded: a series' parts by their part number, series by
+    when they started; files without part metadata keep the order they were given in."""
+    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    if not files:
+        raise ValueError("no log file given")
+    infos = [part_info(f) for f in files]
+    if not all(i.series for i in infos):
+        return files
+    return [f for _, f in sorted(zip(infos, files), key=lambda pair: (pair[0].started, pair[0].series, pair[0].part))]
+
+
+def label(paths: Paths) -> str:
+    """How a tool names a recording in what it says: its first file, and how many parts follow."""
+    files = recording(paths)
+    return str(files[0]) + (f" and {len(files) - 1} part(s) after it" if len(files) > 1 else "")
+
+
+def left_out(paths: Paths) -> list[Path]:
+    """The parts of the named files' recordings that lie beside them (<first>.mcap, <first>.<n>.mcap)
+    and were not named: a tool that reads only some parts of a split recording says so. A copy of a
+    named part (the same series and part) is not one."""
+    named = {}  # (folder, first file's stem, series) -> the part numbers named
+    for f in recording(paths):
+        if (info := part_info(f)).series:
+            named.setdefault((f.parent, info.first, info.series), set()).add(info.part)
+    missing = {}
+    for (folder, first, series), parts in named.items():
+        for sibling in [folder / f"{first}.mcap", *folder.glob(f"{first}.*.mcap")]:
+            if (re.fullmatch(rf"{re.escape(first)}(\.\d+)?\.mcap", sibling.name) and sibling.exists()
+                    and (info := part_info(sibling)).series == series and info.part not in parts):
+                missing[sibling] = info.part
+    return sorted(missing, key=missing.get)
+
+
+def left_out_note(paths: Paths) -> str:
+    """A line for a tool to print when a split recording is read in part ("" when nothing is left out)."""
+    missing = left_out(paths)
+    if not missing:
+        return ""
+    first = part_info(missing[0]).first
+    names = ", ".join(m.name for m in missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
+    return f"only part of the recording is read: it has parts not given ({names}); to read it all, give {first}*.mcap"
+
+
+def read_raw(paths: Paths, keys_filter: Iterable[str] | None = None,
              result: ReadResult | None = None) -> Iterator[RawSample]:
-    """Every sample in file order. A file cut short ends the iteration at its last whole chunk;
-    pass a ReadResult to learn whether that happened. One that is not MCAP raises NotMcapError."""
+    """Every sample in recorded order, file by file (see `recording`). A file cut short ends its
+    part at its last whole chunk; pass a ReadResult to learn whether that happened. A file that is
+    not MCAP raises NotMcapError."""
     result = result if result is not None else ReadResult()
     patterns = list(keys_filter) if keys_filter is not None else None
+    for path in recording(paths):
+        yield from _read_file(path, patterns, result)
+
+
+def _read_file(path: Path, patterns: list[str] | None, result: ReadResult) -> Iterator[RawSample]:
+    channels: dict[int, str] = {}  # ids are the file's own
     with open(path, "rb") as f:
         if not MAGIC.startswith(f.read(len(MAGIC))):  # an empty or shorter file may still be being written
             raise NotMcapError(f"{path}: not an MCAP file")
@@ -135,24 +311,27 @@ def read_raw(path: str | Path, keys_filter: Iterable[str] | None = None,
         try:
             for record in reader.records:
                 if isinstance(record, Channel):
-                    result.channels[record.id] = record.topic
+                    channels[record.id] = record.topic
+                    result.keys.add(record.topic)
                 elif isinstance(record, Message):
-                    key = result.channels.get(record.channel_id)
+                    key = channels.get(record.channel_id)
                     if key is not None and key_matches(key, patterns):
                         yield RawSample(key, record.data, record.log_time / 1e9, record.publish_time / 1e9,
                                         record.sequence)
         except Exception as e:  # cut short (struct.error, EndOfFile, bad CRC...): keep what was whole
-            result.truncated = True
-            result.error = ("the file ends mid-record: it is still being written, or its writer did not close it"
-                            if isinstance(e, (EndOfFile, struct.error)) else f"{type(e).__name__}: {e}")
+            if not result.truncated:
+                result.truncated = True
+                result.error = path.name + ": " + (
+                    "the file ends mid-record: it is still being written, or its writer did not close it"
+                    if isinstance(e, (EndOfFile, struct.error)) else f"{type(e).__name__}: {e}")
 
 
-def read_messages(path: str | Path, keys_filter: Iterable[str] | None = None,
+def read_messages(paths: Paths, keys_filter: Iterable[str] | None = None,
                   result: ReadResult | None = None) -> Iterator[LoggedMessage]:
     """Samples decoded to records. One that is not a record is passed over; pass a ReadResult to
     learn which (`undecodable`) and whether the file was cut short."""
     result = result if result is not None else ReadResult()
-    for s in read_raw(path, keys_filter, result):
+    for s in read_raw(paths, keys_filter, result):
         try:
             msg = decode_sample(s)
         except messages.DecodeError as e:
@@ -172,28 +351,37 @@ def decode_sample(s: RawSample) -> Any:
     return messages.decode(s.payload, topic.type if topic else None)
 
 
-def summarize(path: str | Path, *, check: bool = False) -> dict:
-    """Channels with message counts and types, the time span, and whether the file was cut short.
-    With `check`, also decodes every sample and counts, per channel, those that are not records."""
+def summarize(paths: Paths, *, check: bool = False) -> dict:
+    """Channels with message counts and types, the time span, whether a file was cut short, and each
+    part (file) on its own. With `check`, also decodes every sample and counts, per channel, those
+    that are not records."""
     result = ReadResult()
     counts: dict[str, int] = {}
     undecodable: dict[str, int] = {}
-    first = last = None
-    for s in read_raw(path, result=result):
-        counts[s.key] = counts.get(s.key, 0) + 1
-        if check:
-            try:
-                decode_sample(s)
-            except messages.DecodeError:
-                undecodable[s.key] = undecodable.get(s.key, 0) + 1
-        first = s.log_time if first is None else min(first, s.log_time)
-        last = s.log_time if last is None else max(last, s.log_time)
+    parts = []
+    for path in recording(paths):
+        part = {"path": str(path), "part": part_info(path).part, "messages": 0, "start": None, "end": None}
+        for s in _read_file(path, None, result):
+            counts[s.key] = counts.get(s.key, 0) + 1
+            if check:
+                try:
+                    decode_sample(s)
+                except messages.DecodeError:
+                    undecodable[s.key] = undecodable.get(s.key, 0) + 1
+            part["messages"] += 1
+            part["start"] = s.log_time if part["start"] is None else min(part["start"], s.log_time)
+            part["end"] = s.log_time if part["end"] is None else max(part["end"], s.log_time)
+        parts.append(part)
     channels = {}
-    for key in sorted(set(result.channels.values())):
+    for key in sorted(result.keys):
         topic = keys.topic_for_key(key)
         channels[key] = {"count": counts.get(key, 0), "type": topic.type.__name__ if topic else "?"}
         if check:
             channels[key]["undecodable"] = undecodable.get(key, 0)
-    return {"path": str(path), "messages": sum(counts.values()), "channels": channels,
+    starts = [p["start"] for p in parts if p["start"] is not None]
+    ends = [p["end"] for p in parts if p["end"] is not None]
+    first, last = (min(starts), max(ends)) if starts else (None, None)
+    return {"path": parts[0]["path"],  # the recording's first file that was read; each is in "parts"
+            "messages": sum(counts.values()), "channels": channels, "parts": parts,
             "start": first, "end": last, "duration": (last - first) if first is not None else 0.0,
             "truncated": result.truncated, "error": result.error}

@@ -525,4 +525,4 @@ def test_info_counts_undecodable_samples_per_channel_and_says_why_a_file_is_cut(
     cut.write_bytes(path.read_bytes()[:-40])
     out = subprocess.run(snhi_cmd("info", str(cut)), cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
-    assert "truncated or corrupt: read up to the first chunk that is cut short or does not read (the file ends mid-record" in out.stdout
+    assert "truncated or corrupt: read up to the first chunk that is cut short or does not read (cut.mcap: the file ends mid-record" in out.stdout

@@ -20,7 +20,7 @@ node reads. This command puts the two side by side, for each task nlp started:
   published track, which the costmap draws), and its latency from the camera frame to the grounding
   on the network.
 
-    snhi score logs/latest/all.mcap              # a table per task
+    snhi score logs/latest/all*.mcap             # a table per task (all.mcap, and its parts after an hour)
     snhi score run.mcap --json > score.json      # the same as JSON
 """
 
@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from bisect import bisect_left
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
@@ -41,7 +42,7 @@ from services.onboard.compare import (MOVING, VIEW_RANGE, Thing, Trace, people_t
 from services.sim.robot import RobotConfig, wrap
 from shared import keys
 from shared import messages as m
-from shared.mcaplog import ReadResult, read_messages
+from shared.mcaplog import Paths, ReadResult, label, left_out_note, read_messages
 from shared.world import World, load_world
 
 MATCH_GATE = 0.5  # m: a grounded object this near a true one of its label found it
@@ -50,7 +51,8 @@ READ = [keys.TASK, keys.STATUS, keys.CONSTRAINTS, keys.DETECTIONS, keys.RGBD, ke
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", help="an MCAP log recorded with the simulator running")
+    parser.add_argument("files", nargs="+", metavar="FILE",
+                        help="an MCAP log recorded with the simulator running (a split one: its parts, in any order)")
     parser.add_argument("--world", help="the simulated world (default: the one the simulator said it ran)")
     parser.add_argument("--robot", help="the robot whose keys to read (default: the only one in the log)")
     parser.add_argument("--json", action="store_true", help="print the scores as JSON")
@@ -81,10 +83,10 @@ class Log:
         return [r for r in self.by_topic[topic] if t0 <= r.t <= t1]
 
 
-def read_log(path: str, robot: str | None = None) -> Log:
-    result = ReadResult()
+def read_log(paths: Paths, robot: str | None = None) -> Log:
+    path, result = label(paths), ReadResult()
     logs: dict[str, Log] = {}
-    for s in read_messages(path, [f"{keys.ROOT}/*/{t.suffix}" for t in READ], result):
+    for s in read_messages(paths, [f"{keys.ROOT}/*/{t.suffix}" for t in READ], result):
         topic, name = keys.topic_for_key(s.key), s.key.split("/")[1]
         log = logs.setdefault(name, Log(name))
         if topic is keys.RGBD:  # only when each frame was sent: the images stay out of memory
@@ -273,8 +275,8 @@ def _matches(truths: list[Thing], objects: list[m.GroundedObject]) -> list[tuple
     return [(i, j, float(cost[i, j])) for i, j in zip(rows, cols) if cost[i, j] <= MATCH_GATE]
 
 
-def score_log(path: str, world: str | None = None, robot: str | None = None) -> dict:
-    log = read_log(path, robot)
+def score_log(paths: Paths, world: str | None = None, robot: str | None = None) -> dict:
+    path, log = label(paths), read_log(paths, robot)
     name = world or simulated_world(log)
     if not log[keys.SIM_TRUTH]:
         raise ValueError(f"{path}: no sim/truth in the log: it was not recorded with the simulator running")
@@ -282,7 +284,7 @@ def score_log(path: str, world: str | None = None, robot: str | None = None) -> 
         raise ValueError(f"{path}: neither the simulator's truth nor its status says which world ran; give --world")
     w, truth = load_world(name), Truth(log[keys.SIM_TRUTH])  # the truth interpolated, built once for every task
     tasks = [score_task(log, truth, w, win, RobotConfig().radius) for win in task_windows(log)]
-    return {"file": str(path), "robot": log.robot, "world": name, "undecodable": log.undecodable,
+    return {"file": path, "robot": log.robot, "world": name, "undecodable": log.undecodable,
             "truncated": log.truncated, "tasks": tasks, "all": pooled(tasks)}
 
 
@@ -351,6 +353,8 @@ def describe(score: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    score = score_log(args.file, args.world, args.robot)
+    if note := left_out_note(args.files):
+        print(f"snhi score: {note}", file=sys.stderr)
+    score = score_log(args.files, args.world, args.robot)
     print(json.dumps(score, indent=2) if args.json else "\n".join(describe(score)))
     return 0

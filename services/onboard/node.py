@@ -6,7 +6,7 @@ Out: cmd_vel (VelocityCommand, every tick), path/local (Path, every tick while n
      path/global (Path, on each plan), costmap (Costmap, max-pooled to 0.1 m, 1 Hz),
      status (Status, on each change and every few seconds as a heartbeat).
 
-Every sample it handles and every record it sends goes into one MCAP file, in the order it happened
+Every sample it handles and every record it sends goes into one MCAP log, in the order it happened
 (handlers and timers share one loop thread), so `replay_commands` can feed the inputs back through
 `core.step` and compare the commands.
 """
@@ -23,7 +23,7 @@ from services.onboard.control import SupervisorConfig
 from services.onboard.costmap import CostmapConfig
 from services.onboard.planning import GlobalPlannerConfig
 from shared import keys, messages
-from shared.mcaplog import LogWriter, read_raw
+from shared.mcaplog import LogWriter, Paths, add_split_args, log_parts, read_raw, split_options
 from shared.runtime import Node, add_zenoh_args, config_from_args
 from shared.world import load_world
 
@@ -45,6 +45,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", default="campus", help="world whose static map to plan on (default %(default)s)")
     parser.add_argument("--record", metavar="FILE", help="MCAP of inputs and outputs (default logs/onboard/<time>.mcap)")
     parser.add_argument("--no-record", action="store_true", help="record nothing")
+    add_split_args(parser)
     parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate (default %(default)s)")
     parser.add_argument("--costmap-rate", type=float, default=1.0, metavar="HZ", help="costmap publishing (default 1)")
     parser.add_argument("--heartbeat", type=float, default=2.0, metavar="S", help="status heartbeat period")
@@ -150,9 +151,11 @@ def run(args: argparse.Namespace) -> int:
     state = core.make_state(world.static_occupancy, nav_config(args), places={p.name: p.xy for p in world.places})
     node = Node("onboard", args.robot, config_from_args(args), log_level=args.log_level)
     path = None if args.no_record else Path(args.record) if args.record else default_record_path()
-    writer = LogWriter(path, metadata={"robot": args.robot, "world": args.world, "planner": args.planner,
-                                       "controller": args.controller, "seed": args.seed,
-                                       "laser_zones": args.laser_zones}) if path else None
+    writer = None
+    if path is not None:
+        metadata = {"robot": args.robot, "world": args.world, "planner": args.planner, "controller": args.controller,
+                    "seed": args.seed, "laser_zones": args.laser_zones}
+        writer = LogWriter(path, metadata=metadata, **split_options(args), on_part=log_parts(node.log))
     onboard = Onboard(node, state, writer)
     node.every(1.0 / args.rate, onboard.tick)
     node.every(1.0 / args.costmap_rate, onboard.publish_costmap)
@@ -169,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def replay_commands(path: str | Path, state: core.State, robot: str = keys.DEFAULT_ROBOT):
+def replay_commands(path: Paths, state: core.State, robot: str = keys.DEFAULT_ROBOT):
     """Feed a recorded run's inputs through core.step in recorded order; at each recorded cmd_vel
     run the tick it came from (its stamp is the tick's time). Returns [(recorded, replayed)] commands."""
     inputs = {t.key(robot): (t, INPUTS[t]) for t in INPUTS}

@@ -1,5 +1,5 @@
-"""The recorder node: every sample under snhi/<robot>/** (`--all-robots`: snhi/**) into one MCAP file,
-flushed every second."""
+"""The recorder node: every sample under snhi/<robot>/** (`--all-robots`: snhi/**) into an MCAP file,
+flushed every second, going on in a new part each hour (shared/mcaplog.py says how a log is split)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 from services.launcher.up import NODE_ID_ENV
 from shared import keys
-from shared.mcaplog import LogWriter, key_matches
+from shared.mcaplog import LogWriter, add_split_args, key_matches, log_parts, split_options
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
@@ -22,6 +22,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--all-robots", action="store_true", help="record snhi/** rather than this robot's keys")
     parser.add_argument("--flush-every", type=float, default=1.0, metavar="S",
                         help="close a chunk at least this often: the most a crash can lose (default 1 s)")
+    add_split_args(parser)
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
     parser.add_argument("--name", help="its name in `snhi status` (default recorder-<pid>, apart from the "
                                        "dataflow's recorder, which `snhi up` names by its id)")
@@ -48,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
     # the dataflow's recorder is named by its id; another one, a user's own, must not share its keys
     name = args.name or os.environ.get(NODE_ID_ENV) or f"recorder-{os.getpid()}"
     node = Node(name, args.robot, config_from_args(args), log_level=args.log_level)
-    writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()})
+    writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()}, **split_options(args),
+                       on_part=log_parts(node.log))
 
     def on_sample(item) -> None:
         key, payload, received = item
@@ -64,6 +66,6 @@ def run(args: argparse.Namespace) -> int:
         node.spin_once(0.0)  # what already arrived still goes in the file
     finally:
         writer.close()
-        node.log.info("closed", path=str(out), messages=writer.count)
+        node.log.info("closed", path=str(writer.path), messages=writer.count, parts=len(writer.parts))
         node.close()
     return 0

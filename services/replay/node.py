@@ -1,6 +1,7 @@
 """The replayer: publishes an MCAP log back onto zenoh, so any node runs unchanged on recorded input.
 
-`--keys` picks which recorded keys to publish (leave out the ones the node under test produces,
+A split recording (all.mcap, all.1.mcap, ...) replays as one when its parts are given, in any order
+(`all*.mcap`); naming only some of them is said. `--keys` picks which recorded keys to publish (leave out the ones the node under test produces,
 as dora's `replay --replace` does); `--to-robot` moves a log onto another robot's keys. Payloads go
 out exactly as recorded, unless `--restamp` moves their stamps to the time of the replay: a node
 that judges its inputs by their age (the onboard safety supervisor stops on a scan older than
@@ -15,12 +16,13 @@ import sys
 import time
 
 from shared import keys, messages
-from shared.mcaplog import ReadResult, key_matches, read_raw, summarize
+from shared.mcaplog import Paths, ReadResult, key_matches, label, left_out_note, read_raw, summarize
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", help="MCAP file written by `snhi record` or the onboard node")
+    parser.add_argument("files", nargs="+", metavar="FILE",
+                        help="MCAP log written by `snhi record` or the onboard node (a split one: its parts)")
     add_zenoh_args(parser)
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument("--rate", type=float, default=1.0, help="speed factor on recorded timing (default 1)")
@@ -71,7 +73,7 @@ def mixed_keys(channels, live: set[tuple[str, str]], patterns=None, to_robot: st
     return mixed
 
 
-def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patterns=None,
+def replay(node: Node, paths: Paths, *, rate: float = 1.0, fast: bool = False, patterns=None,
            to_robot: str | None = None, wait: float = 0.0, restamped: bool = False) -> int:
     """Publish the file's samples; returns how many. Stops early if the node is stopping.
     Each new key first waits for a subscriber (a put before the subscription has reached this
@@ -82,7 +84,7 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
     result = ReadResult()
     deadline = time.monotonic() + wait
     sent, t0_log, t0_wall = 0, None, None
-    for sample in read_raw(path, patterns, result):
+    for sample in read_raw(paths, patterns, result):
         if node.stopping:
             break
         key = retarget(sample.key, to_robot)
@@ -105,13 +107,16 @@ def replay(node: Node, path: str, *, rate: float = 1.0, fast: bool = False, patt
         pub.put(payload)
         sent += 1
     if result.truncated:
-        node.log.warning("log ends early (truncated, or a chunk that does not read)", path=path, error=result.error)
+        node.log.warning("log ends early (truncated, or a chunk that does not read)", path=label(paths),
+                         error=result.error)
     return sent
 
 
 def run(args: argparse.Namespace) -> int:
     # read once, before a session opens: a missing file, or one that is no MCAP, is said in one line
-    channels = summarize(args.file)["channels"]
+    channels = summarize(args.files)["channels"]
+    if note := left_out_note(args.files):
+        print(f"snhi replay: {note}", file=sys.stderr)
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
         mixed = mixed_keys(channels, node.live_nodes("*", wait=1.0), args.keys, args.to_robot)
@@ -120,8 +125,8 @@ def run(args: argparse.Namespace) -> int:
                   "with them:\n  " + "\n  ".join(mixed) + "\nstop them (`just down`), or leave their keys out "
                   "with --keys", file=sys.stderr)
             return 1
-        sent = replay(node, args.file, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
+        sent = replay(node, args.files, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
                       wait=args.wait, restamped=args.restamp)
-        node.log.info("replayed", path=args.file, messages=sent)
+        node.log.info("replayed", path=label(args.files), messages=sent)
         time.sleep(0.2)  # let the last samples leave before the session closes
     return 0
