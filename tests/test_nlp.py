@@ -169,6 +169,39 @@ def test_a_constraint_said_at_a_place_goes_nowhere_and_one_on_the_way_to_it_goes
     assert (p.goal or {}).get("place") == place and p.constraints, (p.kind, p.goal)
 
 
+@pytest.mark.parametrize("text, unknown", [("avoid people on your way to the moon", "moon"),
+                                           ("mind the kids on your route to the beach", "beach")])
+def test_a_constraint_on_the_way_to_a_place_not_on_the_map_is_an_unknown_goal(campus_parser, text, unknown):
+    """It only added a zone to whatever task ran; the reply now says the place is not known."""
+    p = campus_parser.parse(text)
+    assert p.kind == "none" and p.unknown_goal == unknown and "known places are" in p.reason, (p.kind, p.reason)
+
+
+@pytest.mark.parametrize("text, kind, place, labels", [
+    ("ignore the people", "none", None, []), ("you can ignore the bikes", "none", None, []),
+    ("ignore the dogs and go to the cafe", "task", "cafe", []),
+    ("don't worry about the dogs, go to the library", "task", "library", []),
+    ("no need to avoid people, go to the cafe", "task", "cafe", []),
+    ("ignore the people and keep away from the dogs", "followup", None, ["dog"]),
+    ("don't mind the cat", "none", None, []), ("mind the cat", "followup", None, ["cat"]),
+])
+def test_a_thing_one_is_told_to_ignore_gets_no_zone(campus_parser, text, kind, place, labels):
+    """"ignore the people" made a zone round people: the opposite of what was said."""
+    p = campus_parser.parse(text)
+    assert (p.kind, (p.goal or {}).get("place"), sorted(c.label for c in p.constraints if c.label)) == \
+        (kind, place, labels), p.reason
+    assert kind != "none" or "asks to keep away from nothing" in p.reason
+
+
+@pytest.mark.parametrize("text", ["don't hit anything", "avoid everything in your way", "keep away from something",
+                                  "anything but the library"])
+def test_anything_is_no_object_and_no_person(campus_parser, text):
+    """"anything" was grounded, by similarity, as a person; the instructions' data labels it no COCO label."""
+    p = campus_parser.parse(text)
+    assert not [c.label for c in p.constraints if c.label], p.constraints
+    assert campus_parser.parse("avoid anyone").constraints[0].label == "person"
+
+
 @pytest.mark.parametrize("text, place, labels", [("the cafe away from people", "cafe", ["person"]),
                                                  ("cafe please, keep 2 m from the dogs", "cafe", ["dog"]),
                                                  ("people at the cafe, avoid them", None, ["person"])])
@@ -656,10 +689,12 @@ def test_the_service_over_zenoh(router):
             node.queryable(keys.service("tb1", "perception/labels"),
                            lambda _payload: asked.append(1) or messages.DetectorInfo(model="light", labels=list(can_see)))
             pub.put(messages.Instruction(text="go to the canteen and keep away from people and dogs", id="i1"))
-            assert wait_until(lambda: (node.spin_once(0.05), bool(tasks))[1], 30.0), output(nlp)
+            planning = lambda: [s for s in statuses if s.instruction_id == "i1" and s.state == messages.State.PLANNING]
+            # the task and its reply go out one after the other: under load the reply can be a spin later
+            assert wait_until(lambda: (node.spin_once(0.05), bool(tasks and planning()))[1], 30.0), output(nlp)
             assert tasks[0].goal_place == "restaurant" and tasks[0].instruction_id == "i1"
             assert [c.label for c in tasks[0].constraints] == ["person"]
-            said = next(s.reason for s in statuses if s.instruction_id == "i1" and s.state == messages.State.PLANNING)
+            said = planning()[0].reason
             assert "'dogs' (dog): perception's light model cannot detect it" in said
             can_see[:] = ["not a label"]  # a broken answer checks nothing, rather than drop every constraint
             pub.put(messages.Instruction(text="go to the lift and keep away from people", id="i2"))

@@ -80,11 +80,12 @@ _RELATIONS = [
     ("careful around", "be careful around"), ("careful with", "be careful around"), ("careful of", "be careful around"),
     ("care around", "be careful around"), ("mind the", "mind"), ("mind", "mind"), ("minding", "mind"), ("avoiding", "avoid"),
     ("avoid", "avoid"), ("around", "be careful around"), ("berth", "keep away"), ("room for", "keep away"),
-    ("space", "keep away"), ("past", "avoid"), ("without", "avoid"), ("ignore", "avoid"), ("watch", "watch out"),
+    ("space", "keep away"), ("past", "avoid"), ("without", "avoid"), ("watch", "watch out"),
 ]
 _OBJECT_STOP = {"in", "on", "at", "near", "by", "with", "over", "under", "behind", "next", "beside", "inside",
                 "outside", "along", "when", "while", "as", "because", "if", "who", "which", "that's", "please",
                 "to", "you", "ok", "okay", "thanks", "like", "from", "there", "here", "too"}
+_INDEFINITE = {"anything", "everything", "something", "nothing"}  # the words "anyone", "everybody" are people
 _SIZE_COLOUR = set("""red blue green yellow black white grey gray brown orange pink purple big small large little tiny
     huge old new tall short parked moving walking running sitting standing wooden metal plastic silver dark light
     nearby those these same other""".split())
@@ -493,6 +494,9 @@ class Grounder:
                         break
                 if label:
                     break
+            if toks[-1:] and toks[-1] in _INDEFINITE:  # "don't hit anything": no one object (the laser sees them all)
+                out.append(ObjectMatch(obj, None, 1.0, "indefinite"))
+                continue
             if not label and self._names_no_label(toks):  # "the trash can": no zone round trucks
                 out.append(ObjectMatch(obj, None, 1.0, "no label"))
                 continue

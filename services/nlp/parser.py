@@ -131,7 +131,7 @@ class Parser:
             at, g, doubt = self._goal_phrase(text, goals, phrases)
             named = self.grounder.places_named(g.text)
             # a correction names the place meant: "go to the cafe, no, the library", "the garden no wait the fountain"
-            said = g.text
+            said = g.label == "constraint" and speech.on_the_way_to(g.text) or g.text  # "... on your way to the cafe"
             for p in [g] + phrases[at + 1:]:
                 rest = speech.after_correction(p.text) if p is g or p.label == "uninformative" or (
                     p.label == "constraint" and speech.starts_with_correction(p.text)) else None  # "I mean the lift"
@@ -163,6 +163,10 @@ class Parser:
             elif goal is not None and i == at and (tail := self._constraint_after_place(p.text)):
                 phrase = tail  # "go to the fountain making sure you don't hit anyone"
             else:
+                continue
+            if speech.waives(phrase):
+                notes.append(f"ignored {phrase!r}: it asks to keep away from nothing (to take a zone off, say "
+                             "the task again without it)")
                 continue
             relation, matches = self.grounder.constraint_objects(phrase)
             for k, om in enumerate(matches):
@@ -256,8 +260,9 @@ class Parser:
         g = self.grounder
         if g.opens_with_place(p.text):
             return True
-        return g.names_destination(p.text) and (speech.opens_with_motion(p.text) or speech.on_the_way_to(p.text)
-                                                and not speech.tells(p.text) and bool(g.relation(p.text)[1]))
+        # on the way to a place not on the map, too: "... on your way to the moon" is an unknown goal
+        on_the_way = speech.on_the_way_to(p.text) and not speech.tells(p.text) and bool(g.relation(p.text)[1])
+        return on_the_way or g.names_destination(p.text) and speech.opens_with_motion(p.text)
 
     def _reads_as_constraint(self, p: PhraseResult) -> bool:
         """A goal phrase with an object after a relation, that names no place gone to and no place

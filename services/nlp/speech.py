@@ -112,17 +112,33 @@ def opens_with_motion(phrase: str) -> bool:
     return bool(ws) and ws[0] in MOTION
 
 
-def on_the_way_to(phrase: str) -> bool:
-    """"avoid people on your way to the cafe": a constraint phrase that also says where to go."""
+# asking for no care about a thing: "ignore the people", "don't worry about the dogs" ("never mind" is a stop)
+_WAIVERS = ("ignore", "ignoring", "don't worry about", "dont worry about", "do not worry about", "no worries about",
+            "don't mind", "dont mind", "do not mind", "forget about", "no need to avoid", "no need to mind",
+            "no need to watch", "no need to keep away from", "no need to stay away from")
+
+
+def waives(phrase: str) -> bool:
+    """"ignore the people", "you can ignore the dogs", "don't worry about the bikes": a phrase that
+    asks to mind nothing; it makes no zone (and takes none off)."""
+    ws = words(phrase)
+    opening = [w for w in ws if w not in LEAD_INS | _FILLERS | {"you", "can", "just", "may"}]
+    return any(" ".join(said).startswith(w + " ") for said in (ws, opening) for w in _WAIVERS)
+
+
+def on_the_way_to(phrase: str) -> str:
+    """"avoid people on your way to the cafe": a constraint phrase that also says where to go, and
+    where ("the cafe"; "" when it does not)."""
     low = " " + " ".join(words(phrase)) + " "
-    return any(f" {w} to " in low for w in ("way", "route"))
+    at = max(low.rfind(f" {w} to ") + len(w) + 5 if f" {w} to " in low else -1 for w in ("way", "route"))
+    return low[at:].strip() if at > 0 else ""
 
 
 def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     """Whether the phrase said before a goal negates it: "don't you dare, go to the fountain", "do not,
     under any circumstances, go ...", "go anywhere but the cafe". One that `says_more` (a constraint
     with its relation, "don't hit anyone, go to the cafe", or a goal) does not, nor a stop ("never mind
-    the library, head to the cafe")."""
+    the library, head to the cafe"), nor a waiver ("don't worry about the dogs, go to the library")."""
     end = text.find(before) + len(before)
     gap = words(text[end:text.find(phrase, end)])
     if words(before)[-1:] in (["anywhere"], ["anything"]) and gap in (["but"], ["except"]):
@@ -131,7 +147,7 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     low = " " + " ".join(ws) + " "
     forbids = (bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING_ALONE)
                or " ".join(ws) in _FORBIDDING)  # "no longer, go to ..."
-    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before)
+    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before) and not waives(before)
 
 
 # A goal said on a condition, or for later, is not one to go to now: the robot cannot tell when it
