@@ -16,15 +16,19 @@ Reading: `read_raw(paths)` yields every sample in recorded order and stops quiet
 end; `paths` is one file or several, in any order (a shell glob of a split recording's parts), and
 `recording(paths)` is that order. `read_messages(paths)` decodes the samples to records (for tests
 and tools), passing over those that are not records (the dataflow drops and counts those too, and
-the recorder keeps what it was sent); `summarize(paths)` counts, and `left_out(paths)` names the
-parts of the same recording that lie beside the files named and were not named. A file that does
-not start as an MCAP file raises NotMcapError.
+the recorder keeps what it was sent); `summarize(paths)` counts, and `notes(paths)` says what a
+tool should tell its user first (parts of the recording beside those named and not named, a part
+missing, a part named twice, two recordings). A file that does not start as an MCAP file raises
+NotMcapError.
 """
 
 from __future__ import annotations
 
 import argparse
 import fnmatch
+import glob
+import math
+import os
 import re
 import struct
 import time
@@ -59,14 +63,18 @@ class LogWriter:
     beside it (see the module's doc). A part ends at the first sample past either bound; `keep_bytes`
     then deletes the oldest closed parts until those left hold no more than that, so the series
     takes at most keep_bytes and the part being written. `on_part(new_path, deleted_paths)` is
-    told of each new part."""
+    told of each new part. A split that fails (the next part cannot be opened, an old one not
+    deleted) loses nothing: the sample goes in the part open, the error is raised after it, and the
+    split is tried again a second later."""
+
+    RETRY_SECONDS = 1.0
 
     def __init__(self, path: str | Path, *, chunk_size: int = 1 << 20, metadata: dict[str, str] | None = None,
                  split_seconds: float | None = None, split_bytes: int | None = None,
                  keep_bytes: int | None = None, on_part: Callable[[Path, list[Path]], None] | None = None):
         for name, bound in (("split_seconds", split_seconds), ("split_bytes", split_bytes), ("keep_bytes", keep_bytes)):
-            if bound is not None and bound <= 0:
-                raise ValueError(f"{name} must be positive")
+            if bound is not None and not 0 < bound < math.inf:
+                raise ValueError(f"{name} must be a positive number, not {bound}")
         self.first = Path(path)
         self.first.parent.mkdir(parents=True, exist_ok=True)
         self._chunk_size = chunk_size
@@ -77,44 +85,63 @@ class LogWriter:
         self._sequence: dict[str, int] = {}  # per key, on across parts
         self.parts: list[Path] = []  # the parts on disk, oldest first
         self._part_number = 0
+        self._retry_at = -math.inf  # the log time before which a failed split is not tried again
         self.count = 0
         self.closed = False
-        self._open(self.first, exclusive=False)  # the first file may have been claimed (created empty) by the caller
+        # the first file may have been claimed (created empty) by the caller
+        self._file, self._writer = self._start(open(self.first, "wb"))
+        self.parts.append(self.first)
 
-    def _open(self, path: Path, *, exclusive: bool) -> None:
-        self.path = path
-        self._file = open(path, "xb" if exclusive else "wb")
-        self._writer = Writer(self._file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library="snhi")
-        self._writer.add_metadata("snhi", {**self._metadata, "part": str(self._part_number)})
-        self.parts.append(path)
+    @property
+    def path(self) -> Path:
+        """The part being written."""
+        return self.parts[-1]
+
+    def _start(self, file) -> tuple[Any, Writer]:
+        writer = Writer(file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        writer.start(profile=PROFILE, library="snhi")
+        writer.add_metadata("snhi", {**self._metadata, "part": str(self._part_number)})
+        file.flush()  # a reader that finds the part finds where it belongs from the start
         self._channels: dict[str, int] = {}
         self._part_start: float | None = None  # the log time of the part's first sample
+        return file, writer
 
     def _split_due(self, log_time: float) -> bool:
-        if self._part_start is None:
+        if self._part_start is None or log_time < self._retry_at:
             return False
         return (self._split_seconds is not None and log_time - self._part_start >= self._split_seconds
                 or self._split_bytes is not None and self._file.tell() >= self._split_bytes)
 
-    def _next_part(self) -> None:
-        self._finish()
+    def _split(self, log_time: float) -> Exception | None:
+        """Go on in the next part; what went wrong, if anything, is returned for `write` to raise."""
+        number = self._part_number + 1
+        try:
+            while True:  # a name taken by another file is passed over; the part number is in the metadata
+                try:
+                    path = part_path(self.first, number)
+                    file = open(path, "xb")
+                    break
+                except FileExistsError:
+                    number += 1
+        except OSError as e:  # no part opened: the one open goes on
+            self._retry_at = log_time + self.RETRY_SECONDS
+            return e
+        self._writer.finish()
+        self._file.close()
         self._part_number += 1
-        number = self._part_number
-        while True:  # a name taken by someone else's file is passed over; the part number stays in the metadata
-            try:
-                self._open(part_path(self.first, number), exclusive=True)
-                break
-            except FileExistsError:
-                number += 1
-        deleted = []
-        if self._keep_bytes is not None:
-            while len(self.parts) > 1 and sum(p.stat().st_size for p in self.parts[:-1] if p.exists()) > self._keep_bytes:
-                oldest = self.parts.pop(0)
-                oldest.unlink(missing_ok=True)
-                deleted.append(oldest)
-        if self._on_part is not None:
-            self._on_part(self.path, deleted)
+        self._file, self._writer = self._start(file)
+        self.parts.append(path)
+        deleted, problem = [], None
+        try:
+            while self._keep_bytes is not None and len(self.parts) > 1 and \
+                    sum(p.stat().st_size for p in self.parts[:-1] if p.exists()) > self._keep_bytes:
+                self.parts[0].unlink(missing_ok=True)
+                deleted.append(self.parts.pop(0))
+            if self._on_part is not None:
+                self._on_part(self.path, deleted)
+        except Exception as e:
+            problem = e
+        return problem
 
     def _channel(self, key: str) -> int:
         cid = self._channels.get(key)
@@ -132,26 +159,24 @@ class LogWriter:
             publish_time = messages.peek(payload)[1]
         if publish_time is None or not 0 <= publish_time < 1.8e10:  # a nanosecond count must fit 64 bits
             publish_time = log_time
-        if self._split_due(log_time):
-            self._next_part()
+        problem = self._split(log_time) if self._split_due(log_time) else None
         if self._part_start is None:
             self._part_start = log_time
         self._sequence[key] = sequence = self._sequence.get(key, 0) + 1
         self._writer.add_message(self._channel(key), log_time=int(log_time * 1e9), data=bytes(payload),
                                  publish_time=int(publish_time * 1e9), sequence=sequence)
         self.count += 1
+        if problem is not None:
+            raise problem
 
     def flush(self) -> None:
         """End the open chunk and push it to the OS: what a crash after this can no longer lose."""
         self._writer.flush()
 
-    def _finish(self) -> None:
-        self._writer.finish()
-        self._file.close()
-
     def close(self) -> None:
         if not self.closed:
-            self._finish()
+            self._writer.finish()
+            self._file.close()
             self.closed = True
 
     def __enter__(self) -> "LogWriter":
@@ -159,6 +184,33 @@ class LogWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def claim(path: Path, *, renumber: bool) -> Path:
+    """The file to record into, created here so that no other recorder takes it too: two started in the
+    same second each get their own (`renumber`: <time>-2.mcap); an --out that exists is refused, and
+    so is one beside which parts of an earlier recording of that name lie (they would read as one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        candidate = path if n == 1 else path.with_name(f"{path.stem}-{n}{path.suffix}")
+        stale = _part_files(candidate.parent, candidate.stem)
+        try:
+            if stale:
+                raise FileExistsError
+            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))  # not executable (umask applies)
+            return candidate
+        except FileExistsError:
+            if not renumber:
+                beside = f" (parts of an earlier recording lie beside it: {', '.join(f.name for f in stale[:3])})" \
+                    if stale else ""
+                raise ValueError(f"{path} exists{beside}: remove it, or record to another name") from None
+    raise ValueError(f"{path}: no free name beside it")
+
+
+def _part_files(folder: Path, first: str) -> list[Path]:
+    """The files named as the later parts of a recording whose first file is <first>.mcap."""
+    return sorted(f for f in folder.glob(f"{glob.escape(first)}.*.mcap")
+                  if re.fullmatch(rf"{re.escape(first)}\.\d+\.mcap", f.name))
 
 
 def add_split_args(parser: argparse.ArgumentParser) -> None:
@@ -172,9 +224,13 @@ def add_split_args(parser: argparse.ArgumentParser) -> None:
 
 
 def split_options(args: argparse.Namespace) -> dict:
-    """LogWriter's keywords from add_split_args' options."""
-    if min(args.split_minutes, args.split_mb, args.keep_mb or 0) < 0:
-        raise ValueError("--split-minutes, --split-mb and --keep-mb cannot be negative")
+    """LogWriter's keywords from add_split_args' options; a bad one raises ValueError, naming it (call
+    this before anything starts, so that the node says so and exits)."""
+    for name, value, least, never in (("--split-minutes", args.split_minutes, 0.0, 0), ("--split-mb", args.split_mb, 1, 0),
+                                      ("--keep-mb", args.keep_mb, 1, None)):
+        if value is not None and value != never and not least <= value < math.inf:
+            raise ValueError(f"{name} {value}: give {'0 (never) or ' if never == 0 else ''}a number "
+                             f"{f'of at least {least}' if least else 'above 0'}")
     return {"split_seconds": args.split_minutes * 60 or None, "split_bytes": int(args.split_mb * 1e6) or None,
             "keep_bytes": int(args.keep_mb * 1e6) if args.keep_mb is not None else None}
 
@@ -246,48 +302,58 @@ def part_info(path: str | Path) -> PartInfo:
 
 
 def recording(paths: Paths) -> list[Path]:
-    """The files in the order they were recorded: a series' parts by their part number, series by
-    when they started; files without part metadata keep the order they were given in."""
+    """The files in the order they were recorded: a split recording's parts by their part number,
+    recordings by when they started, and the files that carry no part metadata (written before logs
+    were split, by another tool, or cut short before it) after them, in the order given. A part
+    named twice (a copy beside it, `all.mcap all*.mcap`) is read once; `notes` says so."""
     files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
     if not files:
         raise ValueError("no log file given")
-    infos = [part_info(f) for f in files]
-    if not all(i.series for i in infos):
-        return files
-    return [f for _, f in sorted(zip(infos, files), key=lambda pair: (pair[0].started, pair[0].series, pair[0].part))]
+    seen, keyed = set(), []
+    for k, (f, info) in enumerate(zip(files, map(part_info, files))):
+        if info.series and (info.series, info.part) in seen:
+            continue
+        seen.add((info.series, info.part))
+        keyed.append(((0, info.started, info.series, info.part) if info.series else (1, k, "", 0), f))
+    return [f for _, f in sorted(keyed, key=lambda pair: pair[0])]
 
 
-def label(paths: Paths) -> str:
-    """How a tool names a recording in what it says: its first file, and how many parts follow."""
-    files = recording(paths)
+def label(files: Sequence[str | Path]) -> str:
+    """How a tool names a recording (its files in order, as `recording` gives them) in what it says:
+    its first file, and how many parts follow."""
     return str(files[0]) + (f" and {len(files) - 1} part(s) after it" if len(files) > 1 else "")
 
 
-def left_out(paths: Paths) -> list[Path]:
-    """The parts of the named files' recordings that lie beside them (<first>.mcap, <first>.<n>.mcap)
-    and were not named: a tool that reads only some parts of a split recording says so. A copy of a
-    named part (the same series and part) is not one."""
-    named = {}  # (folder, first file's stem, series) -> the part numbers named
-    for f in recording(paths):
-        if (info := part_info(f)).series:
-            named.setdefault((f.parent, info.first, info.series), set()).add(info.part)
-    missing = {}
-    for (folder, first, series), parts in named.items():
-        for sibling in [folder / f"{first}.mcap", *folder.glob(f"{first}.*.mcap")]:
-            if (re.fullmatch(rf"{re.escape(first)}(\.\d+)?\.mcap", sibling.name) and sibling.exists()
-                    and (info := part_info(sibling)).series == series and info.part not in parts):
-                missing[sibling] = info.part
-    return sorted(missing, key=missing.get)
-
-
-def left_out_note(paths: Paths) -> str:
-    """A line for a tool to print when a split recording is read in part ("" when nothing is left out)."""
-    missing = left_out(paths)
-    if not missing:
-        return ""
-    first = part_info(missing[0]).first
-    names = ", ".join(m.name for m in missing[:4]) + (f" and {len(missing) - 4} more" if len(missing) > 4 else "")
-    return f"only part of the recording is read: it has parts not given ({names}); to read it all, give {first}*.mcap"
+def notes(paths: Paths) -> list[str]:
+    """What a tool should tell its user about the files named before it reads them: parts of the
+    recording lying beside them and not named, parts missing between those named, a part named twice,
+    files of more than one recording."""
+    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    infos = [(f, part_info(f)) for f in files]
+    series: dict[tuple[str, Path, str], set[int]] = {}
+    out = []
+    if (twice := len(infos) - len(recording(files))) > 0:
+        out.append(f"{twice} file(s) named hold a part named already (a copy, or a file named twice): read once")
+    for f, info in infos:
+        if info.series:
+            series.setdefault((info.series, f.parent, info.first), set()).add(info.part)
+    if len(series) > 1:
+        out.append(f"the files hold {len(series)} recordings: they are read one after the other, "
+                   "in the order they were started")
+    for (name, folder, first), parts in series.items():
+        beside = {info.part: f for f in [folder / f"{first}.mcap", *_part_files(folder, first)]
+                  if f.exists() and (info := part_info(f)).series == name}
+        if left := sorted(set(beside) - parts):
+            names = ", ".join(beside[n].name for n in left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
+            out.append(f"only part of the recording is read: it has parts not named ({names}); "
+                       f"to read it all, name {folder / first}*.mcap")
+        if gone := sorted(set(range(min(parts), max(parts) + 1)) - parts - set(beside)):
+            out.append(f"part(s) {', '.join(map(str, gone))} of {folder / first}.mcap are missing (deleted or "
+                       "moved): their samples are not read")
+        elif min(parts) > 0 and 0 not in beside:
+            out.append(f"{folder / first}.mcap is read from part {min(parts)}: the parts before it were deleted "
+                       "(--keep-mb) or moved")
+    return out
 
 
 def read_raw(paths: Paths, keys_filter: Iterable[str] | None = None,

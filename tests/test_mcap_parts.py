@@ -9,6 +9,7 @@ import subprocess
 import time
 import tracemalloc
 
+import pytest
 from mcap.reader import make_reader
 
 from shared import keys, mcaplog, messages
@@ -47,7 +48,7 @@ def test_a_long_recording_goes_on_in_whole_parts_that_read_back_as_one(tmp_path)
     info = mcaplog.summarize(shuffled)
     assert (info["messages"], info["duration"], len(info["parts"])) == (50, 49.0, 5)
     assert [p["part"] for p in info["parts"]] == [0, 1, 2, 3, 4]
-    assert mcaplog.left_out(shuffled) == []
+    assert mcaplog.notes(shuffled) == []
 
 
 def test_a_part_ends_at_a_size_and_keep_bytes_deletes_the_oldest(tmp_path):
@@ -87,18 +88,75 @@ def test_the_writers_index_stays_bounded_when_split(tmp_path):
 def test_tools_read_the_parts_as_one_and_say_when_some_are_left_out(tmp_path):
     _write(tmp_path / "all.mcap", 30, split_seconds=10)
     parts = [str(p) for p in sorted(tmp_path.glob("all*.mcap"))]
-    assert mcaplog.left_out(tmp_path / "all.mcap") == [tmp_path / "all.1.mcap", tmp_path / "all.2.mcap"]
-    copy = tmp_path / "copy.mcap"  # a copy of a part is not a part left out
-    copy.write_bytes((tmp_path / "all.1.mcap").read_bytes())
-    assert mcaplog.left_out([copy, tmp_path / "all.mcap", tmp_path / "all.2.mcap"]) == []
-
+    assert mcaplog.notes(tmp_path / "all.mcap") == [
+        f"only part of the recording is read: it has parts not named (all.1.mcap, all.2.mcap); to read it all, "
+        f"name {tmp_path}/all*.mcap"]
     one = subprocess.run(snhi_cmd("info", str(tmp_path / "all.mcap")), cwd=ROOT, capture_output=True, text=True,
                          timeout=30)
-    assert one.returncode == 0 and "10 messages" in one.stdout
-    assert "parts not given (all.1.mcap, all.2.mcap); to read it all, give all*.mcap" in one.stderr
+    assert one.returncode == 0 and "10 messages" in one.stdout and "parts not named" in one.stderr
     every = subprocess.run(snhi_cmd("info", *reversed(parts)), cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert every.returncode == 0 and every.stderr == ""
     assert "all.mcap (3 parts): 30 messages, 29.00 s" in every.stdout and "part   2" in every.stdout
+
+
+def test_a_copy_a_gap_and_a_second_recording_are_said_and_a_part_is_never_read_twice(tmp_path):
+    _write(tmp_path / "all.mcap", 30, split_seconds=10)
+    copy = tmp_path / "all.1.copy.mcap"  # matches all*.mcap
+    copy.write_bytes((tmp_path / "all.1.mcap").read_bytes())
+    files = sorted(tmp_path.glob("all*.mcap"))
+    assert len(list(mcaplog.read_raw(files))) == 30
+    assert mcaplog.notes(files) == ["1 file(s) named hold a part named already (a copy, or a file named twice): read once"]
+    copy.unlink()
+    (tmp_path / "all.1.mcap").unlink()
+    assert mcaplog.notes(sorted(tmp_path.glob("all*.mcap"))) == [
+        f"part(s) 1 of {tmp_path}/all.mcap are missing (deleted or moved): their samples are not read"]
+    _write(tmp_path / "other.mcap", 5)
+    assert "the files hold 2 recordings" in mcaplog.notes([tmp_path / "all.mcap", tmp_path / "other.mcap"])[0]
+
+
+def test_a_part_cut_short_before_its_metadata_orders_nothing_wrong(tmp_path):
+    """A part being opened, or one left by a crash just after a split, carries no part number: it was
+    read first or last by the order the shell gave, and so were all the others with it."""
+    w = _write(tmp_path / "all.mcap", 40, split_seconds=10)
+    w.parts[2].write_bytes(b"")
+    got = [s.payload for s in mcaplog.read_raw(sorted(tmp_path.glob("all*.mcap")))]
+    assert got == [_odom(i) for i in range(40) if not 20 <= i < 30]
+    assert mcaplog.part_info(w.parts[1]).part == 1  # the metadata is on disk as soon as a part is opened
+
+
+def test_a_split_that_fails_loses_nothing_and_is_tried_again(tmp_path, monkeypatch):
+    real_open, failing = open, {"on": True}
+
+    def flaky_open(path, mode="r", *args, **kwargs):
+        if failing["on"] and mode == "xb":
+            raise OSError(24, "Too many open files")
+        return real_open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(mcaplog, "open", flaky_open, raising=False)
+    w = mcaplog.LogWriter(tmp_path / "all.mcap", split_seconds=10)
+    errors = 0
+    for i in range(60):  # a sample each half second
+        failing["on"] = i < 30  # the split falls due at 10 s, fails until 15 s, then works
+        try:
+            w.write(ODOM, _odom(i), log_time=1000.0 + i / 2)
+        except OSError:
+            errors += 1
+    w.close()
+    assert errors == 5  # at 10, 11, ... 14 s: tried again a second later, not at every sample
+    assert [p.name for p in w.parts] == ["all.mcap", "all.1.mcap", "all.2.mcap"]
+    assert [s.payload for s in mcaplog.read_raw(w.parts)] == [_odom(i) for i in range(60)]
+
+
+def test_a_recording_is_not_started_beside_the_parts_of_another_and_bad_options_are_said(tmp_path):
+    _write(tmp_path / "all.mcap", 30, split_seconds=10)
+    (tmp_path / "all.mcap").unlink()  # as --keep-mb leaves it
+    with pytest.raises(ValueError, match=r"parts of an earlier recording lie beside it: all\.1\.mcap"):
+        mcaplog.claim(tmp_path / "all.mcap", renumber=False)
+    assert mcaplog.claim(tmp_path / "all.mcap", renumber=True).name == "all-2.mcap"
+    bad = subprocess.run(snhi_cmd("record", "--out", str(tmp_path / "k.mcap"), "--keep-mb", "0"), cwd=ROOT,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode != 0 and "--keep-mb 0.0: give a number of at least 1" in bad.stderr
+    assert not (tmp_path / "k.mcap").exists()  # nothing claimed: the command given again, put right, runs
 
 
 def test_the_recorder_splits_a_live_recording_and_its_parts_replay_as_one(router, tmp_path):

@@ -233,7 +233,7 @@ def test_a_recorder_of_ones_own_is_told_apart_from_the_dataflows_in_status(route
 
 def test_two_recorders_never_share_a_file(tmp_path):
     """Two started in the same second wrote the same <time>.mcap, the second truncating the first."""
-    from services.recorder.node import claim
+    from shared.mcaplog import claim
 
     first = claim(tmp_path / "20261224-120000.mcap", renumber=True)
     second = claim(tmp_path / "20261224-120000.mcap", renumber=True)

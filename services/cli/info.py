@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from shared.mcaplog import left_out_note, summarize
+from shared.mcaplog import notes, summarize
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -21,7 +21,7 @@ def _when(t: float | None) -> str:
 
 def run(args: argparse.Namespace) -> int:
     s = summarize(args.files, check=True)  # a file that is not MCAP raises NotMcapError: one line, exit 2
-    if note := left_out_note(args.files):
+    for note in notes(args.files):
         print(f"snhi info: {note}", file=sys.stderr)
     if args.json:
         print(json.dumps(s, indent=2))

@@ -42,7 +42,7 @@ from services.onboard.compare import (MOVING, VIEW_RANGE, Thing, Trace, people_t
 from services.sim.robot import RobotConfig, wrap
 from shared import keys
 from shared import messages as m
-from shared.mcaplog import Paths, ReadResult, label, left_out_note, read_messages
+from shared.mcaplog import Paths, ReadResult, label, notes, read_messages, recording
 from shared.world import World, load_world
 
 MATCH_GATE = 0.5  # m: a grounded object this near a true one of its label found it
@@ -84,7 +84,7 @@ class Log:
 
 
 def read_log(paths: Paths, robot: str | None = None) -> Log:
-    path, result = label(paths), ReadResult()
+    path, result = label(recording(paths)), ReadResult()
     logs: dict[str, Log] = {}
     for s in read_messages(paths, [f"{keys.ROOT}/*/{t.suffix}" for t in READ], result):
         topic, name = keys.topic_for_key(s.key), s.key.split("/")[1]
@@ -276,7 +276,7 @@ def _matches(truths: list[Thing], objects: list[m.GroundedObject]) -> list[tuple
 
 
 def score_log(paths: Paths, world: str | None = None, robot: str | None = None) -> dict:
-    path, log = label(paths), read_log(paths, robot)
+    path, log = label(recording(paths)), read_log(paths, robot)
     name = world or simulated_world(log)
     if not log[keys.SIM_TRUTH]:
         raise ValueError(f"{path}: no sim/truth in the log: it was not recorded with the simulator running")
@@ -284,7 +284,7 @@ def score_log(paths: Paths, world: str | None = None, robot: str | None = None) 
         raise ValueError(f"{path}: neither the simulator's truth nor its status says which world ran; give --world")
     w, truth = load_world(name), Truth(log[keys.SIM_TRUTH])  # the truth interpolated, built once for every task
     tasks = [score_task(log, truth, w, win, RobotConfig().radius) for win in task_windows(log)]
-    return {"file": path, "robot": log.robot, "world": name, "undecodable": log.undecodable,
+    return {"files": [str(f) for f in recording(paths)], "robot": log.robot, "world": name, "undecodable": log.undecodable,
             "truncated": log.truncated, "tasks": tasks, "all": pooled(tasks)}
 
 
@@ -319,7 +319,7 @@ def _fmt(v, unit: str = "", digits: int = 2) -> str:
 
 
 def describe(score: dict) -> list[str]:
-    lines = [f"{score['file']}: robot {score['robot']}, world {score['world']}, {len(score['tasks'])} task(s)"
+    lines = [f"{label(score['files'])}: robot {score['robot']}, world {score['world']}, {len(score['tasks'])} task(s)"
              + (" (the log is cut short)" if score["truncated"] else "")]
     for t in score["tasks"]:
         lines.append(f"task {t['task_id']}: {t['instruction']!r}")
@@ -353,7 +353,7 @@ def describe(score: dict) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if note := left_out_note(args.files):
+    for note in notes(args.files):
         print(f"snhi score: {note}", file=sys.stderr)
     score = score_log(args.files, args.world, args.robot)
     print(json.dumps(score, indent=2) if args.json else "\n".join(describe(score)))

@@ -27,7 +27,6 @@ from pathlib import Path
 from services.cli.score import describe, score_log
 from services.launcher.dataflow import DEFAULT_DATAFLOW, load_dataflow
 from services.onboard.compare import ROUTES
-from shared.mcaplog import left_out
 
 READY_TIMEOUT = 180.0  # s for every node to come up (nlp and perception load their models)
 
@@ -105,8 +104,7 @@ def run(args: argparse.Namespace) -> int:
     if logdir is None:
         print("snhi tour: `snhi up` did not say where its logs are", file=sys.stderr)
         return 1
-    first = logdir / "all.mcap"
-    score = score_log([first, *left_out(first)])  # a tour of over an hour is recorded in parts
+    score = score_log(sorted(logdir.glob("all*.mcap")))  # a tour of over an hour is recorded in parts
     print("\n".join(describe(score)))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

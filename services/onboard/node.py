@@ -23,7 +23,7 @@ from services.onboard.control import SupervisorConfig
 from services.onboard.costmap import CostmapConfig
 from services.onboard.planning import GlobalPlannerConfig
 from shared import keys, messages
-from shared.mcaplog import LogWriter, Paths, add_split_args, log_parts, read_raw, split_options
+from shared.mcaplog import LogWriter, Paths, add_split_args, claim, log_parts, read_raw, split_options
 from shared.runtime import Node, add_zenoh_args, config_from_args
 from shared.world import load_world
 
@@ -43,7 +43,7 @@ def decode_input(topic: keys.Topic, payload: bytes) -> tuple[bytes, object]:
 def add_args(parser: argparse.ArgumentParser) -> None:
     add_zenoh_args(parser)
     parser.add_argument("--world", default="campus", help="world whose static map to plan on (default %(default)s)")
-    parser.add_argument("--record", metavar="FILE", help="MCAP of inputs and outputs (default logs/onboard/<time>.mcap)")
+    parser.add_argument("--record", metavar="FILE", help="MCAP of inputs and outputs (default logs/onboard/<time>.mcap; one that exists is refused)")
     parser.add_argument("--no-record", action="store_true", help="record nothing")
     add_split_args(parser)
     parser.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="control rate (default %(default)s)")
@@ -149,13 +149,19 @@ def default_record_path() -> Path:
 def run(args: argparse.Namespace) -> int:
     world = load_world(args.world)
     state = core.make_state(world.static_occupancy, nav_config(args), places={p.name: p.xy for p in world.places})
+    split = split_options(args)  # a bad option is said before a file or a session exists
+    path = None if args.no_record else claim(Path(args.record) if args.record else default_record_path(),
+                                             renumber=not args.record)
     node = Node("onboard", args.robot, config_from_args(args), log_level=args.log_level)
-    path = None if args.no_record else Path(args.record) if args.record else default_record_path()
     writer = None
     if path is not None:
         metadata = {"robot": args.robot, "world": args.world, "planner": args.planner, "controller": args.controller,
                     "seed": args.seed, "laser_zones": args.laser_zones}
-        writer = LogWriter(path, metadata=metadata, **split_options(args), on_part=log_parts(node.log))
+        try:
+            writer = LogWriter(path, metadata=metadata, **split, on_part=log_parts(node.log))
+        except Exception:
+            node.close()  # its session's threads would keep the process up
+            raise
     onboard = Onboard(node, state, writer)
     node.every(1.0 / args.rate, onboard.tick)
     node.every(1.0 / args.costmap_rate, onboard.publish_costmap)
@@ -168,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if writer is not None:
             writer.close()
+            node.log.info("closed", path=str(writer.path), parts=len(writer.parts), messages=writer.count)
         node.close()
     return 0
 

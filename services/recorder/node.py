@@ -10,7 +10,7 @@ from pathlib import Path
 
 from services.launcher.up import NODE_ID_ENV
 from shared import keys
-from shared.mcaplog import LogWriter, add_split_args, key_matches, log_parts, split_options
+from shared.mcaplog import LogWriter, add_split_args, claim, key_matches, log_parts, split_options
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
@@ -28,29 +28,19 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                                        "dataflow's recorder, which `snhi up` names by its id)")
 
 
-def claim(path: Path, *, renumber: bool) -> Path:
-    """The file to record into, created here so that no other recorder takes it too: two started in the
-    same second each get their own (`renumber`: <time>-2.mcap); an --out that exists is refused."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    for n in range(1, 1000):
-        candidate = path if n == 1 else path.with_name(f"{path.stem}-{n}{path.suffix}")
-        try:
-            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))  # not executable (umask applies)
-            return candidate
-        except FileExistsError:
-            if not renumber:
-                raise ValueError(f"{path} exists: remove it, or record to another --out") from None
-    raise ValueError(f"{path}: no free name beside it")
-
-
 def run(args: argparse.Namespace) -> int:
+    split = split_options(args)  # a bad option is said before a file or a session exists
     out = claim(Path(args.out) if args.out else Path("logs/records") / time.strftime("%Y%m%d-%H%M%S.mcap"),
                 renumber=not args.out)
     # the dataflow's recorder is named by its id; another one, a user's own, must not share its keys
     name = args.name or os.environ.get(NODE_ID_ENV) or f"recorder-{os.getpid()}"
     node = Node(name, args.robot, config_from_args(args), log_level=args.log_level)
-    writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()}, **split_options(args),
-                       on_part=log_parts(node.log))
+    try:
+        writer = LogWriter(out, metadata={"robot": args.robot, "started": time.time()}, **split,
+                           on_part=log_parts(node.log))
+    except Exception:
+        node.close()  # its session's threads would keep the process up, recording nothing
+        raise
 
     def on_sample(item) -> None:
         key, payload, received = item
@@ -66,6 +56,8 @@ def run(args: argparse.Namespace) -> int:
         node.spin_once(0.0)  # what already arrived still goes in the file
     finally:
         writer.close()
-        node.log.info("closed", path=str(writer.path), messages=writer.count, parts=len(writer.parts))
+        node.log.info("closed", path=str(writer.path), parts=len(writer.parts), messages=writer.count,
+                      received=node.counters.get("recorded.received"), dropped=node.counters.get("recorded.dropped"),
+                      errors=node.counters.get("recorded.errors"))
         node.close()
     return 0

@@ -16,7 +16,7 @@ import sys
 import time
 
 from shared import keys, messages
-from shared.mcaplog import Paths, ReadResult, key_matches, label, left_out_note, read_raw, summarize
+from shared.mcaplog import Paths, ReadResult, key_matches, label, notes, read_raw, recording, summarize
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
@@ -107,7 +107,7 @@ def replay(node: Node, paths: Paths, *, rate: float = 1.0, fast: bool = False, p
         pub.put(payload)
         sent += 1
     if result.truncated:
-        node.log.warning("log ends early (truncated, or a chunk that does not read)", path=label(paths),
+        node.log.warning("log ends early (truncated, or a chunk that does not read)", path=label(recording(paths)),
                          error=result.error)
     return sent
 
@@ -115,7 +115,7 @@ def replay(node: Node, paths: Paths, *, rate: float = 1.0, fast: bool = False, p
 def run(args: argparse.Namespace) -> int:
     # read once, before a session opens: a missing file, or one that is no MCAP, is said in one line
     channels = summarize(args.files)["channels"]
-    if note := left_out_note(args.files):
+    for note in notes(args.files):
         print(f"snhi replay: {note}", file=sys.stderr)
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
         node.handle_signals()
@@ -127,6 +127,6 @@ def run(args: argparse.Namespace) -> int:
             return 1
         sent = replay(node, args.files, rate=args.rate, fast=args.fast, patterns=args.keys, to_robot=args.to_robot,
                       wait=args.wait, restamped=args.restamp)
-        node.log.info("replayed", path=label(args.files), messages=sent)
+        node.log.info("replayed", path=label(recording(args.files)), messages=sent)
         time.sleep(0.2)  # let the last samples leave before the session closes
     return 0
