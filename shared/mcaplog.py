@@ -282,23 +282,31 @@ class PartInfo:
     part: int
 
 
-def part_info(path: str | Path) -> PartInfo:
-    """Which recording a file belongs to and its place in it, from the "snhi" metadata written at
-    its start (read without going through its chunks)."""
+def metadata(path: str | Path) -> dict[str, str]:
+    """The "snhi" metadata written at a file's start (who wrote it: robot, world, controller, ...,
+    and its place in a split recording), read without going through its chunks; {} where there is
+    none (another tool's file, or one cut short before it)."""
     with open(path, "rb") as f:
         if not MAGIC.startswith(f.read(len(MAGIC))):  # an empty or shorter file may still be being written
             raise NotMcapError(f"{path}: not an MCAP file")
         f.seek(0)
         try:
             for record in StreamReader(f, validate_crcs=True).records:
-                if isinstance(record, Metadata) and record.name == "snhi" and "series" in record.metadata:
-                    m = record.metadata
-                    return PartInfo(m["series"], float(m["series_started"]), m["first"], int(m["part"]))
+                if isinstance(record, Metadata) and record.name == "snhi":
+                    return dict(record.metadata)
                 if isinstance(record, (Chunk, Message)):  # the metadata comes before any sample
                     break
-        except Exception:  # cut short before its metadata: a file of its own
+        except Exception:  # cut short before its metadata
             pass
-    return PartInfo("", 0.0, Path(path).stem, 0)
+    return {}
+
+
+def part_info(path: str | Path) -> PartInfo:
+    """Which recording a file belongs to and its place in it."""
+    m = metadata(path)
+    if "series" not in m:  # written before logs were split
+        return PartInfo("", 0.0, Path(path).stem, 0)
+    return PartInfo(m["series"], float(m["series_started"]), m["first"], int(m["part"]))
 
 
 def recording(paths: Paths) -> list[Path]:
