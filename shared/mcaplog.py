@@ -329,7 +329,7 @@ def recording(paths: Paths) -> list[Path]:
 def label(files: Sequence[str | Path]) -> str:
     """How a tool names a recording (its files in order, as `recording` gives them) in what it says:
     its first file, and how many parts follow."""
-    return str(files[0]) + (f" and {len(files) - 1} part(s) after it" if len(files) > 1 else "")
+    return str(files[0]) + (f" and {len(files) - 1} file(s) after it" if len(files) > 1 else "")
 
 
 def notes(paths: Paths) -> list[str]:

@@ -96,7 +96,7 @@ def test_tools_read_the_parts_as_one_and_say_when_some_are_left_out(tmp_path):
     assert one.returncode == 0 and "10 messages" in one.stdout and "parts not named" in one.stderr
     every = subprocess.run(snhi_cmd("info", *reversed(parts)), cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert every.returncode == 0 and every.stderr == ""
-    assert "all.mcap (3 parts): 30 messages, 29.00 s" in every.stdout and "part   2" in every.stdout
+    assert "all.mcap and 2 file(s) after it: 30 messages, 29.00 s" in every.stdout and "part   2" in every.stdout
 
 
 def test_a_copy_a_gap_and_a_second_recording_are_said_and_a_part_is_never_read_twice(tmp_path):

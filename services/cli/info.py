@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
-    parts = f" ({len(s['parts'])} parts)" if len(s["parts"]) > 1 else ""
+    parts = f" and {len(s['parts']) - 1} file(s) after it" if len(s["parts"]) > 1 else ""
     print(f"{s['path']}{parts}: {s['messages']} messages, {s['duration']:.2f} s from {_when(s['start'])}")
     if parts:
         for part in s["parts"]:
