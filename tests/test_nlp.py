@@ -193,6 +193,20 @@ def test_a_thing_one_is_told_to_ignore_gets_no_zone(campus_parser, text, kind, p
     assert kind != "none" or "asks to keep away from nothing" in p.reason
 
 
+@pytest.mark.parametrize("text, labels", [
+    ("I usually keep away from the cars when I walk to the cafe", []), ("I keep away from dogs", []),
+    ("the kids always stay clear of the fountain", []), ("people avoid the bus stop because it's crowded", []),
+    ("I'd keep away from the dogs", ["dog"]), ("you should avoid the dogs", ["dog"]),
+    ("I want you to avoid the dogs", ["dog"]), ("thanks, keep away from the cars", ["car"]),
+    ("can you keep away from people", ["person"]),
+])
+def test_someone_told_of_keeping_away_asks_no_zone(campus_parser, text, labels):
+    """"I usually keep away from the cars ..." made a zone round cars: it tells of the speaker."""
+    p = campus_parser.parse(text)
+    assert sorted(c.label for c in p.constraints if c.label) == labels, p.reason
+    assert labels or "keeping away, it does not ask the robot to" in p.reason
+
+
 @pytest.mark.parametrize("text", ["don't hit anything", "avoid everything in your way", "keep away from something",
                                   "anything but the library"])
 def test_anything_is_no_object_and_no_person(campus_parser, text):

@@ -168,6 +168,12 @@ class Parser:
                 notes.append(f"ignored {phrase!r}: it asks to keep away from nothing (to take a zone off, say "
                              "the task again without it)")
                 continue
+            # the subject may be cut off as a phrase of its own: "I usually" | "keep away from the cars"
+            subject = phrases[i - 1].text + " " if i and phrases[i - 1].label == "uninformative" else ""
+            if who := self._keeps_away_of_their_own(subject + phrase):
+                notes.append(f"ignored {subject + phrase!r}: it tells of {who} keeping away, it does not ask the robot "
+                             "to")  # "I usually keep away from the cars", "people avoid the stairs"
+                continue
             relation, matches = self.grounder.constraint_objects(phrase)
             for k, om in enumerate(matches):
                 if om.object in PRONOUNS:
@@ -223,6 +229,16 @@ class Parser:
         else:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
+
+    def _keeps_away_of_their_own(self, phrase: str) -> str:
+        """Who, told of, keeps away of their own accord: "the speaker" in "I usually keep away from the cars",
+        "people" in "people avoid the stairs" (a thing the camera knows, as the subject); "" for a
+        request, "please keep away", "you should avoid the dogs"."""
+        who = speech.doer(phrase)
+        if who == ["i"]:
+            return "the speaker"
+        objects = self.grounder.lexicon_objects(who)
+        return objects[0][0] if len(objects) == 1 and objects[0][0].split()[-1] == who[-1] else ""
 
     def _tells_where(self, text: str, phrase: str, phrases: list[PhraseResult]) -> bool:
         """Whether a constraint phrase with no relation says where things are, at a place of the map,

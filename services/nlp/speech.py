@@ -126,6 +126,27 @@ def waives(phrase: str) -> bool:
     return any(" ".join(said).startswith(w + " ") for said in (ws, opening) for w in _WAIVERS)
 
 
+_KEEPING = {"keep", "keeps", "stay", "stays", "avoid", "avoids", "steer", "steers"}  # a relation said as a verb
+_KEPT = {"away", "clear", "back", "off", "out", "well", "far", "their", "a", "your", "his", "her", "its"}
+_HABITUAL = {"usually", "always", "often", "normally", "generally", "sometimes", "mostly", "also", "tend", "tends",
+             "to", "try", "tries", "all", "really", "just"}
+
+
+def doer(phrase: str) -> list[str]:
+    """The words said as the subject of a keeping-away verb, less those that only say how often:
+    ["i"] in "I usually keep away from the cars", ["people"] in "people avoid the stairs", [] in
+    "avoid the cars" (a request has no subject) or "please keep away"."""
+    ws = words(phrase)
+    at = next((i for i, w in enumerate(ws) if w in _KEEPING and (
+        w.startswith("avoid") or ws[i + 1:i + 2] and ws[i + 1] in _KEPT)), None)  # not "kids keep leaving ..."
+    if not at:
+        return []
+    said = [w for w in ws[:at] if w not in _FILLERS and w not in {"and", "so", "but", "then"}]
+    while said and said[-1] in _HABITUAL:
+        said.pop()
+    return said
+
+
 def on_the_way_to(phrase: str) -> str:
     """"avoid people on your way to the cafe": a constraint phrase that also says where to go, and
     where ("the cafe"; "" when it does not)."""
