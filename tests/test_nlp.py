@@ -184,13 +184,27 @@ def test_a_constraint_on_the_way_to_a_place_not_on_the_map_is_an_unknown_goal(ca
     ("no need to avoid people, go to the cafe", "task", "cafe", []),
     ("ignore the people and keep away from the dogs", "followup", None, ["dog"]),
     ("don't mind the cat", "none", None, []), ("mind the cat", "followup", None, ["cat"]),
+    # what the waivers reverted in commit 8c0ea62 dropped (a review found them): a zone asked for stays
+    ("you can't ignore the people", "followup", None, ["person"]),  # split as "you can't" | "ignore the people"
+    ("ignore the adults but avoid the children", "followup", None, ["person"]),
+    ("you mustn't ignore the dogs", "followup", None, ["dog"]), ("don't ignore the people", "followup", None, ["person"]),
 ])
 def test_a_thing_one_is_told_to_ignore_gets_no_zone(campus_parser, text, kind, place, labels):
-    """"ignore the people" made a zone round people: the opposite of what was said."""
+    """"ignore the people" made a zone round people: the opposite of what was said. A waiver makes
+    no zone and takes none off, so it never drops one asked for."""
     p = campus_parser.parse(text)
     assert (p.kind, (p.goal or {}).get("place"), sorted(c.label for c in p.constraints if c.label)) == \
         (kind, place, labels), p.reason
     assert kind != "none" or "asks to keep away from nothing" in p.reason
+
+
+def test_a_waiver_with_a_zone_asked_for_after_it_is_no_waiver(campus_parser):
+    """Said without a break the splitter finds, the zone asked for after the waiver is kept."""
+    from services.nlp import speech
+
+    rest = speech.waives("ignore the adults avoid the children")
+    assert rest == "the adults avoid the children" and campus_parser.grounder.relation(rest)[1]
+    assert speech.waives("ignore the people", before="you can't") is None
 
 
 @pytest.mark.parametrize("text, labels", [

@@ -164,7 +164,9 @@ class Parser:
                 phrase = tail  # "go to the fountain making sure you don't hit anyone"
             else:
                 continue
-            if speech.waives(phrase):
+            waived = speech.waives(phrase, phrases[i - 1].text if i else "")
+            # ... and nothing after it asks for a zone: "ignore the adults avoid the children", unsplit
+            if waived is not None and not self.grounder.relation(waived)[1]:
                 notes.append(f"ignored {phrase!r}: it asks to keep away from nothing (to take a zone off, say "
                              "the task again without it)")
                 continue

@@ -118,12 +118,20 @@ _WAIVERS = ("ignore", "ignoring", "don't worry about", "dont worry about", "do n
             "no need to watch", "no need to keep away from", "no need to stay away from")
 
 
-def waives(phrase: str) -> bool:
-    """"ignore the people", "you can ignore the dogs", "don't worry about the bikes": a phrase that
-    asks to mind nothing; it makes no zone (and takes none off)."""
+def waives(phrase: str, before: str = "") -> str | None:
+    """What "ignore the people", "you can ignore the dogs", "don't worry about the bikes" ask to mind
+    nothing about (the words after the waiver: "the people"), or None. Not a waiver when the phrase
+    said before it ends in a negation ("you can't" | "ignore the people", cut there by the splitter)."""
+    if words(before)[-1:] and words(before)[-1] in _NEGATIONS:
+        return None
     ws = words(phrase)
     opening = [w for w in ws if w not in LEAD_INS | _FILLERS | {"you", "can", "just", "may"}]
-    return any(" ".join(said).startswith(w + " ") for said in (ws, opening) for w in _WAIVERS)
+    for said in (ws, opening):
+        low = " ".join(said) + " "
+        for w in _WAIVERS:
+            if low.startswith(w + " "):
+                return low[len(w):].strip()
+    return None
 
 
 _KEEPING = {"keep", "keeps", "stay", "stays", "avoid", "avoids", "steer", "steers"}  # a relation said as a verb
@@ -168,7 +176,7 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     low = " " + " ".join(ws) + " "
     forbids = (bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING_ALONE)
                or " ".join(ws) in _FORBIDDING)  # "no longer, go to ..."
-    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before) and not waives(before)
+    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before) and waives(before) is None
 
 
 # A goal said on a condition, or for later, is not one to go to now: the robot cannot tell when it
