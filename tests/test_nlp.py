@@ -177,48 +177,36 @@ def test_a_constraint_on_the_way_to_a_place_not_on_the_map_is_an_unknown_goal(ca
     assert p.kind == "none" and p.unknown_goal == unknown and "known places are" in p.reason, (p.kind, p.reason)
 
 
-@pytest.mark.parametrize("text, kind, place, labels", [
-    ("ignore the people", "none", None, []), ("you can ignore the bikes", "none", None, []),
-    ("ignore the dogs and go to the cafe", "task", "cafe", []),
-    ("don't worry about the dogs, go to the library", "task", "library", []),
-    ("no need to avoid people, go to the cafe", "task", "cafe", []),
-    ("ignore the people and keep away from the dogs", "followup", None, ["dog"]),
-    ("don't mind the cat", "none", None, []), ("mind the cat", "followup", None, ["cat"]),
-    # what the waivers reverted in commit 8c0ea62 dropped (a review found them): a zone asked for stays
-    ("you can't ignore the people", "followup", None, ["person"]),  # split as "you can't" | "ignore the people"
-    ("ignore the adults but avoid the children", "followup", None, ["person"]),
-    ("you mustn't ignore the dogs", "followup", None, ["dog"]), ("don't ignore the people", "followup", None, ["person"]),
-])
-def test_a_thing_one_is_told_to_ignore_gets_no_zone(campus_parser, text, kind, place, labels):
-    """"ignore the people" made a zone round people: the opposite of what was said. A waiver makes
-    no zone and takes none off, so it never drops one asked for."""
+@pytest.mark.parametrize("text", ["avoid people on your way to the cafe tomorrow",
+                                  "keep away from dogs on your way to the library if it rains",
+                                  "forget about going to the cafe", "forget going to the library"])
+def test_a_goal_said_with_a_constraint_for_later_or_forgotten_moves_nothing(campus_parser, text):
+    """A review's wrong moves: each went to the place at once."""
+    assert campus_parser.parse(text).kind == "none"
+
+
+@pytest.mark.parametrize("text", ["find a way to avoid the dogs", "keep away from people on your way to your destination",
+                                  "avoid people on the way to it", "keep away from cars on your way to pick up the parcel",
+                                  "the kids avoid the dogs on their way to the school"])
+def test_a_way_to_nowhere_new_keeps_the_zone_and_goes_nowhere(campus_parser, text):
+    """A review's cases: read as an unknown goal, each lost the zone; on their way, one went to the school."""
     p = campus_parser.parse(text)
-    assert (p.kind, (p.goal or {}).get("place"), sorted(c.label for c in p.constraints if c.label)) == \
-        (kind, place, labels), p.reason
-    assert kind != "none" or "asks to keep away from nothing" in p.reason
-
-
-def test_a_waiver_with_a_zone_asked_for_after_it_is_no_waiver(campus_parser):
-    """Said without a break the splitter finds, the zone asked for after the waiver is kept."""
-    from services.nlp import speech
-
-    rest = speech.waives("ignore the adults avoid the children")
-    assert rest == "the adults avoid the children" and campus_parser.grounder.relation(rest)[1]
-    assert speech.waives("ignore the people", before="you can't") is None
+    assert p.kind == "followup" and p.goal is None and p.constraints, (p.kind, p.reason)
 
 
 @pytest.mark.parametrize("text, labels", [
-    ("I usually keep away from the cars when I walk to the cafe", []), ("I keep away from dogs", []),
-    ("the kids always stay clear of the fountain", []), ("people avoid the bus stop because it's crowded", []),
-    ("I'd keep away from the dogs", ["dog"]), ("you should avoid the dogs", ["dog"]),
-    ("I want you to avoid the dogs", ["dog"]), ("thanks, keep away from the cars", ["car"]),
-    ("can you keep away from people", ["person"]),
+    ("ignore the people", ["person"]), ("you can't ignore the people", ["person"]),
+    ("ignore everything except the dogs", ["dog"]), ("ignore the dogs unless they come close", ["dog"]),
+    ("ignore the people, actually don't", ["person"]), ("never ever ignore the dogs", ["dog"]),
+    ("if you see a dog please avoid it", ["dog"]), ("I keep away from dogs so you should too", ["dog"]),
 ])
-def test_someone_told_of_keeping_away_asks_no_zone(campus_parser, text, labels):
-    """"I usually keep away from the cars ..." made a zone round cars: it tells of the speaker."""
+def test_what_may_waive_a_zone_or_tell_of_someone_keeping_away_keeps_it(campus_parser, text, labels):
+    """Twice, rules that dropped the zone of "ignore the people" or "I usually keep away from the cars"
+    were written and reviewed, and each time the review found zones asked for dropped with them
+    (commit 8c0ea62; 2026-12-25, 61 of 270 sentences worse). A zone too many is the milder error:
+    these keep theirs, and the reply names it."""
     p = campus_parser.parse(text)
-    assert sorted(c.label for c in p.constraints if c.label) == labels, p.reason
-    assert labels or "keeping away, it does not ask the robot to" in p.reason
+    assert set(labels) <= {c.label for c in p.constraints if c.label}, (p.kind, p.reason)
 
 
 @pytest.mark.parametrize("text", ["don't hit anything", "avoid everything in your way", "keep away from something",

@@ -80,7 +80,7 @@ _RELATIONS = [
     ("careful around", "be careful around"), ("careful with", "be careful around"), ("careful of", "be careful around"),
     ("care around", "be careful around"), ("mind the", "mind"), ("mind", "mind"), ("minding", "mind"), ("avoiding", "avoid"),
     ("avoid", "avoid"), ("around", "be careful around"), ("berth", "keep away"), ("room for", "keep away"),
-    ("space", "keep away"), ("past", "avoid"), ("without", "avoid"), ("watch", "watch out"),
+    ("space", "keep away"), ("past", "avoid"), ("without", "avoid"), ("ignore", "avoid"), ("watch", "watch out"),
 ]
 _OBJECT_STOP = {"in", "on", "at", "near", "by", "with", "over", "under", "behind", "next", "beside", "inside",
                 "outside", "along", "when", "while", "as", "because", "if", "who", "which", "that's", "please",

@@ -116,9 +116,11 @@ class Parser:
             elif p.label == "goal" and speech.tells(told := speech.with_subject(p.text, phrases[i - 1].text if i else ""))\
                     and not self._asked_after(text, told, phrases[i + 1:]):
                 notes.append(f"ignored {p.text!r}: it tells about a place, it does not ask to go there")
-            elif p.label == "goal" and (when := speech.condition(phrases[i - 1].text if i and (
+            elif (p.label == "goal" or p.label == "constraint" and self._also_a_goal(p)) and (
+                    when := speech.condition(phrases[i - 1].text if i and (
                     phrases[i - 1].label == "uninformative" or speech.opens_with_condition(phrases[i - 1].text))
                     else None, p.text, self.grounder.place_forms) or ("" if "now" in words(p.text) else carried)):
+                # ... the same for one said with a constraint: "avoid people on your way to the cafe tomorrow"
                 notes.append(f"ignored {p.text!r}: a goal said for when {when!r}: I go now or not at all, "
                              "so say it when it is time")
                 later = f"{p.text!r} is for when {when!r}: I go now or not at all, so say it when it is time"
@@ -163,18 +165,6 @@ class Parser:
             elif goal is not None and i == at and (tail := self._constraint_after_place(p.text)):
                 phrase = tail  # "go to the fountain making sure you don't hit anyone"
             else:
-                continue
-            waived = speech.waives(phrase, phrases[i - 1].text if i else "")
-            # ... and nothing after it asks for a zone: "ignore the adults avoid the children", unsplit
-            if waived is not None and not self.grounder.relation(waived)[1]:
-                notes.append(f"ignored {phrase!r}: it asks to keep away from nothing (to take a zone off, say "
-                             "the task again without it)")
-                continue
-            # the subject may be cut off as a phrase of its own: "I usually" | "keep away from the cars"
-            subject = phrases[i - 1].text + " " if i and phrases[i - 1].label == "uninformative" else ""
-            if who := self._keeps_away_of_their_own(subject + phrase):
-                notes.append(f"ignored {subject + phrase!r}: it tells of {who} keeping away, it does not ask the robot "
-                             "to")  # "I usually keep away from the cars", "people avoid the stairs"
                 continue
             relation, matches = self.grounder.constraint_objects(phrase)
             for k, om in enumerate(matches):
@@ -232,16 +222,6 @@ class Parser:
             kind, reason = "none", f"not understood: no goal or constraint in {text!r}"
         return Parse(text, phrases, goal, constraints, kind, reason, unknown, known, notes)
 
-    def _keeps_away_of_their_own(self, phrase: str) -> str:
-        """Who, told of, keeps away of their own accord: "the speaker" in "I usually keep away from the cars",
-        "people" in "people avoid the stairs" (a thing the camera knows, as the subject); "" for a
-        request, "please keep away", "you should avoid the dogs"."""
-        who = speech.doer(phrase)
-        if who == ["i"]:
-            return "the speaker"
-        objects = self.grounder.lexicon_objects(who)
-        return objects[0][0] if len(objects) == 1 and objects[0][0].split()[-1] == who[-1] else ""
-
     def _tells_where(self, text: str, phrase: str, phrases: list[PhraseResult]) -> bool:
         """Whether a constraint phrase with no relation says where things are, at a place of the map,
         with nothing in the instruction that warns or asks for room: "lots of potted plants in the rest
@@ -278,8 +258,11 @@ class Parser:
         g = self.grounder
         if g.opens_with_place(p.text):
             return True
-        # on the way to a place not on the map, too: "... on your way to the moon" is an unknown goal
-        on_the_way = speech.on_the_way_to(p.text) and not speech.tells(p.text) and bool(g.relation(p.text)[1])
+        # on the way to somewhere, on the map or not ("... on your way to the moon" is an unknown goal;
+        # "... on your way to your destination" names nowhere new)
+        to = speech.on_the_way_to(p.text)
+        on_the_way = bool(to) and (bool(g.places_named(to)) or to.split()[0] in speech.SOMEWHERE) and \
+            not speech.tells(p.text) and bool(g.relation(p.text)[1])
         return on_the_way or g.names_destination(p.text) and speech.opens_with_motion(p.text)
 
     def _reads_as_constraint(self, p: PhraseResult) -> bool:

@@ -35,7 +35,8 @@ _NO_GOAL = ("no need", "no reason", "no point", "no going", "anywhere except", "
             "anything except", "anywhere other than")  # "no need to go to the library", "anywhere but the cafe"
 # forbidding without a "not", said before the verb: "under no circumstances go to the cafe", "refrain
 # from going to ...", "it's forbidden to go to ..." (not "go to the cafe where smoking is forbidden")
-_FORBIDDING = ("no circumstances", "no longer", "refrain", "forbidden", "not allowed", "prohibited", "a mistake")
+_FORBIDDING = ("no circumstances", "no longer", "refrain", "forbidden", "not allowed", "prohibited", "a mistake",
+               "forget about", "forget going")  # "forget about going to the cafe"
 # ... and these in the phrase before it (not "it is no longer raining, go to the cafe")
 _FORBIDDING_ALONE = ("no circumstances", "refrain", "forbidden", "not allowed", "prohibited")
 # said after the goal, these take the whole instruction back: "go to the cafe, just kidding"
@@ -112,62 +113,23 @@ def opens_with_motion(phrase: str) -> bool:
     return bool(ws) and ws[0] in MOTION
 
 
-# asking for no care about a thing: "ignore the people", "don't worry about the dogs" ("never mind" is a stop)
-_WAIVERS = ("ignore", "ignoring", "don't worry about", "dont worry about", "do not worry about", "no worries about",
-            "don't mind", "dont mind", "do not mind", "forget about", "no need to avoid", "no need to mind",
-            "no need to watch", "no need to keep away from", "no need to stay away from")
-
-
-def waives(phrase: str, before: str = "") -> str | None:
-    """What "ignore the people", "you can ignore the dogs", "don't worry about the bikes" ask to mind
-    nothing about (the words after the waiver: "the people"), or None. Not a waiver when the phrase
-    said before it ends in a negation ("you can't" | "ignore the people", cut there by the splitter)."""
-    if words(before)[-1:] and words(before)[-1] in _NEGATIONS:
-        return None
-    ws = words(phrase)
-    opening = [w for w in ws if w not in LEAD_INS | _FILLERS | {"you", "can", "just", "may"}]
-    for said in (ws, opening):
-        low = " ".join(said) + " "
-        for w in _WAIVERS:
-            if low.startswith(w + " "):
-                return low[len(w):].strip()
-    return None
-
-
-_KEEPING = {"keep", "keeps", "stay", "stays", "avoid", "avoids", "steer", "steers"}  # a relation said as a verb
-_KEPT = {"away", "clear", "back", "off", "out", "well", "far", "their", "a", "your", "his", "her", "its"}
-_HABITUAL = {"usually", "always", "often", "normally", "generally", "sometimes", "mostly", "also", "tend", "tends",
-             "to", "try", "tries", "all", "really", "just"}
-
-
-def doer(phrase: str) -> list[str]:
-    """The words said as the subject of a keeping-away verb, less those that only say how often:
-    ["i"] in "I usually keep away from the cars", ["people"] in "people avoid the stairs", [] in
-    "avoid the cars" (a request has no subject) or "please keep away"."""
-    ws = words(phrase)
-    at = next((i for i, w in enumerate(ws) if w in _KEEPING and (
-        w.startswith("avoid") or ws[i + 1:i + 2] and ws[i + 1] in _KEPT)), None)  # not "kids keep leaving ..."
-    if not at:
-        return []
-    said = [w for w in ws[:at] if w not in _FILLERS and w not in {"and", "so", "but", "then"}]
-    while said and said[-1] in _HABITUAL:
-        said.pop()
-    return said
+_OUR_WAY = re.compile(r"\b(?:your|ur|the) (?:way|route) (?:to|2) (.+)")
+SOMEWHERE = {"the", "a", "an"}  # "... to the moon" names somewhere; "... to your destination", "to it", "to pick up" no
 
 
 def on_the_way_to(phrase: str) -> str:
-    """"avoid people on your way to the cafe": a constraint phrase that also says where to go, and
-    where ("the cafe"; "" when it does not)."""
-    low = " " + " ".join(words(phrase)) + " "
-    at = max(low.rfind(f" {w} to ") + len(w) + 5 if f" {w} to " in low else -1 for w in ("way", "route"))
-    return low[at:].strip() if at > 0 else ""
+    """The words after "your way to" in "avoid people on your way to the cafe": where a constraint
+    phrase says the robot is going ("" when it says nothing of it: "on their way to", "find a way to
+    avoid the dogs")."""
+    m = _OUR_WAY.search(" ".join(words(phrase)))
+    return m[1] if m else ""
 
 
 def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     """Whether the phrase said before a goal negates it: "don't you dare, go to the fountain", "do not,
     under any circumstances, go ...", "go anywhere but the cafe". One that `says_more` (a constraint
     with its relation, "don't hit anyone, go to the cafe", or a goal) does not, nor a stop ("never mind
-    the library, head to the cafe"), nor a waiver ("don't worry about the dogs, go to the library")."""
+    the library, head to the cafe")."""
     end = text.find(before) + len(before)
     gap = words(text[end:text.find(phrase, end)])
     if words(before)[-1:] in (["anywhere"], ["anything"]) and gap in (["but"], ["except"]):
@@ -176,7 +138,7 @@ def negates_next(text: str, before: str, says_more: bool, phrase: str) -> bool:
     low = " " + " ".join(ws) + " "
     forbids = (bool(_NEGATIONS & set(ws)) or any(f" {n} " in low for n in _FORBIDDING_ALONE)
                or " ".join(ws) in _FORBIDDING)  # "no longer, go to ..."
-    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before) and waives(before) is None
+    return not says_more and forbids and not MOTION & set(ws) and not is_stop(before)
 
 
 # A goal said on a condition, or for later, is not one to go to now: the robot cannot tell when it
