@@ -62,4 +62,10 @@ def run(quick: bool = False) -> dict:
                      "the code before them there and then. The thirty-fifth session's rules (distances in words, "
                      "later times, the no-label lexicon, \"did you mean\") left it at 2.2; the thirty-sixth's (own "
                      "going told, later times in words, smaller units) gave 2.3-3.2 over three runs against "
-                     "2.7 over two of the code before them, run back to back on a loaded machine: within its noise."}
+                     "2.7 over two of the code before them, run back to back on a loaded machine: within its noise. "
+                     "The thirty-eighth's (a distance said in a phrase of its own, a place said first, an object "
+                     "said to be at a place, questions about a thing) cost 1.10-1.24x the code before them in the "
+                     "bench's instruction's p50, timed alternately three times each on a machine at load 1-1.5 "
+                     "(2.4-4.4 ms against 2.2-3.7 ms). The thirty-ninth's (indefinite objects, on the way to a "
+                     "place not on the map, a goal said with a constraint for later) measured 0.73-1.02x, timed "
+                     "the same way at load 0.3-1.0 (2.77-2.98 ms against 2.82-4.07 ms): no cost that shows."}
