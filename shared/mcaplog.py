@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -423,6 +424,26 @@ def decode_sample(s: RawSample) -> Any:
             msg = replace(msg, stamp=s.log_time)
         return msg
     return messages.decode(s.payload, topic.type if topic else None)
+
+
+def keys_of(paths: Paths) -> set[str]:
+    """The keys of a log's channels: from each file's summary where it has one (a closed file, at its
+    end: no chunk is read, so a day's recording answers at once), else by reading the file through."""
+    found: set[str] = set()
+    for path in recording(paths):
+        with open(path, "rb") as f:
+            try:
+                summary = make_reader(f).get_summary()
+            except Exception:  # cut short, or still being written: no summary yet
+                summary = None
+        if summary is not None:
+            found |= {c.topic for c in summary.channels.values()}
+        else:
+            result = ReadResult()
+            for _ in _read_file(path, None, result):
+                pass
+            found |= result.keys
+    return found
 
 
 def summarize(paths: Paths, *, check: bool = False) -> dict:

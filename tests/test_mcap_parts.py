@@ -124,6 +124,18 @@ def test_a_part_cut_short_before_its_metadata_orders_nothing_wrong(tmp_path):
     assert mcaplog.part_info(w.parts[1]).part == 1  # the metadata is on disk as soon as a part is opened
 
 
+def test_a_logs_keys_come_from_its_summaries_and_from_a_file_cut_short_too(tmp_path):
+    """The replay asks which keys a log holds before it starts: read through, a day's recording took
+    minutes; a closed part's summary answers at once."""
+    w = _write(tmp_path / "all.mcap", 30, split_seconds=10)
+    with mcaplog.LogWriter(tmp_path / "scan.mcap") as other:
+        other.write(keys.SCAN.key("tb1"), b"x", log_time=1.0)
+    cut = tmp_path / "cut.mcap"  # no summary: read through
+    cut.write_bytes((tmp_path / "scan.mcap").read_bytes()[:-40])
+    assert mcaplog.keys_of(w.parts) == {ODOM} == set(mcaplog.summarize(w.parts)["channels"])
+    assert mcaplog.keys_of([w.parts[0], cut]) == {ODOM, keys.SCAN.key("tb1")}
+
+
 def test_a_split_that_fails_loses_nothing_and_is_tried_again(tmp_path, monkeypatch):
     real_open, failing = open, {"on": True}
 

@@ -251,6 +251,6 @@ def test_ctrl_c_while_a_long_log_is_read_ends_the_replay_in_one_line(monkeypatch
     def interrupted(path):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(replay_node, "summarize", interrupted)
+    monkeypatch.setattr(replay_node, "keys_of", interrupted)
     assert cli.main(["replay", "long.mcap"]) == 130
     assert capsys.readouterr().err == "snhi replay: interrupted\n"

@@ -16,7 +16,7 @@ import sys
 import time
 
 from shared import keys, messages
-from shared.mcaplog import Paths, ReadResult, key_matches, label, notes, read_raw, recording, summarize
+from shared.mcaplog import Paths, ReadResult, key_matches, keys_of, label, notes, read_raw, recording
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 
@@ -62,7 +62,7 @@ def mixed_keys(channels, live: set[tuple[str, str]], patterns=None, to_robot: st
     """The keys of the log's channels the replay would publish that a live node publishes as well, each
     with that node: replayed, they would mix with its own (a live robot could move on a recorded command)."""
     mixed = []
-    for key in channels:
+    for key in sorted(channels):
         topic = keys.topic_for_key(key)
         if topic is None or not key_matches(key, patterns):
             continue
@@ -113,8 +113,8 @@ def replay(node: Node, paths: Paths, *, rate: float = 1.0, fast: bool = False, p
 
 
 def run(args: argparse.Namespace) -> int:
-    # read once, before a session opens: a missing file, or one that is no MCAP, is said in one line
-    channels = summarize(args.files)["channels"]
+    # before a session opens: a missing file, or one that is no MCAP, is said in one line
+    channels = keys_of(args.files)
     for note in notes(args.files):
         print(f"snhi replay: {note}", file=sys.stderr)
     with Node("replay", args.robot, config_from_args(args), log_level=args.log_level) as node:
