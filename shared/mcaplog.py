@@ -90,7 +90,7 @@ class LogWriter:
         self.count = 0
         self.closed = False
         # the first file may have been claimed (created empty) by the caller
-        self._file, self._writer = self._start(open(self.first, "wb"))
+        self._start(open(self.first, "wb"))
         self.parts.append(self.first)
 
     @property
@@ -98,14 +98,15 @@ class LogWriter:
         """The part being written."""
         return self.parts[-1]
 
-    def _start(self, file) -> tuple[Any, Writer]:
-        writer = Writer(file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
-        writer.start(profile=PROFILE, library="snhi")
-        writer.add_metadata("snhi", {**self._metadata, "part": str(self._part_number)})
+    def _start(self, file) -> None:
+        """Write into `file`, a new part: its header and metadata first."""
+        self._file = file
+        self._writer = Writer(file, chunk_size=self._chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library="snhi")
+        self._writer.add_metadata("snhi", {**self._metadata, "part": str(self._part_number)})
         file.flush()  # a reader that finds the part finds where it belongs from the start
         self._channels: dict[str, int] = {}
         self._part_start: float | None = None  # the log time of the part's first sample
-        return file, writer
 
     def _split_due(self, log_time: float) -> bool:
         if self._part_start is None or log_time < self._retry_at:
@@ -130,7 +131,7 @@ class LogWriter:
         self._writer.finish()
         self._file.close()
         self._part_number += 1
-        self._file, self._writer = self._start(file)
+        self._start(file)
         self.parts.append(path)
         deleted, problem = [], None
         try:
@@ -310,14 +311,19 @@ def part_info(path: str | Path) -> PartInfo:
     return PartInfo(m["series"], float(m["series_started"]), m["first"], int(m["part"]))
 
 
+def _files(paths: Paths) -> list[Path]:
+    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+    if not files:
+        raise ValueError("no log file given")
+    return files
+
+
 def recording(paths: Paths) -> list[Path]:
     """The files in the order they were recorded: a split recording's parts by their part number,
     recordings by when they started, and the files that carry no part metadata (written before logs
     were split, by another tool, or cut short before it) after them, in the order given. A part
     named twice (a copy beside it, `all.mcap all*.mcap`) is read once; `notes` says so."""
-    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
-    if not files:
-        raise ValueError("no log file given")
+    files = _files(paths)
     seen, keyed = set(), []
     for k, (f, info) in enumerate(zip(files, map(part_info, files))):
         if info.series and (info.series, info.part) in seen:
@@ -337,11 +343,11 @@ def notes(paths: Paths) -> list[str]:
     """What a tool should tell its user about the files named before it reads them: parts of the
     recording lying beside them and not named, parts missing between those named, a part named twice,
     files of more than one recording."""
-    files = [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
-    infos = [(f, part_info(f)) for f in files]
+    infos = [(f, part_info(f)) for f in _files(paths)]
     series: dict[tuple[str, Path, str], set[int]] = {}
     out = []
-    if (twice := len(infos) - len(recording(files))) > 0:
+    named = [(i.series, i.part) for _, i in infos if i.series]
+    if (twice := len(named) - len(set(named))) > 0:
         out.append(f"{twice} file(s) named hold a part named already (a copy, or a file named twice): read once")
     for f, info in infos:
         if info.series:
