@@ -37,8 +37,12 @@ nodes:
     cmd: snhi perception   # the light Mask R-CNN on the CPU; --model resnet50 on a real GPU host
 
   - id: sim
-    host: robot            # stands in for the Turtlebot driver, on the same keys
-    cmd: snhi sim --world campus
+    host: robot            # stands in for the Turtlebot driver, on the same keys: wheel odometry, no map pose
+    cmd: snhi sim --world campus --wheel-odometry
+
+  - id: localizer
+    host: robot            # wheel odometry + lasers -> the pose on the map (odom) for onboard and perception
+    cmd: snhi localize --world campus
 
   - id: onboard
     host: robot

@@ -44,7 +44,11 @@ DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection
 SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser", ("sim",))
 SCAN_REAR = Topic("scan/rear", m.LaserScan, "driver: a second laser looking back (optional: the shield sees all round)",
                   ("sim",))
-ODOM = Topic("odom", m.Odometry, "driver: pose and velocity", ("sim",))
+ODOM = Topic("odom", m.Odometry, "driver or localizer: pose in the map and velocity", ("sim", "localizer"))
+ODOM_WHEEL = Topic("odom/wheel", m.Odometry, "driver: wheel odometry, frame odom (it drifts)", ("sim",))
+LOCALIZATION = Topic("localization", m.Localization, "localizer: the map -> odom correction", ("localizer",))
+# Like the instruction, said by a person (or a tool), published by no node: where the robot is, to re-seed the localizer.
+INITIAL_POSE = Topic("initialpose", m.Odometry, "a person: the robot's pose on the map (frame map)")
 RGBD = Topic("rgbd", m.RGBDFrame, "driver: colour + depth camera", ("sim",))
 CMD_VEL = Topic("cmd_vel", m.VelocityCommand, "onboard: velocity command to the base", ("onboard",))
 STATUS = Topic("status", m.Status, "every node: state changes with a reason", ("nlp", "onboard", "sim"))
@@ -56,7 +60,7 @@ SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, 
 SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision", ("sim",))
 
 TOPICS = [
-    INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, SCAN_REAR, ODOM, RGBD, CMD_VEL, STATUS,
+    INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, SCAN_REAR, ODOM, ODOM_WHEEL, LOCALIZATION, INITIAL_POSE, RGBD, CMD_VEL, STATUS,
     GLOBAL_PATH, LOCAL_PATH, COSTMAP, SIM_TRUTH, SIM_COLLISION,
 ]
 

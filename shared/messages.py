@@ -163,6 +163,19 @@ class LaserScan:
     frame: str = "base_link"
     stamp: float = field(default_factory=now)
 
+    def problem(self) -> str | None:
+        """Why no node can use this scan (None: it can): every node that reads scans checks."""
+        ranges = np.asarray(self.ranges)
+        if ranges.ndim != 1 or not len(ranges) or ranges.dtype.kind != "f":  # uint8 255 would read as 255 m of room
+            return "scan: ranges must be a non-empty 1-D array of floats"
+        if not (all(math.isfinite(v) for v in (self.angle_min, self.angle_increment, self.range_min, self.range_max,
+                                                self.stamp)) and self.angle_increment != 0
+                and 0 <= self.range_min < self.range_max):
+            return "scan: its geometry (angles, 0 <= range_min < range_max, stamp) is not usable"
+        if not np.any((ranges > 0) & (ranges >= self.range_min)):  # NaN compares false: no reading at all
+            return "scan: no beam has a reading (all NaN, zero or below range_min): it is no scan"
+        return None
+
 
 @message
 class Odometry:
@@ -183,7 +196,9 @@ class RGBDFrame:
 
     depth_png holds uint16 depth in units of `depth_scale` metres (0 = no return).
     camera_to_base is the 4x4 pose of the camera optical frame (z forward, x right, y down) in
-    base_link; base_pose is the robot's (x, y, yaw) in the map at `stamp`.
+    base_link; base_pose is the robot's (x, y, yaw) in `pose_frame` at `stamp`: "map" from a driver
+    that knows the map pose (the simulator's default), "odom" from one that only has its wheel
+    odometry (perception then places it in the map with the localizer's correction).
     """
 
     frame_id: int
@@ -196,9 +211,25 @@ class RGBDFrame:
     color_jpeg: bytes
     depth_png: bytes
     camera_to_base: np.ndarray  # float64 (4, 4)
-    base_pose: list[float]  # [x, y, yaw] in map
+    base_pose: list[float]  # [x, y, yaw] in pose_frame
     depth_scale: float = 0.001
     stamp: float = field(default_factory=now)
+    pose_frame: str = "map"
+
+
+@message
+class Localization:
+    """The localizer's estimate: the map -> odom correction (as ROS's map -> odom transform), so that a
+    pose in the wheel odometry's frame is `map_to_odom` composed with it; `spread` (m) is how far the
+    filter's particles lie from their mean, `match` the share of the laser's readings that end on
+    the map (people and anything else not on it lower it), `state` "tracking" or "lost" (no pose is
+    published then)."""
+
+    map_to_odom: list[float]  # [x, y, yaw]
+    spread: float
+    match: float = 1.0
+    state: str = "tracking"
+    stamp: float = field(default_factory=now)  # the scan it was corrected with
 
 
 @message

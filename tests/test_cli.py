@@ -449,9 +449,9 @@ def test_up_stops_every_node_when_the_router_exits(tmp_path):
 
 
 def test_tour_says_each_instruction_to_the_dataflow_it_starts_and_scores_its_log(tmp_path):
-    """`snhi tour` on a dataflow of router, recorder, simulator (no camera), nlp and navigator: a leg
-    the robot drives and one nlp refuses, both in the score of the recorded log."""
-    _small_dataflow(tmp_path, ("router", "recorder", "sim", "nlp", "onboard"))
+    """`snhi tour` on a dataflow of router, recorder, simulator (no camera), localizer, nlp and
+    navigator: a leg the robot drives and one nlp refuses, both in the score of the recorded log."""
+    _small_dataflow(tmp_path, ("router", "recorder", "sim", "localizer", "nlp", "onboard"))
     flow = yaml.safe_load((tmp_path / "deploy/dataflow.yaml").read_text())
     next(n for n in flow["nodes"] if n["id"] == "sim")["cmd"] += " --rgbd-rate 0"
     (tmp_path / "deploy/dataflow.yaml").write_text(yaml.safe_dump(flow))

@@ -28,7 +28,8 @@ def samples() -> list:
         m.Odometry(x=1.0, y=2.0, yaw=0.5, v=0.3, w=-0.2),
         m.RGBDFrame(frame_id=3, width=320, height=240, fx=277.1, fy=277.1, cx=160.0, cy=120.0,
                     color_jpeg=b"\xff\xd8jpeg", depth_png=b"\x89PNGdepth", camera_to_base=np.eye(4),
-                    base_pose=[1.0, 2.0, 0.3]),
+                    base_pose=[1.0, 2.0, 0.3], pose_frame="odom"),
+        m.Localization(map_to_odom=[3.0, -2.0, 0.4], spread=0.05, match=0.8),
         m.VelocityCommand(v=0.5, w=0.1),
         m.Path(poses=np.arange(12, dtype=np.float64).reshape(4, 3), kind="local"),
         m.Costmap(resolution=0.1, origin_x=-4.0, origin_y=-4.0, data=np.full((80, 80), 254, np.uint8)),
@@ -112,7 +113,7 @@ def test_bad_nested_record_and_bad_enum():
     task["constraints"][0]["radius"] = "big"
     with pytest.raises(m.DecodeError, match=r"constraints\[0\]\.radius"):
         m.decode(msgpack.packb(task))
-    status = msgpack.unpackb(m.encode(samples()[9]))
+    status = msgpack.unpackb(m.encode(next(s for s in samples() if isinstance(s, m.Status))))
     status["state"] = "dancing"
     with pytest.raises(m.DecodeError, match="not one of"):
         m.decode(msgpack.packb(status))

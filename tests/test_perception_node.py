@@ -338,3 +338,33 @@ def test_a_perception_started_mid_task_asks_nlp_for_the_task(router, views):
             assert got.items and all(g.task_id == "held" for g in got.items), output(proc)[-2000:]
         finally:
             stop(proc)
+
+
+def test_a_frame_posed_in_odom_is_placed_in_the_map_with_the_localizers_correction(router, views):
+    """A driver that knows only its wheel odometry sends base_pose in frame "odom": with no localizer
+    tracking, the frame is dropped and counted; with its map -> odom correction, the person lands
+    where the same frame posed in the map puts them."""
+    from shared.poses import compose, inverse
+
+    seg = TruthSegmenter()
+    (good, truth), = frames_of(views[:1], seg)
+    correction = (3.0, -2.0, 0.4)  # map -> odom
+    in_odom = dataclasses.replace(good, base_pose=list(compose(inverse(correction), good.base_pose)), pose_frame="odom")
+    with router.node("perception") as pnode, router.node("navigator") as nav:
+        p = Perception(pnode, seg, Tracker())
+        p.on_task(task())
+        sent = Collector()
+        nav.subscribe(keys.CONSTRAINTS, sent)
+        assert p.pub_constraints.wait_for_subscribers(5)
+        p.on_rgbd(in_odom)
+        p.on_rgbd(dataclasses.replace(in_odom, pose_frame="base_link", stamp=in_odom.stamp + 0.1))
+        p.on_localization(messages.Localization(map_to_odom=[float("nan"), 0.0, 0.0], spread=0.1))
+        p.on_localization(messages.Localization(map_to_odom=list(correction), spread=0.9, state="lost"))
+        p.on_rgbd(dataclasses.replace(in_odom, stamp=in_odom.stamp + 0.2))
+        assert (pnode.counters.get("rgbd.unlocalised"), pnode.counters.get("rgbd.bad_pose_frame"),
+                pnode.counters.get("localization.rejected")) == (2, 1, 1)
+        p.on_localization(messages.Localization(map_to_odom=list(correction), spread=0.05))
+        p.on_rgbd(dataclasses.replace(in_odom, stamp=in_odom.stamp + 0.3))
+        assert spin_until([nav], lambda: len(sent.items) == 1)
+        people = [o for o in sent.items[-1].objects if o.label == "person"]
+        assert people and min(math.hypot(o.x - truth[0], o.y - truth[1]) for o in people) < 0.2

@@ -29,6 +29,7 @@ COMMANDS = {
     "classify": ("services.nlp.cli:classify", "classify phrases from stdin (prints JSON lines)"),
     "perception": ("services.perception.node", "the perception service: Mask R-CNN + depth -> grounded constraints"),
     "eval-policy": ("services.policy_eval.eval", "fixed-seed evaluation of the RL policy against two baselines"),
+    "localize": ("services.localizer.node", "the localizer: wheel odometry + laser -> the robot's pose on the map"),
     "onboard": ("services.onboard.node", "the onboard navigator: costmap, RRT + A*, controller, safety; records to MCAP"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
     "tour": ("services.cli.tour", "start the dataflow, say a round of instructions, score the log"),

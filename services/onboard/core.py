@@ -289,24 +289,12 @@ def _forget_old_discs(s: State, now: float) -> None:
                if not forgotten(d, now, s.constraints_stamp, cfg.constraint_timeout, cfg.constraint_hold)}
 
 
-def _scan_problem(scan: m.LaserScan) -> str | None:
-    ranges = np.asarray(scan.ranges)
-    if ranges.ndim != 1 or not len(ranges) or ranges.dtype.kind != "f":  # uint8 255 would read as 255 m of room
-        return "scan: ranges must be a non-empty 1-D array of floats"
-    if not (_finite(scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max, scan.stamp)
-            and scan.angle_increment != 0 and 0 <= scan.range_min < scan.range_max):
-        return "scan: its geometry (angles, 0 <= range_min < range_max, stamp) is not usable"
-    if not np.any((ranges > 0) & (ranges >= scan.range_min)):  # NaN compares false: no reading at all
-        return "scan: no beam has a reading (all NaN, zero or below range_min): it is no scan"
-    return None
-
-
 FRAME_PERIOD = 0.1  # s between the scans the policy stacks, as in its training (VecEnvConfig.dt)
 
 
 def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     """Returns why the scan was dropped, if it was."""
-    problem = _scan_problem(scan)
+    problem = scan.problem()
     if problem:
         return problem
     ranges = np.asarray(scan.ranges, np.float32)
@@ -354,7 +342,7 @@ POSE_JUMP = 0.3  # m a pose may move between two scans beyond what the robot's s
 
 def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     """A laser looking back: paired with the front scan of its stamp, whichever of the two comes first."""
-    problem = _scan_problem(scan)
+    problem = scan.problem()
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
     check = getattr(s.controller, "rear_scan_problem", None)  # only the controller's shield uses it

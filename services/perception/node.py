@@ -3,7 +3,8 @@
     snhi perception [--model light|resnet50] [--weights PATH] [--score 0.5] [--threads 2]
 
 In:  rgbd (RGBDFrame, latest=True: always the newest frame; older ones are dropped and counted,
-     never queued), task (Task).
+     never queued), task (Task), localization (Localization, newest only: a frame whose base_pose is
+     in the wheel odometry's frame is placed in the map with its map -> odom correction).
 Out: constraints (GroundedObjects: the detections that ground the active task's constraints, in the
      map frame, with track ids and velocities), detections (GroundedObjects: every other detection,
      constraint_id -1, radius 0, for display).
@@ -21,7 +22,10 @@ refused before decoding), `rgbd.bad_size` (a side under 16 px, or one over 8 tim
 `rgbd.bad_intrinsics` (fx or fy not within 1..1e5 px, cx or cy far outside the image, or not finite),
 `rgbd.bad_pose` (camera_to_base no rigid transform, base_pose short, or either not finite, not real
 or beyond 1e5 m), `rgbd.bad_depth_scale` (not within 1e-6..1 m a unit), `rgbd.bad_stamp` (not finite,
-more than 1 s ahead of this host's clock or more than 10 s old), `rgbd.not_newer` (no newer than the
+more than 1 s ahead of this host's clock or more than 10 s old), `rgbd.unlocalised` (a base_pose in
+frame "odom" while no localizer says it is tracking the robot), `rgbd.bad_pose_frame` (a base_pose
+neither in "map" nor in "odom"), `localization.rejected` (a correction that is not 3 finite numbers),
+`rgbd.not_newer` (no newer than the
 newest frame processed, by less than 1 s), `task.rejected` (a task no node can act on: the current
 task stands), `task.empty` (a task with no constraints), `task.undetectable` (a task with a
 constraint label the model cannot detect: nlp had no answer from this node when it took it).
@@ -40,6 +44,7 @@ import numpy as np
 
 from shared import keys, messages
 from shared.images import ImageTooLarge, decode_rgbd
+from shared.poses import compose
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
 from .pipeline import FramePipeline
@@ -106,7 +111,9 @@ class Perception:
         self.pub_detections = node.publisher(keys.DETECTIONS)
         self._lat: list[float] = []
         self._newest: float | None = None  # the stamp of the newest frame processed
+        self.localization: messages.Localization | None = None
         node.subscribe(keys.TASK, self.on_task)
+        node.subscribe(keys.LOCALIZATION, self.on_localization, latest=True)
         node.subscribe(keys.RGBD, self.on_rgbd, latest=True)
         node.queryable(keys.service(node.robot, "perception/labels"), lambda _payload: self.detector())
         node.every(10.0, self.report)
@@ -157,6 +164,26 @@ class Perception:
             self.node.warn_limited("task.undetectable", "the model cannot detect these constraint objects",
                                    task_id=task.task_id, labels=blind, model=self.pipeline.seg.name)
 
+    def on_localization(self, loc: messages.Localization) -> None:
+        try:
+            usable = len(loc.map_to_odom) == 3 and np.isfinite(np.asarray(loc.map_to_odom, np.float64)).all()
+        except (TypeError, ValueError):
+            usable = False
+        if not usable:
+            return self.drop("localization.rejected", map_to_odom=repr(loc.map_to_odom)[:80])
+        self.localization = loc
+
+    def map_pose(self, frame: messages.RGBDFrame) -> list[float] | None:
+        """The robot's pose in the map when the frame was taken (None: it cannot be placed)."""
+        if frame.pose_frame == "map":
+            return list(frame.base_pose[:3])
+        if frame.pose_frame != "odom":
+            return self.drop("rgbd.bad_pose_frame", frame=frame.pose_frame[:40])
+        loc = self.localization
+        if loc is None or loc.state != "tracking":  # no localizer, or it has lost the robot
+            return self.drop("rgbd.unlocalised", state=loc.state if loc else "no localizer heard")
+        return list(compose(loc.map_to_odom, frame.base_pose[:3]))
+
     def on_rgbd(self, frame: messages.RGBDFrame) -> None:
         t0 = time.time()
         w, h = frame.width, frame.height
@@ -169,6 +196,8 @@ class Perception:
         if (problem := _pose_problem(frame.camera_to_base, frame.base_pose)) is not None:
             return self.drop("rgbd.bad_pose", problem=problem)
         cam = np.asarray(frame.camera_to_base, np.float64).reshape(4, 4)
+        if (base_pose := self.map_pose(frame)) is None:
+            return
         if not (np.isfinite(frame.depth_scale) and MIN_DEPTH_SCALE <= frame.depth_scale <= MAX_DEPTH_SCALE):
             return self.drop("rgbd.bad_depth_scale", depth_scale=frame.depth_scale)  # or every depth reads 0: "nobody"
         age = time.time() - frame.stamp
@@ -188,7 +217,7 @@ class Perception:
         task = self.task
         constraints = task.constraints if task is not None else []
         self._newest = frame.stamp
-        found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), cam, frame.base_pose,
+        found = self.pipeline.run(color, depth, (frame.fx, frame.fy, frame.cx, frame.cy), cam, base_pose,
                                   frame.stamp, constraints)
         for what, n in found.counts.items():
             self.node.counters.inc(what, n)

@@ -3,7 +3,9 @@
     snhi sim --world campus [--seed 0] [--fast] [--duration 60] [--rgbd-rate 5] ...
 
 Out: scan (LaserScan), scan/rear (LaserScan: a second laser looking back, which the policy's shield
-uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose), rgbd (RGBDFrame),
+uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose; with --wheel-odometry
+odom/wheel instead: the wheel odometry, which drifts, as a real base's driver has it, and
+`snhi localize` gives the map pose), rgbd (RGBDFrame, with the pose odom gives),
 sim/truth (SimTruth), sim/collision (Collision, one per event) and one Status at start. In: cmd_vel
 (VelocityCommand), newest wins, with a stop watchdog like a real base's.
 
@@ -53,6 +55,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="RGB-D camera; 0 disables the camera (default %(default)s)")
     parser.add_argument("--truth-rate", type=float, default=5.0, metavar="HZ",
                         help="ground truth on sim/truth; 0 disables it (default %(default)s)")
+    parser.add_argument("--wheel-odometry", action="store_true",
+                        help="publish drifting wheel odometry on odom/wheel (frame odom) instead of the true pose on "
+                             "odom, as a real base does: run `snhi localize` for the map pose")
     parser.add_argument("--no-people", action="store_true", help="spawn no pedestrians")
     parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
                         help="the laser's field of view, centred ahead; the RL policy needs the one it was "
@@ -100,8 +105,9 @@ class SimNode:
         self.frame_id = 0
         self.steps = 0
         self.reported_collisions = 0
-        self.pubs = {t: node.publisher(t) for t in (keys.SCAN, keys.SCAN_REAR, keys.ODOM, keys.RGBD, keys.SIM_TRUTH,
-                                                      keys.SIM_COLLISION, keys.STATUS)}
+        self.odom_topic = keys.ODOM_WHEEL if args.wheel_odometry else keys.ODOM
+        self.pubs = {t: node.publisher(t) for t in (keys.SCAN, keys.SCAN_REAR, self.odom_topic, keys.RGBD,
+                                                      keys.SIM_TRUTH, keys.SIM_COLLISION, keys.STATUS)}
         self.streams = [_Stream("odom", args.odom_rate, self.publish_odom) if args.odom_rate > 0 else None,
                         _Stream("scan", args.scan_rate, self.publish_scan) if args.scan_rate > 0 else None,
                         _Stream("rgbd", args.rgbd_rate, self.publish_rgbd) if args.rgbd_rate > 0 else None,
@@ -153,10 +159,17 @@ class SimNode:
         self.pubs[topic].put(msg)
         self.node.counters.arrived(stream, time.time())  # so `snhi status` shows publish rates
 
+    def odometry(self) -> tuple[tuple[float, float, float], tuple[float, float], str]:
+        """(pose, velocity, frame) as the driver knows them: the truth, or the wheels' odometry."""
+        if self.odom_topic is keys.ODOM:
+            return self.sim.robot_pose, self.sim.robot_velocity, "map"
+        o = self.sim.odometry()
+        return (o["x"], o["y"], o["yaw"]), (o["v"], o["w"]), "odom"
+
     def publish_odom(self) -> None:
-        x, y, yaw = self.sim.robot_pose
-        v, w = self.sim.robot_velocity
-        self._put(keys.ODOM, "odom", messages.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, frame="map", stamp=self.stamp()))
+        (x, y, yaw), (v, w), frame = self.odometry()
+        self._put(self.odom_topic, self.odom_topic.suffix,
+                  messages.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, frame=frame, stamp=self.stamp()))
 
     def publish_scan(self) -> None:
         stamp = self.stamp()
@@ -171,7 +184,10 @@ class SimNode:
     def publish_rgbd(self) -> None:
         rgbd = self.sim.render_rgbd()
         self.frame_id += 1
-        self._put(keys.RGBD, "rgbd", images.encode_rgbd(rgbd, self.frame_id, self.stamp()))
+        frame = images.encode_rgbd(rgbd, self.frame_id, self.stamp())
+        pose, _, frame.pose_frame = self.odometry()  # the camera's driver knows what the base's knows
+        frame.base_pose = [float(v) for v in pose]
+        self._put(keys.RGBD, "rgbd", frame)
 
     def publish_truth(self) -> None:
         people = np.asarray(self.sim.people(), np.float32).reshape(-1, 5)

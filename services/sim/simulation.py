@@ -11,6 +11,7 @@ from shared.world import World, load_world
 from .crowd import CrowdConfig
 from .geometry import StaticGeometry
 from .laser import LaserConfig, rear_half
+from .odometry import WheelNoise, WheelOdometry
 from .robot import RobotConfig
 from .scene import Scene
 
@@ -33,6 +34,7 @@ class SimConfig:
     people: bool = True  # spawn the world's pedestrian groups
     camera_enabled: bool = True  # build the MuJoCo scene lazily on the first render_rgbd()
     robot_starts: tuple[tuple[float, float, float], ...] | None = None  # None: the world's one start
+    wheel: WheelNoise = field(default_factory=WheelNoise)  # `odometry()`'s errors (a stream of their own)
 
 
 @dataclass
@@ -60,8 +62,8 @@ class LaserInfo:
 class Simulation:
     """A world with robots and people, stepped at a fixed dt.
 
-    Odometry is the integrated command (exact here: no wheel slip is modelled), so `odometry()` and
-    the true pose agree; both are exposed so a node can publish them on separate keys.
+    `pose()` is the true pose in the map; `odometry()` is wheel odometry, which drifts from it
+    (services/sim/odometry.py; its noise has a random stream of its own, so reading it changes no run).
     """
 
     def __init__(self, world: World | str, seed: int = 0, config: SimConfig = SimConfig()):
@@ -88,6 +90,8 @@ class Simulation:
             self._seed = seed
         self._rng = np.random.default_rng(self._seed)
         self._scene.reset(self._rng, self._starts)
+        self._wheels = [WheelOdometry(start, self.config.wheel, seed=(self._seed, i, 0x0D0))
+                        for i, start in enumerate(self._starts)]
         self.events = []
         self._last_render_time = 0.0
 
@@ -101,6 +105,8 @@ class Simulation:
         """One dt with (R, 2) [v, w] commands. Returns the collision events that began in this step:
         dicts with time, robot, what ('wall' | 'object' | 'person' | 'robot'), label, id, position."""
         events = self._scene.step(np.asarray(cmds, np.float64).reshape(self.n_robots, 2))
+        for i, wheel in enumerate(self._wheels):
+            wheel.update(self._scene.pose[i])
         self.events.extend(events)
         return events
 
@@ -124,14 +130,12 @@ class Simulation:
         return tuple(float(v) for v in self._scene.vel[robot])
 
     def odometry(self, robot: int = 0) -> dict:
-        """Odometry in the odom frame (= map frame at the start pose): pose, v, w."""
-        x, y, yaw = self.pose(robot)
-        sx, sy, syaw = self._starts[robot]
-        c, s = np.cos(-syaw), np.sin(-syaw)
-        dx, dy = x - sx, y - sy
+        """Wheel odometry in the odom frame (the map frame at the robot's start, drifting from it):
+        pose, and the velocity measured with the wheels' scale errors."""
+        wheel = self._wheels[robot]
+        x, y, yaw = wheel.pose
         v, w = self.velocity(robot)
-        return {"x": c * dx - s * dy, "y": s * dx + c * dy, "yaw": float((yaw - syaw + np.pi) % (2 * np.pi) - np.pi),
-                "v": v, "w": w, "time": self.time}
+        return {"x": x, "y": y, "yaw": yaw, "v": v * wheel.bias_v, "w": w * wheel.bias_w, "time": self.time}
 
     @property
     def collisions(self) -> int:
@@ -141,8 +145,10 @@ class Simulation:
         return int(self._scene.collisions[robot])
 
     def set_robot_pose(self, pose, robot: int = 0) -> None:
-        """Teleport a robot (stopped); for tests, the dataset exporter and scripted scenarios."""
+        """Teleport a robot (stopped); for tests, the dataset exporter and scripted scenarios. Its
+        wheels do not turn, so its odometry does not see the move (a kidnapped robot)."""
         self._scene.set_robot(robot, np.asarray(pose, np.float64))
+        self._wheels[robot].last = tuple(float(v) for v in self._scene.pose[robot])
 
     def people(self) -> np.ndarray:
         """(N, 5) float64: x, y, vx, vy, radius of every pedestrian (ground truth)."""

@@ -1,0 +1,177 @@
+"""`snhi localize`: where the robot is on the map, from its wheel odometry and its lasers (Monte Carlo
+localisation, services/localizer/mcl.py), for a base whose driver knows only its odometry.
+
+    snhi localize --world campus [--initial-pose X Y YAW] [--lost-spread 0.5]
+
+In:  odom/wheel (Odometry in frame "odom": it drifts), scan and scan/rear (LaserScan, newest only),
+     initialpose (Odometry in frame "map": where the robot is, said by a person; the filter starts
+     again round it).
+Out: odom (Odometry in frame "map": every wheel odometry sample, corrected; what the navigator
+     drives on), localization (Localization: the map -> odom correction and the particles' spread,
+     after each filter update; what perception places a camera frame with), status (Status, when the
+     robot is found or lost).
+
+The filter starts round the world's robot start (or `--initial-pose`), known to 0.25 m; it tracks
+the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m: it does no global
+localisation), so a robot carried elsewhere needs its pose on `initialpose`. Each front
+scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
+of its stamp (interpolated between the wheel samples round it). While the particles spread over
+more than `--lost-spread` the robot is lost: nothing is published on `odom`, so the navigator, with
+no fresh pose, holds the robot still, and the status says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import math
+from collections import deque
+
+import numpy as np
+
+from services.localizer.mcl import Mcl, MclConfig
+from shared import keys, messages
+from shared.poses import compose
+from shared.runtime import Node, add_zenoh_args, config_from_args
+from shared.world import load_world
+
+HISTORY_S = 5.0  # s of wheel odometry kept, to find the pose at a scan's stamp
+MAX_GAP_S = 0.15  # s: a scan further than this from every wheel sample has no odometry pose
+REAR_SYNC_S = 0.05  # s: a rear scan this close to the front one was taken with it
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_args(parser)
+    parser.add_argument("--world", default="campus", help="world whose static map to localise on (default %(default)s)")
+    parser.add_argument("--initial-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
+                        help="where the robot starts on the map (default: the world's robot start)")
+    parser.add_argument("--particles", type=int, default=MclConfig.particles, help="(default %(default)s)")
+    parser.add_argument("--lost-spread", type=float, default=0.5, metavar="M",
+                        help="particles spread over this are a robot lost: no pose is published (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="the filter's random stream (default %(default)s)")
+    parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
+
+
+def _finite(*values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class Localizer:
+    """The filter and its node; everything runs on the node's loop thread."""
+
+    def __init__(self, node: Node, mcl: Mcl, lost_spread: float):
+        self.node, self.mcl, self.lost_spread = node, mcl, lost_spread
+        self.wheel: deque[tuple[float, tuple[float, float, float]]] = deque()  # (stamp, pose), oldest first
+        self.rear: messages.LaserScan | None = None
+        self.correction: tuple[float, float, float] | None = None  # map -> odom, once a scan has been matched
+        self.tracking = False
+        self.pubs = {t: node.publisher(t) for t in (keys.ODOM, keys.LOCALIZATION, keys.STATUS)}
+        node.subscribe(keys.ODOM_WHEEL, self.on_wheel, name="odom/wheel")
+        node.subscribe(keys.SCAN, self.on_scan, latest=True, name="scan")
+        node.subscribe(keys.SCAN_REAR, self.on_rear, latest=True, name="scan/rear")
+        node.subscribe(keys.INITIAL_POSE, self.on_initial_pose, name="initialpose")
+
+    def reject(self, stream: str, why: str) -> None:
+        self.node.counters.inc(f"{stream}.rejected")
+        self.node.warn_limited(f"{stream}.rejected", "dropped an unusable sample", error=why)
+
+    def on_wheel(self, odom: messages.Odometry) -> None:
+        if not _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
+            return self.reject("odom/wheel", "pose, velocity and stamp must be finite numbers")
+        if odom.frame == "map":  # a driver that knows the map pose needs no localizer: two poses would mix
+            return self.reject("odom/wheel", "wheel odometry in frame 'map': publish it on odom, without snhi localize")
+        if self.wheel and odom.stamp <= self.wheel[-1][0]:
+            return self.reject("odom/wheel", "older than the odometry held (out of order)")
+        pose = (odom.x, odom.y, odom.yaw)
+        self.wheel.append((odom.stamp, pose))
+        while self.wheel[-1][0] - self.wheel[0][0] > HISTORY_S:
+            self.wheel.popleft()
+        if self.tracking:
+            x, y, yaw = compose(self.correction, pose)
+            self.pubs[keys.ODOM].put(messages.Odometry(x=x, y=y, yaw=yaw, v=odom.v, w=odom.w, frame="map",
+                                                       stamp=odom.stamp))
+
+    def on_initial_pose(self, pose: messages.Odometry) -> None:
+        if pose.frame != "map" or not _finite(pose.x, pose.y, pose.yaw):
+            return self.reject("initialpose", f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}")
+        if not self.mcl.map.is_free(np.array([pose.x, pose.y])):
+            return self.reject("initialpose", f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
+        self.mcl.reset((pose.x, pose.y, pose.yaw))
+        self.correction = None  # matched afresh at the next scan; until then no pose is published
+        self.tracking = False
+        self.node.log.info("initial pose", x=pose.x, y=pose.y, yaw=pose.yaw)
+
+    def on_rear(self, scan: messages.LaserScan) -> None:
+        if problem := scan.problem():
+            return self.reject("scan/rear", problem)
+        self.rear = scan
+
+    def odometry_at(self, stamp: float) -> tuple[float, float, float] | None:
+        """The wheel odometry pose at `stamp`, interpolated; None where no sample is near enough."""
+        stamps = [t for t, _ in self.wheel]
+        i = bisect.bisect_left(stamps, stamp)
+        if i < len(stamps) and stamps[i] == stamp:
+            return self.wheel[i][1]
+        if 0 < i < len(stamps):
+            (t0, a), (t1, b) = self.wheel[i - 1], self.wheel[i]
+            if t1 - t0 <= 2 * MAX_GAP_S:
+                f = (stamp - t0) / (t1 - t0)
+                turn = (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
+                return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * turn)
+        near = [j for j in (i - 1, i) if 0 <= j < len(stamps) and abs(stamps[j] - stamp) <= MAX_GAP_S]
+        return self.wheel[near[0]][1] if near else None
+
+    def on_scan(self, scan: messages.LaserScan) -> None:
+        if problem := scan.problem():
+            return self.reject("scan", problem)
+        odom = self.odometry_at(scan.stamp)
+        if odom is None:
+            self.node.counters.inc("scan.no_odometry")
+            self.node.warn_limited("scan.no_odometry", "no wheel odometry near the scan's stamp: not matched",
+                                   stamp=scan.stamp, held=len(self.wheel))
+            return
+        ranges = np.asarray(scan.ranges, np.float64)
+        angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges))
+        rear = self.rear
+        if rear is not None and abs(rear.stamp - scan.stamp) <= REAR_SYNC_S and rear.range_max == scan.range_max:
+            ranges = np.concatenate([ranges, np.asarray(rear.ranges, np.float64)])
+            angles = np.concatenate([angles, rear.angle_min + rear.angle_increment * np.arange(len(rear.ranges))])
+        if not self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max) and self.correction is not None:
+            return  # not moved enough since the last update: the correction holds
+        self.node.counters.inc("updates")
+        self.correction, spread = self.mcl.correction(), self.mcl.spread()
+        tracking = spread <= self.lost_spread
+        self.pubs[keys.LOCALIZATION].put(messages.Localization(
+            map_to_odom=list(self.correction), spread=spread, match=self.mcl.match,
+            state="tracking" if tracking else "lost", stamp=scan.stamp))
+        if tracking != self.tracking:
+            self.tracking = tracking
+            x, y, yaw = self.mcl.estimate()
+            reason = (f"localised at ({x:.2f}, {y:.2f}, {math.degrees(yaw):.0f} deg), particles within {spread:.2f} m"
+                      if tracking else f"lost: the particles spread over {spread:.2f} m (over {self.lost_spread:g}); "
+                      "no pose is published, so the robot holds still")
+            self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.IDLE if tracking
+                                                       else messages.State.BLOCKED, reason=reason))
+            (self.node.log.info if tracking else self.node.log.warning)("tracking" if tracking else "lost",
+                                                                        reason=reason)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.particles < 10:
+        raise ValueError("--particles must be at least 10")
+    if not args.lost_spread > 0:
+        raise ValueError("--lost-spread must be positive")
+    world = load_world(args.world)
+    start = tuple(args.initial_pose) if args.initial_pose else tuple(world.robot_start)
+    if not world.static_occupancy.is_free(np.asarray(start[:2])):
+        raise ValueError(f"the initial pose ({start[0]:g}, {start[1]:g}) is not in free space of {args.world}")
+    mcl = Mcl(world.static_occupancy, MclConfig(particles=args.particles), seed=args.seed)
+    mcl.reset(start)
+    node = Node("localizer", args.robot, config_from_args(args), log_level=args.log_level)
+    try:
+        Localizer(node, mcl, args.lost_spread)
+        node.log.info("localising", world=args.world, start=[round(v, 3) for v in start], particles=args.particles)
+        node.spin(args.duration)
+    finally:
+        node.close()
+    return 0

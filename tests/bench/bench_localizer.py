@@ -1,0 +1,67 @@
+"""The localizer (services/localizer/mcl.py): its error against the simulator's truth on drives through
+the campus among its people, next to dead reckoning on the same wheel odometry, and the time one
+filter update takes (both lasers, 500 particles), next to scoring every reading."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from services.localizer.evaluate import drive
+from services.localizer.mcl import Mcl, MclConfig
+from services.sim.odometry import WheelNoise
+from services.sim.simulation import SimConfig, Simulation
+
+PLACES = ["fountain", "cafe", "library", "playground"]
+STRONG = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
+
+
+def update_times(config: MclConfig, n: int) -> np.ndarray:
+    """ms per update on the robot's scans at its start, the particles moved a step each time."""
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False))
+    rear = sim.rear_laser
+    ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
+    angles = np.concatenate([sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams),
+                             rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
+    mcl = Mcl(sim.world.static_occupancy, config)
+    mcl.reset(sim.robot_pose)
+    out = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        mcl.update((0.1 * i, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max)
+        out.append(time.perf_counter() - t0)
+    sim.close()
+    return 1e3 * np.asarray(out)
+
+
+def run(quick: bool = False) -> dict:
+    seeds = [0] if quick else [0, 1, 2]
+    rows = []
+    for label, wheel in (("default wheel noise", WheelNoise()), ("three times the noise", STRONG)):
+        runs = [drive("campus", PLACES, seed, wheel=wheel) for seed in seeds]
+        loc = [r["localizer"] for r in runs]
+        dead = [r["dead_reckoning"] for r in runs]
+        worst = max(x["max_m"] for x in loc)
+        rows.append({"metric": f"pose error, {label}: median / p95 / max m ({len(runs)} drives, "
+                               f"{sum(r['sim_time_s'] for r in runs):.0f} s, {sum(r['scans'] for r in runs)} scans)",
+                     "value": f"{np.median([x['median_m'] for x in loc]):.3f} / {max(x['p95_m'] for x in loc):.3f} / "
+                              f"{worst:.3f}",
+                     "baseline": f"dead reckoning {np.median([x['median_m'] for x in dead]):.3f} / "
+                                 f"{max(x['p95_m'] for x in dead):.3f} / {max(x['max_m'] for x in dead):.3f}",
+                     "target": "max < 0.3 m", "ok": worst < 0.3})
+        rows.append({"metric": f"heading error, {label}: max deg", "value": f"{max(x['heading_max_deg'] for x in loc):.2f}",
+                     "baseline": f"dead reckoning {max(x['heading_max_deg'] for x in dead):.2f}"})
+    n = 50 if quick else 300
+    ours = update_times(MclConfig(), n)
+    every = update_times(MclConfig(beams=10_000), n // 3)
+    rows.append({"metric": "one update (both lasers, 500 particles, 90 readings scored), p50 / p99 ms",
+                 "value": f"{np.median(ours):.2f} / {np.percentile(ours, 99):.2f}",
+                 "baseline": f"every reading scored (1,022): {np.median(every):.2f} ms p50",
+                 "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(ours, 99) < 20)})
+    return {"title": "Localizer: pose error against the truth, and update time", "rows": rows,
+            "notes": "Drives to the fountain, cafe, library and playground in turn among the campus's people "
+                     "(services/localizer/evaluate.py: a carrot on the true pose, so every run drives the same "
+                     "way), seeds 0-2; dead reckoning is the same wheel odometry from the known start. "
+                     "The error is that of the pose the node publishes (the last correction composed with the "
+                     "newest odometry), at every scan."}

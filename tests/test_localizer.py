@@ -1,0 +1,181 @@
+"""The localizer: drifting wheel odometry in the simulator, the particle filter that takes the drift
+out, and the `snhi localize` node between a simulator that knows only its wheels and the navigator."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from services.localizer.evaluate import drive
+from services.localizer.mcl import Mcl
+from services.localizer.node import Localizer
+from services.sim.odometry import WheelNoise, WheelOdometry
+from services.sim.simulation import SimConfig, Simulation
+from shared import keys, messages
+from shared.poses import compose, inverse
+from shared.world import load_world
+from tests.conftest import output, stop, wait_until
+
+STRONG_DRIFT = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
+
+
+def test_poses_compose_and_invert():
+    a, b = (1.0, 2.0, 0.5), (0.3, -0.4, 2.0)
+    assert np.allclose(compose(a, inverse(a)), (0, 0, 0), atol=1e-12)
+    x, y, yaw = compose(a, b)
+    assert np.allclose(compose(inverse(a), (x, y, yaw)), b, atol=1e-12)
+    assert np.isclose(compose((0, 0, math.pi / 2), (1, 0, 0))[1], 1.0)  # a step forward, turned left, goes +y
+
+
+def test_wheel_odometry_is_exact_without_noise_and_drifts_with_it():
+    path = [(1.0 + 0.05 * i, 2.0 + 0.01 * i, 0.1 + 0.02 * i) for i in range(200)]
+    exact = WheelOdometry(path[0], WheelNoise(0, 0, 0, 0, 0))
+    noisy = WheelOdometry(path[0], WheelNoise(), seed=3)
+    for p in path[1:]:
+        exact.update(p), noisy.update(p)
+    truth_in_odom = compose(inverse(path[0]), path[-1])  # the odom frame is the map frame at the start
+    assert np.allclose(exact.pose, truth_in_odom, atol=1e-9)
+    assert math.dist(noisy.pose[:2], truth_in_odom[:2]) > 0.01
+
+
+def test_the_simulations_odometry_is_its_own_random_stream():
+    """Reading odometry, or its noise, changes nothing of the run: the people walk the same."""
+    runs = []
+    for wheel in (WheelNoise(), STRONG_DRIFT):
+        sim = Simulation("campus", seed=4, config=SimConfig(camera_enabled=False, wheel=wheel))
+        for _ in range(40):
+            sim.step(0.4, 0.3)
+            sim.odometry()
+        runs.append((sim.robot_pose, sim.people().copy(), sim.odometry()))
+        sim.close()
+    assert runs[0][0] == runs[1][0] and np.array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2]["x"] != runs[1][2]["x"]
+
+
+def test_the_filter_holds_the_pose_where_dead_reckoning_drifts_metres():
+    """Three campus places among the people, with three times the default drift: dead reckoning ends
+    metres off, the filter stays within a few decimetres the whole way."""
+    r = drive("campus", ["fountain", "cafe", "library"], seed=3, wheel=STRONG_DRIFT)
+    assert r["scans"] > 500 and r["collisions"] == 0
+    assert r["dead_reckoning"]["max_m"] > 2.0, r
+    assert r["localizer"]["median_m"] < 0.1 and r["localizer"]["max_m"] < 0.4, r
+    assert r["localizer"]["heading_max_deg"] < 6.0, r
+
+
+def _localizer(router):
+    """A Localizer on a real node, with the campus map, started at the world's start."""
+    world = load_world("campus")
+    node = router.node("localizer")
+    mcl = Mcl(world.static_occupancy, seed=0)
+    mcl.reset(world.robot_start)
+    return node, Localizer(node, mcl, lost_spread=0.5)
+
+
+def test_the_node_drops_bad_odometry_and_scans_and_counts_them(router):
+    node, loc = _localizer(router)
+    with node:
+        loc.on_wheel(messages.Odometry(x=float("nan"), y=0.0, yaw=0.0, frame="odom", stamp=1.0))
+        loc.on_wheel(messages.Odometry(x=0.0, y=0.0, yaw=0.0, frame="map", stamp=1.0))  # a driver's map pose
+        loc.on_wheel(messages.Odometry(x=0.0, y=0.0, yaw=0.0, frame="odom", stamp=2.0))
+        loc.on_wheel(messages.Odometry(x=0.0, y=0.0, yaw=0.0, frame="odom", stamp=1.5))  # out of order
+        assert node.counters.get("odom/wheel.rejected") == 3 and len(loc.wheel) == 1
+        loc.on_scan(messages.LaserScan(angle_min=0.0, angle_increment=0.01, range_max=6.0,
+                                       ranges=np.full(10, np.nan, np.float32), stamp=2.0))
+        assert node.counters.get("scan.rejected") == 1
+        loc.on_scan(messages.LaserScan(angle_min=0.0, angle_increment=0.01, range_max=6.0,
+                                       ranges=np.full(10, 3.0, np.float32), stamp=9.0))  # no odometry near it
+        assert node.counters.get("scan.no_odometry") == 1 and loc.correction is None
+
+
+def test_odometry_between_samples_is_interpolated(router):
+    node, loc = _localizer(router)
+    with node:
+        loc.on_wheel(messages.Odometry(x=0.0, y=0.0, yaw=3.1, frame="odom", stamp=1.0))
+        loc.on_wheel(messages.Odometry(x=1.0, y=0.5, yaw=-3.1, frame="odom", stamp=1.1))
+        x, y, yaw = loc.odometry_at(1.05)
+        assert (x, y) == pytest.approx((0.5, 0.25)) and abs(abs(yaw) - math.pi) < 1e-6  # across +-pi, not through 0
+        assert loc.odometry_at(1.2) == (1.0, 0.5, -3.1) and loc.odometry_at(2.0) is None
+
+
+def _feed(sim: Simulation, loc: Localizer, seconds: float, cmd=(0.3, 0.2)) -> None:
+    """Drive the simulation and hand the node what a driver publishes (wheel odometry, both scans)."""
+    for _ in range(round(seconds / sim.config.dt)):
+        sim.step(*cmd)
+        o = sim.odometry()
+        loc.on_wheel(messages.Odometry(x=o["x"], y=o["y"], yaw=o["yaw"], v=o["v"], w=o["w"], frame="odom",
+                                       stamp=sim.time))
+        if round(sim.time / sim.config.dt) % 2 == 0:
+            rear = sim.rear_laser
+            loc.on_rear(messages.LaserScan(angle_min=rear.angle_min, angle_increment=rear.angle_increment,
+                                           range_max=rear.range_max, ranges=sim.scan(rear=True), stamp=sim.time))
+            loc.on_scan(messages.LaserScan(angle_min=sim.laser.angle_min, angle_increment=sim.laser.angle_increment,
+                                           range_max=sim.laser.range_max, ranges=sim.scan(), stamp=sim.time))
+
+
+def _map_pose(loc: Localizer, sim: Simulation):
+    o = sim.odometry()
+    return compose(loc.correction, (o["x"], o["y"], o["yaw"]))
+
+
+def test_a_kidnapped_robot_is_found_again_from_the_pose_a_person_gives(router):
+    """Carried 4 m away (its wheels never turned), the robot is where the filter no longer looks;
+    a pose said on `initialpose` starts the filter again there, and it tracks the robot on."""
+    node, loc = _localizer(router)
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    with node:
+        _feed(sim, loc, 3.0)
+        assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+        x, y, yaw = sim.robot_pose
+        sim.set_robot_pose((x - 4.0, y, yaw))
+        _feed(sim, loc, 2.0)
+        assert math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) > 2.0  # lost, and it cannot know
+        loc.on_initial_pose(messages.Odometry(x=x, y=y, yaw=0.0, frame="odom"))  # not a map pose: refused
+        assert node.counters.get("initialpose.rejected") == 1
+        x, y, yaw = sim.robot_pose
+        loc.on_initial_pose(messages.Odometry(x=x + 0.2, y=y - 0.1, yaw=yaw + 0.05, frame="map"))
+        assert not loc.tracking and loc.correction is None  # nothing is published until a scan matches
+        _feed(sim, loc, 4.0)
+        assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+    sim.close()
+
+
+def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
+    """A simulator that publishes only its wheels' drifting odometry, `snhi localize`, and the
+    navigator, as real processes: the robot reaches the fountain, where the truth says it is, and
+    the localizer's map pose followed the truth on the way."""
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry"),
+             router.spawn("localize", "--world", "campus"),
+             router.spawn("onboard", "--world", "campus", "--no-record")]
+    try:
+        with router.node("e2e") as node:
+            statuses, truth, odom, wheel = [], [], [], []
+            node.subscribe(keys.STATUS, statuses.append)
+            node.subscribe(keys.SIM_TRUTH, truth.append)
+            node.subscribe(keys.ODOM, odom.append)
+            node.subscribe(keys.ODOM_WHEEL, wheel.append, latest=True)
+            spin = lambda: node.spin_once(0.05)  # noqa: E731
+            assert wait_until(lambda: (spin(), bool(odom))[1], 60.0), output(procs[1])
+            assert all(o.frame == "map" for o in odom) and wheel and wheel[-1].frame == "odom"
+            pub = node.publisher(keys.TASK)
+            assert pub.wait_for_subscribers(20.0), output(procs[2])
+            fountain = load_world("campus").semantic["fountain"].xy
+            pub.put(messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(fountain),
+                                  constraints=[], active=True, stamp=time.time()))
+            arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
+            assert wait_until(lambda: (spin(), arrived())[1], 120.0), output(procs[2]) + output(procs[1])
+            time.sleep(0.5)
+            spin()
+            x, y, _ = truth[-1].robot_pose
+            assert math.hypot(x - fountain[0], y - fountain[1]) < 0.6
+            assert truth[-1].collisions == 0
+            # the localizer's pose against the truth at the same stamps (both come from the sim's clock)
+            by_stamp = {round(o.stamp, 3): o for o in odom}
+            errors = [math.hypot(o.x - t.robot_pose[0], o.y - t.robot_pose[1]) for t in truth
+                      if (o := by_stamp.get(round(t.stamp, 3))) is not None]
+            assert len(errors) > 20 and max(errors) < 0.3, errors
+    finally:
+        for p in reversed(procs):
+            stop(p)
