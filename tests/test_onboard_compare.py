@@ -141,6 +141,27 @@ def test_cli_writes_tables_and_json(tmp_path, capsys):
     assert text.strip() in capsys.readouterr().out
 
 
+def test_groundings_are_placed_on_the_localizers_pose_moved_by_its_error():
+    seen = m.GroundedObjects(task_id="t", frame_stamp=0.0, objects=[
+        m.GroundedObject(constraint_id=0, label="person", x=2.0, y=0.0, radius=0.8, confidence=1.0, vx=1.0, vy=0.0)])
+    # the localizer's pose is 0.1 m ahead and turned 90 deg to the left of the truth, at the origin
+    (o,) = compare.placed_from(seen, (0.1, 0.0, math.pi / 2)).objects
+    assert (o.x, o.y, o.vx, o.vy) == pytest.approx((0.1, 2.0, 0.0, 1.0))
+    assert (o.label, o.radius) == ("person", 0.8)
+
+
+def test_a_run_on_the_localizers_pose_tracks_the_robot_and_is_scored_on_the_truth(lab):
+    """The navigator drives on the localizer's pose from drifting wheel odometry; the run records how
+    far that pose was from the truth, and the score (clearance, zones) is the truth's."""
+    ep = compare.Episode("lab", "restaurant", 0, "pursuit", "person", pose="localizer")
+    r = compare.run_episode(lab, ep, max_seconds=20.0)
+    err = r["pose_error"]
+    assert 0.0 < err["median_m"] < 0.1 and err["max_m"] < 0.3 and err["lost_s"] == 0.0
+    assert r["grounded"]["objects"] > 0 and r["path_length"] > 5.0
+    assert compare.run_episode(lab, compare.Episode("lab", "restaurant", 0, "pursuit", "person"),
+                               max_seconds=1.0)["pose_error"] is None  # on the truth: nothing to say
+
+
 def test_the_paired_table_compares_settings_on_the_same_cases_only():
     def run(place, setting, arrived, t, near=False):
         return {"world": "lab", "place": place, "seed": 0, "controller": "pursuit", "setting": setting,
@@ -152,6 +173,11 @@ def test_the_paired_table_compares_settings_on_the_same_cases_only():
     (row,) = compare.paired_cost(runs, ["none", "person"])
     assert (row["cases"], row["of"]) == (1, 3)
     assert (row["time[none]"], row["time[person]"], row["path[person]"]) == (10.0, 14.0, 7.0)
+    # the same cases on the localizer's pose are compared among themselves, in a row of their own
+    localised = [{**r, "pose": "localizer", "time": r["time"] + 1} for r in runs]
+    truth, on_localizer = compare.paired_cost(runs + localised, ["none", "person"])
+    assert truth == {**row, "pose": "truth"} and on_localizer["pose"] == "localizer"
+    assert (on_localizer["cases"], on_localizer["time[none]"]) == (1, 11.0)
 
 
 def test_the_perception_pipeline_on_rendered_frames_grounds_the_people_on_the_way():

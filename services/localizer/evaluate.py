@@ -18,7 +18,8 @@ import time
 
 import numpy as np
 
-from services.localizer.mcl import Mcl, MclConfig
+from services.localizer.mcl import MclConfig
+from services.localizer.simulated import SimulatedLocalizer
 from services.sim.odometry import WheelNoise
 from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
@@ -38,12 +39,8 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         occ = sim.world.static_occupancy
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
         start = sim.robot_pose
-        mcl = Mcl(occ, config, seed=seed)
-        mcl.reset(start)
+        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
-        front = sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams)
-        rl = sim.rear_laser
-        rear = rl.angle_min + rl.angle_increment * np.arange(rl.beams) if use_rear else None
         rows, update_s, step = [], [], 0
         for name in places:
             goal = np.asarray(sim.world.place(name).xy, np.float64)
@@ -59,20 +56,15 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 step += 1
                 if step % steps_per_scan:
                     continue
-                o = sim.odometry()
-                odom = (o["x"], o["y"], o["yaw"])
                 t0 = time.perf_counter()
-                ranges, angles = sim.scan(), front
-                if rear is not None:
-                    ranges, angles = np.concatenate([ranges, sim.scan(rear=True)]), np.concatenate([angles, rear])
-                if mcl.update(odom, ranges, angles, sim.laser.range_min, sim.laser.range_max):
+                if loc.update():
                     update_s.append(time.perf_counter() - t0)
-                truth = sim.robot_pose
-                rows.append((*_errors(compose(mcl.correction(), odom), truth), *_errors(compose(start, odom), truth), mcl.spread()))
+                truth, odom = sim.robot_pose, loc.wheel_pose()
+                rows.append((*_errors(loc.pose(), truth), *_errors(compose(start, odom), truth), loc.mcl.spread()))
         e = np.asarray(rows)
         pct = lambda col, q: round(float(np.percentile(e[:, col], q)), 3)  # noqa: E731
         return {"world": world, "places": places, "seed": seed, "people": people, "sim_time_s": round(sim.time, 1),
-                "scans": len(rows), "filter_updates": mcl.updates, "collisions": sim.collisions,
+                "scans": len(rows), "filter_updates": loc.mcl.updates, "collisions": sim.collisions,
                 "localizer": {"median_m": pct(0, 50), "p95_m": pct(0, 95), "max_m": pct(0, 100),
                               "heading_median_deg": round(math.degrees(np.median(e[:, 1])), 2),
                               "heading_max_deg": round(math.degrees(e[:, 1].max()), 2),

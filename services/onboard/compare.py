@@ -30,6 +30,11 @@ Per (controller, setting), over routes x seeds, and again per world:
   over runs of the closest approach of the robot centre to such an object's centre; and the share of
   the zones the navigator carried on laser tracks (core.NavConfig.laser_zones) under a person
   constraint, cycle by cycle, that were within 0.5 m of a true person.
+With `--poses localizer` the navigator drives on the localizer's pose instead of the truth, as in
+`just up`: the filter (services/localizer/simulated.py) is fed the simulator's drifting wheel
+odometry and both lasers at every control tick; while it is lost the navigator gets no pose; the
+groundings are placed on its pose (moved by its error); the score stays on the truth, and the
+tables add the pose error (median of the runs' medians, the worst) and the time lost.
 A second table compares time and path length per setting on the same cases only (the (world, place,
 seed) triples that reached the goal itself under every setting), which is the paper's comparison.
 
@@ -38,6 +43,7 @@ seed) triples that reached the goal itself under every setting), which is the pa
     python -m services.onboard.compare --constraints none person 'person+chair' --radius 1.0
     python -m services.onboard.compare --json eval.json --markdown eval.md
     python -m services.onboard.compare --worlds campus --places playground --controllers policy --policy runs/x/ckpt.pt
+    python -m services.onboard.compare --controllers policy --poses truth localizer   # what localisation costs
 """
 
 from __future__ import annotations
@@ -49,11 +55,12 @@ import math
 import sys
 import time
 from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from services.onboard import core
+from services.localizer.simulated import SimulatedLocalizer
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
 from services.sim.laser import LaserConfig
 from services.sim.render import CameraConfig
@@ -61,6 +68,7 @@ from services.sim.robot import wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
+from shared.poses import compose, inverse
 from shared.images import decode_rgbd, encode_rgbd
 from shared.policy import Policy
 from shared.world import OccupancyMap, World, load_world
@@ -255,9 +263,21 @@ class Episode:
     seed: int
     controller: str
     setting: str = "none"
+    pose: str = "truth"  # what the navigator drives on: the simulator's true pose, or the localizer's
 
 
 CONTROLLERS = ("policy", "pursuit", "pursuit-unshielded")
+POSES = ("truth", "localizer")
+
+
+def placed_from(grounded: m.GroundedObjects, shift) -> m.GroundedObjects:
+    """The groundings as perception places them on the localizer's pose rather than the true one:
+    what it sees is placed relative to the pose it has, so each object moves by `shift`, the
+    localizer's pose composed with the inverse of the truth (its error, as a rigid motion)."""
+    c, s = math.cos(shift[2]), math.sin(shift[2])
+    grounded.objects = [replace(o, x=shift[0] + c * o.x - s * o.y, y=shift[1] + s * o.x + c * o.y,
+                                vx=c * o.vx - s * o.vy, vy=s * o.vx + c * o.vy) for o in grounded.objects]
+    return grounded
 
 
 def make_controller(kind: str, policy: Policy | None):
@@ -275,7 +295,10 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
                 segmenter=None, laser_zones: bool = True) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record. With a
     segmenter, the constraints are grounded by the perception pipeline on rendered frames instead of
-    the oracle. laser_zones: the navigator's zones round the laser's tracks (NavConfig.laser_zones)."""
+    the oracle. laser_zones: the navigator's zones round the laser's tracks (NavConfig.laser_zones).
+    With `ep.pose` "localizer" the navigator drives on the localizer's pose (its filter fed the
+    drifting wheel odometry and both lasers, as `snhi localize` is; no pose while it is lost), and
+    the groundings are placed on that pose; the score is still taken on the truth."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
     laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
@@ -294,6 +317,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     # the shield sees all round with the second laser looking back
     rear_laser = controller.shield_config is not None and laser.fov == math.pi
     rz = sim.rear_laser if rear_laser else None
+    loc = SimulatedLocalizer(sim, seed=ep.seed) if ep.pose == "localizer" else None
+    pose_errors, lost_s = [], 0.0
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
     sent = [0, 0]  # constraints messages, objects in them
@@ -307,11 +332,19 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
         if rear_laser:  # as `snhi sim` publishes it on scan/rear
             rear = m.LaserScan(angle_min=rz.angle_min, angle_increment=rz.angle_increment, range_max=rz.range_max,
                                ranges=sim.scan(rear=True), stamp=t)
+        odom = m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t)
         grounded = eye.poll(t, sim.robot_pose, sim.people())
+        if loc is not None:
+            loc.update()
+            est, wheel = loc.pose(), sim.odometry()
+            pose_errors.append(math.hypot(est[0] - x, est[1] - y))
+            lost_s += SIM_STEPS_PER_TICK * sim.config.dt if loc.lost else 0.0
+            odom = None if loc.lost else m.Odometry(x=est[0], y=est[1], yaw=est[2], v=wheel["v"], w=wheel["w"], stamp=t)
+            if grounded is not None:
+                grounded = placed_from(grounded, compose(est, inverse((x, y, yaw))))
         if grounded is not None:
             sent[0], sent[1] = sent[0] + 1, sent[1] + len(grounded.objects)
-        sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
-                             constraints=grounded)
+        sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=odom, constraints=grounded)
         st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         modes[st.mode.value] += SIM_STEPS_PER_TICK * sim.config.dt
@@ -335,7 +368,9 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
             "collisions_moving": moving_hits,
             "left": math.dist(sim.robot_pose[:2], goal), "seconds_in": {k: round(v, 6) for k, v in modes.items()},
             "plans": dict(st.plans), "grounded": {"messages": sent[0], "objects": sent[1]},
-            "laser_zones": {"cycles": carried[0], "on_a_person": carried[1]}, **trace.result()}
+            "laser_zones": {"cycles": carried[0], "on_a_person": carried[1]},
+            "pose_error": {"median_m": float(np.median(pose_errors)), "max_m": max(pose_errors), "lost_s": lost_s}
+            if pose_errors else None, **trace.result()}
 
 
 # -- aggregation and tables ----------------------------------------------------------------------
@@ -362,6 +397,11 @@ def summarise(runs: list[dict], zones) -> dict:
            "mean_plans": _mean(sum(r["plans"].values()) for r in runs)}
     carried = [sum(r["laser_zones"][k] for r in runs) for k in ("cycles", "on_a_person")]
     row["laser_zones_on_people_pct"] = 100.0 * carried[1] / carried[0] if carried[0] else None
+    localised = [r for r in runs if r.get("pose_error")]  # the runs on the localizer's pose
+    row["pose_error_median"] = _mean(r["pose_error"]["median_m"] for r in localised)
+    row["pose_error_max"] = max((r["pose_error"]["max_m"] for r in localised), default=None)
+    row["lost_pct"] = (100.0 * sum(r["pose_error"]["lost_s"] for r in localised) / sum(r["time"] for r in localised)
+                       if localised else None)
     weights = [r["time"] for r in runs]  # the zone time fraction, weighted by each run's length
     for name in zones:
         inside = [r["zones"][name]["inside"] for r in runs]
@@ -382,13 +422,13 @@ def paired_cost(runs: list[dict], settings) -> list[dict]:
     (world, place, seed) cases that reached the goal itself under every setting, so each setting drives the
     same cases to the same end."""
     rows = []
-    for controller in dict.fromkeys(r["controller"] for r in runs):
+    for controller, pose in dict.fromkeys((r["controller"], r.get("pose", "truth")) for r in runs):
         cases: dict[tuple, dict[str, dict]] = {}
         for r in runs:
-            if r["controller"] == controller:
+            if (r["controller"], r.get("pose", "truth")) == (controller, pose):
                 cases.setdefault((r["world"], r["place"], r["seed"]), {})[r["setting"]] = r
         both = [c for c in cases.values() if all(s in c and c[s]["arrived"] and not c[s]["near"] for s in settings)]
-        row = {"controller": controller, "cases": len(both), "of": len(cases)}
+        row = {"controller": controller, "pose": pose, "cases": len(both), "of": len(cases)}
         for s in settings:
             row[f"time[{s}]"] = _mean(c[s]["time"] for c in both)
             row[f"path[{s}]"] = _mean(c[s]["path_length"] for c in both)
@@ -401,7 +441,8 @@ def paired_table(rows: list[dict], settings) -> str:
             *(f"path m: {s}" for s in settings)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["controller"], f"{r['cases']} of {r['of']}", *(_fmt(r[f"time[{s}]"]) for s in settings),
+        who = r["controller"] + ("" if r["pose"] == "truth" else f" on the {r['pose']}'s pose")
+        cells = [who, f"{r['cases']} of {r['of']}", *(_fmt(r[f"time[{s}]"]) for s in settings),
                  *(_fmt(r[f"path[{s}]"], 2) for s in settings)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -417,6 +458,9 @@ def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
     for name in zones:
         head += [f"in {name} zone % time", f"closest to {name} m"]
     head += ["laser zones round a person %"]
+    localised = any(r["pose_error_max"] is not None for r in rows)
+    if localised:
+        head += ["pose error m: median (max)", "lost % time"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         collisions = f"{r['collisions']} ({_fmt(r['collided_pct'], 0)}) [{r['collisions_moving']}]"
@@ -428,6 +472,8 @@ def markdown_table(rows: list[dict], keys: tuple[str, ...], zones) -> str:
         for name in zones:
             cells += [_fmt(r[f"inside_pct[{name}]"], 2), _fmt(r[f"closest[{name}]"], 2)]
         cells += [_fmt(r["laser_zones_on_people_pct"])]
+        if localised:
+            cells += [f"{_fmt(r['pose_error_median'], 3)} ({_fmt(r['pose_error_max'], 2)})", _fmt(r["lost_pct"], 1)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -447,33 +493,35 @@ def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
              radius: float = 0.8, policy: Policy | None = None, segmenter=None, laser_zones: bool = True,
-             log=None) -> dict:
+             poses=("truth",), log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
     for name, places in routes.items():
-        for place, seed, controller, setting in itertools.product(places, seeds, controllers, settings):
+        for place, seed, controller, pose, setting in itertools.product(places, seeds, controllers, poses, settings):
             t0 = time.perf_counter()
-            ep = Episode(name, place, seed, controller, setting)
+            ep = Episode(name, place, seed, controller, setting, pose)
             r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy,
                             segmenter=segmenter, laser_zones=laser_zones)
             runs.append(r)
             if log:
-                print(f"{name}/{place} seed {seed} {controller} {setting}: {r['final']} {r['time']:.1f} s, "
+                on = "" if pose == "truth" else f" on the {pose}'s pose"
+                print(f"{name}/{place} seed {seed} {controller} {setting}{on}: {r['final']} {r['time']:.1f} s, "
                       f"{r['collisions']} coll. ({time.perf_counter() - t0:.1f} s wall)", file=log, flush=True)
-    return {"settings": list(settings), "zones": zones, "runs": runs,
-            "summary": aggregate(runs, ("controller", "setting"), zones),
+    keys = ("controller", "setting") if tuple(poses) == ("truth",) else ("controller", "pose", "setting")
+    return {"settings": list(settings), "zones": zones, "keys": keys, "runs": runs,
+            "summary": aggregate(runs, keys, zones),
             "paired": paired_cost(runs, settings),
-            "by_world": aggregate(runs, ("world", "controller", "setting"), zones)}
+            "by_world": aggregate(runs, ("world", *keys), zones)}
 
 
 def report(result: dict, header: str) -> str:
-    zones = result["zones"]
+    zones, keys = result["zones"], result["keys"]
     return "\n\n".join([
-        header, markdown_table(result["summary"], ("controller", "setting"), zones),
+        header, markdown_table(result["summary"], keys, zones),
         "Time and path length on the same cases (those that reached the goal itself under every setting):",
         paired_table(result["paired"], result["settings"]),
-        "Per world:", markdown_table(result["by_world"], ("world", "controller", "setting"), zones)])
+        "Per world:", markdown_table(result["by_world"], ("world", *keys), zones)])
 
 
 def main(argv=None) -> int:
@@ -493,6 +541,9 @@ def main(argv=None) -> int:
                         "with the light Mask R-CNN on rendered camera frames (slow: about 0.1 s a frame)")
     p.add_argument("--no-laser-zones", dest="laser_zones", action="store_false",
                    help="zones only round what perception grounds, not carried on by the laser's tracks")
+    p.add_argument("--poses", nargs="+", default=["truth"], choices=POSES,
+                   help="what the navigator drives on: the simulator's true pose, and/or the localizer's from "
+                        "drifting wheel odometry and the lasers (as `just up` runs it)")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -516,9 +567,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
                       radius=args.radius, policy=policy, segmenter=segmenter,
-                      laser_zones=args.laser_zones, log=sys.stderr)
+                      laser_zones=args.laser_zones, poses=args.poses, log=sys.stderr)
     header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
-              f"{len(args.controllers)} controllers x {len(settings)} constraint settings; a = {args.radius} m, "
+              f"{len(args.controllers)} controllers x " + ("" if args.poses == ["truth"] else f"{len(args.poses)} poses x ")
+              + f"{len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
               + f"; perception {args.perception}" + ("" if args.laser_zones else ", no laser zones")
               + f"; {time.perf_counter() - t0:.0f} s wall")

@@ -1,0 +1,52 @@
+"""The localizer's filter fed straight from a Simulation, for the evaluations that run without zenoh.
+
+It is fed as `snhi localize` is by `snhi sim --wheel-odometry`: the wheel odometry (which drifts)
+and the front and rear scans of one instant, and it says what the node would publish: the map
+pose (the newest correction composed with the wheel odometry), or nothing while the particles
+have spread over `lost_spread`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.localizer.mcl import Mcl, MclConfig
+from services.sim.simulation import Simulation
+from shared.poses import compose
+
+LOST_SPREAD = 0.5  # m: `snhi localize --lost-spread`'s default
+
+
+def _angles(laser) -> np.ndarray:
+    return laser.angle_min + laser.angle_increment * np.arange(laser.beams)
+
+
+class SimulatedLocalizer:
+    def __init__(self, sim: Simulation, config: MclConfig = MclConfig(), seed: int = 0, use_rear: bool = True,
+                 lost_spread: float = LOST_SPREAD):
+        self.sim, self.lost_spread, self.use_rear = sim, lost_spread, use_rear
+        self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
+        self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
+        self._front, self._rear = _angles(sim.laser), _angles(sim.rear_laser)
+        self.update()  # the first scan is always matched: from it on there is a correction
+
+    def wheel_pose(self) -> tuple[float, float, float]:
+        o = self.sim.odometry()
+        return o["x"], o["y"], o["yaw"]
+
+    def update(self) -> bool:
+        """One scan instant: the filter given the wheel odometry and the scans taken now. False when
+        the robot had not moved enough for an update (the correction holds)."""
+        ranges, angles = self.sim.scan(), self._front
+        if self.use_rear:
+            ranges, angles = np.concatenate([ranges, self.sim.scan(rear=True)]), np.concatenate([angles, self._rear])
+        laser = self.sim.laser
+        return self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max)
+
+    @property
+    def lost(self) -> bool:
+        return self.mcl.spread() > self.lost_spread
+
+    def pose(self) -> tuple[float, float, float]:
+        """The map pose the node would publish now (published only while not `lost`)."""
+        return compose(self.mcl.correction(), self.wheel_pose())
