@@ -14,7 +14,9 @@
   falls under half of them.
 - **Updates** happen once the robot has moved `update_distance` or turned `update_angle` since the
   last one: a robot standing still keeps its particles' spread instead of collapsing it on the
-  same scan again and again.
+  same scan again and again. A filter that has lost the robot (which is then held still) searches
+  instead: at every scan its particles wander a few centimetres and are weighed again, so that it
+  finds the pose again near where it lost it.
 
 The estimate is the particles' weighted mean (the circular mean for the heading), and `spread`
 how far they lie from it (m, the root of the xy variance): a filter whose particles have spread
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.poses import compose, inverse, wrap
-from shared.world import OccupancyMap
+from shared.world import OccupancyMap, distance_field
 
 OUTSIDE = 1e3  # m: the distance of a point off the map to any obstacle (so it scores as z_rand)
 
@@ -49,6 +51,8 @@ class MclConfig:
     update_angle: float = 0.05  # rad
     initial_sigma_xy: float = 0.25  # m: how well the initial pose is known
     initial_sigma_yaw: float = 0.1  # rad
+    search_sigma_xy: float = 0.05  # m: how far the particles of a lost filter wander each update, to ...
+    search_sigma_yaw: float = 0.02  # rad ... find the pose again round where it lost it, standing still
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the laser in base_link (x, y, yaw)
 
 
@@ -57,7 +61,8 @@ class Mcl:
         self.config = config
         self.map = occupancy
         self.rng = np.random.default_rng(seed)
-        self._dist = occupancy.distance_field()
+        # to the nearest occupied cell: unknown space (behind walls, unmapped) is not a wall to hit, as in AMCL
+        self._dist = distance_field(occupancy.occupied, occupancy.resolution)
         self.particles = np.zeros((config.particles, 3))
         self.weights = np.full(config.particles, 1.0 / config.particles)
         self.last_odom: tuple[float, float, float] | None = None
@@ -76,16 +81,22 @@ class Mcl:
         self.last_odom = None
 
     # -- the filter --------------------------------------------------------------------------------
-    def update(self, odom_pose, ranges: np.ndarray, angles: np.ndarray, range_min: float, range_max: float) -> bool:
+    def update(self, odom_pose, ranges: np.ndarray, angles: np.ndarray, range_min: float, range_max: float,
+               search: bool = False) -> bool:
         """Move the particles by the odometry since the last update and weigh them by the readings
         taken at `odom_pose` (each beam's range and its angle in the laser's frame: one scan, or a
-        front and a rear one together). False (nothing done) until the robot has moved enough."""
+        front and a rear one together). False (nothing done) until the robot has moved enough,
+        unless `search`: a lost robot is held still, so its particles wander a little and are
+        weighed at every scan, moved or not."""
         odom_pose = tuple(float(v) for v in odom_pose)
         if self.last_odom is not None:
             fwd, left, turn = compose(inverse(self.last_odom), odom_pose)
-            if math.hypot(fwd, left) < self.config.update_distance and abs(turn) < self.config.update_angle:
+            moved = math.hypot(fwd, left) >= self.config.update_distance or abs(turn) >= self.config.update_angle
+            if not moved and not search:
                 return False
             self._move(self.last_odom, odom_pose)
+            if search:
+                self._wander()
         self.last_odom = odom_pose
         self._weigh(np.asarray(ranges, np.float64), np.asarray(angles, np.float64), range_min, range_max)
         self.updates += 1
@@ -111,6 +122,11 @@ class Mcl:
         p[:, 0] += t * np.cos(heading)
         p[:, 1] += t * np.sin(heading)
         p[:, 2] = wrap(heading + r2)
+
+    def _wander(self) -> None:
+        c, p = self.config, self.particles
+        p[:, :2] += self.rng.normal(0.0, c.search_sigma_xy, (len(p), 2))
+        p[:, 2] = wrap(p[:, 2] + self.rng.normal(0.0, c.search_sigma_yaw, len(p)))
 
     def _weigh(self, ranges, angles, range_min, range_max) -> None:
         c = self.config
@@ -164,7 +180,9 @@ class Mcl:
     def correction(self) -> tuple[float, float, float]:
         """map -> odom: the estimate composed with the inverse of the odometry pose it was made at, so
         that `compose(correction, odom)` is the map pose of any later odometry pose."""
-        return compose(self.estimate(), inverse(self.last_odom)) if self.last_odom is not None else self.estimate()
+        if self.last_odom is None:
+            raise RuntimeError("no readings weighed since the reset: the correction is not known yet")
+        return compose(self.estimate(), inverse(self.last_odom))
 
     def spread(self) -> float:
         x, y, _ = self.estimate()

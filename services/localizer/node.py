@@ -17,7 +17,8 @@ localisation), so a robot carried elsewhere needs its pose on `initialpose`. Eac
 scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
 of its stamp (interpolated between the wheel samples round it). While the particles spread over
 more than `--lost-spread` the robot is lost: nothing is published on `odom`, so the navigator, with
-no fresh pose, holds the robot still, and the status says so.
+no fresh pose, holds the robot still, and the status says so; the filter searches meanwhile,
+weighing every scan with its particles wandering, and the robot goes on once it has the pose again.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from shared.world import load_world
 HISTORY_S = 5.0  # s of wheel odometry kept, to find the pose at a scan's stamp
 MAX_GAP_S = 0.15  # s: a scan further than this from every wheel sample has no odometry pose
 REAR_SYNC_S = 0.05  # s: a rear scan this close to the front one was taken with it
+RESTART_S = 1.0  # s: wheel odometry this much older than the newest held comes from a driver started again
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -61,8 +63,10 @@ class Localizer:
 
     def __init__(self, node: Node, mcl: Mcl, lost_spread: float):
         self.node, self.mcl, self.lost_spread = node, mcl, lost_spread
-        self.wheel: deque[tuple[float, tuple[float, float, float]]] = deque()  # (stamp, pose), oldest first
-        self.rear: messages.LaserScan | None = None
+        self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()
+        # ^ (stamp, pose, (v, w)), oldest first
+        self.rear: messages.LaserScan | None = None  # the newest rear scan
+        self.pending: messages.LaserScan | None = None  # a front scan waiting for its rear one
         self.correction: tuple[float, float, float] | None = None  # map -> odom, once a scan has been matched
         self.tracking = False
         self.pubs = {t: node.publisher(t) for t in (keys.ODOM, keys.LOCALIZATION, keys.STATUS)}
@@ -81,9 +85,16 @@ class Localizer:
         if odom.frame == "map":  # a driver that knows the map pose needs no localizer: two poses would mix
             return self.reject("odom/wheel", "wheel odometry in frame 'map': publish it on odom, without snhi localize")
         if self.wheel and odom.stamp <= self.wheel[-1][0]:
-            return self.reject("odom/wheel", "older than the odometry held (out of order)")
+            if self.wheel[-1][0] - odom.stamp <= RESTART_S:
+                return self.reject("odom/wheel", "older than the odometry held (out of order)")
+            # its clock went back by seconds: the driver started again, its odom frame with it
+            self.node.log.warning("wheel odometry went back in time: the driver started again; the pose is "
+                                  "found afresh at the next scan", by_s=round(self.wheel[-1][0] - odom.stamp, 3))
+            self.wheel.clear()
+            self.mcl.last_odom = None  # the particles stay where they are; no motion from the old frame
+            self.correction, self.tracking, self.pending = None, False, None
         pose = (odom.x, odom.y, odom.yaw)
-        self.wheel.append((odom.stamp, pose))
+        self.wheel.append((odom.stamp, pose, (odom.v, odom.w)))
         while self.wheel[-1][0] - self.wheel[0][0] > HISTORY_S:
             self.wheel.popleft()
         if self.tracking:
@@ -99,31 +110,56 @@ class Localizer:
         self.mcl.reset((pose.x, pose.y, pose.yaw))
         self.correction = None  # matched afresh at the next scan; until then no pose is published
         self.tracking = False
+        # perception holds the last correction: told it is void, it places no frame until the next one
+        self.pubs[keys.LOCALIZATION].put(messages.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=math.inf,
+                                                               state="lost", stamp=messages.now()))
         self.node.log.info("initial pose", x=pose.x, y=pose.y, yaw=pose.yaw)
+
+    def on_scan(self, scan: messages.LaserScan) -> None:
+        if problem := scan.problem():
+            return self.reject("scan", problem)
+        if self.pending is not None:  # its rear scan never came: it is matched alone
+            self.match(self.pending, None)
+        self.pending = None
+        rear = self.rear
+        if rear is None or rear.range_max != scan.range_max:  # no rear laser (or not one to score with it)
+            return self.match(scan, None)
+        if abs(rear.stamp - scan.stamp) <= REAR_SYNC_S:
+            return self.match(scan, rear)
+        self.pending = scan  # the rear scan of this instant is on its way: a driver sends one after the other
 
     def on_rear(self, scan: messages.LaserScan) -> None:
         if problem := scan.problem():
             return self.reject("scan/rear", problem)
         self.rear = scan
+        front = self.pending
+        if front is not None and abs(scan.stamp - front.stamp) <= REAR_SYNC_S:
+            self.pending = None
+            self.match(front, scan)
 
     def odometry_at(self, stamp: float) -> tuple[float, float, float] | None:
-        """The wheel odometry pose at `stamp`, interpolated; None where no sample is near enough."""
-        stamps = [t for t, _ in self.wheel]
+        """The wheel odometry pose at `stamp`: interpolated between the samples round it, or carried on
+        from the newest at its velocity (a scan that came before its wheel sample); None where no
+        sample is near enough."""
+        stamps = [t for t, _, _ in self.wheel]
         i = bisect.bisect_left(stamps, stamp)
         if i < len(stamps) and stamps[i] == stamp:
             return self.wheel[i][1]
         if 0 < i < len(stamps):
-            (t0, a), (t1, b) = self.wheel[i - 1], self.wheel[i]
+            (t0, a, _), (t1, b, _) = self.wheel[i - 1], self.wheel[i]
             if t1 - t0 <= 2 * MAX_GAP_S:
                 f = (stamp - t0) / (t1 - t0)
                 turn = (b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi
                 return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), a[2] + f * turn)
+        if i == len(stamps) and stamps and stamp - stamps[-1] <= MAX_GAP_S:
+            (x, y, yaw), (v, w) = self.wheel[-1][1], self.wheel[-1][2]
+            dt = stamp - stamps[-1]
+            return (x + v * dt * math.cos(yaw + 0.5 * w * dt), y + v * dt * math.sin(yaw + 0.5 * w * dt), yaw + w * dt)
         near = [j for j in (i - 1, i) if 0 <= j < len(stamps) and abs(stamps[j] - stamp) <= MAX_GAP_S]
         return self.wheel[near[0]][1] if near else None
 
-    def on_scan(self, scan: messages.LaserScan) -> None:
-        if problem := scan.problem():
-            return self.reject("scan", problem)
+    def match(self, scan: messages.LaserScan, rear: messages.LaserScan | None) -> None:
+        """Weigh the filter on a front scan, with the rear one of the same instant when there is one."""
         odom = self.odometry_at(scan.stamp)
         if odom is None:
             self.node.counters.inc("scan.no_odometry")
@@ -132,11 +168,12 @@ class Localizer:
             return
         ranges = np.asarray(scan.ranges, np.float64)
         angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges))
-        rear = self.rear
-        if rear is not None and abs(rear.stamp - scan.stamp) <= REAR_SYNC_S and rear.range_max == scan.range_max:
+        if rear is not None:
             ranges = np.concatenate([ranges, np.asarray(rear.ranges, np.float64)])
             angles = np.concatenate([angles, rear.angle_min + rear.angle_increment * np.arange(len(rear.ranges))])
-        if not self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max) and self.correction is not None:
+        lost = self.correction is not None and not self.tracking  # held still: it searches at every scan
+        if not self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max, search=lost) \
+                and self.correction is not None:
             return  # not moved enough since the last update: the correction holds
         self.node.counters.inc("updates")
         self.correction, spread = self.mcl.correction(), self.mcl.spread()

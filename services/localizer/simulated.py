@@ -27,7 +27,8 @@ class SimulatedLocalizer:
         self.sim, self.lost_spread, self.use_rear = sim, lost_spread, use_rear
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
         self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
-        self._front, self._rear = _angles(sim.laser), _angles(sim.rear_laser)
+        self._front = _angles(sim.laser)
+        self._rear = _angles(sim.rear_laser) if use_rear else None  # the simulator has one only for a 180 deg front
         self.update()  # the first scan is always matched: from it on there is a correction
 
     def wheel_pose(self) -> tuple[float, float, float]:
@@ -36,12 +37,13 @@ class SimulatedLocalizer:
 
     def update(self) -> bool:
         """One scan instant: the filter given the wheel odometry and the scans taken now. False when
-        the robot had not moved enough for an update (the correction holds)."""
+        the robot had not moved enough for an update (the correction holds). Lost, it searches at
+        every scan, as the node does."""
         ranges, angles = self.sim.scan(), self._front
         if self.use_rear:
             ranges, angles = np.concatenate([ranges, self.sim.scan(rear=True)]), np.concatenate([angles, self._rear])
         laser = self.sim.laser
-        return self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max)
+        return self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max, search=self.lost)
 
     @property
     def lost(self) -> bool:

@@ -317,7 +317,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     # the shield sees all round with the second laser looking back
     rear_laser = controller.shield_config is not None and laser.fov == math.pi
     rz = sim.rear_laser if rear_laser else None
-    loc = SimulatedLocalizer(sim, seed=ep.seed) if ep.pose == "localizer" else None
+    # the localizer reads the rear laser where `snhi sim` has one: behind a 180 deg front laser
+    loc = SimulatedLocalizer(sim, seed=ep.seed, use_rear=laser.fov == math.pi) if ep.pose == "localizer" else None
     pose_errors, lost_s = [], 0.0
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
@@ -340,8 +341,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
             pose_errors.append(math.hypot(est[0] - x, est[1] - y))
             lost_s += SIM_STEPS_PER_TICK * sim.config.dt if loc.lost else 0.0
             odom = None if loc.lost else m.Odometry(x=est[0], y=est[1], yaw=est[2], v=wheel["v"], w=wheel["w"], stamp=t)
-            if grounded is not None:
-                grounded = placed_from(grounded, compose(est, inverse((x, y, yaw))))
+            if grounded is not None:  # perception places no frame while the robot is lost
+                grounded = None if loc.lost else placed_from(grounded, compose(est, inverse((x, y, yaw))))
         if grounded is not None:
             sent[0], sent[1] = sent[0] + 1, sent[1] + len(grounded.objects)
         sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=odom, constraints=grounded)
