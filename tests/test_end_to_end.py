@@ -11,7 +11,7 @@ import pytest
 
 from shared import keys, messages
 from shared.world import load_world
-from tests.conftest import output, stop, wait_until
+from tests.conftest import drive_to_fountain, output, stop, wait_until
 
 
 @pytest.fixture
@@ -108,14 +108,7 @@ def test_the_policy_navigator_reads_the_rear_laser_and_arrives(router):
             statuses, truth = [], []
             node.subscribe(keys.STATUS, statuses.append)
             node.subscribe(keys.SIM_TRUTH, truth.append, latest=True)
-            spin = lambda: node.spin_once(0.05)  # noqa: E731
-            pub = node.publisher(keys.TASK)
-            assert pub.wait_for_subscribers(20.0), output(procs[1])
-            fountain = load_world("campus").semantic["fountain"].xy
-            pub.put(messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(fountain),
-                                  constraints=[], active=True, stamp=time.time()))
-            arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
-            assert wait_until(lambda: (spin(), arrived())[1], 120.0), output(procs[1])
+            drive_to_fountain(node, statuses, lambda: output(procs[1]))
             counters = {}
             for reply in node.session.get(keys.stats("tb1", "onboard"), timeout=2.0):
                 if reply.ok:

@@ -17,7 +17,7 @@ from services.sim.simulation import SimConfig, Simulation
 from shared import keys, messages
 from shared.poses import compose, inverse
 from shared.world import load_world
-from tests.conftest import output, stop, wait_until
+from tests.conftest import drive_to_fountain, output, stop, wait_until
 
 STRONG_DRIFT = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
 
@@ -234,13 +234,7 @@ def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
             spin = lambda: node.spin_once(0.05)  # noqa: E731
             assert wait_until(lambda: (spin(), bool(odom))[1], 60.0), output(procs[1])
             assert all(o.frame == "map" for o in odom) and wheel and wheel[-1].frame == "odom"
-            pub = node.publisher(keys.TASK)
-            assert pub.wait_for_subscribers(20.0), output(procs[2])
-            fountain = load_world("campus").semantic["fountain"].xy
-            pub.put(messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(fountain),
-                                  constraints=[], active=True, stamp=time.time()))
-            arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
-            assert wait_until(lambda: (spin(), arrived())[1], 120.0), output(procs[2]) + output(procs[1])
+            fountain = drive_to_fountain(node, statuses, lambda: output(procs[2]) + output(procs[1]))
             time.sleep(0.5)
             spin()
             x, y, _ = truth[-1].robot_pose
