@@ -60,6 +60,24 @@ def test_goal_in_an_obstacle_is_moved_or_refused():
     assert free_cells(omap, 0.25)[tuple(omap.world_to_cell(near.goal))]
 
 
+def test_the_global_plan_takes_the_direct_way_from_starts_a_few_cm_apart():
+    """RRTConnect's first solution goes round whichever side its trees met: from (24.018, 13.797),
+    where the localizer put the robot at the campus start, it was a 28 m detour to the library
+    against 12 m from (24.0, 13.8). The planner keeps the shortest of a few attempts."""
+    campus = load_world("campus")
+    goal = campus.semantic["library"].xy
+    starts = [(24.0, 13.8), (24.018, 13.797)] + [tuple(np.add((24.0, 13.8), d))
+                                                   for d in np.random.default_rng(0).normal(0, 0.05, (8, 2))]
+    length = lambda path: float(np.hypot(*np.diff(path, axis=0).T).sum())  # noqa: E731
+    for config, worst in ((GlobalPlannerConfig(), 1.25), (GlobalPlannerConfig(attempts=1), None)):
+        planner = GlobalPlanner(campus.static_occupancy, config)
+        lengths = [length(planner.plan(s, goal).path) for s in starts]
+        if worst:
+            assert max(lengths) < worst * min(lengths), lengths
+        else:  # what the attempts are for: the first solution alone takes the detour
+            assert max(lengths) > 2 * min(lengths), lengths
+
+
 def test_same_inputs_give_the_same_plan():
     w = load_world("lab")
     a = GlobalPlanner(w.static_occupancy).plan(w.robot_start[:2], w.semantic["kitchen"].xy).path

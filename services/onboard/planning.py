@@ -24,6 +24,10 @@ class GlobalPlannerConfig:
     planner: str = "rrtconnect"  # "rrtconnect" | "rrtstar"
     clearance: float = 0.25  # m kept from the static map: the robot radius plus a margin
     time_limit: float = 1.0  # s; RRT* uses all of it, RRTConnect stops at the first solution
+    # RRTConnect's first solution goes round whichever side its trees met: from one start it is the
+    # direct way, from one 2 cm off a detour of twice the length (docs/system_eval.md). The shortest
+    # of a few, each simplified, is the direct way nearly always, at a few ms each.
+    attempts: int = 4
     simplify_time: float = 0.2  # s for OMPL's shortcutting
     goal_snap_limit: float = 1.0  # m: a goal in an obstacle moves at most this far, else it is refused
     seed: int = 1
@@ -183,12 +187,20 @@ class GlobalPlanner:
             ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
         else:
             ss.setPlanner(og.RRTConnect(si))
-        ss.solve(cfg.time_limit)
-        if not ss.haveExactSolutionPath():
-            return PlanResult(None, "no collision-free path to the goal", goal_ok, start_ok, time.perf_counter() - t0)
-        ss.simplifySolution(cfg.simplify_time)
-        p = ss.getSolutionPath()
-        pts = np.array([(p.getState(i)[0], p.getState(i)[1]) for i in range(p.getStateCount())])
+        best = None
+        for _ in range(cfg.attempts if cfg.planner == "rrtconnect" else 1):
+            ss.clear()  # the trees and solutions of the last attempt; the start and goal stay
+            ss.solve(cfg.time_limit)
+            if not ss.haveExactSolutionPath():
+                if best is None:
+                    return PlanResult(None, "no collision-free path to the goal", goal_ok, start_ok,
+                                      time.perf_counter() - t0)
+                break
+            ss.simplifySolution(cfg.simplify_time)
+            p = ss.getSolutionPath()
+            if best is None or p.length() < best[0]:
+                best = (p.length(), np.array([(p.getState(i)[0], p.getState(i)[1]) for i in range(p.getStateCount())]))
+        pts = best[1]
         pts = np.vstack([[start[0], start[1]], pts]) if np.hypot(*(pts[0] - start[:2])) > 1e-6 else pts
         return PlanResult(densify(pts, cfg.spacing), "", goal_ok, start_ok, time.perf_counter() - t0)
 

@@ -162,21 +162,33 @@ def run(quick: bool = False) -> dict:
     omap = world.static_occupancy
     starts = [world.robot_start[:2]]
     seeds = 1 if quick else 3
-    times = []
+    times, lengths = [], []  # lengths: (best of the attempts, the first solution alone), same start
+    length = lambda r: float(np.hypot(*np.diff(r.path, axis=0).T).sum()) if r.path is not None else math.inf  # noqa: E731
+    jitter = np.random.default_rng(0)
     for seed in range(seeds):
         planner = GlobalPlanner(omap, GlobalPlannerConfig(seed=seed))
+        first = GlobalPlanner(omap, GlobalPlannerConfig(seed=seed, attempts=1))
         for place in world.places:
             r = planner.plan(starts[0], place.xy)
             times.append(r.seconds if r.path is not None else math.inf)
+            for _ in range(3):  # a start a few cm off, as a localised robot's is
+                start = np.asarray(starts[0]) + jitter.normal(0.0, 0.05, 2)
+                lengths.append((length(planner.plan(start, place.xy)), length(first.plan(start, place.xy))))
     queries = world.places[:3] if quick else world.places[:6]
     base = [python_rrt(planner.static_free, omap, starts[0], p.xy, np.random.default_rng(i)) for i, p in enumerate(queries)]
     base = [b for b in base if b is not None]
     rrt50 = pct(times, 50)
     b50 = pct(base, 50) if base else math.inf
-    rows.append({"metric": f"RRTConnect + simplify on campus, start to {len(world.places)} places × {seeds} seeds, "
-                           f"p50 / max ms", "value": f"{rrt50:.0f} / {max(times) * 1e3:.0f}",
+    attempts = GlobalPlannerConfig().attempts
+    rows.append({"metric": f"RRTConnect (shortest of {attempts}) + simplify on campus, start to {len(world.places)} "
+                           f"places × {seeds} seeds, p50 / max ms", "value": f"{rrt50:.0f} / {max(times) * 1e3:.0f}",
                  "baseline": f"plain-Python RRT (no simplify) p50 {b50:.0f} ms over {len(base)} queries "
                              f"({b50 / rrt50:.1f}×)", "target": "p50 < 100 ms", "ok": rrt50 < 100.0})
+    shorter = np.array([best / first for best, first in lengths])
+    rows.append({"metric": f"  its path length ÷ the first solution's, from starts 5 cm off the robot start "
+                           f"({len(lengths)} plans): mean / least", "value": f"{shorter.mean():.2f} / {shorter.min():.2f}",
+                 "baseline": f"the first solution alone (attempts=1): {np.mean(1 / shorter):.2f}× as long on "
+                             f"average, {np.max(1 / shorter):.2f}× at worst", "target": "", "ok": None})
     return {"title": "Onboard navigator: control cycle and RRT planning", "rows": rows,
             "notes": "The cycle runs core.step against the simulator (campus, 20 people, 512-beam laser) driving to the "
                      "cafe, with 10 constraint discs (a = 0.5 m) around the robot each frame; the 8×8 m costmap is "
