@@ -40,10 +40,11 @@ def log(tmp_path):
             t = 100.0 + 0.2 * k
             put(keys.SIM_TRUTH, messages.SimTruth(sim_time=t - 100.0, robot_pose=[robot_x(t), 12.0, 0.0], people=people,
                                                   collisions=int(t >= 102.0), world="lab", stamp=t), t)
-        for k in range(100):  # driving, but for a stop of 0.4 s beside the person
+        for k in range(100):  # driving, but for a stop of 0.4 s beside the person; the pose 5 cm off for 1 s
             t = 99.9 + 0.05 * k
             v = 0.0 if 102.44 < t < 102.84 else 1.0
-            put(keys.ODOM, messages.Odometry(x=robot_x(t), y=12.0, yaw=0.0, v=v, stamp=t), t)
+            y = 12.05 if 101.0 <= t < 102.0 else 12.0
+            put(keys.ODOM, messages.Odometry(x=robot_x(t), y=y, yaw=0.0, v=v, stamp=t), t)
         put(keys.TASK, messages.Task(task_id="t1", revision=1, goal_place="hall", goal_xy=[7.0, 12.0],
                                      constraints=[messages.Constraint(id=0, phrase="keep away from people",
                                                                       object="people", label="person", radius=0.8)],
@@ -102,6 +103,9 @@ def test_a_task_is_scored_against_the_truth(log):
     assert (p["error_median"], p["error_p90"]) == pytest.approx((0.075, 0.095), abs=1e-3)  # errors 0.05 and 0.1
     assert p["latency_median"] == pytest.approx(0.2, abs=1e-6)
     assert p["first_after"] == pytest.approx(0.71, abs=1e-6)
+    # the pose it drove on against the truth: 81 samples, t = 100 to 104 at 20 Hz, 20 of them 5 cm off
+    assert t["pose_error"]["samples"] == 81 and t["pose_error"]["max"] == pytest.approx(0.05, abs=1e-4)
+    assert t["pose_error"]["median"] == pytest.approx(0.0, abs=1e-4) and score["all"]["pose_error_max"] == t["pose_error"]["max"]
     cancelled = score["tasks"][1]
     assert (cancelled["outcome"], cancelled["perception"]) == ("cancelled", None)
     assert "stop" in cancelled["reason"]

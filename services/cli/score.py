@@ -18,7 +18,9 @@ node reads. This command puts the two side by side, for each task nlp started:
   or not (precision: a person half in view, or seen over a low table, is one; a zone round nobody is
   not), how many were a second grounding of one object, how far off the found ones were (the
   published track, which the costmap draws), and its latency from the camera frame to the grounding
-  on the network.
+  on the network;
+- the pose the navigator drove on (`odom`, the localizer's in `just up`) against the truth at the
+  same stamps.
 
     snhi score logs/latest/all*.mcap             # a table per task (all.mcap, and its parts after an hour)
     snhi score run.mcap --json > score.json      # the same as JSON
@@ -200,6 +202,8 @@ def score_task(log: Log, truth: Truth, world: World, w: dict, robot_radius: floa
         by_kind[r.msg.what] += 1
     end_pose = samples[-1].msg.robot_pose if samples else None
     traced = trace.result()
+    pose_errors = [math.hypot(r.msg.x - at[0][0], r.msg.y - at[0][1]) for r in odom
+                   if r.t >= t0 and r.msg.frame == "map" and (at := truth.at(r.msg.stamp)) is not None]
     return {
         "task_id": task.task_id, "instruction": w["first"].instruction, "goal": task.goal_place,
         "constraints": [{"label": c.label, "object": c.object, "radius": c.radius} for c in task.constraints],
@@ -211,7 +215,15 @@ def score_task(log: Log, truth: Truth, world: World, w: dict, robot_radius: floa
         "person_clearance": traced["person_clearance"],
         "zones": traced["zones"], "truth_samples": len(samples),
         "perception": score_perception(log, truth, world, task, t0, t1) if radius else None,
+        "pose_error": _spread(pose_errors),
     }
+
+
+def _spread(errors: list[float]) -> dict | None:
+    if not errors:
+        return None
+    return {"samples": len(errors), "median": round(float(np.median(errors)), 4),
+            "p95": round(float(np.percentile(errors, 95)), 4), "max": round(float(np.max(errors)), 4)}
 
 
 def score_perception(log: Log, truth: Truth, world: World, task: m.Task, t0: float, t1: float) -> dict:
@@ -308,7 +320,8 @@ def pooled(tasks: list[dict]) -> dict:
             "collisions_moving": sum(t["collisions_moving"] for t in tasks),
             "zones_inside": {label: round(inside / span, 4) if span else None
                              for label, (inside, span) in zone_time.items()},
-            "perception_recall": round(total["found"] / total["visible"], 3) if total["visible"] else None}
+            "perception_recall": round(total["found"] / total["visible"], 3) if total["visible"] else None,
+            "pose_error_max": max((t["pose_error"]["max"] for t in tasks if t["pose_error"]), default=None)}
 
 
 # -- printing ------------------------------------------------------------------------------------
@@ -342,13 +355,17 @@ def describe(score: dict) -> list[str]:
                          f"precision {_fmt(p['precision'])}, {p['duplicates']} found twice; error median {_fmt(p['error_median'], ' m')}, "
                          f"p90 {_fmt(p['error_p90'], ' m')}; latency median {_fmt(p['latency_median'], ' s')}, "
                          f"p90 {_fmt(p['latency_p90'], ' s')}")
+        if (e := t["pose_error"]) is not None:
+            lines.append(f"  the pose it drove on against the truth: median {e['median']:.3f} m, p95 {e['p95']:.3f} m, "
+                         f"max {e['max']:.3f} m")
     a = score["all"]
     if a["tasks"] > 1:
         outcomes = ", ".join(f"{n} {k}" for k, n in sorted(a["outcomes"].items()))
         zones = ", ".join(f"{label} {100 * v:.1f}%" for label, v in a["zones_inside"].items() if v is not None)
         lines.append(f"all {a['tasks']} tasks: {outcomes}; arrived in {_fmt(a['mean_seconds_arrived'], ' s', 1)} on "
                      f"average; {a['collisions']} collision(s), {a['collisions_moving']} driving; time inside zones: "
-                     f"{zones or '-'}; perception recall {_fmt(a['perception_recall'])}")
+                     f"{zones or '-'}; perception recall {_fmt(a['perception_recall'])}; pose error at most "
+                     f"{_fmt(a['pose_error_max'], ' m', 3)}")
     return lines
 
 
