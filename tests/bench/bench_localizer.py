@@ -64,4 +64,8 @@ def run(quick: bool = False) -> dict:
                      "(services/localizer/evaluate.py: a carrot on the true pose, so every run drives the same "
                      "way), seeds 0-2; dead reckoning is the same wheel odometry from the known start. "
                      "The error is that of the pose the node publishes (the last correction composed with the "
-                     "newest odometry), at every scan."}
+                     "newest odometry), at every scan. On 2026-12-25 the simulated wheel noise became a random walk "
+                     "(its variance grows with the motion, whatever the step; before, its sd did, so at the 20 Hz step "
+                     "it was weaker): the same drives then gave 0.035 / 0.102 / 0.203 m and 0.043 / 0.145 / 0.186 m. "
+                     "Wider motion noise (alpha) or a wider sigma_hit did not bring the worst case under the new "
+                     "noise down (0.34-0.54 m at three times it, seeds 0-2)."}
