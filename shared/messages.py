@@ -222,12 +222,14 @@ class Localization:
     """The localizer's estimate: the map -> odom correction (as ROS's map -> odom transform), so that a
     pose in the wheel odometry's frame is `map_to_odom` composed with it; `spread` (m) is how far the
     filter's particles lie from their mean, `match` the share of the laser's readings that end on
-    the map (people and anything else not on it lower it), `state` "tracking" or "lost" (no pose is
-    published then)."""
+    the map (people and anything else not on it lower it), `see_through` the share that go on
+    through the map's walls at the pose (a wrong pose: people only shorten readings; the mean of the
+    last second), `state` "tracking" or "lost" (no pose is published then)."""
 
     map_to_odom: list[float]  # [x, y, yaw]
     spread: float
     match: float = 1.0
+    see_through: float = 0.0
     state: str = "tracking"
     stamp: float = field(default_factory=now)  # the scan it was corrected with
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from services.localizer.evaluate import drive
+from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl
 from services.localizer.node import Localizer
 from services.sim.odometry import WheelNoise, WheelOdometry
@@ -65,13 +66,62 @@ def test_the_filter_holds_the_pose_where_dead_reckoning_drifts_metres():
     assert r["localizer"]["heading_max_deg"] < 12.0, r  # 9.4
 
 
+def _scan_at_start(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
+    """Both lasers' readings now, and each one's angle in base_link."""
+    rear = sim.rear_laser
+    ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
+    angles = np.concatenate([sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams),
+                             rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
+    return ranges, angles
+
+
+def test_readings_see_through_the_maps_walls_at_a_wrong_pose_not_at_the_true_one():
+    """People shorten readings and never lengthen them: a crowd round the robot leaves the share
+    through walls at the true pose near zero; the same scan set at poses metres off, or turned,
+    goes through the walls the map has there."""
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    ranges, angles = _scan_at_start(sim)
+    mcl = Mcl(sim.world.static_occupancy)
+    x, y, yaw = truth = sim.robot_pose
+    rmax = sim.laser.range_max
+    assert mcl.see_through(truth, ranges, angles, rmax) < 0.05
+    crowd = np.where(np.arange(len(ranges)) % 3 == 0, np.minimum(ranges, 0.8), ranges)  # a third hit people
+    assert mcl.see_through(truth, crowd, angles, rmax) < 0.05
+    for wrong in ((x - 2.0, y, yaw), (x, y + 2.0, yaw), (x, y, yaw + 0.8)):
+        if sim.world.static_occupancy.is_free(np.array(wrong[:2])):
+            assert mcl.see_through(wrong, ranges, angles, rmax) > 0.35, wrong
+    nothing = np.full_like(ranges, np.nan)  # no readings at all: nothing to go by, nothing seen through
+    assert mcl.see_through(truth, nothing, angles, rmax) == 0.0
+    sim.close()
+
+
+def test_lost_and_found_have_a_margin_between_them():
+    """A spread hovering round the lost limit is lost once, and found only once well under it; a
+    single scan past a corner (see-through high once) loses nothing, a second of them does."""
+    check = LostCheck(LostRule(spread=0.5, see_through=0.35, window=10))
+    assert not check.tracking and check.judge(0.1, 0.0) and check.tracking
+    changes = [check.judge(s, 0.0) for s in (0.45, 0.55, 0.45, 0.55, 0.3)]
+    assert changes == [False, True, False, False, False] and not check.tracking
+    assert check.judge(0.2, 0.0) and check.tracking
+    assert not check.judge(0.1, 1.0) and check.tracking  # one scan: the mean of the window stays low
+    for _ in range(10):
+        check.judge(0.1, 0.6)
+    assert not check.tracking and "initialpose" in check.reason()
+    check.reset()
+    assert not check.tracking and not check.shares
+    with pytest.raises(ValueError, match="--lost-see-through"):
+        LostRule(see_through=0.0)
+    with pytest.raises(ValueError, match="--lost-spread"):
+        LostRule(spread=-1.0)
+
+
 def _localizer(router):
     """A Localizer on a real node, with the campus map, started at the world's start."""
     world = load_world("campus")
     node = router.node("localizer")
     mcl = Mcl(world.static_occupancy, seed=0)
     mcl.reset(world.robot_start)
-    return node, Localizer(node, mcl, lost_spread=0.5)
+    return node, Localizer(node, mcl)
 
 
 def test_the_node_drops_bad_odometry_and_scans_and_counts_them(router):
@@ -133,10 +183,7 @@ def test_a_lost_filter_standing_still_finds_the_pose_again():
     """Particles spread over a metre round a robot that stands still: without searching, they stay
     so (no motion, no update); searching, they gather on the pose again, scan after scan."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
-    rear = sim.rear_laser
-    ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
-    angles = np.concatenate([sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams),
-                             rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
+    ranges, angles = _scan_at_start(sim)
     truth = sim.robot_pose
     mcl = Mcl(sim.world.static_occupancy, seed=1)
     mcl.reset(truth, sigma_xy=0.8, sigma_yaw=0.3)
@@ -195,18 +242,36 @@ def _map_pose(loc: Localizer, sim: Simulation):
     return compose(loc.correction, (o["x"], o["y"], o["yaw"]))
 
 
-def test_a_kidnapped_robot_is_found_again_from_the_pose_a_person_gives(router):
-    """Carried 4 m away (its wheels never turned), the robot is where the filter no longer looks;
-    a pose said on `initialpose` starts the filter again there, and it tracks the robot on."""
+def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(router):
+    """Carried 4 m away, the robot is where the filter no longer looks, and its particles stay
+    together: the filter is sure and wrong. Its lasers then see through the map's walls at the
+    pose, so it says it is lost and publishes no pose; a pose said on `initialpose` starts the
+    filter again there, and it tracks the robot on."""
     node, loc = _localizer(router)
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
-    with node:
+    with router.node("watch") as watch, node:
+        statuses, odom = [], []
+        watch.subscribe(keys.STATUS, statuses.append)
+        watch.subscribe(keys.ODOM, odom.append)
         _feed(sim, loc, 3.0)
         assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+        assert loc.lost.see_through < 0.1, loc.lost.reason()
         x, y, yaw = sim.robot_pose
         sim.set_robot_pose((x - 4.0, y, yaw))
         _feed(sim, loc, 2.0)
-        assert math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) > 2.0  # lost, and it cannot know
+        assert math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) > 2.0
+        assert loc.mcl.spread() < 0.25  # not spread: spread alone would not say it
+        assert not loc.tracking and loc.lost.see_through > 0.35
+        assert wait_until(lambda: (watch.spin_once(0.05), any("through walls" in s.reason for s in statuses))[1], 5.0)
+        lost = [s for s in statuses if s.node == "localizer" and s.state == messages.State.BLOCKED]
+        assert lost and "initialpose" in lost[-1].reason, [s.reason for s in statuses]
+        time.sleep(0.3)
+        watch.spin_once(0.05)
+        odom.clear()
+        _feed(sim, loc, 1.0)  # lost: the wheels' samples go out no more
+        time.sleep(0.3)
+        watch.spin_once(0.05)
+        assert not odom
         loc.on_initial_pose(messages.Odometry(x=x, y=y, yaw=0.0, frame="odom"))  # not a map pose: refused
         assert node.counters.get("initialpose.rejected") == 1
         x, y, yaw = sim.robot_pose

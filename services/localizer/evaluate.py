@@ -7,6 +7,8 @@ true pose: this measures localisation, not navigation), among the world's people
 wheel odometry (services/sim/odometry.py). At every scan (10 Hz) the filter is given the wheel
 odometry and the scan, and two poses are set against the truth: the filter's, and dead reckoning
 (the wheel odometry from the known start, what the robot would have without the localizer).
+`carried` lifts the robot a few metres elsewhere on the way, and measures how soon the filter
+says it is lost (services/localizer/lost.py), next to its spread alone.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import time
 
 import numpy as np
 
+from services.localizer.lost import LostRule
 from services.localizer.mcl import MclConfig
 from services.localizer.simulated import SimulatedLocalizer
 from services.sim.odometry import WheelNoise
@@ -30,6 +33,14 @@ SCAN_PERIOD = 0.1  # s, as `snhi sim` publishes it
 
 def _errors(est, truth) -> tuple[float, float]:
     return math.hypot(est[0] - truth[0], est[1] - truth[1]), abs((est[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi)
+
+
+def _step_towards(sim: Simulation, field) -> None:
+    """One simulator step after a carrot 1 m along the route, steered on the true pose."""
+    x, y, yaw = sim.robot_pose
+    cx, cy = field.carrot((x, y), 1.0)
+    turn = (math.atan2(cy - y, cx - x) - yaw + math.pi) % (2 * math.pi) - math.pi
+    sim.step(0.5 * max(0.0, math.cos(turn)) ** 2, float(np.clip(2.0 * turn, -1.5, 1.5)))
 
 
 def drive(world: str, places: list[str], seed: int = 0, people: bool = True, config: MclConfig = MclConfig(),
@@ -50,9 +61,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 x, y, yaw = sim.robot_pose
                 if math.hypot(*(goal - (x, y))) < 0.4:
                     break
-                cx, cy = field.carrot((x, y), 1.0)
-                turn = (math.atan2(cy - y, cx - x) - yaw + math.pi) % (2 * math.pi) - math.pi
-                sim.step(0.5 * max(0.0, math.cos(turn)) ** 2, float(np.clip(2.0 * turn, -1.5, 1.5)))
+                _step_towards(sim, field)
                 step += 1
                 if step % steps_per_scan:
                     continue
@@ -60,7 +69,8 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 if loc.update():
                     update_s.append(time.perf_counter() - t0)
                 truth, odom = sim.robot_pose, loc.wheel_pose()
-                rows.append((*_errors(loc.pose(), truth), *_errors(compose(start, odom), truth), loc.mcl.spread()))
+                rows.append((*_errors(loc.pose(), truth), *_errors(compose(start, odom), truth), loc.mcl.spread(),
+                             loc.lost))
         e = np.asarray(rows)
         pct = lambda col, q: round(float(np.percentile(e[:, col], q)), 3)  # noqa: E731
         return {"world": world, "places": places, "seed": seed, "people": people, "sim_time_s": round(sim.time, 1),
@@ -68,11 +78,60 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 "localizer": {"median_m": pct(0, 50), "p95_m": pct(0, 95), "max_m": pct(0, 100),
                               "heading_median_deg": round(math.degrees(np.median(e[:, 1])), 2),
                               "heading_max_deg": round(math.degrees(e[:, 1].max()), 2),
-                              "spread_median_m": pct(4, 50), "spread_max_m": pct(4, 100)},
+                              "spread_median_m": pct(4, 50), "spread_max_m": pct(4, 100),
+                              "lost_pct": round(100 * float(e[:, 5].mean()), 2),
+                              # what the navigator is given: no pose is published while lost
+                              "published_max_m": round(float(e[e[:, 5] == 0, 0].max(initial=0.0)), 3)},
                 "dead_reckoning": {"median_m": pct(2, 50), "p95_m": pct(2, 95), "max_m": pct(2, 100),
                                    "final_m": round(float(e[-1, 2]), 3),
                                    "heading_max_deg": round(math.degrees(e[:, 3].max()), 2)},
                 "update_ms_median": round(1e3 * float(np.median(update_s)), 3) if update_s else None}
+    finally:
+        sim.close()
+
+
+def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = 5.0) -> dict:
+    """Drive towards the world's first place; after `after_s` lift the robot `distance` m in a random
+    direction (the seed's) to free space, its wheels still, and drive on towards the place for
+    `watch_s`. How many seconds the filter takes to say it is lost, by its rule and by its spread
+    alone (None: not within `watch_s`), and how far off its pose is when it does."""
+    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, wheel=WheelNoise()))
+    try:
+        occ = sim.world.static_occupancy
+        clearance = occ.distance_field()
+        routes = RouteMap(clearance, occ.resolution, occ.origin, clearance=0.35)
+        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed)
+        goal = np.asarray(sim.world.places[0].xy, np.float64)
+        field, rng = routes.field(goal), np.random.default_rng(seed)
+        steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
+        lifted_at, lost_s, spread_s, error = None, None, None, None
+        step = 0
+        while sim.time < after_s + watch_s:
+            if lifted_at is None and sim.time >= after_s:
+                x, y, yaw = sim.robot_pose
+                for _ in range(200):
+                    a = rng.uniform(-math.pi, math.pi)
+                    xy = np.array([x + distance * math.cos(a), y + distance * math.sin(a)])
+                    if occ.is_free(xy) and clearance[tuple(occ.world_to_cell(xy))] > 0.5:
+                        break
+                else:
+                    raise RuntimeError(f"no free space {distance} m from ({x:.1f}, {y:.1f}) to carry the robot to")
+                sim.set_robot_pose((xy[0], xy[1], yaw))
+                lifted_at = sim.time
+            _step_towards(sim, field)
+            step += 1
+            if step % steps_per_scan:
+                continue
+            loc.update()
+            if lifted_at is None:
+                continue
+            if lost_s is None and loc.lost:
+                lost_s, error = sim.time - lifted_at, _errors(loc.pose(), sim.robot_pose)[0]
+            if spread_s is None and loc.mcl.spread() > LostRule().spread:
+                spread_s = sim.time - lifted_at
+        return {"world": world, "distance_m": distance, "seed": seed, "lost_after_s": lost_s,
+                "spread_alone_after_s": spread_s, "error_when_lost_m": error,
+                "error_end_m": _errors(loc.pose(), sim.robot_pose)[0]}
     finally:
         sim.close()
 

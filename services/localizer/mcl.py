@@ -20,7 +20,10 @@
 
 The estimate is the particles' weighted mean (the circular mean for the heading), and `spread`
 how far they lie from it (m, the root of the xy variance): a filter whose particles have spread
-over metres has lost the robot.
+over metres has lost the robot. A filter can also be sure and wrong (a robot carried elsewhere, or
+slipped): `see_through` says so, from the scan at the pose. People, robots and anything else off
+the map only shorten readings; a reading that goes on through a wall the map has there says the
+pose is wrong.
 """
 
 from __future__ import annotations
@@ -54,6 +57,8 @@ class MclConfig:
     search_sigma_xy: float = 0.05  # m: how far the particles of a lost filter wander each update, to ...
     search_sigma_yaw: float = 0.02  # rad ... find the pose again round where it lost it, standing still
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the laser in base_link (x, y, yaw)
+    see_through_beams: int = 120  # readings ray-cast on the map for `see_through`
+    see_through_margin: float = 0.5  # m: a reading this much longer than the map's wall went through it
 
 
 class Mcl:
@@ -183,6 +188,36 @@ class Mcl:
         if self.last_odom is None:
             raise RuntimeError("no readings weighed since the reset: the correction is not known yet")
         return compose(self.estimate(), inverse(self.last_odom))
+
+    def see_through(self, pose, ranges: np.ndarray, angles: np.ndarray, range_max: float) -> float:
+        """The share of the readings that go on through a wall of the map, at `pose` (the readings as
+        in `update`; one at range_max hit nothing): among those the map says end on a wall short of
+        range_max, the ones `see_through_margin` longer than it. Under 0.3 on a pose within 0.3 m of
+        the truth; a pose metres off has about 0.6 (campus, services/localizer/README.md)."""
+        c = self.config
+        ranges, angles = np.asarray(ranges, np.float64), np.asarray(angles, np.float64)
+        readable = np.flatnonzero(~np.isnan(ranges))
+        use = readable[np.linspace(0, len(readable) - 1, min(c.see_through_beams, len(readable))).astype(int)]
+        measured = np.minimum(ranges[use], range_max)
+        lx, ly, lyaw = c.laser_pose
+        x, y, yaw = pose
+        ox, oy = x + math.cos(yaw) * lx - math.sin(yaw) * ly, y + math.sin(yaw) * lx + math.cos(yaw) * ly
+        wall = self._ray_cast(ox, oy, yaw + lyaw + angles[use], range_max)
+        on_map = wall < range_max - c.see_through_margin
+        if not on_map.any():
+            return 0.0  # the map has nothing in reach: nothing to see through
+        return float(np.mean(measured[on_map] > wall[on_map] + c.see_through_margin))
+
+    def _ray_cast(self, x: float, y: float, headings: np.ndarray, range_max: float) -> np.ndarray:
+        """Distance along each heading to the first occupied cell of the map (range_max: none)."""
+        step = 0.5 * self.map.resolution
+        s = np.arange(step, range_max, step)
+        px, py = x + np.cos(headings)[:, None] * s, y + np.sin(headings)[:, None] * s
+        rc = self.map.world_to_cell(np.stack([px, py], -1))
+        h, w = self._dist.shape
+        inside = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)
+        hit = inside & self.map.occupied[np.clip(rc[..., 0], 0, h - 1), np.clip(rc[..., 1], 0, w - 1)]
+        return np.where(hit.any(1), s[hit.argmax(1)], range_max)
 
     def spread(self) -> float:
         x, y, _ = self.estimate()

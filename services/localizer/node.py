@@ -1,7 +1,7 @@
 """`snhi localize`: where the robot is on the map, from its wheel odometry and its lasers (Monte Carlo
 localisation, services/localizer/mcl.py), for a base whose driver knows only its odometry.
 
-    snhi localize --world campus [--initial-pose X Y YAW] [--lost-spread 0.5]
+    snhi localize --world campus [--initial-pose X Y YAW] [--lost-spread 0.5] [--lost-see-through 0.35]
 
 In:  odom/wheel (Odometry in frame "odom": it drifts), scan and scan/rear (LaserScan, newest only),
      initialpose (Odometry in frame "map": where the robot is, said by a person; the filter starts
@@ -15,10 +15,12 @@ The filter starts round the world's robot start (or `--initial-pose`), known to 
 the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m: it does no global
 localisation), so a robot carried elsewhere needs its pose on `initialpose`. Each front
 scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
-of its stamp (interpolated between the wheel samples round it). While the particles spread over
-more than `--lost-spread` the robot is lost: nothing is published on `odom`, so the navigator, with
-no fresh pose, holds the robot still, and the status says so; the filter searches meanwhile,
-weighing every scan with its particles wandering, and the robot goes on once it has the pose again.
+of its stamp (interpolated between the wheel samples round it). The robot is lost while the
+particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
+the pose (`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then,
+so the navigator, with no fresh pose, holds the robot still, and the status says why; the filter
+searches meanwhile, weighing every scan with its particles wandering, and the robot goes on once
+it has the pose again.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from collections import deque
 
 import numpy as np
 
+from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from shared import keys, messages
 from shared.poses import compose
@@ -48,8 +51,12 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--initial-pose", type=float, nargs=3, metavar=("X", "Y", "YAW"),
                         help="where the robot starts on the map (default: the world's robot start)")
     parser.add_argument("--particles", type=int, default=MclConfig.particles, help="(default %(default)s)")
-    parser.add_argument("--lost-spread", type=float, default=0.5, metavar="M",
+    parser.add_argument("--lost-spread", type=float, default=LostRule.spread, metavar="M",
                         help="particles spread over this are a robot lost: no pose is published (default %(default)s)")
+    parser.add_argument("--lost-see-through", type=float, default=LostRule.see_through, metavar="SHARE",
+                        help="so is a pose at which this share of the readings goes through the map's walls, on "
+                             "the mean of 1 s of scans (default %(default)s; 1: never; lower it for a map that "
+                             "lacks doors left open)")
     parser.add_argument("--seed", type=int, default=0, help="the filter's random stream (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
 
@@ -61,19 +68,22 @@ def _finite(*values) -> bool:
 class Localizer:
     """The filter and its node; everything runs on the node's loop thread."""
 
-    def __init__(self, node: Node, mcl: Mcl, lost_spread: float):
-        self.node, self.mcl, self.lost_spread = node, mcl, lost_spread
+    def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule()):
+        self.node, self.mcl, self.lost = node, mcl, LostCheck(lost)
         self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()
         # ^ (stamp, pose, (v, w)), oldest first
         self.rear: messages.LaserScan | None = None  # the newest rear scan
         self.pending: messages.LaserScan | None = None  # a front scan waiting for its rear one
         self.correction: tuple[float, float, float] | None = None  # map -> odom, once a scan has been matched
-        self.tracking = False
         self.pubs = {t: node.publisher(t) for t in (keys.ODOM, keys.LOCALIZATION, keys.STATUS)}
         node.subscribe(keys.ODOM_WHEEL, self.on_wheel, name="odom/wheel")
         node.subscribe(keys.SCAN, self.on_scan, latest=True, name="scan")
         node.subscribe(keys.SCAN_REAR, self.on_rear, latest=True, name="scan/rear")
         node.subscribe(keys.INITIAL_POSE, self.on_initial_pose, name="initialpose")
+
+    @property
+    def tracking(self) -> bool:
+        return self.lost.tracking
 
     def reject(self, stream: str, why: str) -> None:
         self.node.counters.inc(f"{stream}.rejected")
@@ -92,7 +102,8 @@ class Localizer:
                                   "found afresh at the next scan", by_s=round(self.wheel[-1][0] - odom.stamp, 3))
             self.wheel.clear()
             self.mcl.last_odom = None  # the particles stay where they are; no motion from the old frame
-            self.correction, self.tracking, self.pending = None, False, None
+            self.correction, self.pending = None, None
+            self.lost.reset()
         pose = (odom.x, odom.y, odom.yaw)
         self.wheel.append((odom.stamp, pose, (odom.v, odom.w)))
         while self.wheel[-1][0] - self.wheel[0][0] > HISTORY_S:
@@ -109,7 +120,7 @@ class Localizer:
             return self.reject("initialpose", f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
         self.mcl.reset((pose.x, pose.y, pose.yaw))
         self.correction = None  # matched afresh at the next scan; until then no pose is published
-        self.tracking = False
+        self.lost.reset()
         # perception holds the last correction: told it is void, it places no frame until the next one
         self.pubs[keys.LOCALIZATION].put(messages.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=math.inf,
                                                                state="lost", stamp=messages.now()))
@@ -171,33 +182,33 @@ class Localizer:
         if rear is not None:
             ranges = np.concatenate([ranges, np.asarray(rear.ranges, np.float64)])
             angles = np.concatenate([angles, rear.angle_min + rear.angle_increment * np.arange(len(rear.ranges))])
-        lost = self.correction is not None and not self.tracking  # held still: it searches at every scan
-        if not self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max, search=lost) \
-                and self.correction is not None:
-            return  # not moved enough since the last update: the correction holds
-        self.node.counters.inc("updates")
-        self.correction, spread = self.mcl.correction(), self.mcl.spread()
-        tracking = spread <= self.lost_spread
+        searching = self.correction is not None and not self.tracking  # held still: it searches at every scan
+        if self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max, search=searching):
+            self.node.counters.inc("updates")
+            self.correction = self.mcl.correction()
+        elif self.correction is None:
+            return
+        # judged at every scan, moved or not: a robot carried off with its wheels still is lost too
+        pose = compose(self.correction, odom)
+        changed = self.lost.judge(self.mcl.spread(), self.mcl.see_through(pose, ranges, angles, scan.range_max))
         self.pubs[keys.LOCALIZATION].put(messages.Localization(
-            map_to_odom=list(self.correction), spread=spread, match=self.mcl.match,
-            state="tracking" if tracking else "lost", stamp=scan.stamp))
-        if tracking != self.tracking:
-            self.tracking = tracking
-            x, y, yaw = self.mcl.estimate()
-            reason = (f"localised at ({x:.2f}, {y:.2f}, {math.degrees(yaw):.0f} deg), particles within {spread:.2f} m"
-                      if tracking else f"lost: the particles spread over {spread:.2f} m (over {self.lost_spread:g}); "
-                      "no pose is published, so the robot holds still")
-            self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.IDLE if tracking
+            map_to_odom=list(self.correction), spread=self.lost.spread, match=self.mcl.match,
+            see_through=self.lost.see_through, state="tracking" if self.tracking else "lost", stamp=scan.stamp))
+        if changed:
+            reason = (f"localised at ({pose[0]:.2f}, {pose[1]:.2f}, {math.degrees(pose[2]):.0f} deg): " if self.tracking
+                      else "lost: ") + self.lost.reason()
+            if not self.tracking:
+                reason += "; no pose is published, so the robot holds still"
+            self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.IDLE if self.tracking
                                                        else messages.State.BLOCKED, reason=reason))
-            (self.node.log.info if tracking else self.node.log.warning)("tracking" if tracking else "lost",
-                                                                        reason=reason)
+            (self.node.log.info if self.tracking else self.node.log.warning)(
+                "tracking" if self.tracking else "lost", reason=reason)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.particles < 10:
         raise ValueError("--particles must be at least 10")
-    if not args.lost_spread > 0:
-        raise ValueError("--lost-spread must be positive")
+    lost = LostRule(spread=args.lost_spread, see_through=args.lost_see_through)  # refuses bad limits, naming the flag
     world = load_world(args.world)
     start = tuple(args.initial_pose) if args.initial_pose else tuple(world.robot_start)
     if not world.static_occupancy.is_free(np.asarray(start[:2])):
@@ -206,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
     mcl.reset(start)
     node = Node("localizer", args.robot, config_from_args(args), log_level=args.log_level)
     try:
-        Localizer(node, mcl, args.lost_spread)
+        Localizer(node, mcl, lost)
         node.log.info("localising", world=args.world, start=[round(v, 3) for v in start], particles=args.particles)
         node.spin(args.duration)
     finally:

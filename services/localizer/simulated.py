@@ -2,19 +2,18 @@
 
 It is fed as `snhi localize` is by `snhi sim --wheel-odometry`: the wheel odometry (which drifts)
 and the front and rear scans of one instant, and it says what the node would publish: the map
-pose (the newest correction composed with the wheel odometry), or nothing while the particles
-have spread over `lost_spread`.
+pose (the newest correction composed with the wheel odometry), or nothing while it is lost (the
+node's rule, services/localizer/lost.py).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.sim.simulation import Simulation
 from shared.poses import compose
-
-LOST_SPREAD = 0.5  # m: `snhi localize --lost-spread`'s default
 
 
 def _angles(laser) -> np.ndarray:
@@ -23,8 +22,8 @@ def _angles(laser) -> np.ndarray:
 
 class SimulatedLocalizer:
     def __init__(self, sim: Simulation, config: MclConfig = MclConfig(), seed: int = 0, use_rear: bool = True,
-                 lost_spread: float = LOST_SPREAD):
-        self.sim, self.lost_spread, self.use_rear = sim, lost_spread, use_rear
+                 lost: LostRule = LostRule()):
+        self.sim, self.use_rear, self.check = sim, use_rear, LostCheck(lost)
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
         self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
         self._front = _angles(sim.laser)
@@ -43,11 +42,13 @@ class SimulatedLocalizer:
         if self.use_rear:
             ranges, angles = np.concatenate([ranges, self.sim.scan(rear=True)]), np.concatenate([angles, self._rear])
         laser = self.sim.laser
-        return self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max, search=self.lost)
+        moved = self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max, search=self.lost)
+        self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), ranges, angles, laser.range_max))
+        return moved
 
     @property
     def lost(self) -> bool:
-        return self.mcl.spread() > self.lost_spread
+        return not self.check.tracking
 
     def pose(self) -> tuple[float, float, float]:
         """The map pose the node would publish now (published only while not `lost`)."""

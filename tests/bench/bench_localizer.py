@@ -1,6 +1,7 @@
 """The localizer (services/localizer/mcl.py): its error against the simulator's truth on drives through
-the campus among its people, next to dead reckoning on the same wheel odometry, and the time one
-filter update takes (both lasers, 500 particles), next to scoring every reading."""
+the campus among its people, next to dead reckoning on the same wheel odometry; how soon it says it
+is lost when the robot is carried off, next to its particles' spread alone; and the time one filter
+update takes (both lasers, 500 particles), next to scoring every reading."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import time
 
 import numpy as np
 
-from services.localizer.evaluate import drive
+from services.localizer.evaluate import carried, drive
 from services.localizer.mcl import Mcl, MclConfig
 from services.sim.odometry import WheelNoise
 from services.sim.simulation import SimConfig, Simulation
@@ -17,8 +18,9 @@ PLACES = ["fountain", "cafe", "library", "playground"]
 STRONG = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
 
 
-def update_times(config: MclConfig, n: int) -> np.ndarray:
-    """ms per update on the robot's scans at its start, the particles moved a step each time."""
+def update_times(config: MclConfig, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """ms per update on the robot's scans at its start, the particles moved a step each time, and ms
+    per see-through check of the same scans."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False))
     rear = sim.rear_laser
     ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
@@ -26,13 +28,15 @@ def update_times(config: MclConfig, n: int) -> np.ndarray:
                              rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
     mcl = Mcl(sim.world.static_occupancy, config)
     mcl.reset(sim.robot_pose)
-    out = []
+    updates, checks = [], []
     for i in range(n):
         t0 = time.perf_counter()
         mcl.update((0.1 * i, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max)
-        out.append(time.perf_counter() - t0)
+        t1 = time.perf_counter()
+        mcl.see_through(sim.robot_pose, ranges, angles, sim.laser.range_max)
+        updates.append(t1 - t0), checks.append(time.perf_counter() - t1)
     sim.close()
-    return 1e3 * np.asarray(out)
+    return 1e3 * np.asarray(updates), 1e3 * np.asarray(checks)
 
 
 def run(quick: bool = False) -> dict:
@@ -52,13 +56,30 @@ def run(quick: bool = False) -> dict:
                      "target": "max < 0.3 m", "ok": worst < 0.3})
         rows.append({"metric": f"heading error, {label}: max deg", "value": f"{max(x['heading_max_deg'] for x in loc):.2f}",
                      "baseline": f"dead reckoning {max(x['heading_max_deg'] for x in dead):.2f}"})
+        lost = max(x["lost_pct"] for x in loc)
+        rows.append({"metric": f"time said lost on these drives, {label}: worst drive %; worst error of a pose "
+                               "published (none while lost) m",
+                     "value": f"{lost:.2f}; {max(x['published_max_m'] for x in loc):.3f}",
+                     **({"target": "0 % at the default noise (no false alarm)", "ok": lost == 0}
+                        if label.startswith("default") else {})})
+    for distance in (1.0, 2.0, 4.0):
+        runs = [carried("campus", distance, seed) for seed in (range(2) if quick else range(6))]
+        said = [r["lost_after_s"] for r in runs if r["lost_after_s"] is not None]
+        spread = [r for r in runs if r["spread_alone_after_s"] is not None]
+        rows.append({"metric": f"carried {distance:g} m: said lost within 5 s, runs; median s after",
+                     "value": f"{len(said)} of {len(runs)}; {np.median(said):.1f} s" if said else f"0 of {len(runs)}",
+                     "baseline": f"spread alone: {len(spread)} of {len(runs)}",
+                     "target": "every run, within 1 s", "ok": len(said) == len(runs) and max(said) <= 1.0})
     n = 50 if quick else 300
-    ours = update_times(MclConfig(), n)
-    every = update_times(MclConfig(beams=10_000), n // 3)
+    ours, checks = update_times(MclConfig(), n)
+    every, _ = update_times(MclConfig(beams=10_000), n // 3)
     rows.append({"metric": "one update (both lasers, 500 particles, 90 readings scored), p50 / p99 ms",
                  "value": f"{np.median(ours):.2f} / {np.percentile(ours, 99):.2f}",
                  "baseline": f"every reading scored (1,022): {np.median(every):.2f} ms p50",
                  "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(ours, 99) < 20)})
+    rows.append({"metric": "the see-through check at every scan (120 readings ray-cast), p50 / p99 ms",
+                 "value": f"{np.median(checks):.2f} / {np.percentile(checks, 99):.2f}",
+                 "baseline": f"{np.median(checks) / np.median(ours):.2f} x an update"})
     return {"title": "Localizer: pose error against the truth, and update time", "rows": rows,
             "notes": "Drives to the fountain, cafe, library and playground in turn among the campus's people "
                      "(services/localizer/evaluate.py: a carrot on the true pose, so every run drives the same "
@@ -68,4 +89,7 @@ def run(quick: bool = False) -> dict:
                      "(its variance grows with the motion, whatever the step; before, its sd did, so at the 20 Hz step "
                      "it was weaker): the same drives then gave 0.035 / 0.102 / 0.203 m and 0.043 / 0.145 / 0.186 m. "
                      "Wider motion noise (alpha) or a wider sigma_hit did not bring the worst case under the new "
-                     "noise down (0.34-0.54 m at three times it, seeds 0-2)."}
+                     "noise down (0.34-0.54 m at three times it, seeds 0-2). Carried: driving towards the first "
+                     "place, the robot is lifted after 15 s to free space the distance away (a random direction, "
+                     "seeds 0-5), its wheels still; lost is the node's rule (services/localizer/lost.py: the "
+                     "spread, or the readings through the map's walls at the pose, the mean of 1 s of scans)."}
