@@ -58,10 +58,12 @@ COSTMAP = Topic("costmap", m.Costmap, "onboard: downsampled local costmap", ("on
 # Ground truth from the simulator, read only by evaluation.
 SIM_TRUTH = Topic("sim/truth", m.SimTruth, "simulator: true robot pose, people, collision count", ("sim",))
 SIM_COLLISION = Topic("sim/collision", m.Collision, "simulator: one event per collision", ("sim",))
+# Said by a tester, published by no node: the simulated robot lifted and set down elsewhere (a kidnap).
+SIM_CARRY = Topic("sim/carry", m.Odometry, "a tester: carry the simulated robot to this map pose, its wheels still")
 
 TOPICS = [
     INSTRUCTION, TASK, CONSTRAINTS, DETECTIONS, SCAN, SCAN_REAR, ODOM, ODOM_WHEEL, LOCALIZATION, INITIAL_POSE, RGBD, CMD_VEL, STATUS,
-    GLOBAL_PATH, LOCAL_PATH, COSTMAP, SIM_TRUTH, SIM_COLLISION,
+    GLOBAL_PATH, LOCAL_PATH, COSTMAP, SIM_TRUTH, SIM_COLLISION, SIM_CARRY,
 ]
 
 

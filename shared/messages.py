@@ -359,7 +359,8 @@ def _pack_default(obj: Any) -> Any:
         a = np.ascontiguousarray(obj)
         if a.dtype.hasobject:
             raise TypeError("object arrays cannot be sent")
-        return {_NDARRAY_TAG: [a.dtype.str, list(a.shape)], "b": memoryview(a).cast("B")}
+        # an empty array has no bytes (and memoryview cannot cast a shape with a zero in it)
+        return {_NDARRAY_TAG: [a.dtype.str, list(a.shape)], "b": memoryview(a).cast("B") if a.size else b""}
     if isinstance(obj, enum.Enum):
         return obj.value
     if isinstance(obj, np.generic):

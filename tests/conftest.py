@@ -42,21 +42,32 @@ def wait_until(predicate, timeout: float = 10.0, interval: float = 0.05) -> bool
     return bool(predicate())
 
 
-def drive_to_fountain(node: Node, statuses: list, diagnose, timeout: float = 120.0) -> tuple[float, float]:
-    """Send the onboard navigator an unconstrained Task to the campus fountain and spin `node` until
-    onboard says it arrived (its statuses collected in `statuses`); returns the fountain's xy.
-    `diagnose()`: what to show when it does not (the processes' output)."""
+def send_to_fountain(node: Node, diagnose) -> tuple[float, float]:
+    """Send the onboard navigator an unconstrained Task to the campus fountain; returns its xy.
+    `diagnose()`: what to show when no navigator listens (the processes' output)."""
     from shared import keys, messages
     from shared.world import load_world
 
-    spin = lambda: node.spin_once(0.05)  # noqa: E731
     pub = node.publisher(keys.TASK)
     assert pub.wait_for_subscribers(20.0), diagnose()
     fountain = load_world("campus").semantic["fountain"].xy
     pub.put(messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(fountain),
                           constraints=[], active=True, stamp=time.time()))
+    return fountain
+
+
+def wait_arrived(node: Node, statuses: list, diagnose, timeout: float = 120.0) -> None:
+    """Spin `node` until onboard says it arrived (its statuses collected in `statuses`)."""
+    from shared import messages
+
     arrived = lambda: any(s.node == "onboard" and s.state == messages.State.ARRIVED for s in statuses)  # noqa: E731
-    assert wait_until(lambda: (spin(), arrived())[1], timeout), diagnose()
+    assert wait_until(lambda: (node.spin_once(0.05), arrived())[1], timeout), diagnose()
+
+
+def drive_to_fountain(node: Node, statuses: list, diagnose, timeout: float = 120.0) -> tuple[float, float]:
+    """Send the navigator to the campus fountain and wait until it says it arrived; returns its xy."""
+    fountain = send_to_fountain(node, diagnose)
+    wait_arrived(node, statuses, diagnose, timeout)
     return fountain
 
 

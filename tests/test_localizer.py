@@ -18,7 +18,7 @@ from services.sim.simulation import SimConfig, Simulation
 from shared import keys, messages
 from shared.poses import compose, inverse
 from shared.world import load_world
-from tests.conftest import drive_to_fountain, output, stop, wait_until
+from tests.conftest import drive_to_fountain, output, send_to_fountain, stop, wait_arrived, wait_until
 
 STRONG_DRIFT = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
 
@@ -310,6 +310,56 @@ def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
             errors = [math.hypot(o.x - t.robot_pose[0], o.y - t.robot_pose[1]) for t in truth
                       if (o := by_stamp.get(round(t.stamp, 3))) is not None]
             assert len(errors) > 20 and max(errors) < 0.3, errors
+    finally:
+        for p in reversed(procs):
+            stop(p)
+
+
+def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
+    """Real processes: the simulator (wheel odometry only), `snhi localize` and the navigator. The
+    robot, carried 3 m on `sim/carry`, is said lost and no pose goes out; sent to the fountain
+    meanwhile it does not move. Given its pose on `initialpose`, it is found and drives there."""
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry", "--no-people"),
+             router.spawn("localize", "--world", "campus"),
+             router.spawn("onboard", "--world", "campus", "--no-record")]
+    diagnose = lambda: output(procs[2]) + output(procs[1]) + output(procs[0])  # noqa: E731
+    try:
+        with router.node("e2e") as node:
+            statuses, truth, odom = [], [], []
+            node.subscribe(keys.STATUS, statuses.append)
+            node.subscribe(keys.SIM_TRUTH, truth.append)
+            node.subscribe(keys.ODOM, odom.append)
+            spin = lambda: node.spin_once(0.05)  # noqa: E731
+            assert wait_until(lambda: (spin(), bool(odom) and bool(truth))[1], 60.0), diagnose()
+            x, y, yaw = truth[-1].robot_pose
+            carry = node.publisher(keys.SIM_CARRY)
+            assert carry.wait_for_subscribers(10.0), diagnose()
+            carry.put(messages.Odometry(x=x - 3.0, y=y, yaw=yaw, frame="map"))
+            lost = lambda: any(s.node == "localizer" and s.state == messages.State.BLOCKED  # noqa: E731
+                               and "through walls" in s.reason for s in statuses)
+            assert wait_until(lambda: (spin(), lost())[1], 10.0), diagnose()
+            send_to_fountain(node, diagnose)
+            time.sleep(0.5)
+            spin()
+            odom.clear()
+            held = truth[-1].robot_pose
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                spin()
+            moved = math.dist(truth[-1].robot_pose[:2], held[:2])
+            assert not odom and moved < 0.05, (len(odom), moved)
+            reasons = [(s.node, s.state, s.reason) for s in statuses]
+            assert math.dist(held[:2], (x - 3.0, y)) < 0.05, reasons  # not even on the pose it had just before
+            assert any(s.node == "onboard" and s.reason.startswith("localizer lost") for s in statuses), reasons
+            pub = node.publisher(keys.INITIAL_POSE)
+            assert pub.wait_for_subscribers(10.0), diagnose()
+            pub.put(messages.Odometry(x=held[0] + 0.1, y=held[1] - 0.1, yaw=held[2], frame="map"))
+            wait_arrived(node, statuses, diagnose)
+            fountain = load_world("campus").semantic["fountain"].xy
+            time.sleep(0.5)
+            spin()
+            assert math.dist(truth[-1].robot_pose[:2], fountain) < 0.6
+            assert any(s.node == "localizer" and s.state == messages.State.IDLE for s in statuses)
     finally:
         for p in reversed(procs):
             stop(p)

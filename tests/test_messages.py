@@ -73,6 +73,13 @@ def test_arrays_decode_without_copy():
     assert not back.ranges.flags.writeable
 
 
+def test_an_empty_array_round_trips():
+    """A world with no people sends sim/truth with people of shape (0, 5)."""
+    truth = m.SimTruth(sim_time=1.0, robot_pose=[0.0, 0.0, 0.0], people=np.zeros((0, 5), np.float32), collisions=0)
+    back = m.decode(m.encode(truth))
+    assert back.people.shape == (0, 5) and back.people.dtype == np.float32
+
+
 def test_wrong_expected_type_is_a_decode_error():
     with pytest.raises(m.DecodeError, match="expected Task"):
         m.decode(m.encode(m.VelocityCommand(v=0.1, w=0.0)), m.Task)

@@ -29,6 +29,7 @@ def test_supervisor_lets_a_healthy_robot_drive():
     (dict(scan=None, scan_stamp=None), "no scan yet", False),
     (dict(odom_stamp=9.0), "odometry stale", False),
     (dict(odom_stamp=None), "no odometry yet", False),
+    (dict(pose_lost="localizer lost"), "localizer lost", False),
     (dict(has_constraints=True, constraints_stamp=None), "constraints stale: turning in place only", True),
     (dict(has_constraints=True, constraints_stamp=2.0), "constraints stale: turning in place only", True),
 ])

@@ -393,6 +393,37 @@ def test_stale_scan_stops_the_robot(campus):
     assert (out.cmd.v, out.cmd.w) == (0.0, 0.0) and st.reason == "scan stale"
 
 
+def test_the_robot_holds_while_the_localizer_says_it_is_lost(campus):
+    """Its pose is fresh but the localizer says it is wrong: no motion, not even a turn, and the
+    status says why; the localizer tracking again lets it drive on. A state it cannot read is
+    dropped and counted, and changes nothing."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy)))
+
+    def tick(k, localization=None):
+        state, _ = core.step(st, replace(sensor_inputs(sim, k * 0.1), localization=localization))
+        return core.step(state, core.Inputs(now=k * 0.1, tick=True))
+
+    lost = m.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=0.05, see_through=0.46, state="lost")
+    for k in range(5):
+        st, out = tick(k, lost if k == 0 else None)
+        assert (out.cmd.v, out.cmd.w) == (0.0, 0.0)
+    assert "localizer lost (particles within 0.05 m, 46% of readings through walls)" in st.reason
+    confused = m.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=0.05, state="confused")
+    st, bad = core.step(st, core.Inputs(now=0.5, localization=confused))
+    assert "neither 'tracking' nor 'lost'" in bad.rejected[0]
+    st, out = tick(5)
+    assert (out.cmd.v, out.cmd.w) == (0.0, 0.0) and st.pose_lost  # still held
+    moved = False
+    for k in range(6, 16):
+        st, out = tick(k, m.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=0.05) if k == 6 else None)
+        moved |= out.cmd.v > 0 or abs(out.cmd.w) > 0
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert moved and not st.pose_lost
+
+
 def test_goal_inside_an_obstacle_is_refused(campus):
     car = next(o for o in campus.objects if o.label == "car")
     sim, st, statuses, _ = drive(campus, car.pose[:2], steps=5)

@@ -335,17 +335,22 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
                                ranges=sim.scan(rear=True), stamp=t)
         odom = m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t)
         grounded = eye.poll(t, sim.robot_pose, sim.people())
+        localization = None
         if loc is not None:
             loc.update()
             est, wheel = loc.pose(), sim.odometry()
             pose_errors.append(math.hypot(est[0] - x, est[1] - y))
             lost_s += SIM_STEPS_PER_TICK * sim.config.dt if loc.lost else 0.0
             odom = None if loc.lost else m.Odometry(x=est[0], y=est[1], yaw=est[2], v=wheel["v"], w=wheel["w"], stamp=t)
+            localization = m.Localization(map_to_odom=list(loc.mcl.correction()), spread=loc.check.spread,
+                                          see_through=loc.check.see_through, state="lost" if loc.lost else "tracking",
+                                          stamp=t)
             if grounded is not None:  # perception places no frame while the robot is lost
                 grounded = None if loc.lost else placed_from(grounded, compose(est, inverse((x, y, yaw))))
         if grounded is not None:
             sent[0], sent[1] = sent[0] + 1, sent[1] + len(grounded.objects)
-        sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=odom, constraints=grounded)
+        sensed = core.Inputs(now=t, scan=scan, rear_scan=rear, odom=odom, localization=localization,
+                             constraints=grounded)
         st, _ = core.step(st, sensed)
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         modes[st.mode.value] += SIM_STEPS_PER_TICK * sim.config.dt

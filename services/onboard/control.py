@@ -249,7 +249,9 @@ class SafetySupervisor:
         self.config, self.laser = config, laser
 
     def check(self, now: float, *, task_active: bool, scan: np.ndarray | None, scan_stamp: float | None,
-              odom_stamp: float | None, has_constraints: bool, constraints_stamp: float | None) -> Verdict:
+              odom_stamp: float | None, has_constraints: bool, constraints_stamp: float | None,
+              pose_lost: str = "") -> Verdict:
+        """`pose_lost`: why the localizer says it has lost the robot ("" while it tracks it, or with none)."""
         cfg = self.config
         if not task_active:
             return Verdict(0.0, False, "no active task")
@@ -259,6 +261,8 @@ class SafetySupervisor:
             return Verdict(0.0, False, "scan stale" if scan_stamp is not None else "no scan yet")
         if odom_stamp is None or abs(now - odom_stamp) > cfg.odom_timeout:
             return Verdict(0.0, False, "odometry stale" if odom_stamp is not None else "no odometry yet")
+        if pose_lost:  # the pose held is a wrong one, not only an old one: not even a turn on it
+            return Verdict(0.0, False, pose_lost)
         if has_constraints:
             age = math.inf if constraints_stamp is None else now - constraints_stamp
             age = math.inf if age < -cfg.scan_timeout else age

@@ -90,6 +90,7 @@ class Inputs:
     scan: m.LaserScan | None = None
     rear_scan: m.LaserScan | None = None
     odom: m.Odometry | None = None
+    localization: m.Localization | None = None
     tick: bool = False
 
 
@@ -132,6 +133,7 @@ class State:
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
+    pose_lost: str = ""  # why the localizer says it has lost the robot: its pose is not to drive on
     camera_discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc, from perception
     constraint_of_track: dict = field(default_factory=dict)  # laser track id -> its constraint's id (None: disowned)
     tracks_of: object = None  # the shield those track ids belong to (a new one numbers its tracks afresh)
@@ -671,6 +673,22 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     return v, w
 
 
+def _on_localization(s: State, loc: m.Localization) -> str | None:
+    """The localizer's state: while it says it has lost the robot, the robot holds still, at once,
+    instead of driving on its last pose until that is stale (the pose it gave just before it knew
+    was already wrong: a robot carried off)."""
+    if loc.state not in ("tracking", "lost"):
+        return f"localization: state {loc.state!r} is neither 'tracking' nor 'lost'"
+    if loc.state == "tracking":
+        s.pose_lost = ""
+    elif math.isfinite(loc.spread) and math.isfinite(loc.see_through):
+        s.pose_lost = (f"localizer lost (particles within {loc.spread:.2f} m, {100 * loc.see_through:.0f}% of "
+                       "readings through walls): holding until it has the pose again")
+    else:
+        s.pose_lost = "localizer lost: holding until it has the pose again"
+    return None
+
+
 def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
     out = Outputs()
     task_problem = _on_task(s, inputs.task, inputs.now) if inputs.task is not None else None
@@ -698,6 +716,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
         else:
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom
+    if inputs.localization is not None:
+        out.rejected.append(_on_localization(s, inputs.localization))
     if inputs.rear_scan is not None:
         out.rejected.append(_on_rear_scan(s, inputs.rear_scan, inputs.now))
     if inputs.scan is not None:
@@ -712,7 +732,7 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             now, task_active=bool(s.task and s.task.active and s.mode == m.State.NAVIGATING),
             scan=np.asarray(s.last_scan.ranges, np.float32) if s.last_scan else None, scan_stamp=s.scan_stamp,
             odom_stamp=s.odom.stamp if s.odom else None,
-            has_constraints=has_constraints, constraints_stamp=s.constraints_stamp)
+            has_constraints=has_constraints, constraints_stamp=s.constraints_stamp, pose_lost=s.pose_lost)
         v, w = SafetySupervisor.apply(verdict, v, w)
         if s.mode == m.State.NAVIGATING and verdict.reason and (not s.reason or verdict.scale < 1.0):
             s.reason = verdict.reason  # what holds the robot back, over the planner's "local goal unreachable"

@@ -1,7 +1,7 @@
 """The onboard navigator node: zenoh in and out around `core.step`, and an MCAP of all of it.
 
 In:  task (Task), constraints (GroundedObjects), scan (LaserScan, newest only), odom (Odometry,
-     newest only).
+     newest only), localization (Localization, newest only: while the localizer says "lost", hold).
 Out: cmd_vel (VelocityCommand, every tick), path/local (Path, every tick while navigating),
      path/global (Path, on each plan), costmap (Costmap, max-pooled to 0.1 m, 1 Hz),
      status (Status, on each change and every few seconds as a heartbeat).
@@ -28,7 +28,7 @@ from shared.runtime import Node, add_zenoh_args, config_from_args
 from shared.world import load_world
 
 INPUTS = {keys.TASK: "task", keys.CONSTRAINTS: "constraints", keys.SCAN: "scan", keys.SCAN_REAR: "rear_scan",
-          keys.ODOM: "odom"}
+          keys.ODOM: "odom", keys.LOCALIZATION: "localization"}
 MAX_INPUT_BYTES = 1 << 20  # each input is a few kB; decoding 13 MB would hold the control loop for seconds
 
 
@@ -75,7 +75,8 @@ class Onboard:
         self.last_grid = None
         for topic in INPUTS:
             node.subscribe(topic, functools.partial(self.on_input, topic), decode=functools.partial(decode_input, topic),
-                           latest=topic in (keys.SCAN, keys.SCAN_REAR, keys.ODOM), name=topic.suffix)
+                           latest=topic in (keys.SCAN, keys.SCAN_REAR, keys.ODOM, keys.LOCALIZATION),
+                           name=topic.suffix)
 
     def _record(self, key: str, payload: bytes, t: float) -> None:
         if self.writer is not None:

@@ -118,6 +118,7 @@ class SimNode:
                 node.log.warning("rate above the step rate: published once per step", stream=s.name,
                                  rate=round(1 / s.period, 3), step_rate=round(1 / self.dt, 3))
         node.subscribe(keys.CMD_VEL, self.on_cmd, latest=True)
+        node.subscribe(keys.SIM_CARRY, self.on_carry, name="sim/carry")
         self.t0 = self.epoch = self.wall0 = 0.0
 
     # -- time ------------------------------------------------------------------------------------
@@ -144,6 +145,22 @@ class SimNode:
             self.node.warn_limited("nonfinite", "non-finite velocity command: stopping", v=cmd.v, w=cmd.w)
             self.cmd = (0.0, 0.0)
         self.cmd_at = self.clock()
+
+    def on_carry(self, pose: messages.Odometry) -> None:
+        """Lift the robot and set it down at a map pose, stopped: its wheels never turn, so its odometry
+        does not see the move, as a robot a person carried off (what a localizer must notice)."""
+        xy = np.array([pose.x, pose.y])
+        if pose.frame != "map" or not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw)):
+            why = f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}"
+        elif not self.sim.world.static_occupancy.is_free(xy):
+            why = f"({pose.x:g}, {pose.y:g}) is not in free space of {self.sim.world.name}"
+        else:
+            self.sim.set_robot_pose((pose.x, pose.y, pose.yaw))
+            self.node.counters.inc("sim/carry.done")
+            self.node.log.info("carried", to=[round(pose.x, 3), round(pose.y, 3), round(pose.yaw, 3)])
+            return
+        self.node.counters.inc("sim/carry.rejected")
+        self.node.warn_limited("sim/carry.rejected", "not carried", error=why)
 
     def command(self) -> tuple[float, float]:
         """The command in force, after the watchdog."""
