@@ -176,6 +176,22 @@ def test_say_with_no_nlp_node_says_nothing_and_says_why(router):
     assert heard == []
 
 
+def test_pose_with_no_localizer_says_nothing_and_says_why(router):
+    """A subscriber to initialpose (the recorder) is no localizer: nothing is said, exit 2; a pose
+    that is no number is refused before anything is said."""
+    with router.node("recorder") as rec:
+        heard = []
+        rec.subscribe(keys.INITIAL_POSE, heard.append)
+        out = subprocess.run(snhi_cmd("pose", "24", "13.8", "0", *router.args()),
+                             cwd=ROOT, capture_output=True, text=True, timeout=30)
+        nan = subprocess.run(snhi_cmd("pose", "nan", "13.8", "0", *router.args()),
+                             cwd=ROOT, capture_output=True, text=True, timeout=30)
+        rec.spin_once(0.5)
+    assert out.returncode == 2 and "no localizer of robot 'tb1' is running" in out.stderr, out.stderr
+    assert nan.returncode == 2 and "must be finite" in nan.stderr, nan.stderr
+    assert heard == []
+
+
 def test_say_waits_for_the_nlp_node_and_ends_with_0_when_answered(router):
     """Said right after `just up`, while nlp still loads: the instruction goes out once nlp is up."""
     say = router.spawn("say", "go to the moon", "--timeout", "20")

@@ -4,6 +4,7 @@ out, and the `snhi localize` node between a simulator that knows only its wheels
 from __future__ import annotations
 
 import math
+import subprocess
 import time
 
 import numpy as np
@@ -18,7 +19,7 @@ from services.sim.simulation import SimConfig, Simulation
 from shared import keys, messages
 from shared.poses import compose, inverse
 from shared.world import load_world
-from tests.conftest import drive_to_fountain, output, send_to_fountain, stop, wait_arrived, wait_until
+from tests.conftest import ROOT, drive_to_fountain, output, send_to_fountain, snhi_cmd, stop, wait_arrived, wait_until
 
 STRONG_DRIFT = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
 
@@ -318,7 +319,8 @@ def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
 def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
     """Real processes: the simulator (wheel odometry only), `snhi localize` and the navigator. The
     robot, carried 3 m on `sim/carry`, is said lost and no pose goes out; sent to the fountain
-    meanwhile it does not move. Given its pose on `initialpose`, it is found and drives there."""
+    meanwhile it does not move. `snhi pose` with a pose off the map is refused, with one where the
+    lasers do not fit it is not found; with its pose, it is found and the robot drives on there."""
     procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry", "--no-people"),
              router.spawn("localize", "--world", "campus"),
              router.spawn("onboard", "--world", "campus", "--no-record")]
@@ -351,9 +353,16 @@ def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
             reasons = [(s.node, s.state, s.reason) for s in statuses]
             assert math.dist(held[:2], (x - 3.0, y)) < 0.05, reasons  # not even on the pose it had just before
             assert any(s.node == "onboard" and s.reason.startswith("localizer lost") for s in statuses), reasons
-            pub = node.publisher(keys.INITIAL_POSE)
-            assert pub.wait_for_subscribers(10.0), diagnose()
-            pub.put(messages.Odometry(x=held[0] + 0.1, y=held[1] - 0.1, yaw=held[2], frame="map"))
+            def pose(*xyyaw, timeout="10"):
+                return subprocess.run(snhi_cmd("pose", *map(str, xyyaw), "--timeout", timeout, *router.args()),
+                                      cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+            refused = pose(-500.0, 0.0, 0.0)
+            assert refused.returncode == 3 and "not in free space" in refused.stderr, refused
+            wrong = pose(x + 4.0, y, yaw, timeout="3")  # free space, but not where the robot is
+            assert wrong.returncode == 1 and "through the map's walls" in wrong.stderr, wrong
+            found = pose(held[0] + 0.1, held[1] - 0.1, held[2])
+            assert found.returncode == 0 and "localised at" in found.stdout, (found, diagnose())
             wait_arrived(node, statuses, diagnose)
             fountain = load_world("campus").semantic["fountain"].xy
             time.sleep(0.5)

@@ -30,6 +30,7 @@ COMMANDS = {
     "perception": ("services.perception.node", "the perception service: Mask R-CNN + depth -> grounded constraints"),
     "eval-policy": ("services.policy_eval.eval", "fixed-seed evaluation of the RL policy against two baselines"),
     "localize": ("services.localizer.node", "the localizer: wheel odometry + laser -> the robot's pose on the map"),
+    "pose": ("services.cli.pose", "tell the localizer where the robot is on the map, and wait until it has it"),
     "onboard": ("services.onboard.node", "the onboard navigator: costmap, RRT + A*, controller, safety; records to MCAP"),
     "say": ("services.cli.say", "send an instruction and print the replies"),
     "tour": ("services.cli.tour", "start the dataflow, say a round of instructions, score the log"),

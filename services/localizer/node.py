@@ -89,6 +89,13 @@ class Localizer:
         self.node.counters.inc(f"{stream}.rejected")
         self.node.warn_limited(f"{stream}.rejected", "dropped an unusable sample", error=why)
 
+    def refuse_pose(self, why: str) -> None:
+        """Counted, and said on status (a person gave it, and waits for an answer); the state stays."""
+        self.reject("initialpose", why)
+        self.pubs[keys.STATUS].put(messages.Status(
+            node="localizer", state=messages.State.IDLE if self.tracking else messages.State.BLOCKED,
+            reason=f"initial pose refused: {why}"))
+
     def on_wheel(self, odom: messages.Odometry) -> None:
         if not _finite(odom.x, odom.y, odom.yaw, odom.v, odom.w, odom.stamp):
             return self.reject("odom/wheel", "pose, velocity and stamp must be finite numbers")
@@ -115,9 +122,9 @@ class Localizer:
 
     def on_initial_pose(self, pose: messages.Odometry) -> None:
         if pose.frame != "map" or not _finite(pose.x, pose.y, pose.yaw):
-            return self.reject("initialpose", f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}")
+            return self.refuse_pose(f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}")
         if not self.mcl.map.is_free(np.array([pose.x, pose.y])):
-            return self.reject("initialpose", f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
+            return self.refuse_pose(f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
         self.mcl.reset((pose.x, pose.y, pose.yaw))
         self.correction = None  # matched afresh at the next scan; until then no pose is published
         self.lost.reset()
