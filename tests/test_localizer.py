@@ -91,25 +91,33 @@ def test_readings_see_through_the_maps_walls_at_a_wrong_pose_not_at_the_true_one
     for wrong in ((x - 2.0, y, yaw), (x, y + 2.0, yaw), (x, y, yaw + 0.8)):
         if sim.world.static_occupancy.is_free(np.array(wrong[:2])):
             assert mcl.see_through(wrong, ranges, angles, rmax) > 0.35, wrong
-    nothing = np.full_like(ranges, np.nan)  # no readings at all: nothing to go by, nothing seen through
-    assert mcl.see_through(truth, nothing, angles, rmax) == 0.0
+    nothing = np.full_like(ranges, np.nan)  # no readings at all: it cannot tell
+    assert mcl.see_through(truth, nothing, angles, rmax) is None
     sim.close()
 
 
 def test_lost_and_found_have_a_margin_between_them():
-    """A spread hovering round the lost limit is lost once, and found only once well under it; a
-    single scan past a corner (see-through high once) loses nothing, a second of them does."""
+    """A spread over its limit is lost, within it found (a spread settles anywhere up to it on a
+    right pose); the see-through share is found only well under its lost limit, so a share near
+    it does not flap. A single scan past a corner (see-through high once) loses nothing, a second
+    of them does; scans in open space (None) tell nothing either way. After a reset it waits for
+    three scans that can tell, or ten of any (open space must not hold the robot for ever)."""
     check = LostCheck(LostRule(spread=0.5, see_through=0.35, window=10))
-    assert not check.tracking and check.judge(0.1, 0.0) and check.tracking
-    changes = [check.judge(s, 0.0) for s in (0.45, 0.55, 0.45, 0.55, 0.3)]
-    assert changes == [False, True, False, False, False] and not check.tracking
-    assert check.judge(0.2, 0.0) and check.tracking
+    assert [check.judge(0.1, 0.0) for _ in range(3)] == [False, False, True] and check.tracking
+    assert [check.judge(s, 0.0) for s in (0.45, 0.55, 0.45)] == [False, True, True] and check.tracking
     assert not check.judge(0.1, 1.0) and check.tracking  # one scan: the mean of the window stays low
     for _ in range(10):
         check.judge(0.1, 0.6)
     assert not check.tracking and "initialpose" in check.reason()
+    shares = [0.3] * 10  # the mean falls to 0.3: under the lost limit, over the found one (0.245)
+    assert not any(check.judge(0.1, x) for x in shares) and not check.tracking
+    for _ in range(10):
+        check.judge(0.1, None)  # open space: the window keeps what the last walls said
+    assert not check.tracking
+    assert any(check.judge(0.1, 0.1) for _ in range(10)) and check.tracking
     check.reset()
     assert not check.tracking and not check.shares
+    assert not any(check.judge(0.1, None) for _ in range(9)) and check.judge(0.1, None) and check.tracking
     with pytest.raises(ValueError, match="--lost-see-through"):
         LostRule(see_through=0.0)
     with pytest.raises(ValueError, match="--lost-spread"):

@@ -424,6 +424,25 @@ def test_the_robot_holds_while_the_localizer_says_it_is_lost(campus):
     assert moved and not st.pose_lost
 
 
+def test_a_lost_the_localizer_stopped_saying_holds_nothing(campus):
+    """It says "lost" at every scan: one it has not said for a second (it stopped, or a driver that
+    gives the map pose took over) does not hold the robot for ever."""
+    sim = Simulation(campus, 0, SimConfig(camera_enabled=False))
+    st = core.make_state(campus.static_occupancy)
+    st, _ = core.step(st, core.Inputs(now=0.0, task=task(campus.semantic["cafe"].xy)))
+    lost = m.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=0.05, see_through=0.46, state="lost")
+    st, _ = core.step(st, core.Inputs(now=0.0, localization=lost))
+    moved_at = None
+    for k in range(25):
+        st, _ = core.step(st, sensor_inputs(sim, k * 0.1))
+        st, out = core.step(st, core.Inputs(now=k * 0.1, tick=True))
+        if moved_at is None and (out.cmd.v > 0 or abs(out.cmd.w) > 0):
+            moved_at = k * 0.1
+        sim.step(out.cmd.v, out.cmd.w)
+        sim.step(out.cmd.v, out.cmd.w)
+    assert moved_at is not None and moved_at > core.LOCALIZATION_TIMEOUT
+
+
 def test_goal_inside_an_obstacle_is_refused(campus):
     car = next(o for o in campus.objects if o.label == "car")
     sim, st, statuses, _ = drive(campus, car.pose[:2], steps=5)

@@ -5,7 +5,8 @@ or switched on away from its start), then wait until it has the robot there.
 
 It publishes on `initialpose` and prints the localizer's answer: "localised at ..." (exit 0), the
 pose refused (not in free space of its map: exit 3), or, when the lasers do not fit the map there
-within --timeout, what the filter last said (exit 1). Exit 2: no localizer of the robot is running.
+within --timeout (or no answer came), what the filter last said (exit 1). Exit 2: no localizer of
+the robot is running.
 """
 
 from __future__ import annotations
@@ -44,11 +45,14 @@ def run(args: argparse.Namespace) -> int:
         node.subscribe(keys.STATUS, lambda s: answers.append(s) if s.node == "localizer" else None)
         node.subscribe(keys.LOCALIZATION, localizations.append)
         pub = node.publisher(keys.INITIAL_POSE)
-        pub.wait_for_subscribers(3.0)
+        if not pub.wait_for_subscribers(3.0):
+            print(f"the localizer of robot {args.robot!r} does not listen on initialpose", file=sys.stderr)
+            return 2
         time.sleep(0.3)  # our subscriptions reach the localizer too (declarations travel)
-        node.spin_once(0.05)
-        answers.clear(), localizations.clear()  # what came before is no answer to this pose
         pub.put(messages.Odometry(x=args.x, y=args.y, yaw=args.yaw, frame="map"))
+        # its statuses come in order: first its answer to this pose (matching it, or refused), then
+        # "localised" once the scans fit; a status from before the answer is no answer to this pose
+        acknowledged = False
         end = time.monotonic() + args.timeout
         while time.monotonic() < end:
             node.spin_once(0.1)
@@ -56,10 +60,16 @@ def run(args: argparse.Namespace) -> int:
                 if s.reason.startswith("initial pose refused"):
                     print(f"localizer: {s.reason}", file=sys.stderr)
                     return 3
-                if s.state == messages.State.IDLE:
+                if s.reason.startswith("initial pose ("):
+                    acknowledged = True
+                    localizations.clear()  # what it said before is of the old pose
+                elif acknowledged and s.state == messages.State.IDLE:
                     print(f"localizer: {s.reason}", flush=True)
                     return 0
             answers.clear()
+        if not acknowledged:
+            print(f"the localizer did not answer the pose within {args.timeout:g} s", file=sys.stderr)
+            return 1
         last = next((m for m in reversed(localizations) if math.isfinite(m.spread)), None)  # not the reset's void one
         how = (f"its particles within {last.spread:.2f} m, {100 * last.see_through:.0f}% of the readings through "
                "the map's walls" if last is not None else "no scan matched since (is the robot's laser running?)")

@@ -52,7 +52,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         start = sim.robot_pose
         loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
-        rows, update_s, step = [], [], 0
+        rows, update_s, step, found = [], [], 0, False
         for name in places:
             goal = np.asarray(sim.world.place(name).xy, np.float64)
             field = routes.field(goal)
@@ -61,7 +61,10 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 x, y, yaw = sim.robot_pose
                 if math.hypot(*(goal - (x, y))) < 0.4:
                     break
-                _step_towards(sim, field)
+                if found:
+                    _step_towards(sim, field)
+                else:  # held, as the navigator holds it, until the localizer has its first fix
+                    sim.step(0.0, 0.0)
                 step += 1
                 if step % steps_per_scan:
                     continue
@@ -69,8 +72,9 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 if loc.update():
                     update_s.append(time.perf_counter() - t0)
                 truth, odom = sim.robot_pose, loc.wheel_pose()
+                found |= not loc.lost  # lost is counted from the first time it has the robot: not the start-up
                 rows.append((*_errors(loc.pose(), truth), *_errors(compose(start, odom), truth), loc.mcl.spread(),
-                             loc.lost))
+                             loc.lost and found))
         e = np.asarray(rows)
         pct = lambda col, q: round(float(np.percentile(e[:, col], q)), 3)  # noqa: E731
         return {"world": world, "places": places, "seed": seed, "people": people, "sim_time_s": round(sim.time, 1),

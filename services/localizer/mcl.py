@@ -59,6 +59,12 @@ class MclConfig:
     laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the laser in base_link (x, y, yaw)
     see_through_beams: int = 120  # readings ray-cast on the map for `see_through`
     see_through_margin: float = 0.5  # m: a reading this much longer than the map's wall went through it
+    see_through_min_walls: int = 8  # readings with a wall of the map in reach, for `see_through` to tell
+
+
+def _in_range(ranges: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
+    """Indices of the readings that hit something in range: the rest say nothing of the pose."""
+    return np.flatnonzero(np.isfinite(ranges) & (ranges >= max(range_min, 1e-3)) & (ranges < range_max - 1e-3))
 
 
 class Mcl:
@@ -100,10 +106,12 @@ class Mcl:
             if not moved and not search:
                 return False
             self._move(self.last_odom, odom_pose)
-            if search:
-                self._wander()
+        ranges = np.asarray(ranges, np.float64)
+        valid = _in_range(ranges, range_min, range_max)
+        if search and self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
+            self._wander()
         self.last_odom = odom_pose
-        self._weigh(np.asarray(ranges, np.float64), np.asarray(angles, np.float64), range_min, range_max)
+        self._weigh(ranges, valid, np.asarray(angles, np.float64), range_max)
         self.updates += 1
         return True
 
@@ -133,9 +141,8 @@ class Mcl:
         p[:, :2] += self.rng.normal(0.0, c.search_sigma_xy, (len(p), 2))
         p[:, 2] = wrap(p[:, 2] + self.rng.normal(0.0, c.search_sigma_yaw, len(p)))
 
-    def _weigh(self, ranges, angles, range_min, range_max) -> None:
+    def _weigh(self, ranges, valid, angles, range_max) -> None:
         c = self.config
-        valid = np.flatnonzero(np.isfinite(ranges) & (ranges >= max(range_min, 1e-3)) & (ranges < range_max - 1e-3))
         if not len(valid):
             return  # nothing hit in range: the scan says nothing here
         use = valid[np.linspace(0, len(valid) - 1, min(c.beams, len(valid))).astype(int)]
@@ -189,11 +196,12 @@ class Mcl:
             raise RuntimeError("no readings weighed since the reset: the correction is not known yet")
         return compose(self.estimate(), inverse(self.last_odom))
 
-    def see_through(self, pose, ranges: np.ndarray, angles: np.ndarray, range_max: float) -> float:
+    def see_through(self, pose, ranges: np.ndarray, angles: np.ndarray, range_max: float) -> float | None:
         """The share of the readings that go on through a wall of the map, at `pose` (the readings as
-        in `update`; one at range_max hit nothing): among those the map says end on a wall short of
-        range_max, the ones `see_through_margin` longer than it. Under 0.3 on a pose within 0.3 m of
-        the truth; a pose metres off has about 0.6 (campus, services/localizer/README.md)."""
+        in `update`): among those the map says end on a wall short of range_max, the ones that end
+        `see_through_margin` beyond it, or have no return at all (range_max: a laser that is
+        covered reads as a wrong pose, and so may a dark surface). None where the map has walls in
+        reach of fewer than `see_through_min_walls` readings: too few to tell (open space)."""
         c = self.config
         ranges, angles = np.asarray(ranges, np.float64), np.asarray(angles, np.float64)
         readable = np.flatnonzero(~np.isnan(ranges))
@@ -204,8 +212,8 @@ class Mcl:
         ox, oy = x + math.cos(yaw) * lx - math.sin(yaw) * ly, y + math.sin(yaw) * lx + math.cos(yaw) * ly
         wall = self._ray_cast(ox, oy, yaw + lyaw + angles[use], range_max)
         on_map = wall < range_max - c.see_through_margin
-        if not on_map.any():
-            return 0.0  # the map has nothing in reach: nothing to see through
+        if on_map.sum() < c.see_through_min_walls:
+            return None
         return float(np.mean(measured[on_map] > wall[on_map] + c.see_through_margin))
 
     def _ray_cast(self, x: float, y: float, headings: np.ndarray, range_max: float) -> np.ndarray:

@@ -55,8 +55,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="particles spread over this are a robot lost: no pose is published (default %(default)s)")
     parser.add_argument("--lost-see-through", type=float, default=LostRule.see_through, metavar="SHARE",
                         help="so is a pose at which this share of the readings goes through the map's walls, on "
-                             "the mean of 1 s of scans (default %(default)s; 1: never; lower it for a map that "
-                             "lacks doors left open)")
+                             f"the mean of {LostRule.window} scans (1 s at 10 Hz; default %(default)s; 1: never; "
+                             "raise it for a map that lacks doors left open)")
     parser.add_argument("--seed", type=int, default=0, help="the filter's random stream (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
 
@@ -89,6 +89,13 @@ class Localizer:
         self.node.counters.inc(f"{stream}.rejected")
         self.node.warn_limited(f"{stream}.rejected", "dropped an unusable sample", error=why)
 
+    def restart(self, why: str) -> None:
+        """The filter starts again: no pose until the scans fit it, and the status says so (whoever
+        gave the pose waits for the answer after this one)."""
+        self.lost.reset()
+        self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.BLOCKED,
+                                                   reason=f"{why}: matching the scans to it; no pose until they fit"))
+
     def refuse_pose(self, why: str) -> None:
         """Counted, and said on status (a person gave it, and waits for an answer); the state stays."""
         self.reject("initialpose", why)
@@ -110,7 +117,7 @@ class Localizer:
             self.wheel.clear()
             self.mcl.last_odom = None  # the particles stay where they are; no motion from the old frame
             self.correction, self.pending = None, None
-            self.lost.reset()
+            self.restart("the wheel odometry started again (a driver restarted)")
         pose = (odom.x, odom.y, odom.yaw)
         self.wheel.append((odom.stamp, pose, (odom.v, odom.w)))
         while self.wheel[-1][0] - self.wheel[0][0] > HISTORY_S:
@@ -127,7 +134,7 @@ class Localizer:
             return self.refuse_pose(f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
         self.mcl.reset((pose.x, pose.y, pose.yaw))
         self.correction = None  # matched afresh at the next scan; until then no pose is published
-        self.lost.reset()
+        self.restart(f"initial pose ({pose.x:g}, {pose.y:g}, {pose.yaw:g})")
         # perception holds the last correction: told it is void, it places no frame until the next one
         self.pubs[keys.LOCALIZATION].put(messages.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=math.inf,
                                                                state="lost", stamp=messages.now()))

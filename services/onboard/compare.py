@@ -319,7 +319,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     rz = sim.rear_laser if rear_laser else None
     # the localizer reads the rear laser where `snhi sim` has one: behind a 180 deg front laser
     loc = SimulatedLocalizer(sim, seed=ep.seed, use_rear=laser.fov == math.pi) if ep.pose == "localizer" else None
-    pose_errors, lost_s = [], 0.0
+    pose_errors, lost_s, found = [], 0.0, False
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode
     sent = [0, 0]  # constraints messages, objects in them
@@ -340,7 +340,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
             loc.update()
             est, wheel = loc.pose(), sim.odometry()
             pose_errors.append(math.hypot(est[0] - x, est[1] - y))
-            lost_s += SIM_STEPS_PER_TICK * sim.config.dt if loc.lost else 0.0
+            found |= not loc.lost  # lost from its first fix on (the first scans of a start are no loss)
+            lost_s += SIM_STEPS_PER_TICK * sim.config.dt if loc.lost and found else 0.0
             odom = None if loc.lost else m.Odometry(x=est[0], y=est[1], yaw=est[2], v=wheel["v"], w=wheel["w"], stamp=t)
             localization = m.Localization(map_to_odom=list(loc.mcl.correction()), spread=loc.check.spread,
                                           see_through=loc.check.see_through, state="lost" if loc.lost else "tracking",

@@ -259,10 +259,10 @@ class SafetySupervisor:
         # back: how old the input is cannot be told, and it counts as stale.
         if scan is None or scan_stamp is None or abs(now - scan_stamp) > cfg.scan_timeout:
             return Verdict(0.0, False, "scan stale" if scan_stamp is not None else "no scan yet")
+        if pose_lost:  # the pose held is a wrong one, not only an old one: not even a turn on it
+            return Verdict(0.0, False, pose_lost)  # (before staleness: the localizer sends no pose then)
         if odom_stamp is None or abs(now - odom_stamp) > cfg.odom_timeout:
             return Verdict(0.0, False, "odometry stale" if odom_stamp is not None else "no odometry yet")
-        if pose_lost:  # the pose held is a wrong one, not only an old one: not even a turn on it
-            return Verdict(0.0, False, pose_lost)
         if has_constraints:
             age = math.inf if constraints_stamp is None else now - constraints_stamp
             age = math.inf if age < -cfg.scan_timeout else age

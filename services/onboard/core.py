@@ -133,7 +133,8 @@ class State:
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
-    pose_lost: str = ""  # why the localizer says it has lost the robot: its pose is not to drive on
+    pose_lost: str = ""  # why the localizer says it has lost the robot: its pose is not to drive on ...
+    pose_lost_at: float = -math.inf  # ... said then (it says so at every scan; a silent localizer holds nothing)
     camera_discs: dict = field(default_factory=dict)  # (constraint_id, track_id or index) -> Disc, from perception
     constraint_of_track: dict = field(default_factory=dict)  # laser track id -> its constraint's id (None: disowned)
     tracks_of: object = None  # the shield those track ids belong to (a new one numbers its tracks afresh)
@@ -239,6 +240,9 @@ LATE = 1.0  # s: a sample at most this much older than the one held came late, a
 
 def _late(held: float | None, stamp: float) -> bool:
     return held is not None and 0.0 < held - stamp <= LATE
+# s: a "lost" the localizer has not said again for this long holds nothing (it says it at every scan; one
+# that stopped, or a driver that gives the map pose itself instead, must not hold the robot for ever)
+LOCALIZATION_TIMEOUT = 1.0
 MAX_ODOM_SPEED, MAX_ODOM_TURN = 20.0, 50.0  # m/s, rad/s: beyond any ground robot, odometry that says more is broken
 
 
@@ -673,12 +677,13 @@ def _cycle(s: State, now: float, out: Outputs) -> tuple[float, float]:
     return v, w
 
 
-def _on_localization(s: State, loc: m.Localization) -> str | None:
+def _on_localization(s: State, loc: m.Localization, now: float) -> str | None:
     """The localizer's state: while it says it has lost the robot, the robot holds still, at once,
     instead of driving on its last pose until that is stale (the pose it gave just before it knew
     was already wrong: a robot carried off)."""
     if loc.state not in ("tracking", "lost"):
         return f"localization: state {loc.state!r} is neither 'tracking' nor 'lost'"
+    s.pose_lost_at = now
     if loc.state == "tracking":
         s.pose_lost = ""
     elif math.isfinite(loc.spread) and math.isfinite(loc.see_through):
@@ -717,7 +722,7 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             odom.stamp = min(odom.stamp, inputs.now)
             s.odom = odom
     if inputs.localization is not None:
-        out.rejected.append(_on_localization(s, inputs.localization))
+        out.rejected.append(_on_localization(s, inputs.localization, inputs.now))
     if inputs.rear_scan is not None:
         out.rejected.append(_on_rear_scan(s, inputs.rear_scan, inputs.now))
     if inputs.scan is not None:
@@ -732,7 +737,8 @@ def step(s: State, inputs: Inputs) -> tuple[State, Outputs]:
             now, task_active=bool(s.task and s.task.active and s.mode == m.State.NAVIGATING),
             scan=np.asarray(s.last_scan.ranges, np.float32) if s.last_scan else None, scan_stamp=s.scan_stamp,
             odom_stamp=s.odom.stamp if s.odom else None,
-            has_constraints=has_constraints, constraints_stamp=s.constraints_stamp, pose_lost=s.pose_lost)
+            has_constraints=has_constraints, constraints_stamp=s.constraints_stamp,
+            pose_lost=s.pose_lost if now - s.pose_lost_at <= LOCALIZATION_TIMEOUT else "")
         v, w = SafetySupervisor.apply(verdict, v, w)
         if s.mode == m.State.NAVIGATING and verdict.reason and (not s.reason or verdict.scale < 1.0):
             s.reason = verdict.reason  # what holds the robot back, over the planner's "local goal unreachable"

@@ -118,6 +118,7 @@ class SimNode:
                 node.log.warning("rate above the step rate: published once per step", stream=s.name,
                                  rate=round(1 / s.period, 3), step_rate=round(1 / self.dt, 3))
         node.subscribe(keys.CMD_VEL, self.on_cmd, latest=True)
+        self.clearance = sim.world.static_occupancy.distance_field()  # m to the nearest wall, for sim/carry
         node.subscribe(keys.SIM_CARRY, self.on_carry, name="sim/carry")
         self.t0 = self.epoch = self.wall0 = 0.0
 
@@ -152,10 +153,12 @@ class SimNode:
         xy = np.array([pose.x, pose.y])
         if pose.frame != "map" or not all(math.isfinite(v) for v in (pose.x, pose.y, pose.yaw)):
             why = f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}"
-        elif not self.sim.world.static_occupancy.is_free(xy):
-            why = f"({pose.x:g}, {pose.y:g}) is not in free space of {self.sim.world.name}"
+        elif not self.sim.world.static_occupancy.is_free(xy) \
+                or self.clearance[tuple(self.sim.world.static_occupancy.world_to_cell(xy))] < self.sim.config.robot.radius:
+            why = f"({pose.x:g}, {pose.y:g}) is not in free space of {self.sim.world.name}, a robot's radius from walls"
         else:
             self.sim.set_robot_pose((pose.x, pose.y, pose.yaw))
+            self.cmd = (0.0, 0.0)  # set down stopped: the next command moves it again
             self.node.counters.inc("sim/carry.done")
             self.node.log.info("carried", to=[round(pose.x, 3), round(pose.y, 3), round(pose.yaw, 3)])
             return
