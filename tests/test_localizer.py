@@ -118,6 +118,8 @@ def test_lost_and_found_have_a_margin_between_them():
     check.reset()
     assert not check.tracking and not check.shares
     assert not any(check.judge(0.1, None) for _ in range(9)) and check.judge(0.1, None) and check.tracking
+    off = LostCheck(LostRule(see_through=1.0))  # the check off: a map it does not fit still finds the robot
+    assert [off.judge(0.1, 0.9) for _ in range(3)] == [False, False, True]
     with pytest.raises(ValueError, match="--lost-see-through"):
         LostRule(see_through=0.0)
     with pytest.raises(ValueError, match="--lost-spread"):

@@ -24,7 +24,7 @@ class LostRule:
 
     @property
     def found_see_through(self) -> float:
-        return self.found_ratio * self.see_through
+        return self.see_through if self.see_through >= 1 else self.found_ratio * self.see_through  # 1: off
 
     def __post_init__(self):
         if not self.spread > 0:
