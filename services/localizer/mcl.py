@@ -222,7 +222,7 @@ class Mcl:
         s = np.arange(step, range_max, step)
         px, py = x + np.cos(headings)[:, None] * s, y + np.sin(headings)[:, None] * s
         rc = self.map.world_to_cell(np.stack([px, py], -1))
-        h, w = self._dist.shape
+        h, w = self.map.occupied.shape
         inside = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)
         hit = inside & self.map.occupied[np.clip(rc[..., 0], 0, h - 1), np.clip(rc[..., 1], 0, w - 1)]
         return np.where(hit.any(1), s[hit.argmax(1)], range_max)

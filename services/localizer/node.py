@@ -18,7 +18,7 @@ scan, with the rear one taken at the same time when there is one, is matched at 
 of its stamp (interpolated between the wheel samples round it). The robot is lost while the
 particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
 the pose (`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then,
-so the navigator, with no fresh pose, holds the robot still, and the status says why; the filter
+and the navigator, told so on `localization`, holds the robot still, and the status says why; the filter
 searches meanwhile, weighing every scan with its particles wandering, and the robot goes on once
 it has the pose again.
 """
@@ -113,7 +113,7 @@ class Localizer:
                 return self.reject("odom/wheel", "older than the odometry held (out of order)")
             # its clock went back by seconds: the driver started again, its odom frame with it
             self.node.log.warning("wheel odometry went back in time: the driver started again; the pose is "
-                                  "found afresh at the next scan", by_s=round(self.wheel[-1][0] - odom.stamp, 3))
+                                  "found afresh from the next scans", by_s=round(self.wheel[-1][0] - odom.stamp, 3))
             self.wheel.clear()
             self.mcl.last_odom = None  # the particles stay where they are; no motion from the old frame
             self.correction, self.pending = None, None
