@@ -41,7 +41,7 @@ INSTRUCTION = Topic("instruction", m.Instruction, "what a person said")
 TASK = Topic("task", m.Task, "nlp: the grounded goal and constraint list", ("nlp",))
 CONSTRAINTS = Topic("constraints", m.GroundedObjects, "perception: constraint objects in the map", ("perception",))
 DETECTIONS = Topic("detections", m.GroundedObjects, "perception: every detection, for display", ("perception",))
-SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser", ("sim",))
+SCAN = Topic("scan", m.LaserScan, "driver: 2-D laser (its mount on the robot in origin)", ("sim",))
 SCAN_REAR = Topic("scan/rear", m.LaserScan, "driver: a second laser looking back (optional: the shield sees all round)",
                   ("sim",))
 ODOM = Topic("odom", m.Odometry, "driver or localizer: pose in the map and velocity", ("sim", "localizer"))

@@ -153,7 +153,9 @@ def laser_beams(fov: float, beams: int) -> tuple[float, float]:
 
 @message
 class LaserScan:
-    """A planar scan, REP-117 style: ranges beyond range_max are range_max."""
+    """A planar scan, REP-117 style: ranges beyond range_max are range_max. `origin` is where the laser
+    sits in `frame` ([x, y, yaw]): its beams start there and its angles are measured from that yaw
+    (shared/scans.py reads a scan in the robot's frame from it)."""
 
     angle_min: float
     angle_increment: float
@@ -162,6 +164,9 @@ class LaserScan:
     range_min: float = 0.0
     frame: str = "base_link"
     stamp: float = field(default_factory=now)
+    origin: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    MAX_MOUNT = 2.0  # m: a laser further from the robot's centre is a typo, not a mount
 
     def problem(self) -> str | None:
         """Why no node can use this scan (None: it can): every node that reads scans checks."""
@@ -172,6 +177,9 @@ class LaserScan:
                                                 self.stamp)) and self.angle_increment != 0
                 and 0 <= self.range_min < self.range_max):
             return "scan: its geometry (angles, 0 <= range_min < range_max, stamp) is not usable"
+        if not (len(self.origin) == 3 and all(math.isfinite(v) for v in self.origin)
+                and math.hypot(self.origin[0], self.origin[1]) <= self.MAX_MOUNT):
+            return f"scan: its origin {self.origin!r} is no laser mount ([x, y, yaw] within {self.MAX_MOUNT:g} m)"
         if not np.any((ranges > 0) & (ranges >= self.range_min)):  # NaN compares false: no reading at all
             return "scan: no beam has a reading (all NaN, zero or below range_min): it is no scan"
         return None

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import subprocess
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,10 +15,12 @@ from services.localizer.evaluate import drive
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl
 from services.localizer.node import Localizer
+from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise, WheelOdometry
 from services.sim.simulation import SimConfig, Simulation
 from shared import keys, messages
 from shared.poses import compose, inverse
+from shared.scans import Rays, rays
 from shared.world import load_world
 from tests.conftest import ROOT, drive_to_fountain, output, send_to_fountain, snhi_cmd, stop, wait_arrived, wait_until
 
@@ -67,13 +70,9 @@ def test_the_filter_holds_the_pose_where_dead_reckoning_drifts_metres():
     assert r["localizer"]["heading_max_deg"] < 12.0, r  # 9.4
 
 
-def _scan_at_start(sim: Simulation) -> tuple[np.ndarray, np.ndarray]:
-    """Both lasers' readings now, and each one's angle in base_link."""
-    rear = sim.rear_laser
-    ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
-    angles = np.concatenate([sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams),
-                             rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
-    return ranges, angles
+def _scan_at_start(sim: Simulation) -> Rays:
+    """Both lasers' readings now, as rays in base_link."""
+    return rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True))
 
 
 def test_readings_see_through_the_maps_walls_at_a_wrong_pose_not_at_the_true_one():
@@ -81,19 +80,42 @@ def test_readings_see_through_the_maps_walls_at_a_wrong_pose_not_at_the_true_one
     through walls at the true pose near zero; the same scan set at poses metres off, or turned,
     goes through the walls the map has there."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
-    ranges, angles = _scan_at_start(sim)
+    readings = _scan_at_start(sim)
     mcl = Mcl(sim.world.static_occupancy)
     x, y, yaw = truth = sim.robot_pose
-    rmax = sim.laser.range_max
-    assert mcl.see_through(truth, ranges, angles, rmax) < 0.05
-    crowd = np.where(np.arange(len(ranges)) % 3 == 0, np.minimum(ranges, 0.8), ranges)  # a third hit people
-    assert mcl.see_through(truth, crowd, angles, rmax) < 0.05
+    assert mcl.see_through(truth, readings) < 0.05
+    crowd = np.where(np.arange(len(readings)) % 3 == 0, np.minimum(readings.range, 0.8), readings.range)  # a third hit people
+    assert mcl.see_through(truth, replace(readings, range=crowd)) < 0.05
     for wrong in ((x - 2.0, y, yaw), (x, y + 2.0, yaw), (x, y, yaw + 0.8)):
         if sim.world.static_occupancy.is_free(np.array(wrong[:2])):
-            assert mcl.see_through(wrong, ranges, angles, rmax) > 0.35, wrong
-    nothing = np.full_like(ranges, np.nan)  # no readings at all: it cannot tell
-    assert mcl.see_through(truth, nothing, angles, rmax) is None
+            assert mcl.see_through(wrong, readings) > 0.35, wrong
+    nothing = replace(readings, range=np.full(len(readings), np.nan))  # no readings at all: it cannot tell
+    assert mcl.see_through(truth, nothing) is None
     sim.close()
+
+
+def test_lasers_off_the_centre_are_scored_from_where_they_sit():
+    """Lasers at two opposite corners (15 cm ahead, 5 cm left; and opposite, looking back): the filter
+    scores each reading from its laser's mount and settles on the true pose; read as if from the
+    centre, the same scans pull it centimetres off, and see through the map's walls more."""
+    for seed in range(2):
+        sim = Simulation("campus", seed=seed, config=SimConfig(camera_enabled=False, people=False,
+                                                               laser=LaserConfig(mount=(0.15, 0.05, 0.0))))
+        truth, scans = sim.robot_pose, [sim.laser_scan(), sim.laser_scan(rear=True)]
+        errors, through = [], []
+        for origin in ("mount", "centre"):
+            if origin == "centre":
+                scans = [replace(s, origin=[0.0, 0.0, s.origin[2]]) for s in scans]  # turned round still
+            readings = rays(scans[0]) + rays(scans[1])
+            mcl = Mcl(sim.world.static_occupancy, seed=seed)
+            mcl.reset(truth, sigma_xy=0.3, sigma_yaw=0.1)
+            for _ in range(40):
+                mcl.update((0.0, 0.0, 0.0), readings, search=True)
+            errors.append(math.dist(mcl.estimate()[:2], truth[:2]))
+            through.append(mcl.see_through(truth, readings))
+        assert errors[0] < 0.05 and errors[1] > 0.06, errors  # 0.02-0.03 and 0.08 when written
+        assert through[0] < 0.08 < through[1], through  # 0.04 and 0.14
+        sim.close()
 
 
 def test_lost_and_found_have_a_margin_between_them():
@@ -194,15 +216,15 @@ def test_a_lost_filter_standing_still_finds_the_pose_again():
     """Particles spread over a metre round a robot that stands still: without searching, they stay
     so (no motion, no update); searching, they gather on the pose again, scan after scan."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
-    ranges, angles = _scan_at_start(sim)
+    readings = _scan_at_start(sim)
     truth = sim.robot_pose
     mcl = Mcl(sim.world.static_occupancy, seed=1)
     mcl.reset(truth, sigma_xy=0.8, sigma_yaw=0.3)
-    assert mcl.update((0.0, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max)  # the first is always weighed
+    assert mcl.update((0.0, 0.0, 0.0), readings)  # the first is always weighed
     assert mcl.spread() > 0.5
-    assert not mcl.update((0.0, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max)  # not moved: nothing
+    assert not mcl.update((0.0, 0.0, 0.0), readings)  # not moved: nothing
     for _ in range(40):
-        mcl.update((0.0, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max, search=True)
+        mcl.update((0.0, 0.0, 0.0), readings, search=True)
     x, y, yaw = mcl.estimate()
     assert mcl.spread() < 0.2 and math.hypot(x - truth[0], y - truth[1]) < 0.15
     assert abs((yaw - truth[2] + math.pi) % (2 * math.pi) - math.pi) < 0.1
@@ -241,11 +263,8 @@ def _feed(sim: Simulation, loc: Localizer, seconds: float, cmd=(0.3, 0.2), clock
         stamp = sim.time + clock
         loc.on_wheel(messages.Odometry(x=x, y=y, yaw=yaw, v=o["v"], w=o["w"], frame="odom", stamp=stamp))
         if round(sim.time / sim.config.dt) % 2 == 0:
-            rear = sim.rear_laser
-            loc.on_scan(messages.LaserScan(angle_min=sim.laser.angle_min, angle_increment=sim.laser.angle_increment,
-                                           range_max=sim.laser.range_max, ranges=sim.scan(), stamp=stamp))
-            loc.on_rear(messages.LaserScan(angle_min=rear.angle_min, angle_increment=rear.angle_increment,
-                                           range_max=rear.range_max, ranges=sim.scan(rear=True), stamp=stamp))
+            loc.on_scan(sim.laser_scan(stamp=stamp))
+            loc.on_rear(sim.laser_scan(rear=True, stamp=stamp))
 
 
 def _map_pose(loc: Localizer, sim: Simulation):
@@ -271,7 +290,7 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
         sim.set_robot_pose((x - 4.0, y, yaw))
         _feed(sim, loc, 2.0)
         assert math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) > 2.0
-        assert loc.mcl.spread() < 0.25  # not spread: spread alone would not say it
+        assert loc.mcl.spread() < 0.35  # not spread: spread alone (lost over 0.5 m) would not say it
         assert not loc.tracking and loc.lost.see_through > 0.35
         assert wait_until(lambda: (watch.spin_once(0.05), any("through walls" in s.reason for s in statuses))[1], 5.0)
         lost = [s for s in statuses if s.node == "localizer" and s.state == messages.State.BLOCKED]

@@ -23,12 +23,9 @@ def task(goal, constraints=(), active=True, revision=1):
 
 
 def sensor_inputs(sim, t):
-    lz = sim.laser
     x, y, yaw = sim.robot_pose
     v, w = sim.robot_velocity
-    scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
-                       ranges=sim.scan(), stamp=t)
-    return core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t))
+    return core.Inputs(now=t, scan=sim.laser_scan(stamp=t), odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t))
 
 
 def drive(world, goal, steps, config=None, seed=0):
@@ -113,6 +110,29 @@ def test_the_controller_feeds_its_shield_every_scan_with_the_odometry_pose(campu
     assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
 
 
+def test_a_laser_off_the_centre_is_read_where_it_sees(campus):
+    """A laser 15 cm ahead and 5 cm to the left sees a wall 1.5 m ahead of the robot's centre: the
+    navigator's scans (the policy's stack, the costmap's, the supervisor's) put it 1.5 m ahead, where
+    read from the centre they would put it 15 cm further."""
+    from services.sim.laser import Laser, LaserConfig
+
+    mount = (0.15, 0.05, 0.0)
+    robot, wall = (20.0, 18.0, 0.0), np.array([[21.5, 15.0, 21.5, 21.0]])
+    ranges = Laser(LaserConfig(mount=mount)).scan(robot, wall, np.zeros((0, 3)))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="pursuit"))
+    st, _ = core.step(st, core.Inputs(now=0.0, odom=m.Odometry(*robot, stamp=0.0)))
+    st, out = core.step(st, core.Inputs(now=0.0, scan=m.LaserScan(angle_min=-math.pi / 2, angle_increment=math.pi / 511,
+                                                                  range_max=6.0, ranges=ranges, origin=list(mount),
+                                                                  stamp=0.0)))
+    assert not out.rejected
+    seen = st.last_scan
+    a = seen.angle_min + seen.angle_increment * np.arange(len(seen.ranges))
+    ahead = np.abs(a) < 0.6
+    assert seen.origin == [0.0, 0.0, 0.0] and np.array_equal(st.scans[-1], seen.ranges, equal_nan=True)
+    assert np.allclose(seen.ranges[ahead] * np.cos(a[ahead]), 1.5, atol=0.01)
+    assert np.median(ranges[ahead] * np.cos(a[ahead])) == pytest.approx(1.35, abs=0.01)  # as the laser reads it
+
+
 @pytest.mark.parametrize("controller", ["policy", "pursuit"])
 def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round(campus, controller):
     from services.onboard.control import POLICY_PATH
@@ -134,8 +154,7 @@ def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round
         scans = {"scan": m.LaserScan(angle_min=front.config.angle_min, angle_increment=front.config.angle_increment,
                                      range_max=6.0, ranges=front.scan(robot, np.zeros((0, 4)), person), stamp=t),
                  "rear_scan": m.LaserScan(angle_min=rear_min, angle_increment=front.config.angle_increment,
-                                          range_max=6.0, stamp=t, ranges=back.scan(
-                                              np.add(robot, (0, 0, math.pi)), np.zeros((0, 4)), person))}
+                                          range_max=6.0, stamp=t, ranges=back.scan(robot, np.zeros((0, 4)), person))}
         st, _ = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t)))
         for name in (("scan", "rear_scan") if k % 2 else ("rear_scan", "scan")):  # either may come first
             st, out = core.step(st, core.Inputs(now=t, **{name: scans[name]}))

@@ -34,7 +34,6 @@ def test_node_records_and_replays_to_the_same_commands(router, tmp_path):
     pubs = {t: drv.publisher(t) for t in (keys.TASK, keys.SCAN, keys.ODOM)}
     assert pubs[keys.TASK].wait_for_subscribers(10.0)
     sim = Simulation(world, 0, SimConfig(camera_enabled=False))
-    lz = sim.laser
     pubs[keys.TASK].put(m.Task(task_id="t1", revision=1, goal_place="fountain",
                                goal_xy=list(world.semantic["fountain"].xy)))
     end = time.monotonic() + 4.0
@@ -44,8 +43,7 @@ def test_node_records_and_replays_to_the_same_commands(router, tmp_path):
         v, w = sim.robot_velocity
         now = time.time()
         pubs[keys.ODOM].put(m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=now))
-        pubs[keys.SCAN].put(m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment,
-                                        range_max=lz.range_max, ranges=sim.scan(), stamp=now))
+        pubs[keys.SCAN].put(sim.laser_scan(stamp=now))
         drv.spin_once(0.0)
         sim.step(*got["cmd"])
         moved |= got["cmd"][0] > 0

@@ -158,7 +158,7 @@ def _old_drive_log(path, seconds: float = 5.0):
     from shared.world import load_world
     world = load_world("campus")
     sim = Simulation(world, 0, SimConfig(camera_enabled=False))
-    lz, (x, y, yaw) = sim.laser, sim.robot_pose
+    x, y, yaw = sim.robot_pose
     t0 = time.time() - 3600.0
     task = messages.Task(task_id="t1", revision=1, goal_place="fountain", goal_xy=list(world.semantic["fountain"].xy),
                          stamp=t0)
@@ -167,9 +167,7 @@ def _old_drive_log(path, seconds: float = 5.0):
         for i in range(int(seconds * 20)):
             t = t0 + 0.05 * (i + 1)
             w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=x, y=y, yaw=yaw, stamp=t)), log_time=t)
-            w.write(keys.SCAN.key("tb1"), messages.encode(messages.LaserScan(
-                angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
-                ranges=sim.scan(), stamp=t)), log_time=t)
+            w.write(keys.SCAN.key("tb1"), messages.encode(sim.laser_scan(stamp=t)), log_time=t)
 
 
 def test_a_restamped_replay_re_drives_the_navigator_and_a_plain_one_finds_its_scans_stale(router, tmp_path):

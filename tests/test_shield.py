@@ -7,13 +7,13 @@ from services.sim.robot import RobotConfig, accelerate, integrate
 from shared.shield import LaserShield, ShieldConfig, full_circle
 
 LASER = Laser(LaserConfig())
-REAR = Laser(rear_half(LaserConfig()))  # a second laser looking back: with LASER, all round
+REAR = Laser(rear_half(LaserConfig()))  # a second laser, turned round on its mount: with LASER, all round
 ALL_ROUND = np.concatenate([LASER.angles, REAR.angles + np.pi])
 NO_WALLS = np.zeros((0, 4))
 
 
 def scan_all_round(pose, walls, circles):
-    return np.concatenate([LASER.scan(pose, walls, circles), REAR.scan(np.add(pose, (0, 0, np.pi)), walls, circles)])
+    return np.concatenate([LASER.scan(pose, walls, circles), REAR.scan(pose, walls, circles)])
 
 
 def drive(shield, robot_pose, robot_cmd, people, steps, pole=None):

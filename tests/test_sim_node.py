@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import time
 from types import SimpleNamespace
 
@@ -12,8 +13,9 @@ import numpy as np
 import pytest
 
 from shared import images, keys, messages
+from shared.scans import centred
 from services.sim.testworld import write_test_world
-from tests.conftest import output, stop, wait_until
+from tests.conftest import output, snhi_cmd, stop, wait_until
 
 PEOPLE = [{"name": "walkers", "count": 2, "spawn": [7.0, 5.5, 9.5, 7.5], "goal_region": [7.0, 5.5, 9.5, 7.5],
            "speed": [0.3, 0.5], "radius": 0.25}]
@@ -110,13 +112,16 @@ def test_sim_drives_publishes_and_stops_on_stale_commands(router, world):
             scan = got["scan"][-1][1]
             assert scan.ranges.shape == (512,) and scan.ranges.dtype == np.float32 and scan.frame == "base_link"
             assert scan.angle_min == pytest.approx(-math.pi / 2) and scan.range_max == pytest.approx(6.0)
-            # the laser looking back goes on round from the front one's last beam, taken at the same time
-            # (its scan may come after the front one's: each key has its own subscription thread)
+            # the laser looking back, turned round on its mount, goes on round from the front one's
+            # last beam, taken at the same time (its scan may come after the front one's: each key has
+            # its own subscription thread)
+            assert scan.origin == [0.0, 0.0, 0.0]
             rears = {r.stamp: r for r in got["rear"]}
             rear = rears[next(s.stamp for _, s in reversed(got["scan"]) if s.stamp in rears)]
             assert rear.ranges.shape == (510,) and rear.frame == "base_link"
+            assert rear.origin == pytest.approx([0.0, 0.0, math.pi])
             assert rear.angle_increment == pytest.approx(scan.angle_increment)
-            assert rear.angle_min == pytest.approx(math.pi / 2 + scan.angle_increment)
+            assert centred(rear).angle_min == pytest.approx(math.pi / 2 + scan.angle_increment)
 
             # stop sending: the watchdog stops the base within cmd-timeout + deceleration (0.3 s) + slack
             t_last = time.monotonic()
@@ -183,3 +188,21 @@ def test_fast_mode_runs_faster_than_real_time(router, world):
     (w0, s0, st0), (w1, s1, st1) = truth[0], truth[-1]
     assert s1 - s0 > 2 * (w1 - w0)
     assert st1 - st0 == pytest.approx(s1 - s0, abs=1e-3)
+
+
+def test_the_lasers_mount_is_the_scans_origin_and_one_off_the_robot_is_refused(router, world):
+    with router.node("watcher") as node:
+        got = {"scan": [], "rear": []}
+        node.subscribe(keys.SCAN, got["scan"].append)
+        node.subscribe(keys.SCAN_REAR, got["rear"].append)
+        pump(node, 0.3)
+        sim = router.spawn("sim", "--world", world, "--laser-mount", "0.15", "0.05", "--duration", "1", "--rgbd-rate", "0")
+        try:
+            assert wait_until(lambda: (node.spin_once(0.02), got["scan"] and got["rear"])[1], 20.0), output(sim)
+        finally:
+            stop(sim)
+    assert got["scan"][-1].origin == pytest.approx([0.15, 0.05, 0.0])
+    assert got["rear"][-1].origin == pytest.approx([-0.15, -0.05, math.pi])  # opposite, turned round
+    off = subprocess.run(snhi_cmd("sim", "--world", world, "--laser-mount", "0.3", "0"), capture_output=True, text=True,
+                         timeout=60)
+    assert off.returncode != 0 and "within its radius" in off.stderr, off.stderr

@@ -23,6 +23,7 @@ import numpy as np
 from services.localizer.lost import LostRule
 from services.localizer.mcl import MclConfig
 from services.localizer.simulated import SimulatedLocalizer
+from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise
 from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
@@ -44,8 +45,11 @@ def _step_towards(sim: Simulation, field) -> None:
 
 
 def drive(world: str, places: list[str], seed: int = 0, people: bool = True, config: MclConfig = MclConfig(),
-          wheel: WheelNoise = WheelNoise(), use_rear: bool = True, max_time: float = 240.0) -> dict:
-    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, people=people, wheel=wheel))
+          wheel: WheelNoise = WheelNoise(), use_rear: bool = True, max_time: float = 240.0,
+          laser_mount: tuple[float, float] = (0.0, 0.0)) -> dict:
+    """laser_mount: where the front laser sits on the robot (the rear one opposite), as `snhi sim --laser-mount`."""
+    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, people=people, wheel=wheel,
+                                                        laser=LaserConfig(mount=(*laser_mount, 0.0))))
     try:
         occ = sim.world.static_occupancy
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
@@ -146,8 +150,11 @@ def main(argv=None) -> int:
     parser.add_argument("--places", default="fountain,cafe,library,playground")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-people", action="store_true")
+    parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                        help="where the front laser sits on the robot (m; the rear one opposite)")
     args = parser.parse_args(argv)
-    print(json.dumps(drive(args.world, args.places.split(","), args.seed, people=not args.no_people), indent=1))
+    print(json.dumps(drive(args.world, args.places.split(","), args.seed, people=not args.no_people,
+                                laser_mount=tuple(args.laser_mount)), indent=1))
     return 0
 
 

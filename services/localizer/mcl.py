@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.poses import compose, inverse, wrap
+from shared.scans import Rays
 from shared.world import OccupancyMap, distance_field
 
 OUTSIDE = 1e3  # m: the distance of a point off the map to any obstacle (so it scores as z_rand)
@@ -56,15 +57,15 @@ class MclConfig:
     initial_sigma_yaw: float = 0.1  # rad
     search_sigma_xy: float = 0.05  # m: how far the particles of a lost filter wander each update, to ...
     search_sigma_yaw: float = 0.02  # rad ... find the pose again round where it lost it, standing still
-    laser_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the laser in base_link (x, y, yaw)
     see_through_beams: int = 120  # readings ray-cast on the map for `see_through`
     see_through_margin: float = 0.5  # m: a reading this much longer than the map's wall went through it
     see_through_min_walls: int = 8  # readings with a wall of the map in reach, for `see_through` to tell
 
 
-def _in_range(ranges: np.ndarray, range_min: float, range_max: float) -> np.ndarray:
+def _in_range(rays: Rays) -> np.ndarray:
     """Indices of the readings that hit something in range: the rest say nothing of the pose."""
-    return np.flatnonzero(np.isfinite(ranges) & (ranges >= max(range_min, 1e-3)) & (ranges < range_max - 1e-3))
+    r = rays.range
+    return np.flatnonzero(np.isfinite(r) & (r >= 1e-3) & (r < rays.range_max - 1e-3))
 
 
 class Mcl:
@@ -92,11 +93,10 @@ class Mcl:
         self.last_odom = None
 
     # -- the filter --------------------------------------------------------------------------------
-    def update(self, odom_pose, ranges: np.ndarray, angles: np.ndarray, range_min: float, range_max: float,
-               search: bool = False) -> bool:
+    def update(self, odom_pose, rays: Rays, search: bool = False) -> bool:
         """Move the particles by the odometry since the last update and weigh them by the readings
-        taken at `odom_pose` (each beam's range and its angle in the laser's frame: one scan, or a
-        front and a rear one together). False (nothing done) until the robot has moved enough,
+        taken at `odom_pose` (shared/scans.py's rays, in base_link: one scan, or a front and a rear
+        one together). False (nothing done) until the robot has moved enough,
         unless `search`: a lost robot is held still, so its particles wander a little and are
         weighed at every scan, moved or not."""
         odom_pose = tuple(float(v) for v in odom_pose)
@@ -106,12 +106,11 @@ class Mcl:
             if not moved and not search:
                 return False
             self._move(self.last_odom, odom_pose)
-        ranges = np.asarray(ranges, np.float64)
-        valid = _in_range(ranges, range_min, range_max)
+        valid = _in_range(rays)
         if search and self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
             self._wander()
         self.last_odom = odom_pose
-        self._weigh(ranges, valid, np.asarray(angles, np.float64), range_max)
+        self._weigh(rays, valid)
         self.updates += 1
         return True
 
@@ -141,19 +140,16 @@ class Mcl:
         p[:, :2] += self.rng.normal(0.0, c.search_sigma_xy, (len(p), 2))
         p[:, 2] = wrap(p[:, 2] + self.rng.normal(0.0, c.search_sigma_yaw, len(p)))
 
-    def _weigh(self, ranges, valid, angles, range_max) -> None:
+    def _weigh(self, rays: Rays, valid: np.ndarray) -> None:
         c = self.config
         if not len(valid):
             return  # nothing hit in range: the scan says nothing here
         use = valid[np.linspace(0, len(valid) - 1, min(c.beams, len(valid))).astype(int)]
-        r = ranges[use]
-        lx, ly, lyaw = c.laser_pose
-        angles = angles[use] + lyaw
+        r, heading = rays.range[use], rays.heading[use]
+        bx, by = rays.x[use] + r * np.cos(heading), rays.y[use] + r * np.sin(heading)  # end points in base_link
         p = self.particles
         cos, sin = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
-        ox, oy = p[:, 0:1] + cos * lx - sin * ly, p[:, 1:2] + sin * lx + cos * ly  # the laser, per particle
-        a = p[:, 2:3] + angles[None, :]
-        ex, ey = ox + r * np.cos(a), oy + r * np.sin(a)
+        ex, ey = p[:, 0:1] + cos * bx - sin * by, p[:, 1:2] + sin * bx + cos * by  # ... in the map, per particle
         d = self._distance(ex, ey)
         # a beam that ends on nothing of the map for (nearly) every particle hit a person, not a wall:
         # scored, a crowd standing together reads as a wall to fit, and pulls the whole filter off
@@ -161,7 +157,7 @@ class Mcl:
         mapped = self.weights @ near >= c.skip_share
         if mapped.sum() >= 0.2 * len(r):  # ... unless most beams do: then it is the filter that is off
             d = d[:, mapped]
-        p_hit = c.z_hit * np.exp(-0.5 * (d / c.sigma_hit) ** 2) + c.z_rand / range_max
+        p_hit = c.z_hit * np.exp(-0.5 * (d / c.sigma_hit) ** 2) + c.z_rand / rays.range_max
         log_w = c.beam_weight * np.log(p_hit).sum(1) + np.log(self.weights + 1e-300)
         w = np.exp(log_w - log_w.max())
         self.weights = w / w.sum()
@@ -196,31 +192,33 @@ class Mcl:
             raise RuntimeError("no readings weighed since the reset: the correction is not known yet")
         return compose(self.estimate(), inverse(self.last_odom))
 
-    def see_through(self, pose, ranges: np.ndarray, angles: np.ndarray, range_max: float) -> float | None:
+    def see_through(self, pose, rays: Rays) -> float | None:
         """The share of the readings that go on through a wall of the map, at `pose` (the readings as
         in `update`): among those the map says end on a wall short of range_max, the ones that end
         `see_through_margin` beyond it, or have no return at all (range_max: a laser that is
         covered reads as a wrong pose, and so may a dark surface). None where the map has walls in
         reach of fewer than `see_through_min_walls` readings: too few to tell (open space)."""
         c = self.config
-        ranges, angles = np.asarray(ranges, np.float64), np.asarray(angles, np.float64)
-        readable = np.flatnonzero(~np.isnan(ranges))
+        readable = np.flatnonzero(~np.isnan(rays.range))
+        if not len(readable):
+            return None
         use = readable[np.linspace(0, len(readable) - 1, min(c.see_through_beams, len(readable))).astype(int)]
-        measured = np.minimum(ranges[use], range_max)
-        lx, ly, lyaw = c.laser_pose
+        measured, range_max = rays.range[use], rays.range_max
         x, y, yaw = pose
-        ox, oy = x + math.cos(yaw) * lx - math.sin(yaw) * ly, y + math.sin(yaw) * lx + math.cos(yaw) * ly
-        wall = self._ray_cast(ox, oy, yaw + lyaw + angles[use], range_max)
+        cos, sin = math.cos(yaw), math.sin(yaw)
+        ox, oy = x + cos * rays.x[use] - sin * rays.y[use], y + sin * rays.x[use] + cos * rays.y[use]  # the lasers
+        wall = self._ray_cast(ox, oy, yaw + rays.heading[use], range_max)
         on_map = wall < range_max - c.see_through_margin
         if on_map.sum() < c.see_through_min_walls:
             return None
         return float(np.mean(measured[on_map] > wall[on_map] + c.see_through_margin))
 
-    def _ray_cast(self, x: float, y: float, headings: np.ndarray, range_max: float) -> np.ndarray:
-        """Distance along each heading to the first occupied cell of the map (range_max: none)."""
+    def _ray_cast(self, x: np.ndarray, y: np.ndarray, headings: np.ndarray, range_max: float) -> np.ndarray:
+        """Distance along each ray (from x, y along its heading) to the first occupied cell of the map
+        (range_max: none)."""
         step = 0.5 * self.map.resolution
         s = np.arange(step, range_max, step)
-        px, py = x + np.cos(headings)[:, None] * s, y + np.sin(headings)[:, None] * s
+        px, py = x[:, None] + np.cos(headings)[:, None] * s, y[:, None] + np.sin(headings)[:, None] * s
         rc = self.map.world_to_cell(np.stack([px, py], -1))
         h, w = self.map.occupied.shape
         inside = (rc[..., 0] >= 0) & (rc[..., 0] < h) & (rc[..., 1] >= 0) & (rc[..., 1] < w)

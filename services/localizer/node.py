@@ -37,6 +37,7 @@ from services.localizer.mcl import Mcl, MclConfig
 from shared import keys, messages
 from shared.poses import compose
 from shared.runtime import Node, add_zenoh_args, config_from_args
+from shared.scans import rays
 from shared.world import load_world
 
 HISTORY_S = 5.0  # s of wheel odometry kept, to find the pose at a scan's stamp
@@ -191,20 +192,16 @@ class Localizer:
             self.node.warn_limited("scan.no_odometry", "no wheel odometry near the scan's stamp: not matched",
                                    stamp=scan.stamp, held=len(self.wheel))
             return
-        ranges = np.asarray(scan.ranges, np.float64)
-        angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges))
-        if rear is not None:
-            ranges = np.concatenate([ranges, np.asarray(rear.ranges, np.float64)])
-            angles = np.concatenate([angles, rear.angle_min + rear.angle_increment * np.arange(len(rear.ranges))])
+        readings = rays(scan) if rear is None else rays(scan) + rays(rear)  # each from its laser's mount
         searching = self.correction is not None and not self.tracking  # held still: it searches at every scan
-        if self.mcl.update(odom, ranges, angles, scan.range_min, scan.range_max, search=searching):
+        if self.mcl.update(odom, readings, search=searching):
             self.node.counters.inc("updates")
             self.correction = self.mcl.correction()
         elif self.correction is None:
             return
         # judged at every scan, moved or not: a robot carried off with its wheels still is lost too
         pose = compose(self.correction, odom)
-        changed = self.lost.judge(self.mcl.spread(), self.mcl.see_through(pose, ranges, angles, scan.range_max))
+        changed = self.lost.judge(self.mcl.spread(), self.mcl.see_through(pose, readings))
         self.pubs[keys.LOCALIZATION].put(messages.Localization(
             map_to_odom=list(self.correction), spread=self.lost.spread, match=self.mcl.match,
             see_through=self.lost.see_through, state="tracking" if self.tracking else "lost", stamp=scan.stamp))

@@ -8,16 +8,11 @@ node's rule, services/localizer/lost.py).
 
 from __future__ import annotations
 
-import numpy as np
-
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.sim.simulation import Simulation
 from shared.poses import compose
-
-
-def _angles(laser) -> np.ndarray:
-    return laser.angle_min + laser.angle_increment * np.arange(laser.beams)
+from shared.scans import rays
 
 
 class SimulatedLocalizer:
@@ -26,8 +21,6 @@ class SimulatedLocalizer:
         self.sim, self.use_rear, self.check = sim, use_rear, LostCheck(lost)
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
         self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
-        self._front = _angles(sim.laser)
-        self._rear = _angles(sim.rear_laser) if use_rear else None  # the simulator has one only for a 180 deg front
         self.update()  # the first scan is always matched: from it on there is a correction
 
     def wheel_pose(self) -> tuple[float, float, float]:
@@ -38,12 +31,11 @@ class SimulatedLocalizer:
         """One scan instant: the filter given the wheel odometry and the scans taken now. False when
         the robot had not moved enough for an update (the correction holds). Lost, it searches at
         every scan, as the node does."""
-        ranges, angles = self.sim.scan(), self._front
-        if self.use_rear:
-            ranges, angles = np.concatenate([ranges, self.sim.scan(rear=True)]), np.concatenate([angles, self._rear])
-        laser = self.sim.laser
-        moved = self.mcl.update(self.wheel_pose(), ranges, angles, laser.range_min, laser.range_max, search=self.lost)
-        self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), ranges, angles, laser.range_max))
+        readings = rays(self.sim.laser_scan())
+        if self.use_rear:  # the simulator has one only behind a 180 deg front laser
+            readings += rays(self.sim.laser_scan(rear=True))
+        moved = self.mcl.update(self.wheel_pose(), readings, search=self.lost)
+        self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), readings))
         return moved
 
     @property

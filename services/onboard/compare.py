@@ -292,16 +292,18 @@ def make_controller(kind: str, policy: Policy | None):
 
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
                 zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None,
-                segmenter=None, laser_zones: bool = True) -> dict:
+                segmenter=None, laser_zones: bool = True, laser_mount: tuple[float, float] = (0.0, 0.0)) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record. With a
     segmenter, the constraints are grounded by the perception pipeline on rendered frames instead of
     the oracle. laser_zones: the navigator's zones round the laser's tracks (NavConfig.laser_zones).
     With `ep.pose` "localizer" the navigator drives on the localizer's pose (its filter fed the
     drifting wheel odometry and both lasers, as `snhi localize` is; no pose while it is lost), and
-    the groundings are placed on that pose; the score is still taken on the truth."""
+    the groundings are placed on that pose; the score is still taken on the truth. laser_mount: where
+    the front laser sits on the robot (the rear one opposite), as `snhi sim --laser-mount`."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
-    laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
+    fov = controller.policy.layout.fov if isinstance(controller, PolicyController) else LaserConfig().fov
+    laser = LaserConfig(fov=fov, mount=(*laser_mount, 0.0))
     labels = parse_setting(ep.setting)
     camera = segmenter is not None and bool(labels)
     sim = Simulation(world, ep.seed, SimConfig(camera_enabled=camera, laser=laser))
@@ -313,10 +315,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     eye = DetectorPerception(sim, task, segmenter) if camera else OraclePerception(world, task)
     trace = Trace(world, zones, radius, sim.config.robot.radius)
     trace.sample(sim.robot_pose, sim.people())
-    lz = sim.laser
     # the shield sees all round with the second laser looking back
     rear_laser = controller.shield_config is not None and laser.fov == math.pi
-    rz = sim.rear_laser if rear_laser else None
     # the localizer reads the rear laser where `snhi sim` has one: behind a 180 deg front laser
     loc = SimulatedLocalizer(sim, seed=ep.seed, use_rear=laser.fov == math.pi) if ep.pose == "localizer" else None
     pose_errors, lost_s, found = [], 0.0, False
@@ -327,12 +327,8 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     moving_hits = 0  # collisions that began while the robot drove (not a person walking into it standing)
     while sim.time < max_seconds - 1e-9 and st.mode not in (m.State.ARRIVED, m.State.FAILED):
         t, (x, y, yaw), (v, w) = sim.time, sim.robot_pose, sim.robot_velocity
-        scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
-                           ranges=sim.scan(), stamp=t)
-        rear = None
-        if rear_laser:  # as `snhi sim` publishes it on scan/rear
-            rear = m.LaserScan(angle_min=rz.angle_min, angle_increment=rz.angle_increment, range_max=rz.range_max,
-                               ranges=sim.scan(rear=True), stamp=t)
+        scan = sim.laser_scan(stamp=t)
+        rear = sim.laser_scan(rear=True, stamp=t) if rear_laser else None  # as `snhi sim` publishes it on scan/rear
         odom = m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t)
         grounded = eye.poll(t, sim.robot_pose, sim.people())
         localization = None
@@ -500,7 +496,7 @@ def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
              radius: float = 0.8, policy: Policy | None = None, segmenter=None, laser_zones: bool = True,
-             poses=("truth",), log=None) -> dict:
+             poses=("truth",), laser_mount: tuple[float, float] = (0.0, 0.0), log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
@@ -509,7 +505,7 @@ def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_
             t0 = time.perf_counter()
             ep = Episode(name, place, seed, controller, setting, pose)
             r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy,
-                            segmenter=segmenter, laser_zones=laser_zones)
+                            segmenter=segmenter, laser_zones=laser_zones, laser_mount=laser_mount)
             runs.append(r)
             if log:
                 on = "" if pose == "truth" else f" on the {pose}'s pose"
@@ -551,6 +547,8 @@ def main(argv=None) -> int:
     p.add_argument("--poses", nargs="+", default=["truth"], choices=POSES,
                    help="what the navigator drives on: the simulator's true pose, and/or the localizer's from "
                         "drifting wheel odometry and the lasers (as `just up` runs it)")
+    p.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                   help="where the front laser sits on the robot (m; the rear one opposite), as snhi sim's")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -574,12 +572,14 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
                       radius=args.radius, policy=policy, segmenter=segmenter,
-                      laser_zones=args.laser_zones, poses=args.poses, log=sys.stderr)
+                      laser_zones=args.laser_zones, poses=args.poses, laser_mount=tuple(args.laser_mount),
+                      log=sys.stderr)
     header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
               f"{len(args.controllers)} controllers x " + ("" if args.poses == ["truth"] else f"{len(args.poses)} poses x ")
               + f"{len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
               + f"; perception {args.perception}" + ("" if args.laser_zones else ", no laser zones")
+              + ("" if not any(args.laser_mount) else f"; laser at ({args.laser_mount[0]:g}, {args.laser_mount[1]:g}) m")
               + f"; {time.perf_counter() - t0:.0f} s wall")
     text = report(result, header)
     print(text)

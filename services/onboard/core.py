@@ -27,6 +27,7 @@ from services.onboard.control import (Controller, LaserGeometry, SafetySuperviso
 from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap, forgotten
 from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
 from shared import messages as m
+from shared.scans import centred
 from shared.world import OccupancyMap
 
 NODE = "onboard"
@@ -303,6 +304,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem
+    scan = centred(scan)  # as from the robot's centre, as the policy was trained, wherever the laser sits
     ranges = np.asarray(scan.ranges, np.float32)
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     check = getattr(s.controller, "scan_problem", None)  # the RL policy reads only the laser it was trained with
@@ -351,6 +353,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
+    scan = centred(scan)
     check = getattr(s.controller, "rear_scan_problem", None)  # only the controller's shield uses it
     if check is None:
         return None  # accepted and unused

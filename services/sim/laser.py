@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.messages import laser_beams
+from shared.poses import compose
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,7 @@ class LaserConfig:
     range_max: float = 6.0
     range_min: float = 0.0
     noise_std: float = 0.0  # metres, Gaussian, added to hits only
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the laser in base_link (x, y, yaw)
 
     @property
     def angle_min(self) -> float:
@@ -81,11 +83,13 @@ def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: 
 
 def rear_half(config: LaserConfig) -> LaserConfig:
     """The beams that complete a 180-degree scan to a full circle at the same spacing, as seen by the
-    robot turned round: a second scanner looking back (the shield's all-round view)."""
+    robot turned round: a second scanner looking back (the shield's all-round view), mounted opposite
+    the front one (at (-x, -y): two lasers at opposite corners see all round)."""
     if abs(config.fov - math.pi) > 1e-9:
         raise ValueError(f"a rear half completes a 180-degree scan, not {math.degrees(config.fov):.0f} degrees")
+    x, y, yaw = config.mount
     return LaserConfig(config.beams - 2, config.fov - 2 * config.angle_increment, config.range_max,
-                       config.range_min, config.noise_std)
+                       config.range_min, config.noise_std, (-x, -y, yaw + math.pi))
 
 
 class Laser:
@@ -96,8 +100,10 @@ class Laser:
         self.angles = config.angles()
 
     def scan(self, pose, segments, circles, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Ranges from the laser on a robot at `pose` (the laser at its mount)."""
         cfg = self.config
-        r = cast(pose[:2], pose[2], self.angles, segments, circles, cfg.range_max)
+        x, y, yaw = compose(pose, cfg.mount)
+        r = cast((x, y), yaw, self.angles, segments, circles, cfg.range_max)
         if cfg.noise_std > 0 and rng is not None:
             hit = r < cfg.range_max
             r = np.where(hit, r + rng.normal(0.0, cfg.noise_std, r.shape), r)

@@ -3,7 +3,8 @@
     snhi sim --world campus [--seed 0] [--fast] [--duration 60] [--rgbd-rate 5] ...
 
 Out: scan (LaserScan), scan/rear (LaserScan: a second laser looking back, which the policy's shield
-uses to see all round; --no-rear-laser: none), odom (Odometry, the true pose; with --wheel-odometry
+uses to see all round; --no-rear-laser: none), each with its laser's mount as its origin
+(--laser-mount X Y: the front laser there, the rear one opposite; default the centre), odom (Odometry, the true pose; with --wheel-odometry
 odom/wheel instead: the wheel odometry, which drifts, as a real base's driver has it, and
 `snhi localize` gives the map pose), rgbd (RGBDFrame, with the pose odom gives),
 sim/truth (SimTruth), sim/collision (Collision, one per event) and one Status at start. In: cmd_vel
@@ -65,6 +66,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-rear-laser", dest="rear_laser", action="store_false",
                         help="no second laser looking back on scan/rear (it needs a 180-degree front laser; "
                              "the policy's shield uses it to see all round)")
+    parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                        help="where the front laser sits on the robot (m, in base_link; the rear one sits opposite, "
+                             "at -X -Y, turned round); the scans say so in their origin (default: the centre)")
     parser.add_argument("--cmd-timeout", type=float, default=0.5, metavar="S",
                         help="stop the robot when cmd_vel is older than this (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many simulated seconds")
@@ -195,11 +199,7 @@ class SimNode:
         stamp = self.stamp()
         lasers = [(keys.SCAN, False)] + ([(keys.SCAN_REAR, True)] if self.args.rear_laser else [])
         for topic, rear in lasers:
-            li = self.sim.rear_laser if rear else self.sim.laser
-            self._put(topic, topic.suffix, messages.LaserScan(
-                angle_min=float(li.angle_min), angle_increment=float(li.angle_increment), range_max=float(li.range_max),
-                range_min=float(li.range_min), ranges=np.asarray(self.sim.scan(rear=rear), np.float32),
-                frame="base_link", stamp=stamp))
+            self._put(topic, topic.suffix, self.sim.laser_scan(rear=rear, stamp=stamp))
 
     def publish_rgbd(self) -> None:
         rgbd = self.sim.render_rgbd()
@@ -285,7 +285,7 @@ class SimNode:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.sim import LaserConfig, Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
+    from services.sim import LaserConfig, RobotConfig, Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
 
     if args.dt <= 0:
         raise SystemExit("--dt must be positive")
@@ -294,6 +294,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < args.laser_fov <= 360:
         raise SystemExit("--laser-fov must be in (0, 360] degrees")
     args.rear_laser = args.rear_laser and args.laser_fov == 180.0  # it completes a 180-degree laser only
+    radius = RobotConfig().radius
+    if not math.hypot(*args.laser_mount) < radius:
+        raise SystemExit(f"--laser-mount must be on the robot: within its radius of {radius:g} m of the centre")
     # SIGINT/SIGTERM during start-up (loading the world, opening the session) still stop cleanly;
     # node.spin() installs the Node's own handlers. A background job inherits SIGINT ignored.
     early = {"stop": False, "node": None}
@@ -308,7 +311,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, on_signal)
     sim = Simulation(args.world, seed=args.seed,
                      config=SimConfig(dt=args.dt, people=not args.no_people, camera_enabled=args.rgbd_rate > 0,
-                                      laser=LaserConfig(fov=math.radians(args.laser_fov))))
+                                      laser=LaserConfig(fov=math.radians(args.laser_fov),
+                                                        mount=(*args.laser_mount, 0.0))))
     try:
         node = Node("sim", args.robot, config_from_args(args), log_level=args.log_level)
         try:

@@ -5,6 +5,8 @@ Shared by `Simulation` (one world, camera on top) and `VecEnv` (many scenes, las
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from shared.world import PedestrianGroup
@@ -161,9 +163,8 @@ class Scene:
         cfg = self.laser.config
         pose = self.pose[r]
         laser = self.laser
-        if rear:
+        if rear:  # its mount turns it round
             laser = self._rear = self._rear or Laser(rear_half(cfg))
-            pose = pose + np.array([0.0, 0.0, np.pi])
         si, ci = self._near(r, pose[:2])
         circles = [self.statics.circles[ci]]
         if self.crowd.n:
@@ -175,7 +176,8 @@ class Scene:
                 others &= active
             circles.append(np.concatenate([self.pose[others, :2], np.full((others.sum(), 1), self.robot_cfg.radius)], 1))
         circles = np.concatenate(circles)
-        near = np.hypot(circles[:, 0] - pose[0], circles[:, 1] - pose[1]) < cfg.range_max + circles[:, 2]
+        reach = cfg.range_max + math.hypot(cfg.mount[0], cfg.mount[1])  # from the robot's centre
+        near = np.hypot(circles[:, 0] - pose[0], circles[:, 1] - pose[1]) < reach + circles[:, 2]
         return laser.scan(pose, self.statics.segments[si], circles[near], self.noise_rng)
 
     def people(self) -> np.ndarray:

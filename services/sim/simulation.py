@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.messages import LaserScan
 from shared.world import World, load_world
 
 from .crowd import CrowdConfig
@@ -170,17 +171,16 @@ class Simulation:
     def scan(self, robot: int = 0, rear: bool = False) -> np.ndarray:
         """(beams,) float32 ranges in metres, counter-clockwise from laser.angle_min; misses = range_max.
         rear: a second laser looking back, which completes a 180-degree one to a full circle
-        (laser.rear_half; rear_laser gives its angles in the robot's frame)."""
+        (laser.rear_half, mounted opposite the front one)."""
         return self._scene.scan(robot, rear=rear)
 
-    @property
-    def rear_laser(self) -> LaserInfo:
-        """The rear laser's geometry in the robot's frame: its beams go on from just past the front
-        laser's last (to the left) round the back."""
-        rc = rear_half(self.config.laser)
-        lo = self.laser.angle_max + self.laser.angle_increment
-        return LaserInfo(lo, lo + (rc.beams - 1) * rc.angle_increment, rc.angle_increment, rc.range_min,
-                         rc.range_max, rc.beams)
+    def laser_scan(self, robot: int = 0, rear: bool = False, stamp: float | None = None) -> LaserScan:
+        """`scan` as a driver publishes it: on the laser's own beams, its mount as the origin."""
+        cfg = rear_half(self.config.laser) if rear else self.config.laser
+        return LaserScan(angle_min=float(cfg.angle_min), angle_increment=float(cfg.angle_increment),
+                         range_max=float(cfg.range_max), range_min=float(cfg.range_min),
+                         ranges=np.asarray(self.scan(robot, rear=rear), np.float32), origin=[float(v) for v in cfg.mount],
+                         stamp=self.time if stamp is None else stamp)
 
     def render_rgbd(self, robot: int = 0) -> RGBD:
         if not self.config.camera_enabled:

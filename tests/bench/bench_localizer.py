@@ -13,6 +13,7 @@ from services.localizer.evaluate import carried, drive
 from services.localizer.mcl import Mcl, MclConfig
 from services.sim.odometry import WheelNoise
 from services.sim.simulation import SimConfig, Simulation
+from shared.scans import rays
 
 PLACES = ["fountain", "cafe", "library", "playground"]
 STRONG = WheelNoise(scale_v=0.06, scale_w=0.15, noise_v=0.15, noise_w=0.15, noise_w_per_m=0.03)
@@ -22,18 +23,15 @@ def update_times(config: MclConfig, n: int) -> tuple[np.ndarray, np.ndarray]:
     """ms per update on the robot's scans at its start, the particles moved a step each time, and ms
     per see-through check of the same scans."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False))
-    rear = sim.rear_laser
-    ranges = np.concatenate([sim.scan(), sim.scan(rear=True)])
-    angles = np.concatenate([sim.laser.angle_min + sim.laser.angle_increment * np.arange(sim.laser.beams),
-                             rear.angle_min + rear.angle_increment * np.arange(rear.beams)])
+    readings = rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True))
     mcl = Mcl(sim.world.static_occupancy, config)
     mcl.reset(sim.robot_pose)
     updates, checks = [], []
     for i in range(n):
         t0 = time.perf_counter()
-        mcl.update((0.1 * i, 0.0, 0.0), ranges, angles, 0.0, sim.laser.range_max)
+        mcl.update((0.1 * i, 0.0, 0.0), readings)
         t1 = time.perf_counter()
-        mcl.see_through(sim.robot_pose, ranges, angles, sim.laser.range_max)
+        mcl.see_through(sim.robot_pose, readings)
         updates.append(t1 - t0), checks.append(time.perf_counter() - t1)
     sim.close()
     return 1e3 * np.asarray(updates), 1e3 * np.asarray(checks)
@@ -62,6 +60,14 @@ def run(quick: bool = False) -> dict:
                      "value": f"{lost:.2f}; {max(x['published_max_m'] for x in loc):.3f}",
                      **({"target": "0 % at the default noise (no false alarm)", "ok": lost == 0}
                         if label.startswith("default") else {})})
+    mount = (0.15, 0.05)  # the front laser ahead and to the left, the rear one opposite
+    runs = [drive("campus", PLACES, seed, laser_mount=mount) for seed in seeds]
+    loc = [r["localizer"] for r in runs]
+    worst = max(x["max_m"] for x in loc)
+    rows.append({"metric": f"pose error, lasers at ({mount[0]:g}, {mount[1]:g}) m and opposite, default wheel noise: "
+                           f"median / p95 / max m ({len(runs)} drives)",
+                 "value": f"{np.median([x['median_m'] for x in loc]):.3f} / {max(x['p95_m'] for x in loc):.3f} / {worst:.3f}",
+                 "baseline": "lasers at the centre: the first row", "target": "max < 0.3 m", "ok": worst < 0.3})
     for distance in (1.0, 2.0, 4.0):
         runs = [carried("campus", distance, seed) for seed in (range(2) if quick else range(6))]
         said = [r["lost_after_s"] for r in runs if r["lost_after_s"] is not None]

@@ -103,7 +103,6 @@ def drive_cycles(controller: str, steps: int):
     core.step calls (inputs, including the zones drawn into the policy's scans, then the tick), and
     the costmap and A* parts of it."""
     world, sim, st, person = cycle_setup(controller=controller)
-    lz = sim.laser
     cycles, costmap_t, astar_t = [], [], []
     for k in range(steps):
         t = sim.time
@@ -113,8 +112,7 @@ def drive_cycles(controller: str, steps: int):
         objs = [m.GroundedObject(constraint_id=0, label="person", x=float(x + dx), y=float(y + dy), radius=0.5,
                                  confidence=0.9, track_id=i)
                 for i, (dx, dy) in enumerate(OFFSETS)]
-        scan = m.LaserScan(angle_min=lz.angle_min, angle_increment=lz.angle_increment, range_max=lz.range_max,
-                           ranges=sim.scan(), stamp=t)
+        scan = sim.laser_scan(stamp=t)
         t0 = time.perf_counter()
         st, _ = core.step(st, core.Inputs(now=t, scan=scan, odom=m.Odometry(x=x, y=y, yaw=yaw, v=v, w=w, stamp=t),
                                           constraints=m.GroundedObjects(task_id="b", frame_stamp=t, objects=objs)))
@@ -155,6 +153,25 @@ def run(quick: bool = False) -> dict:
                            f"than per-cell; cells equal: {agree:.4f}", "target": "", "ok": None})
     rows.append({"metric": "  of which A* p50 / p99 ms", "value": f"{pct(astar_t, 50):.2f} / {pct(astar_t, 99):.2f}",
                  "baseline": "", "target": "", "ok": None})
+
+    # a laser off the centre: each scan read as from the centre before the policy, shield and costmap see it
+    from services.sim.laser import LaserConfig
+    from services.sim.simulation import SimConfig, Simulation
+    from shared.scans import centred
+
+    mounted = Simulation(world, 0, SimConfig(camera_enabled=False, laser=LaserConfig(mount=(0.15, 0.05, 0.0))))
+    centring = []
+    for _ in range(50 if quick else 300):
+        mounted.step(0.4, 0.3)
+        scan = mounted.laser_scan()
+        t0 = time.perf_counter()
+        centred(scan)
+        centring.append(time.perf_counter() - t0)
+    mounted.close()
+    rows.append({"metric": "reading a scan from a laser 15 cm off the centre as from the centre (512 beams), p50 / p99 ms",
+                 "value": f"{pct(centring, 50):.2f} / {pct(centring, 99):.2f}",
+                 "baseline": f"{pct(centring, 50) / p50:.2f}× the pursuit cycle's p50 (a laser at the centre: nothing to do)",
+                 "target": "", "ok": None})
 
     # RRT on campus: the robot start to every place, several seeds
     from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig

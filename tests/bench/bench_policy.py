@@ -113,10 +113,10 @@ def _time_shield(pol: Policy, n: int, all_round: bool = False) -> tuple[float, i
     from shared.shield import LaserShield
 
     front = LaserConfig(fov=pol.layout.fov)
-    lasers = [(Laser(front), 0.0)] + ([(Laser(rear_half(front)), np.pi)] if all_round else [])
+    lasers = [(Laser(front), 0.0)] + ([(Laser(rear_half(front)), np.pi)] if all_round else [])  # (laser, its mount's yaw)
     walls = np.array([[-1.0, -2.0, 8.0, -2.0], [-1.0, 2.0, 8.0, 2.0]])
     start = np.array([[5.0, -1.5, -0.6, 0.3], [4.0, 1.2, -0.8, -0.2], [6.0, 0.0, -1.0, 0.0]])
-    frames = [np.concatenate([laser.scan((0.0, 0.0, yaw), walls, np.c_[start[:, :2] + start[:, 2:] * 0.1 * (k % 40),
+    frames = [np.concatenate([laser.scan((0.0, 0.0, 0.0), walls, np.c_[start[:, :2] + start[:, 2:] * 0.1 * (k % 40),
                                                                        np.full(3, 0.25)]) for laser, yaw in lasers])
               for k in range(40)]
     shield = LaserShield(1, np.concatenate([laser.angles + yaw for laser, yaw in lasers]))
