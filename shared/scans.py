@@ -104,7 +104,8 @@ def centred(scan: LaserScan) -> LaserScan:
     # the beams of the centre each pair spans
     i = np.flatnonzero(seen[:-1] & seen[1:])
     lo, hi = np.minimum(phi[i], phi[i + 1]), np.maximum(phi[i], phi[i + 1])
-    i, lo, hi = i[hi - lo <= MAX_SPAN], lo[hi - lo <= MAX_SPAN], hi[hi - lo <= MAX_SPAN]
+    keep = hi - lo <= MAX_SPAN
+    i, lo, hi = i[keep], lo[keep], hi[keep]
     k0 = np.maximum(np.ceil(lo / inc).astype(int), 0)
     count = np.maximum(np.minimum(np.floor(hi / inc).astype(int), beams - 1) - k0 + 1, 0)
     pair = np.repeat(i, count)

@@ -314,9 +314,10 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
 
 def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
     """A simulator that publishes only its wheels' drifting odometry, `snhi localize`, and the
-    navigator, as real processes: the robot reaches the fountain, where the truth says it is, and
-    the localizer's map pose followed the truth on the way."""
-    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry"),
+    navigator, as real processes, the robot's lasers at two opposite corners (15 cm ahead and 5 cm
+    to the left, and opposite): the robot reaches the fountain, where the truth says it is, and the
+    localizer's map pose followed the truth on the way."""
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry", "--laser-mount", "0.15", "0.05"),
              router.spawn("localize", "--world", "campus"),
              router.spawn("onboard", "--world", "campus", "--no-record")]
     try:

@@ -94,6 +94,15 @@ def test_a_laser_only_turned_keeps_its_readings_on_turned_angles():
     assert centred(still) is still
 
 
+def test_a_laser_whose_beams_go_clockwise_is_centred_on_its_own_beams():
+    laser = Laser(LaserConfig(mount=(0.15, 0.05, 0.0)))
+    ranges = laser.scan((0.0, 0.0, 0.0), np.array([[1.0, -3.0, 1.0, 3.0]]), np.array([[0.5, 0.6, 0.1]]))
+    ccw = centred(_scan(ranges, (0.15, 0.05, 0.0)))
+    cw = centred(_scan(ranges[::-1], (0.15, 0.05, 0.0), angle_min=math.pi / 2, angle_increment=-math.pi / 511))
+    assert cw.angle_min == pytest.approx(math.pi / 2) and cw.angle_increment == pytest.approx(-math.pi / 511)
+    assert np.array_equal(cw.ranges[::-1], ccw.ranges, equal_nan=True)
+
+
 def test_beams_no_reading_reaches_are_no_measurement():
     """A laser 15 cm ahead cannot see beside the robot: the centre's beams there are NaN (no
     measurement), not free space; a no-return stays no return."""
