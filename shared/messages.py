@@ -2,7 +2,7 @@
 
 A message is a dataclass registered with `@message`. On the wire it is a msgpack map:
 
-    {"_t": "LaserScan", "_v": 1, "stamp": 1765500000.12, ...its fields...}
+    {"_t": "LaserScan", "_v": 2, "stamp": 1765500000.12, ...its fields...}
 
 `_t` names the type, `_v` is that type's schema version and `stamp` (seconds, Unix time) is when the
 data was made. numpy arrays travel as raw bytes with dtype and shape and decode as read-only views
@@ -40,12 +40,15 @@ class DecodeError(ValueError):
     """Bytes that are not a valid snhi message (of the expected type)."""
 
 
-def message(cls: type[M] | None = None, *, version: int = 1):
-    """Register a top-level wire record: `@message` or `@message(version=2)`."""
+def message(cls: type[M] | None = None, *, version: int = 1, reads: tuple[int, ...] = ()):
+    """Register a top-level wire record: `@message`, or `@message(version=2, reads=(1,))` for a type
+    whose new version only added fields with defaults (an older record decodes with the defaults;
+    an older reader refuses the new one, rather than drop what it does not know)."""
 
     def wrap(c: type[M]) -> type[M]:
         c = dataclass(c)
         c.SCHEMA_VERSION = version
+        c.READS = frozenset((version, *reads))
         _REGISTRY[c.__name__] = c
         return c
 
@@ -151,7 +154,7 @@ def laser_beams(fov: float, beams: int) -> tuple[float, float]:
     return -fov / 2, fov / (beams if full else beams - 1)
 
 
-@message
+@message(version=2, reads=(1,))  # 2: origin, the laser's mount (a version 1 scan's laser is at the centre)
 class LaserScan:
     """A planar scan, REP-117 style: ranges beyond range_max are range_max. `origin` is where the laser
     sits in `frame` ([x, y, yaw]): its beams start there and its angles are measured from that yaw
@@ -478,7 +481,7 @@ def decode(data: bytes | bytearray | memoryview, expected: type[M] | None = None
         raise DecodeError(f"unknown message type {reprlib.repr(name)}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"expected {expected.__name__}, got {name}")
-    if version != cls.SCHEMA_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version not in cls.READS:
         raise DecodeError(f"{name} schema version {reprlib.repr(version)}, this build speaks {cls.SCHEMA_VERSION}")
     msg = _build(cls, body, name)
     stamp = getattr(msg, "stamp", None)

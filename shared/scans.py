@@ -12,12 +12,17 @@ needs:
   was trained on such a scan, and the shield, the costmap and the supervisor read beam by beam.
   Each reading becomes a point of the robot's frame, and each beam of the centre reads what lies
   between the two neighbouring points it passes between, the nearest where several pairs do:
-  - two readings on one surface (their points as close as a surface seen at a slant of 10 degrees
-    or more puts them): the surface, so a wall seen from the side shows no holes;
+  - two readings on one surface (their points no further apart than a surface at 10 degrees or
+    more to the beams would put them): that surface, so a wall seen from the side shows no holes;
   - any other pair: the nearer of the two. A gap between a near edge and the wall behind it is
     what the laser could not see, and it is shown as near, not as free.
-  A beam that no reading reaches is NaN (REP-117: no measurement): the wedge beside the robot that
-  a laser ahead of the centre cannot see.
+  A beam that no reading reaches is NaN (REP-117: no measurement).
+- `blind`: which beams of the centred scan cross a stretch beside the robot that the laser cannot
+  see, before they come into its view. A 180-degree laser 15 cm ahead of the centre sees nothing
+  behind its own line, so the centre's beams more than about 57 degrees to either side first
+  cross a strip it does not see, and then read what it saw beyond. What stands in the strip no
+  single range can show: the shield is told, and keeps a person it tracked into it as out of
+  view (coasting), not as gone. The policy, the costmap and the supervisor read the beam as it is.
 
 A scan from a laser at the centre (origin [0, 0, 0]) is left as it is, and a laser only turned
 there keeps its readings on its beams, with its angles turned.
@@ -25,6 +30,7 @@ there keeps its readings on its beams, with its angles turned.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -37,7 +43,7 @@ from shared.poses import wrap
 # GRAZE would put them (the adaptive breakpoint detector of Borges and Aldon, 2004), plus JOIN
 GRAZE = math.radians(10)
 JOIN = 0.05  # m
-MAX_SPAN = 0.5  # rad: a pair spanning more, seen from the centre, is not filled (the seam of a full circle)
+BLIND = 0.1  # m: a beam of the centre crossing a longer stretch the laser cannot see is blind there
 
 
 @dataclass(frozen=True)
@@ -79,51 +85,91 @@ def rays(scan: LaserScan) -> Rays:
     return Rays(np.full(n, x), np.full(n, y), heading, r, float(scan.range_max))
 
 
+@functools.lru_cache(maxsize=16)
+def _blind(x: float, y: float, yaw: float, angle_min: float, increment: float, readings: int, a0: float,
+           inc: float, beams: int, range_max: float) -> np.ndarray:
+    """`blind` on the centre's grid (a0, inc, beams), for a laser at (x, y) turned by yaw with its own
+    beams from angle_min: a stretch longer than BLIND, beyond the laser's own distance from the
+    centre (inside the robot), before the beam comes into the laser's view. A mount never moves, so
+    this is worked out once: 1 cm steps along each beam, each tested for the laser's field of view."""
+    t = np.arange(0.0, range_max, 0.01)
+    a = a0 + inc * np.arange(beams)
+    px, py = np.cos(a)[:, None] * t - x, np.sin(a)[:, None] * t - y
+    bearing = np.mod(np.arctan2(py, px) - yaw - angle_min + 0.5 * abs(increment), 2 * math.pi)
+    span = abs(increment) * readings  # the laser's field of view, half a beam either side
+    visible = bearing <= span if increment > 0 else bearing >= 2 * math.pi - span + abs(increment)
+    first = np.where(visible.any(1), t[visible.argmax(1)], np.inf)
+    return first > math.hypot(x, y) + BLIND
+
+
+def blind(scan: LaserScan) -> np.ndarray | None:
+    """Which beams of `centred(scan)` cross a stretch beside the robot the laser cannot see before
+    they come into its view (None: a laser at the centre sees along all its beams). Such a beam reads
+    what the laser saw beyond; what stands in the stretch it cannot show: the shield keeps a person
+    it tracks there as out of view, not as gone."""
+    x, y, yaw = (float(v) for v in scan.origin)
+    if x == 0.0 and y == 0.0:
+        return None
+    grid = centred_grid(scan)
+    return _blind(x, y, yaw, float(scan.angle_min), float(scan.angle_increment), len(scan.ranges), *grid,
+                  float(scan.range_max))
+
+
+def centred_grid(scan: LaserScan) -> tuple[float, float, int]:
+    """The beams `centred` reads on, counter-clockwise: (first angle, increment, beams)."""
+    a0, inc, beams = wrap(scan.angle_min + float(scan.origin[2])), float(scan.angle_increment), len(scan.ranges)
+    return (a0 + inc * (beams - 1), -inc, beams) if inc < 0 else (a0, inc, beams)
+
+
 def centred(scan: LaserScan) -> LaserScan:
     """The scan as a laser at base_link's origin would have read it, on the laser's beams turned by
     its mount's yaw (see the module's docstring)."""
     x, y, yaw = (float(v) for v in scan.origin)
     if x == 0.0 and y == 0.0:
         return scan if yaw == 0.0 else replace(scan, angle_min=wrap(scan.angle_min + yaw), origin=[0.0, 0.0, 0.0])
-    inc, beams, range_max = float(scan.angle_increment), len(scan.ranges), float(scan.range_max)
-    a0 = wrap(scan.angle_min + yaw)
-    if inc < 0:  # beams going clockwise: the same grid counter-clockwise, flipped back at the end
-        a0, inc = a0 + inc * (beams - 1), -inc
+    a0, inc, beams = centred_grid(scan)  # a clockwise laser's beams are flipped back at the end
+    range_max = float(scan.range_max)
+    circle = round(2 * math.pi / inc)  # beams on the grid's whole circle (`beams` of them a full scan)
     ray = rays(scan)
     r = np.nan_to_num(ray.range, nan=0.0)
     px, py = ray.x + r * np.cos(ray.heading), ray.y + r * np.sin(ray.heading)
     seen = ~np.isnan(ray.range)
     miss = seen & (ray.range >= range_max)
     rho = np.where(miss, range_max, np.minimum(np.hypot(px, py), range_max))  # what each reading says from the centre
-    # each angle measured from the first beam, in [-inc/2, 2 pi - inc/2): beam k is at k * inc
-    phi = np.mod(np.arctan2(py, px) - a0 + 0.5 * inc, 2 * math.pi) - 0.5 * inc
-    # each pair of neighbouring readings: on one surface, or not
-    step = min(abs(scan.angle_increment), 0.5 * GRAZE)
-    reach = JOIN + np.fmin(ray.range[:-1], ray.range[1:]) * math.sin(step) / math.sin(GRAZE - step)
-    joined = ~miss[:-1] & ~miss[1:] & (np.hypot(np.diff(px), np.diff(py)) <= reach)  # NaN compares False
-    # the beams of the centre each pair spans
-    i = np.flatnonzero(seen[:-1] & seen[1:])
-    lo, hi = np.minimum(phi[i], phi[i + 1]), np.maximum(phi[i], phi[i + 1])
-    keep = hi - lo <= MAX_SPAN
-    i, lo, hi = i[keep], lo[keep], hi[keep]
-    k0 = np.maximum(np.ceil(lo / inc).astype(int), 0)
-    count = np.maximum(np.minimum(np.floor(hi / inc).astype(int), beams - 1) - k0 + 1, 0)
-    pair = np.repeat(i, count)
+    phi = np.mod(np.arctan2(py, px) - a0, 2 * math.pi) / inc  # each one's angle, in beams from the first
+    # each pair of neighbouring readings (the last and the first too, for a laser that sees all round)
+    i = np.arange(beams if beams >= circle else beams - 1)
+    j = (i + 1) % beams
+    step = min(inc, 0.5 * GRAZE)
+    reach = JOIN + np.fmin(ray.range[i], ray.range[j]) * math.sin(step) / math.sin(GRAZE - step)
+    joined = ~miss[i] & ~miss[j] & (np.hypot(px[j] - px[i], py[j] - py[i]) <= reach)  # NaN compares False
+    # the beams of the centre between the two, the short way round
+    both = seen[i] & seen[j]
+    i, j, pair_joined = i[both], j[both], joined[both]
+    arc = np.mod(phi[j] - phi[i] + 0.5 * circle, circle) - 0.5 * circle
+    lo = np.where(arc < 0, phi[i] + arc, phi[i])
+    k0 = np.ceil(lo).astype(int)
+    count = np.maximum(np.floor(lo + np.abs(arc)).astype(int) - k0 + 1, 0)
+    first, second = np.repeat(i, count), np.repeat(j, count)
     kk = np.repeat(k0, count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-    near, far = np.minimum(rho[pair], rho[pair + 1]), np.maximum(rho[pair], rho[pair + 1])
-    sx, sy = px[pair], py[pair]
-    ex, ey = px[pair + 1] - sx, py[pair + 1] - sy
+    near, far = np.minimum(rho[first], rho[second]), np.maximum(rho[first], rho[second])
+    sx, sy = px[first], py[first]
+    ex, ey = px[second] - sx, py[second] - sy
     ux, uy = np.cos(a0 + kk * inc), np.sin(a0 + kk * inc)
     with np.errstate(divide="ignore", invalid="ignore"):  # a beam along the surface: its nearer end
         along = (sx * ey - sy * ex) / (ux * ey - uy * ex)  # where the beam crosses the segment
     along = np.where(np.isfinite(along), np.clip(along, near, far), near)
+    kk %= circle
+    on_grid = kk < beams
     out = np.full(beams, np.inf)
-    np.minimum.at(out, kk, np.where(joined[pair], along, near))
+    np.minimum.at(out, kk[on_grid], np.where(np.repeat(pair_joined, count), along, near)[on_grid])
     # a reading also reads on its nearest beam, unless it lies inside a surface (on a slant, half a
     # beam off is centimetres off): a lone one, a small thing, the end of a run
-    inside = np.r_[False, joined] & np.r_[joined, False]
-    k = np.rint(phi / inc).astype(int)
-    own = seen & ~inside & (k >= 0) & (k < beams)
+    inside = np.zeros(beams, bool)
+    inside[i[pair_joined]] = inside[j[pair_joined]] = True
+    inside &= np.bincount(np.r_[i[pair_joined], j[pair_joined]], minlength=beams) >= 2
+    k = np.rint(phi).astype(int) % circle
+    own = seen & ~inside & (k < beams)
     np.minimum.at(out, k[own], rho[own])
     ranges = np.where(np.isinf(out), np.nan, out).astype(np.float32)
     if scan.angle_increment < 0:

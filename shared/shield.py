@@ -97,6 +97,7 @@ class _Tracks:
 
     def __init__(self, history: int = 1, next_id: int = 0):
         self.pose = np.zeros(3)  # robot in the odometry frame, at the last scan
+        self.blind: np.ndarray | None = None  # the last scan's beams that cannot see next to the robot
         self.points = np.zeros((0, 2))  # the last scan's returns (robot frame)
         self.label = np.zeros(0, np.int64)  # each point's person cluster (-1: none)
         self.cluster_track = np.zeros(0, np.int64)  # each person cluster's track
@@ -209,7 +210,11 @@ class LaserShield:
         t.walked |= (t.age >= c.min_age) & (np.hypot(*(t.pos - t.origin).T) >= c.walk_distance)
         # drop what should be in view and is not, or has been out of view too long
         rel = (t.pos - o) @ R
-        in_view = (np.abs(np.arctan2(rel[:, 1], rel[:, 0])) < self.half_fov) & (np.hypot(*rel.T) < c.range_max)
+        bearing = np.arctan2(rel[:, 1], rel[:, 0])
+        in_view = (np.abs(bearing) < self.half_fov) & (np.hypot(*rel.T) < c.range_max)
+        if t.blind is not None and len(bearing):  # ... and not beside the robot where no laser sees
+            beam = np.abs((self.angles[None, :] - bearing[:, None] + np.pi) % (2 * np.pi) - np.pi).argmin(1)
+            in_view &= ~t.blind[beam]
         keep = seen | (t.unseen <= np.where(in_view, c.lost, c.coast))
         remap = np.append(np.cumsum(keep) - 1, -1)  # old index -> new; index -1 (no match) stays -1
         match = remap[match]
@@ -281,12 +286,16 @@ class LaserShield:
         future = (paths[likely] - t.pose[:2]) @ R  # (M', H, 2): every likely path is a mover of its own
         return future.transpose(1, 0, 2), np.repeat(t.radius[moving], likely.sum(1)), static
 
-    def observe(self, scans: np.ndarray, poses: np.ndarray, dt: float | None = None) -> None:
-        """A new scan per robot, (N, beams), taken at odometry poses (N, 3) x, y, yaw; dt since the last."""
+    def observe(self, scans: np.ndarray, poses: np.ndarray, dt: float | None = None,
+                blind: np.ndarray | None = None) -> None:
+        """A new scan per robot, (N, beams), taken at odometry poses (N, 3) x, y, yaw; dt since the last.
+        blind (N, beams): the beams that cannot see the stretch next to the robot (a laser mounted off
+        the centre, shared/scans.py): a track there is out of view, and coasts."""
         c = self.cfg
         dt = c.dt if dt is None else dt
         for i, t in enumerate(self.tracks):
             t.pose = np.asarray(poses[i], np.float64)
+            t.blind = None if blind is None else np.asarray(blind[i], bool)
             on_map = None
             if self.static_map is not None:  # each return in the odometry frame, against the map
                 xy = np.asarray(scans[i], np.float64)[:, None] * self.dirs @ rotation(t.pose[2]).T + t.pose[:2]

@@ -39,6 +39,15 @@ def test_supervisor_stops(over, reason, turn):
     assert SafetySupervisor.apply(v, 0.5, 0.3) == (0.0, 0.3 if turn else 0.0)
 
 
+def test_supervisor_looks_ahead_on_a_grid_that_runs_past_pi():
+    """A laser seeing all round, turned round on its mount, reads from the centre on beams 0..2 pi:
+    an obstacle 18 deg to the right (at 342 deg) is in front."""
+    inc = 2 * math.pi / 720
+    scan = np.full(720, 6.0, np.float32)
+    scan[round(math.radians(342) / inc)] = 0.2
+    assert check(SafetySupervisor(laser=LaserGeometry(0.0, inc, 6.0)), scan=scan).reason == "obstacle in front"
+
+
 def test_supervisor_slows_first_when_constraints_go_stale():
     sup = SafetySupervisor(SupervisorConfig(constraints_slow_after=3.0, constraints_stop_after=6.0,
                                             slow_factor=0.4))

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import time
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -152,8 +153,16 @@ def test_restamp_moves_stamps_to_now_and_keeps_their_age():
         assert restamp(payload, 1000.0, 5000.0) == payload
 
 
+def _version_1(scan: bytes) -> bytes:
+    """A scan as recorded before scans said where their laser sits (LaserScan version 1)."""
+    body = msgpack.unpackb(scan)
+    del body["origin"]
+    return msgpack.packb({**body, "_v": 1})
+
+
 def _old_drive_log(path, seconds: float = 5.0):
-    """A robot standing at the campus start with a task to the fountain, recorded an hour ago at 20 Hz."""
+    """A robot standing at the campus start with a task to the fountain, recorded an hour ago at 20 Hz,
+    its scans of the version before they had an origin."""
     from services.sim.simulation import SimConfig, Simulation
     from shared.world import load_world
     world = load_world("campus")
@@ -167,7 +176,7 @@ def _old_drive_log(path, seconds: float = 5.0):
         for i in range(int(seconds * 20)):
             t = t0 + 0.05 * (i + 1)
             w.write(keys.ODOM.key("tb1"), messages.encode(messages.Odometry(x=x, y=y, yaw=yaw, stamp=t)), log_time=t)
-            w.write(keys.SCAN.key("tb1"), messages.encode(sim.laser_scan(stamp=t)), log_time=t)
+            w.write(keys.SCAN.key("tb1"), _version_1(messages.encode(sim.laser_scan(stamp=t))), log_time=t)
 
 
 def test_a_restamped_replay_re_drives_the_navigator_and_a_plain_one_finds_its_scans_stale(router, tmp_path):

@@ -12,7 +12,7 @@ import pytest
 from services.sim.laser import Laser, LaserConfig, rear_half
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
-from shared.scans import centred, rays
+from shared.scans import blind, centred, rays
 
 
 def _scan(ranges, origin, angle_min=-math.pi / 2, angle_increment=math.pi / 511, range_max=6.0) -> m.LaserScan:
@@ -112,6 +112,18 @@ def test_beams_no_reading_reaches_are_no_measurement():
     assert np.all(got.ranges[np.abs(a) < math.radians(80)] == 6.0)
 
 
+def test_beside_a_laser_ahead_of_the_centre_the_beams_of_the_centre_are_blind():
+    """A 180-degree laser 15 cm ahead sees nothing behind its own line: a beam of the centre that
+    crosses more than 10 cm of that strip beyond the laser's distance from the centre (0.15 m)
+    before it comes into view is blind; the beams ahead, and all of a laser at the centre, are not."""
+    ones = np.ones(512)
+    unseen = blind(_scan(ones, (0.15, 0.0, 0.0)))
+    a = -math.pi / 2 + math.pi / 511 * np.arange(512)
+    edge = math.acos(0.15 / 0.25)  # the beam that comes into view 0.25 m from the centre
+    assert unseen[np.abs(a) > edge + 0.02].all() and not unseen[np.abs(a) < edge - 0.02].any()
+    assert blind(_scan(ones, (0.0, 0.0, math.pi))) is None
+
+
 def test_rays_start_at_the_laser_and_head_by_its_mount():
     scan = _scan([1.0, np.nan, 0.0, 9.0], (0.2, -0.1, math.pi), angle_min=0.0, angle_increment=0.5)
     r = rays(scan)
@@ -146,7 +158,9 @@ def test_a_scan_says_where_its_laser_sits_and_a_bad_mount_is_refused():
     assert back.origin == pytest.approx([0.15, 0.05, 0.1]) and back.problem() is None
     body = m.encode(_scan(np.ones(4), (0.0, 0.0, 0.0)))
     old = msgpack.unpackb(body)
-    del old["origin"]  # a log recorded before scans had an origin: its laser is at the centre
-    assert m.decode(msgpack.packb(old), m.LaserScan).origin == [0.0, 0.0, 0.0]
+    del old["origin"]  # a log recorded before scans had an origin (version 1): its laser is at the centre
+    assert m.decode(msgpack.packb({**old, "_v": 1}), m.LaserScan).origin == [0.0, 0.0, 0.0]
+    with pytest.raises(m.DecodeError, match="schema version"):
+        m.decode(msgpack.packb({**old, "_v": 3}))
     for bad in ([0.1, 0.0], [math.nan, 0.0, 0.0], [3.0, 0.0, 0.0]):
         assert "origin" in _scan(np.ones(4), bad).problem()

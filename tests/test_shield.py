@@ -233,3 +233,39 @@ def test_with_the_static_map_a_piece_of_mapped_wall_is_no_person():
     assert len(people(ShieldConfig(min_bulge=0.0))) == 2
     found = people(ShieldConfig(min_bulge=0.0, map_tolerance=0.1), [wall_distance])
     assert len(found) == 1 and np.hypot(*(found[0] - (2.0, 1.0))) < 0.1
+
+
+def test_a_person_walking_past_where_the_robots_lasers_cannot_see_is_one_track_throughout():
+    """Lasers 15 cm ahead of the centre and 15 cm behind it, the rear one turned round, leave a strip
+    beside the robot that neither sees. A person walks past the robot's side. Told which beams are
+    blind there (shared/scans.py `blind`), the shield coasts their track through the strip and
+    picks it up again behind. Not told, it drops it as a person in view and gone, and starts a new
+    one."""
+    from shared import messages as m
+    from shared.scans import blind, centred
+
+    front = LaserConfig(mount=(0.15, 0.0, 0.0))
+    lasers = [(Laser(c), c) for c in (front, rear_half(front))]
+
+    def scans(person):
+        out = [centred(s) for s in (m.LaserScan(angle_min=c.angle_min, angle_increment=c.angle_increment, range_max=6.0,
+                                                ranges=laser.scan((0.0, 0.0, 0.0), NO_WALLS, np.array([person])),
+                                                origin=list(c.mount)) for laser, c in lasers)]
+        raw = [m.LaserScan(angle_min=c.angle_min, angle_increment=c.angle_increment, range_max=6.0,
+                           ranges=np.ones(c.beams, np.float32), origin=list(c.mount)) for _, c in lasers]
+        angles = np.concatenate([s.angle_min + s.angle_increment * np.arange(len(s.ranges)) for s in out])
+        return angles, np.concatenate([s.ranges for s in out]), np.concatenate([blind(s) for s in raw])
+
+    angles, _, unseen = scans((3.0, 0.0, 0.05))
+    beside = np.abs(np.abs((angles + np.pi) % (2 * np.pi) - np.pi) - np.pi / 2) < 0.2
+    assert unseen[beside].all() and not unseen[np.abs(angles) < 0.8].any()
+    ids = {}
+    for told in (True, False):
+        shield = LaserShield(1, angles)
+        for k in range(60):  # a leg (5 cm) from 0.9 m ahead to 0.9 m behind, 0.45 m to the left, at 0.3 m/s
+            _, ranges, unseen = scans((0.9 - 0.03 * k, 0.45, 0.05))
+            shield.observe(ranges[None], np.zeros((1, 3)), 0.1, blind=unseen[None] if told else None)
+            if k in (5, 59):
+                ids.setdefault(told, []).extend(shield.tracks[0].ids.tolist())
+    assert len(ids[True]) == 2 and ids[True][0] == ids[True][1], ids  # the same track ahead and behind
+    assert len(ids[False]) == 2 and ids[False][0] != ids[False][1], ids

@@ -161,7 +161,7 @@ class Localizer:
         front = self.pending
         if front is not None and abs(scan.stamp - front.stamp) <= REAR_SYNC_S:
             self.pending = None
-            self.match(front, scan)
+            self.match(front, scan if scan.range_max == front.range_max else None)  # (one to score with it)
 
     def odometry_at(self, stamp: float) -> tuple[float, float, float] | None:
         """The wheel odometry pose at `stamp`: interpolated between the samples round it, or carried on

@@ -79,22 +79,27 @@ class Shielded:
         return None
 
     def observe_scan(self, ranges: np.ndarray, laser: LaserGeometry, pose: tuple[float, float, float], dt: float,
-                     rear: m.LaserScan | None = None) -> None:
-        """Every accepted scan (the real one, without zones drawn in) with its geometry and the
-        odometry pose it was taken at, and the rear laser's scan taken with it, if any. The shield
-        starts afresh when the beams change (a rear laser comes or goes)."""
+                     rear: m.LaserScan | None = None, blind: np.ndarray | None = None,
+                     rear_blind: np.ndarray | None = None) -> None:
+        """Every accepted scan (the real one, without zones drawn in, read from the centre) with its
+        geometry and the odometry pose it was taken at, and the rear laser's scan taken with it, if
+        any; blind, rear_blind: their beams that cannot see next to the robot (shared/scans.py
+        `blind`; None: all can). The shield starts afresh when the beams change (a rear laser comes
+        or goes)."""
         if self.shield_config is None:
             return
         self.front = angles = laser.angles(len(ranges))
         scan = np.asarray(ranges)
+        unseen = np.zeros(len(scan), bool) if blind is None else blind
         if rear is not None:
             back = LaserGeometry(rear.angle_min, rear.angle_increment, rear.range_max)
             if self.rear_scan_problem(back, len(rear.ranges)) is None:
                 angles = np.concatenate([angles, back.angles(len(rear.ranges))])
                 scan = np.concatenate([scan, np.asarray(rear.ranges, np.float32)])
+                unseen = np.concatenate([unseen, np.zeros(len(rear.ranges), bool) if rear_blind is None else rear_blind])
         if self.shield is None or not np.array_equal(angles, self.shield.angles):
             self.shield = LaserShield(1, angles, replace(self.shield_config, range_max=laser.range_max))
-        self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt)
+        self.shield.observe(scan[None], np.asarray(pose, np.float64)[None], dt, blind=unseen[None] if unseen.any() else None)
 
     def shielded(self, v: float, w: float, velocity) -> tuple[float, float]:
         if self.shield is not None and self.veto:
@@ -272,7 +277,7 @@ class SafetySupervisor:
                 return Verdict(cfg.slow_factor, True, "constraints stale: slowing")
         r = np.asarray(scan, np.float64)
         r = np.where(np.isnan(r), 0.0, r)  # an invalid return may hide anything: treat it as too close
-        a = self.laser.angles(len(r))
+        a = (self.laser.angles(len(r)) + np.pi) % (2 * np.pi) - np.pi  # a grid may run past pi (a laser turned round)
         front = np.abs(a) <= cfg.front_half_angle
         if not front.any():  # no beam looks ahead (an empty scan, a broken geometry): nothing says it is clear
             return Verdict(0.0, True, "no laser beam ahead")

@@ -27,7 +27,7 @@ from services.onboard.control import (Controller, LaserGeometry, SafetySuperviso
 from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap, forgotten
 from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
 from shared import messages as m
-from shared.scans import centred
+from shared.scans import blind, centred
 from shared.world import OccupancyMap
 
 NODE = "onboard"
@@ -130,6 +130,7 @@ class State:
     last_scan: m.LaserScan | None = None  # its geometry, for the obstacle layer
     scan_pose: tuple | None = None  # the odometry pose it was taken at
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
+    rear_blind: np.ndarray | None = None  # its beams that cannot see next to the robot (shared/scans.py)
     # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
@@ -304,6 +305,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem
+    unseen = blind(scan)  # the beams that cannot see next to the robot, from a laser off the centre
     scan = centred(scan)  # as from the robot's centre, as the policy was trained, wherever the laser sits
     ranges = np.asarray(scan.ranges, np.float32)
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
@@ -332,7 +334,7 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if s.odom is not None:
         # the shield reads the real scan: a zone drawn round a person hides their body, and its
         # arc is too wide to track, so it would not see the people it most has to avoid
-        s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp, s.odom.frame)
+        s.unobserved = (ranges, laser, (s.odom.x, s.odom.y, s.odom.yaw), stamp, s.odom.frame, unseen)
         _feed_shield(s)
     s.scan_stamp = stamp
     s.supervisor.laser = laser
@@ -353,7 +355,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
-    scan = centred(scan)
+    unseen, scan = blind(scan), centred(scan)
     check = getattr(s.controller, "rear_scan_problem", None)  # only the controller's shield uses it
     if check is None:
         return None  # accepted and unused
@@ -361,6 +363,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if mismatch:
         return f"scan/rear: {mismatch}"
     s.rear_scan = replace(scan, stamp=min(scan.stamp, now))  # a stamp from the future counts as now
+    s.rear_blind = unseen
     _feed_shield(s)
     return None
 
@@ -371,7 +374,7 @@ def _feed_shield(s: State) -> None:
     observe = getattr(s.controller, "observe_scan", None)
     if observe is None or s.unobserved is None:
         return
-    ranges, laser, pose, stamp, frame = s.unobserved
+    ranges, laser, pose, stamp, frame, unseen = s.unobserved
     rear = s.rear_scan
     paired = rear is not None and abs(rear.stamp - stamp) <= REAR_SCAN_SKEW
     if not paired and rear is not None and 0.0 <= stamp - rear.stamp < REAR_SCAN_TIMEOUT:
@@ -385,7 +388,8 @@ def _feed_shield(s: State) -> None:
         if frame != was or math.hypot(pose[0] - x, pose[1] - y) > abs(s.odom.v) * max(dt, 0.0) + POSE_JUMP:
             shield.reset()
     s.fed_pose = (frame, pose[0], pose[1], stamp)
-    observe(ranges, laser, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None)
+    observe(ranges, laser, pose, float(np.clip(dt, 0.02, 0.5)), rear if paired else None, blind=unseen,
+            rear_blind=s.rear_blind if paired else None)
     s.unobserved, s.observed_stamp = None, stamp
 
 

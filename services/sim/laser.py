@@ -84,7 +84,8 @@ def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: 
 def rear_half(config: LaserConfig) -> LaserConfig:
     """The beams that complete a 180-degree scan to a full circle at the same spacing, as seen by the
     robot turned round: a second scanner looking back (the shield's all-round view), mounted opposite
-    the front one (at (-x, -y): two lasers at opposite corners see all round)."""
+    the front one, at (-x, -y). Off the centre, the two leave a strip beside the robot that neither
+    sees (shared/scans.py `blind`)."""
     if abs(config.fov - math.pi) > 1e-9:
         raise ValueError(f"a rear half completes a 180-degree scan, not {math.degrees(config.fov):.0f} degrees")
     x, y, yaw = config.mount

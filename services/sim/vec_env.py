@@ -231,6 +231,8 @@ def laser_shield(config: VecEnvConfig, n: int, forecaster=None, all_round: bool 
 class VecEnv:
     def __init__(self, config: VecEnvConfig = VecEnvConfig()):
         self.config = cfg = config
+        if any(cfg.laser.mount):  # its observations and the shield's angles are the centre's
+            raise ValueError("the vectorised environment's lasers sit at the robots' centres: no LaserConfig.mount")
         per = cfg.robots_per_scene or {"random": 4, "circle_crossing": 1, "robots_circle": cfg.num_robots,
                                        "playground": 2, "near_goals": 1}.get(cfg.scenario, 4)
         per = min(per, cfg.num_robots)
