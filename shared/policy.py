@@ -57,8 +57,10 @@ class ObsLayout:
         want = self.beam_angles()
         got = angle_min + angle_increment * np.arange(beams)
         if beams != self.beams or np.abs(got - want).max() > 1e-3:
-            return (f"the policy expects {self.beams} beams over {math.degrees(self.fov):.0f} deg, the scan has "
-                    f"{beams} over {math.degrees(angle_increment * beams):.0f} deg")
+            return (f"the policy expects {self.beams} beams over {math.degrees(self.fov):.0f} deg from "
+                    f"{math.degrees(want[0]):.2f} deg, the scan has {beams} over "
+                    f"{math.degrees(angle_increment * beams):.0f} deg from {math.degrees(angle_min):.2f} deg "
+                    "(in the robot's frame, its laser's mount turned in)")
         if range_max is not None and range_max < self.range_max - 1e-3:
             return f"the policy expects a laser that reaches {self.range_max:g} m, this one reaches {range_max:g} m"
         return None

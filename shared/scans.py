@@ -16,7 +16,8 @@ needs:
     more to the beams would put them): that surface, so a wall seen from the side shows no holes;
   - any other pair: the nearer of the two. A gap between a near edge and the wall behind it is
     what the laser could not see, and it is shown as near, not as free.
-  A beam that no reading reaches is NaN (REP-117: no measurement).
+  A beam that no reading reaches is NaN (REP-117: no measurement); a reading of -inf (too close to
+  measure) is something at the laser, and reads there.
 - `blind`: which beams of the centred scan cross a stretch beside the robot that the laser cannot
   see, before they come into its view. A 180-degree laser 15 cm ahead of the centre sees nothing
   behind its own line, so the centre's beams more than about 57 degrees to either side first
@@ -131,9 +132,11 @@ def centred(scan: LaserScan) -> LaserScan:
     range_max = float(scan.range_max)
     circle = round(2 * math.pi / inc)  # beams on the grid's whole circle (`beams` of them a full scan)
     ray = rays(scan)
-    r = np.nan_to_num(ray.range, nan=0.0)
+    # -inf is REP-117's "too close to measure": something at the laser, which is where it is drawn
+    close = np.isneginf(np.asarray(scan.ranges, np.float64))
+    r = np.where(close, max(float(scan.range_min), 0.02), np.nan_to_num(ray.range, nan=0.0))
     px, py = ray.x + r * np.cos(ray.heading), ray.y + r * np.sin(ray.heading)
-    seen = ~np.isnan(ray.range)
+    seen = ~np.isnan(ray.range) | close
     miss = seen & (ray.range >= range_max)
     rho = np.where(miss, range_max, np.minimum(np.hypot(px, py), range_max))  # what each reading says from the centre
     phi = np.mod(np.arctan2(py, px) - a0, 2 * math.pi) / inc  # each one's angle, in beams from the first

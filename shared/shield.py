@@ -23,7 +23,8 @@ laser (behind a 180-degree scan) coasts for `coast` seconds; one that should be 
 not is dropped after `lost` seconds. Given a rear laser's beams after the front one's, so that
 the angles go once round (`full_circle`), the shield sees all round: the campus' children who
 caught the robot up from behind, and most people who walk into it in a crowd blind to it, are in
-view (fourteenth session, models/policy/HISTORY.md).
+view (fourteenth session, models/policy/HISTORY.md). Lasers off the robot's centre leave a strip
+beside it that neither sees: given those beams (`observe`'s blind), a track there coasts too.
 
 Prediction: movers keep their velocity, or, with a `forecaster` (shared.forecast, experimental: it
 made the shield no safer, models/forecast/REPORT.md), each of their likely learnt paths is checked.

@@ -4,6 +4,7 @@ worlds and on scenes drawn by hand."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -85,6 +86,21 @@ def test_a_gap_behind_a_near_edge_reads_near_not_free():
     assert np.nanmax(got.ranges - truth) < 0.05  # nothing reads further than it is
 
 
+def test_a_laser_that_sees_all_round_is_centred_across_its_seam():
+    """A 360-degree lidar off the centre, turned round on its mount (its seam straight ahead), in a
+    room with a post near the robot: every beam of the centre reads what a lidar at the centre reads,
+    the one across the seam too, and none is blind."""
+    room = np.array([[-2.0, -2.0, 3.0, -2.0], [3.0, -2.0, 3.0, 2.5], [3.0, 2.5, -2.0, 2.5], [-2.0, 2.5, -2.0, -2.0]])
+    post = np.array([[0.3, -0.35, 0.06]])
+    config = LaserConfig(beams=720, fov=2 * math.pi, mount=(-0.1, 0.05, math.pi))
+    scan = _scan(Laser(config).scan((0.0, 0.0, 0.0), room, post), config.mount, angle_min=config.angle_min,
+                 angle_increment=config.angle_increment)
+    got = centred(scan)
+    truth = Laser(replace(config, mount=(0.0, 0.0, 0.0))).scan((0.0, 0.0, got.angle_min - config.angle_min), room, post)
+    assert not np.isnan(got.ranges).any() and not blind(scan).any()
+    assert np.mean(np.abs(got.ranges - truth) < 0.02) > 0.97 and np.all(got.ranges - truth < 0.05)
+
+
 def test_a_laser_only_turned_keeps_its_readings_on_turned_angles():
     ranges = np.linspace(1.0, 5.0, 510).astype(np.float32)
     got = centred(_scan(ranges, (0.0, 0.0, math.pi), angle_min=-math.pi / 2 + 0.01))
@@ -122,6 +138,14 @@ def test_beside_a_laser_ahead_of_the_centre_the_beams_of_the_centre_are_blind():
     edge = math.acos(0.15 / 0.25)  # the beam that comes into view 0.25 m from the centre
     assert unseen[np.abs(a) > edge + 0.02].all() and not unseen[np.abs(a) < edge - 0.02].any()
     assert blind(_scan(ones, (0.0, 0.0, math.pi))) is None
+
+
+def test_too_close_to_measure_reads_at_the_laser_not_free():
+    """REP-117's -inf: something at the laser. Off the centre it reads as near as at the centre."""
+    ranges = np.full(512, 3.0, np.float32)
+    ranges[250:262] = -np.inf
+    got = centred(_scan(ranges, (0.15, 0.0, 0.0)))
+    assert np.nanmin(got.ranges[245:267]) < 0.2 and not np.isnan(got.ranges[250:262]).any()
 
 
 def test_rays_start_at_the_laser_and_head_by_its_mount():
