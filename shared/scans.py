@@ -8,8 +8,11 @@ needs:
 
 - `rays`: each reading as a ray in base_link, from the laser's own position. The localizer casts
   each one on the map, so it needs no more.
-- `centred`: the scan a laser at base_link's origin would have read on the same beams. The RL policy
-  was trained on such a scan, and the shield, the costmap and the supervisor read beam by beam.
+- `centred`: the scan a laser at base_link's origin would have read, on the laser's own beams or on
+  the beams a reader was built for (`onto`: the RL policy's 512 over the front 180 degrees, read
+  from a 270- or 360-degree lidar, or from a laser turned a little on its mount; `coverage` says
+  how many of them the laser looks along). The policy was trained on such a scan, and the shield,
+  the costmap and the supervisor read beam by beam.
   Each reading becomes a point of the robot's frame, and each beam of the centre reads what lies
   between the two neighbouring points it passes between, the nearest where several pairs do:
   - two readings on one surface (their points no further apart than a surface at 10 degrees or
@@ -103,32 +106,47 @@ def _blind(x: float, y: float, yaw: float, angle_min: float, increment: float, r
     return first > math.hypot(x, y) + BLIND
 
 
-def blind(scan: LaserScan) -> np.ndarray | None:
-    """Which beams of `centred(scan)` cross a stretch beside the robot the laser cannot see before
-    they come into its view (None: a laser at the centre sees along all its beams). Such a beam reads
-    what the laser saw beyond; what stands in the stretch it cannot show: the shield keeps a person
-    it tracks there as out of view, not as gone."""
+Grid = tuple[float, float, int]  # beams counter-clockwise: (first angle, increment, beams), in base_link
+
+
+def blind(scan: LaserScan, onto: Grid | None = None) -> np.ndarray | None:
+    """Which beams of `centred(scan, onto)` cross a stretch beside the robot the laser cannot see
+    before they come into its view (None: a laser at the centre sees along all its beams). Such a
+    beam reads what the laser saw beyond; what stands in the stretch it cannot show: the shield
+    keeps a person it tracks there as out of view, not as gone."""
     x, y, yaw = (float(v) for v in scan.origin)
     if x == 0.0 and y == 0.0:
         return None
-    grid = centred_grid(scan)
-    return _blind(x, y, yaw, float(scan.angle_min), float(scan.angle_increment), len(scan.ranges), *grid,
-                  float(scan.range_max))
+    return _blind(x, y, yaw, float(scan.angle_min), float(scan.angle_increment), len(scan.ranges),
+                  *(onto or centred_grid(scan)), float(scan.range_max))
 
 
-def centred_grid(scan: LaserScan) -> tuple[float, float, int]:
-    """The beams `centred` reads on, counter-clockwise: (first angle, increment, beams)."""
+def centred_grid(scan: LaserScan) -> Grid:
+    """The laser's own beams turned by its mount's yaw, counter-clockwise: `centred`'s default grid."""
     a0, inc, beams = wrap(scan.angle_min + float(scan.origin[2])), float(scan.angle_increment), len(scan.ranges)
     return (a0 + inc * (beams - 1), -inc, beams) if inc < 0 else (a0, inc, beams)
 
 
-def centred(scan: LaserScan) -> LaserScan:
-    """The scan as a laser at base_link's origin would have read it, on the laser's beams turned by
-    its mount's yaw (see the module's docstring)."""
+def coverage(scan: LaserScan, onto: Grid) -> float:
+    """The share of the grid's beams whose direction, from the laser's mount, lies in its field of
+    view (half a beam either side): a scan read onto beams it does not look along has nothing there."""
+    a0, inc, beams = onto
+    yaw, own = float(scan.origin[2]), abs(float(scan.angle_increment))
+    first = scan.angle_min if scan.angle_increment > 0 else scan.angle_min + scan.angle_increment * (len(scan.ranges) - 1)
+    off = np.mod(a0 + inc * np.arange(beams) - yaw - first + 0.5 * own, 2 * math.pi)
+    return float(np.mean(off <= own * len(scan.ranges) + 1e-9))
+
+
+def centred(scan: LaserScan, onto: Grid | None = None) -> LaserScan:
+    """The scan as a laser at base_link's origin would have read it (see the module's docstring), on
+    the grid `onto` (the beams a reader was built for: the RL policy's), or on the laser's own beams
+    turned by its mount's yaw."""
     x, y, yaw = (float(v) for v in scan.origin)
-    if x == 0.0 and y == 0.0:
+    own = centred_grid(scan)
+    same = onto is None or (onto[2] == own[2] and abs(onto[1] - own[1]) < 1e-9 and abs(wrap(onto[0] - own[0])) < 1e-9)
+    if x == 0.0 and y == 0.0 and same:
         return scan if yaw == 0.0 else replace(scan, angle_min=wrap(scan.angle_min + yaw), origin=[0.0, 0.0, 0.0])
-    a0, inc, beams = centred_grid(scan)  # a clockwise laser's beams are flipped back at the end
+    a0, inc, beams = onto or own  # a clockwise laser's beams, on its own grid, are flipped back at the end
     range_max = float(scan.range_max)
     circle = round(2 * math.pi / inc)  # beams on the grid's whole circle (`beams` of them a full scan)
     ray = rays(scan)
@@ -141,9 +159,10 @@ def centred(scan: LaserScan) -> LaserScan:
     rho = np.where(miss, range_max, np.minimum(np.hypot(px, py), range_max))  # what each reading says from the centre
     phi = np.mod(np.arctan2(py, px) - a0, 2 * math.pi) / inc  # each one's angle, in beams from the first
     # each pair of neighbouring readings (the last and the first too, for a laser that sees all round)
-    i = np.arange(beams if beams >= circle else beams - 1)
-    j = (i + 1) % beams
-    step = min(inc, 0.5 * GRAZE)
+    n = len(ray)
+    i = np.arange(n if abs(scan.angle_increment) * n >= 2 * math.pi - 1e-6 else n - 1)
+    j = (i + 1) % n
+    step = min(abs(scan.angle_increment), 0.5 * GRAZE)  # the laser's own spacing
     reach = JOIN + np.fmin(ray.range[i], ray.range[j]) * math.sin(step) / math.sin(GRAZE - step)
     joined = ~miss[i] & ~miss[j] & (np.hypot(px[j] - px[i], py[j] - py[i]) <= reach)  # NaN compares False
     # the beams of the centre between the two, the short way round
@@ -168,13 +187,11 @@ def centred(scan: LaserScan) -> LaserScan:
     np.minimum.at(out, kk[on_grid], np.where(np.repeat(pair_joined, count), along, near)[on_grid])
     # a reading also reads on its nearest beam, unless it lies inside a surface (on a slant, half a
     # beam off is centimetres off): a lone one, a small thing, the end of a run
-    inside = np.zeros(beams, bool)
-    inside[i[pair_joined]] = inside[j[pair_joined]] = True
-    inside &= np.bincount(np.r_[i[pair_joined], j[pair_joined]], minlength=beams) >= 2
+    inside = np.bincount(np.r_[i[pair_joined], j[pair_joined]], minlength=n) >= 2  # joined on both sides
     k = np.rint(phi).astype(int) % circle
-    own = seen & ~inside & (k < beams)
-    np.minimum.at(out, k[own], rho[own])
+    lone = seen & ~inside & (k < beams)
+    np.minimum.at(out, k[lone], rho[lone])
     ranges = np.where(np.isinf(out), np.nan, out).astype(np.float32)
-    if scan.angle_increment < 0:
+    if onto is None and scan.angle_increment < 0:
         ranges, a0, inc = ranges[::-1].copy(), a0 + inc * (beams - 1), -inc
     return replace(scan, angle_min=a0, angle_increment=inc, ranges=ranges, range_min=0.0, origin=[0.0, 0.0, 0.0])

@@ -70,7 +70,7 @@ def test_policy_controller_drops_scans_from_another_laser(campus):
     for k in range(20):
         t = 0.1 * k
         st, out = core.step(st, sensor_inputs(sim, t))
-        assert out.rejected and out.rejected[0].startswith("scan: the policy expects 512 beams over")
+        assert out.rejected and out.rejected[0] == "scan: its laser looks along 50% of the 512 beams the policy reads, -90 to 90 deg"
         st, out = core.step(st, core.Inputs(now=t, tick=True))
         assert (out.cmd.v, out.cmd.w) == (0.0, 0.0), st.reason
     assert not st.scans  # nothing the policy would misread reached it
@@ -131,6 +131,38 @@ def test_a_laser_off_the_centre_is_read_where_it_sees(campus):
     assert seen.origin == [0.0, 0.0, 0.0] and np.array_equal(st.scans[-1], seen.ranges, equal_nan=True)
     assert np.allclose(seen.ranges[ahead] * np.cos(a[ahead]), 1.5, atol=0.01)
     assert np.median(ranges[ahead] * np.cos(a[ahead])) == pytest.approx(1.35, abs=0.01)  # as the laser reads it
+
+
+@pytest.mark.parametrize("fov, beams, mount, walker", [
+    (360, 720, (-0.05, 0.0, math.pi), (18.5, 16.0)),  # 2 m behind the robot
+    (270, 1081, (0.1, 0.0, 0.0), (18.0, 17.5)),  # 0.5 m behind its line, to the left: at 105-120 deg
+], ids=["360", "270"])
+def test_the_policy_reads_a_wide_lidar_onto_its_beams_and_its_shield_sees_beyond_them(campus, fov, beams, mount, walker):
+    """One lidar wider than the policy's 180 degrees, and no rear laser: the policy reads it on its
+    own 512 beams over the front, and the shield sees what it sees beyond them: a person walking by
+    behind the robot (360), or behind its line to the side (270), is tracked at their speed."""
+    from services.onboard.control import POLICY_PATH
+    from services.sim.laser import Laser, LaserConfig
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    config = LaserConfig(beams=beams, fov=math.radians(fov), mount=mount)
+    lidar = Laser(config)
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    robot = (20.0, 18.0, math.pi / 2)  # facing +y; the person walks at 1 m/s along +x
+    for k in range(12):
+        t = 0.1 * k
+        person = np.array([[walker[0] + 1.0 * t, walker[1], 0.25]])
+        st, _ = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, v=0.0, w=0.0, stamp=t)))
+        st, out = core.step(st, core.Inputs(now=t, scan=m.LaserScan(
+            angle_min=config.angle_min, angle_increment=config.angle_increment, range_max=6.0, stamp=t,
+            ranges=lidar.scan(robot, np.zeros((0, 4)), person), origin=list(config.mount))))
+        assert not out.rejected, out.rejected
+        assert len(st.scans[-1]) == 512 and st.controller.shield.all_round
+    tracks = st.controller.shield.tracks[0]
+    now = (walker[0] + 1.1, walker[1])
+    k = np.argmin(np.hypot(*(tracks.pos - now).T))
+    assert np.hypot(*(tracks.pos[k] - now)) < 0.3 and np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.3
 
 
 @pytest.mark.parametrize("controller", ["policy", "pursuit"])

@@ -13,7 +13,7 @@ import pytest
 from services.sim.laser import Laser, LaserConfig, rear_half
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
-from shared.scans import blind, centred, rays
+from shared.scans import blind, centred, coverage, rays
 
 
 def _scan(ranges, origin, angle_min=-math.pi / 2, angle_increment=math.pi / 511, range_max=6.0) -> m.LaserScan:
@@ -21,10 +21,10 @@ def _scan(ranges, origin, angle_min=-math.pi / 2, angle_increment=math.pi / 511,
                        ranges=np.asarray(ranges, np.float32), origin=list(origin), stamp=0.0)
 
 
-def _same_scene(mount, seed):
-    """Two simulations of one campus scene, the robot somewhere among the people: one with its laser at
-    `mount`, one with it at the centre."""
-    mounted = Simulation("campus", seed=seed, config=SimConfig(camera_enabled=False, laser=LaserConfig(mount=mount)))
+def _same_scene(laser: LaserConfig, seed):
+    """Two simulations of one campus scene, the robot somewhere among the people: one with `laser`,
+    one with the default laser at the centre."""
+    mounted = Simulation("campus", seed=seed, config=SimConfig(camera_enabled=False, laser=laser))
     central = Simulation("campus", seed=seed, config=SimConfig(camera_enabled=False))
     rng = np.random.default_rng(seed)
     for _ in range(60):
@@ -42,7 +42,7 @@ def test_a_scan_from_a_laser_off_the_centre_reads_as_one_from_the_centre(mount):
     5 cm off on most beams."""
     off, farther, ignored, beams = 0, 0, 0, 0
     for seed in range(6):
-        mounted, central = _same_scene(mount, seed)
+        mounted, central = _same_scene(LaserConfig(mount=mount), seed)
         for rear in (False, True):
             scan, truth = mounted.laser_scan(rear=rear), centred(central.laser_scan(rear=rear))
             got = centred(scan)
@@ -59,6 +59,30 @@ def test_a_scan_from_a_laser_off_the_centre_reads_as_one_from_the_centre(mount):
     # further than it is: a beam at the edge of a thing, by a beam's width
     assert off / beams < 0.04 and farther / beams < 0.004, (off / beams, farther / beams)
     assert ignored / beams > 0.3, ignored / beams
+
+
+@pytest.mark.parametrize("laser", [LaserConfig(beams=1081, fov=math.radians(270), mount=(0.1, 0.0, 0.0)),
+                                   LaserConfig(beams=720, fov=2 * math.pi, mount=(-0.05, 0.0, math.pi)),
+                                   LaserConfig(mount=(0.1, 0.0, math.radians(0.5)))], ids=["270", "360", "turned"])
+def test_a_lidar_is_read_onto_the_beams_a_reader_was_built_for(laser):
+    """The policy reads 512 beams over the front 180 degrees. A 270-degree lidar of 1081 beams, a
+    360-degree one of 720 turned round behind the centre, or the policy's own laser turned half a
+    degree on its mount, read onto those beams, give what the policy's laser at the centre reads."""
+    grid = (-math.pi / 2, math.pi / 511, 512)
+    off, farther, beams = 0, 0, 0
+    for seed in range(4):
+        mounted, central = _same_scene(laser, seed)
+        scan, truth = mounted.laser_scan(), central.laser_scan().ranges
+        assert coverage(scan, grid) > 0.99
+        got = centred(scan, grid)
+        assert (got.angle_min, got.angle_increment, len(got.ranges)) == pytest.approx(grid)
+        ok = ~np.isnan(got.ranges) & (truth < 5.9)
+        error = got.ranges[ok] - truth[ok]
+        beams, off, farther = beams + ok.sum(), off + np.sum(np.abs(error) > 0.05), farther + np.sum(error > 0.05)
+        mounted.close(), central.close()
+    assert off / beams < 0.06 and farther / beams < 0.02, (off / beams, farther / beams)
+    narrow = _scan(np.ones(256), (0.0, 0.0, 0.0), angle_min=-math.pi / 4, angle_increment=math.pi / 2 / 255)
+    assert coverage(narrow, grid) == pytest.approx(0.5, abs=0.01)
 
 
 def test_a_wall_seen_at_a_slant_shows_no_holes():

@@ -292,18 +292,19 @@ def make_controller(kind: str, policy: Policy | None):
 
 def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius: float = 0.8,
                 zones: dict[str, tuple[str, ...]] | None = None, policy: Policy | None = None,
-                segmenter=None, laser_zones: bool = True, laser_mount: tuple[float, float] = (0.0, 0.0)) -> dict:
+                segmenter=None, laser_zones: bool = True, laser: LaserConfig | None = None) -> dict:
     """Drive the navigator from the world's start to `ep.place`; returns the run's record. With a
     segmenter, the constraints are grounded by the perception pipeline on rendered frames instead of
     the oracle. laser_zones: the navigator's zones round the laser's tracks (NavConfig.laser_zones).
     With `ep.pose` "localizer" the navigator drives on the localizer's pose (its filter fed the
     drifting wheel odometry and both lasers, as `snhi localize` is; no pose while it is lost), and
-    the groundings are placed on that pose; the score is still taken on the truth. laser_mount: where
-    the front laser sits on the robot (the rear one opposite), as `snhi sim --laser-mount`."""
+    the groundings are placed on that pose; the score is still taken on the truth. laser: the robot's
+    (its field of view, beams and mount, as `snhi sim`'s flags set them; a rear laser opposite a
+    180-degree one); None: the one the policy was trained with, at the centre."""
     controller = make_controller(ep.controller, policy)
     # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
-    fov = controller.policy.layout.fov if isinstance(controller, PolicyController) else LaserConfig().fov
-    laser = LaserConfig(fov=fov, mount=(*laser_mount, 0.0))
+    if laser is None:  # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
+        laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
     labels = parse_setting(ep.setting)
     camera = segmenter is not None and bool(labels)
     sim = Simulation(world, ep.seed, SimConfig(camera_enabled=camera, laser=laser))
@@ -496,7 +497,7 @@ def policy_snapshot(controllers, path=POLICY_PATH) -> Policy | None:
 
 def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_seconds: float = 90.0,
              radius: float = 0.8, policy: Policy | None = None, segmenter=None, laser_zones: bool = True,
-             poses=("truth",), laser_mount: tuple[float, float] = (0.0, 0.0), log=None) -> dict:
+             poses=("truth",), laser: LaserConfig | None = None, log=None) -> dict:
     zones = {s: parse_setting(s) for s in settings if parse_setting(s)}
     worlds = {name: load_world(name) for name in routes}
     runs = []
@@ -505,7 +506,7 @@ def evaluate(routes: dict[str, list[str]], seeds, controllers, settings, *, max_
             t0 = time.perf_counter()
             ep = Episode(name, place, seed, controller, setting, pose)
             r = run_episode(worlds[name], ep, max_seconds=max_seconds, radius=radius, zones=zones, policy=policy,
-                            segmenter=segmenter, laser_zones=laser_zones, laser_mount=laser_mount)
+                            segmenter=segmenter, laser_zones=laser_zones, laser=laser)
             runs.append(r)
             if log:
                 on = "" if pose == "truth" else f" on the {pose}'s pose"
@@ -547,8 +548,11 @@ def main(argv=None) -> int:
     p.add_argument("--poses", nargs="+", default=["truth"], choices=POSES,
                    help="what the navigator drives on: the simulator's true pose, and/or the localizer's from "
                         "drifting wheel odometry and the lasers (as `just up` runs it)")
+    p.add_argument("--laser-fov", type=float, metavar="DEG", help="the robot's laser's field of view, as snhi sim's "
+                   "(default: the policy's)")
+    p.add_argument("--laser-beams", type=int, metavar="N", help="its beams (default 512)")
     p.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
-                   help="where the front laser sits on the robot (m; the rear one opposite), as snhi sim's")
+                   help="where it sits on the robot (m; a rear laser opposite), as snhi sim's")
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -562,6 +566,10 @@ def main(argv=None) -> int:
     routes = {w: pls for w, pls in routes.items() if pls}
     if not routes:
         p.error("no route left: --places names none of ROUTES' places in --worlds")
+    laser = None
+    if args.laser_fov is not None or args.laser_beams is not None or any(args.laser_mount):
+        fov = math.radians(args.laser_fov) if args.laser_fov is not None else LaserConfig().fov
+        laser = LaserConfig(beams=args.laser_beams or LaserConfig().beams, fov=fov, mount=(*args.laser_mount, 0.0))
     policy = policy_snapshot(args.controllers, args.policy)
     policy_step = policy.meta.get("step") if policy else None
     segmenter = None
@@ -572,14 +580,15 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     result = evaluate(routes, range(args.seeds), args.controllers, settings, max_seconds=args.max_seconds,
                       radius=args.radius, policy=policy, segmenter=segmenter,
-                      laser_zones=args.laser_zones, poses=args.poses, laser_mount=tuple(args.laser_mount),
+                      laser_zones=args.laser_zones, poses=args.poses, laser=laser,
                       log=sys.stderr)
     header = (f"{len(result['runs'])} runs: {sum(map(len, routes.values()))} routes x {args.seeds} seeds x "
               f"{len(args.controllers)} controllers x " + ("" if args.poses == ["truth"] else f"{len(args.poses)} poses x ")
               + f"{len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
               + f"; perception {args.perception}" + ("" if args.laser_zones else ", no laser zones")
-              + ("" if not any(args.laser_mount) else f"; laser at ({args.laser_mount[0]:g}, {args.laser_mount[1]:g}) m")
+              + ("" if laser is None else f"; laser {math.degrees(laser.fov):g} deg, {laser.beams} beams, at "
+                                          f"({laser.mount[0]:g}, {laser.mount[1]:g}) m")
               + f"; {time.perf_counter() - t0:.0f} s wall")
     text = report(result, header)
     print(text)

@@ -198,6 +198,13 @@ class PolicyController(Shielded):
         """Why this laser is not the one the policy was trained with (None: it is)."""
         return self.policy.layout.scan_problem(laser.angle_min, laser.angle_increment, beams, laser.range_max)
 
+    @property
+    def beam_grid(self) -> tuple[float, float, int]:
+        """The beams the policy reads (first angle, increment, beams): any laser that looks along
+        them is read onto them (shared/scans.py `centred`)."""
+        a = self.policy.layout.beam_angles()
+        return float(a[0]), float(a[1] - a[0]), len(a)
+
     def command(self, scans, goal, velocity):
         # The policy's own layout (from its npz): normalised 3-scan stack, polar goal, scaled velocity.
         layout = self.policy.layout

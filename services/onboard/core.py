@@ -27,7 +27,7 @@ from services.onboard.control import (Controller, LaserGeometry, SafetySuperviso
 from services.onboard.costmap import CostmapConfig, Disc, Grid, LayeredCostmap, forgotten
 from services.onboard.planning import GlobalPlanner, GlobalPlannerConfig
 from shared import messages as m
-from shared.scans import blind, centred
+from shared.scans import blind, centred, coverage
 from shared.world import OccupancyMap
 
 NODE = "onboard"
@@ -131,6 +131,7 @@ class State:
     scan_pose: tuple | None = None  # the odometry pose it was taken at
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
     rear_blind: np.ndarray | None = None  # its beams that cannot see next to the robot (shared/scans.py)
+    rear_from_lidar: bool = False  # ... read from a lidar that sees round the back (no rear laser heard)
     # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
@@ -298,6 +299,7 @@ def _forget_old_discs(s: State, now: float) -> None:
 
 
 FRAME_PERIOD = 0.1  # s between the scans the policy stacks, as in its training (VecEnvConfig.dt)
+MIN_COVERAGE = 0.98  # of the policy's beams a laser must look along (one turned a degree misses a few)
 
 
 def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
@@ -305,8 +307,14 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem
-    unseen = blind(scan)  # the beams that cannot see next to the robot, from a laser off the centre
-    scan = centred(scan)  # as from the robot's centre, as the policy was trained, wherever the laser sits
+    # As from the robot's centre, wherever the laser sits; for the RL policy on the beams it was
+    # trained on, from whatever laser looks along them (a 270 or 360 deg lidar, a mount turned a little)
+    grid = getattr(s.controller, "beam_grid", None)
+    if grid is not None and (share := coverage(scan, grid)) < MIN_COVERAGE:
+        return (f"scan: its laser looks along {share:.0%} of the {grid[2]} beams the policy reads, "
+                f"{math.degrees(grid[0]):.0f} to {math.degrees(grid[0] + grid[1] * (grid[2] - 1)):.0f} deg")
+    unseen = blind(scan, grid)  # the beams that cannot see next to the robot, from a laser off the centre
+    raw, scan = scan, centred(scan, grid)
     ranges = np.asarray(scan.ranges, np.float32)
     laser = LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max)
     check = getattr(s.controller, "scan_problem", None)  # the RL policy reads only the laser it was trained with
@@ -331,6 +339,8 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     else:
         s.scans.append(seen)
         s.frame_stamp = stamp
+    if grid is not None:
+        _rear_from_lidar(s, raw, grid, stamp)
     if s.odom is not None:
         # the shield reads the real scan: a zone drawn round a person hides their body, and its
         # arc is too wide to track, so it would not see the people it most has to avoid
@@ -343,6 +353,20 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     s.last_scan = scan
     s.scan_pose = (s.odom.x, s.odom.y, s.odom.yaw) if s.odom is not None else None
     return None
+
+
+def _rear_from_lidar(s: State, raw: m.LaserScan, grid, stamp: float) -> None:
+    """A lidar wider than the policy's beams (270, 360 deg) sees beyond them: what it sees round the
+    back is the shield's, as a rear laser's scan would be, unless the robot has a rear laser of its
+    own. The beams behind that it does not look along count as out of view (blind)."""
+    behind = (grid[0] + grid[1] * grid[2], grid[1], round(2 * math.pi / grid[1]) - grid[2])
+    own = s.rear_scan is not None and not s.rear_from_lidar and stamp - s.rear_scan.stamp < REAR_SCAN_TIMEOUT
+    if own or coverage(raw, behind) == 0.0:
+        return
+    rear = replace(centred(raw, behind), stamp=stamp)
+    unseen = blind(raw, behind)
+    s.rear_scan, s.rear_from_lidar = rear, True
+    s.rear_blind = np.isnan(rear.ranges) | (False if unseen is None else unseen)
 
 
 REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from a front one's stamp was not taken with it
@@ -363,7 +387,7 @@ def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     if mismatch:
         return f"scan/rear: {mismatch}"
     s.rear_scan = replace(scan, stamp=min(scan.stamp, now))  # a stamp from the future counts as now
-    s.rear_blind = unseen
+    s.rear_blind, s.rear_from_lidar = unseen, False
     _feed_shield(s)
     return None
 

@@ -61,8 +61,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                              "odom, as a real base does: run `snhi localize` for the map pose")
     parser.add_argument("--no-people", action="store_true", help="spawn no pedestrians")
     parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
-                        help="the laser's field of view, centred ahead; the RL policy needs the one it was "
-                             "trained with (default %(default)s)")
+                        help="the laser's field of view, centred ahead; the RL policy reads any that looks along the "
+                             "180 deg it was trained on (default %(default)s)")
+    parser.add_argument("--laser-beams", type=int, default=512, metavar="N",
+                        help="its beams, evenly over the field of view (default %(default)s)")
     parser.add_argument("--no-rear-laser", dest="rear_laser", action="store_false",
                         help="no second laser looking back on scan/rear (it needs a 180-degree front laser; "
                              "the policy's shield uses it to see all round)")
@@ -293,6 +295,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit("--cmd-timeout must be positive")
     if not 0 < args.laser_fov <= 360:
         raise SystemExit("--laser-fov must be in (0, 360] degrees")
+    if args.laser_beams < 2:
+        raise SystemExit("--laser-beams must be at least 2")
     args.rear_laser = args.rear_laser and args.laser_fov == 180.0  # it completes a 180-degree laser only
     radius = RobotConfig().radius
     if not math.hypot(*args.laser_mount) < radius:
@@ -311,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, on_signal)
     sim = Simulation(args.world, seed=args.seed,
                      config=SimConfig(dt=args.dt, people=not args.no_people, camera_enabled=args.rgbd_rate > 0,
-                                      laser=LaserConfig(fov=math.radians(args.laser_fov),
+                                      laser=LaserConfig(args.laser_beams, math.radians(args.laser_fov),
                                                         mount=(*args.laser_mount, 0.0))))
     try:
         node = Node("sim", args.robot, config_from_args(args), log_level=args.log_level)
