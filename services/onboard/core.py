@@ -132,7 +132,7 @@ class State:
     rear_scan: m.LaserScan | None = None  # the newest from a laser looking back, if the robot has one
     rear_blind: np.ndarray | None = None  # its beams that cannot see next to the robot (shared/scans.py)
     rear_from_lidar: bool = False  # ... read from a lidar that sees round the back (no rear laser heard)
-    # the newest front scan (ranges, geometry, odometry pose, stamp) the shield has not had
+    # the newest front scan (ranges, geometry, odometry pose, stamp, its frame, blind beams) the shield has not had
     unobserved: tuple | None = None
     observed_stamp: float | None = None  # the stamp of the last one it had
     odom: m.Odometry | None = None
