@@ -165,6 +165,30 @@ def test_the_policy_reads_a_wide_lidar_onto_its_beams_and_its_shield_sees_beyond
     assert np.hypot(*(tracks.pos[k] - now)) < 0.3 and np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.3
 
 
+def test_a_rear_lidar_of_its_own_geometry_is_read_onto_the_beams_behind_the_policys(campus):
+    """A rear lidar of 270 degrees and 1081 beams at the back, turned round, beside the policy's front
+    laser: it is read onto the 510 beams that go on round the back, and the shield sees all round."""
+    from services.onboard.control import POLICY_PATH
+    from services.sim.laser import Laser, LaserConfig
+
+    if not POLICY_PATH.exists():
+        pytest.skip("models/policy/policy.npz not trained yet")
+    front, back = LaserConfig(), LaserConfig(beams=1081, fov=math.radians(270), mount=(-0.15, 0.0, math.pi))
+    st = core.make_state(campus.static_occupancy, core.NavConfig(controller="policy"))
+    robot, walls = (20.0, 18.0, 0.0), np.array([[17.0, 15.0, 17.0, 21.0], [23.0, 15.0, 23.0, 21.0]])
+    for k in range(3):
+        t = 0.1 * k
+        st, _ = core.step(st, core.Inputs(now=t, odom=m.Odometry(*robot, stamp=t)))
+        for c, name in ((front, "scan"), (back, "rear_scan")):
+            scan = m.LaserScan(angle_min=c.angle_min, angle_increment=c.angle_increment, range_max=6.0, stamp=t,
+                               ranges=Laser(c).scan(robot, walls, np.zeros((0, 3))), origin=list(c.mount))
+            st, out = core.step(st, core.Inputs(now=t, **{name: scan}))
+            assert not out.rejected, out.rejected
+    assert len(st.rear_scan.ranges) == 510 and st.controller.shield.all_round and st.observed_stamp == 0.2
+    behind = st.rear_scan.angle_min + st.rear_scan.angle_increment * np.arange(510)
+    assert st.rear_scan.ranges[np.argmin(np.abs(behind - math.pi))] == pytest.approx(3.0, abs=0.01)  # the wall behind
+
+
 @pytest.mark.parametrize("controller", ["policy", "pursuit"])
 def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round(campus, controller):
     from services.onboard.control import POLICY_PATH
@@ -196,13 +220,19 @@ def test_the_controller_pairs_a_rear_laser_with_the_front_one_and_sees_all_round
     k = np.argmin(np.hypot(*(tracks.pos - (18.5 + 1.1, 16.0)).T))
     assert np.hypot(*(tracks.vel[k] - (1.0, 0.0))) < 0.25
 
-    # a rear laser that leaves a gap is dropped with a reason; when the rear laser has been silent
+    # a rear laser that leaves a gap: the policy's navigator reads it onto the beams behind its own,
+    # the gap out of view; the pursuit's drops it with a reason. When the rear laser has been silent
     # for REAR_SCAN_TIMEOUT, the shield goes back to the front laser alone
     gap = m.LaserScan(angle_min=rear_min + 0.1, angle_increment=front.config.angle_increment, range_max=6.0,
                       ranges=np.full(510, 6.0, np.float32), stamp=1.2)
     st, out = core.step(st, core.Inputs(now=1.2, rear_scan=gap))
-    assert out.rejected and out.rejected[0].startswith("scan/rear: its 510 beams")
-    for t, all_round in ((1.3, True), (1.1 + core.REAR_SCAN_TIMEOUT + 0.05, False)):
+    if controller == "policy":
+        assert not out.rejected and 0 < st.rear_blind.sum() <= round(0.1 / front.config.angle_increment) + 1
+        assert st.rear_blind[:5].all() and not st.rear_blind[-5:].any()
+    else:
+        assert out.rejected and out.rejected[0].startswith("scan/rear: its 510 beams")
+    last = 1.2 if controller == "policy" else 1.1
+    for t, all_round in ((1.3, True), (last + core.REAR_SCAN_TIMEOUT + 0.05, False)):
         st, out = core.step(st, core.Inputs(now=t, scan=m.LaserScan(
             angle_min=front.config.angle_min, angle_increment=front.config.angle_increment, range_max=6.0,
             ranges=np.full(512, 6.0, np.float32), stamp=t)))

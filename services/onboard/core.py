@@ -355,18 +355,30 @@ def _on_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     return None
 
 
+def _behind(grid) -> tuple[float, float, int]:
+    """The beams that go on round the back from the policy's last one, at its spacing: what the
+    shield reads from a rear laser (or a lidar wider than the policy's beams)."""
+    a0, inc, beams = grid
+    return a0 + inc * beams, inc, round(2 * math.pi / inc) - beams
+
+
+def _read_behind(scan: m.LaserScan, grid) -> tuple[m.LaserScan, np.ndarray]:
+    """`scan` read onto the beams behind the policy's, and which of them it cannot see along (the
+    ones it does not look along, and any it cannot see next to the robot): out of view."""
+    rear = centred(scan, _behind(grid))
+    unseen = blind(scan, _behind(grid))
+    return rear, np.isnan(rear.ranges) | (False if unseen is None else unseen)
+
+
 def _rear_from_lidar(s: State, raw: m.LaserScan, grid, stamp: float) -> None:
     """A lidar wider than the policy's beams (270, 360 deg) sees beyond them: what it sees round the
     back is the shield's, as a rear laser's scan would be, unless the robot has a rear laser of its
-    own. The beams behind that it does not look along count as out of view (blind)."""
-    behind = (grid[0] + grid[1] * grid[2], grid[1], round(2 * math.pi / grid[1]) - grid[2])
+    own."""
     own = s.rear_scan is not None and not s.rear_from_lidar and stamp - s.rear_scan.stamp < REAR_SCAN_TIMEOUT
-    if own or coverage(raw, behind) == 0.0:
+    if own or coverage(raw, _behind(grid)) == 0.0:
         return
-    rear = replace(centred(raw, behind), stamp=stamp)
-    unseen = blind(raw, behind)
-    s.rear_scan, s.rear_from_lidar = rear, True
-    s.rear_blind = np.isnan(rear.ranges) | (False if unseen is None else unseen)
+    rear, s.rear_blind = _read_behind(raw, grid)
+    s.rear_scan, s.rear_from_lidar = replace(rear, stamp=stamp), True
 
 
 REAR_SCAN_SKEW = 0.06  # s: a rear scan further than this from a front one's stamp was not taken with it
@@ -379,10 +391,16 @@ def _on_rear_scan(s: State, scan: m.LaserScan, now: float) -> str | None:
     problem = scan.problem()
     if problem:
         return problem.replace("scan:", "scan/rear:", 1)
-    unseen, scan = blind(scan), centred(scan)
     check = getattr(s.controller, "rear_scan_problem", None)  # only the controller's shield uses it
     if check is None:
         return None  # accepted and unused
+    grid = getattr(s.controller, "beam_grid", None)
+    if grid is None:
+        unseen, scan = blind(scan), centred(scan)
+    elif coverage(scan, _behind(grid)) == 0.0:
+        return "scan/rear: its laser looks along none of the beams behind the policy's"
+    else:  # read onto the beams that go on round the back from the policy's, whatever laser it is
+        scan, unseen = _read_behind(scan, grid)
     mismatch = check(LaserGeometry(scan.angle_min, scan.angle_increment, scan.range_max), len(scan.ranges))
     if mismatch:
         return f"scan/rear: {mismatch}"
