@@ -89,6 +89,14 @@ def rays(scan: LaserScan) -> Rays:
     return Rays(np.full(n, x), np.full(n, y), heading, r, float(scan.range_max))
 
 
+def _in_view(direction: np.ndarray, yaw: float, angle_min: float, increment: float, readings: int) -> np.ndarray:
+    """Which directions (base_link) lie in the field of view of a laser turned by `yaw` whose beams go
+    from angle_min by increment, half a beam either side."""
+    first = angle_min if increment > 0 else angle_min + increment * (readings - 1)
+    step = abs(increment)
+    return np.mod(direction - yaw - first + 0.5 * step, 2 * math.pi) <= step * readings + 1e-9
+
+
 @functools.lru_cache(maxsize=16)
 def _blind(x: float, y: float, yaw: float, angle_min: float, increment: float, readings: int, a0: float,
            inc: float, beams: int, range_max: float) -> np.ndarray:
@@ -99,9 +107,7 @@ def _blind(x: float, y: float, yaw: float, angle_min: float, increment: float, r
     t = np.arange(0.0, range_max, 0.01)
     a = a0 + inc * np.arange(beams)
     px, py = np.cos(a)[:, None] * t - x, np.sin(a)[:, None] * t - y
-    bearing = np.mod(np.arctan2(py, px) - yaw - angle_min + 0.5 * abs(increment), 2 * math.pi)
-    span = abs(increment) * readings  # the laser's field of view, half a beam either side
-    visible = bearing <= span if increment > 0 else bearing >= 2 * math.pi - span + abs(increment)
+    visible = _in_view(np.arctan2(py, px), yaw, angle_min, increment, readings)
     first = np.where(visible.any(1), t[visible.argmax(1)], np.inf)
     return first > math.hypot(x, y) + BLIND
 
@@ -117,8 +123,9 @@ def blind(scan: LaserScan, onto: Grid | None = None) -> np.ndarray | None:
     x, y, yaw = (float(v) for v in scan.origin)
     if x == 0.0 and y == 0.0:
         return None
-    return _blind(x, y, yaw, float(scan.angle_min), float(scan.angle_increment), len(scan.ranges),
-                  *(onto or centred_grid(scan)), float(scan.range_max))
+    unseen = _blind(x, y, yaw, float(scan.angle_min), float(scan.angle_increment), len(scan.ranges),
+                    *(onto or centred_grid(scan)), float(scan.range_max))
+    return unseen[::-1] if onto is None and scan.angle_increment < 0 else unseen  # as `centred` gives them
 
 
 def centred_grid(scan: LaserScan) -> Grid:
@@ -131,10 +138,8 @@ def coverage(scan: LaserScan, onto: Grid) -> float:
     """The share of the grid's beams whose direction, from the laser's mount, lies in its field of
     view (half a beam either side): a scan read onto beams it does not look along has nothing there."""
     a0, inc, beams = onto
-    yaw, own = float(scan.origin[2]), abs(float(scan.angle_increment))
-    first = scan.angle_min if scan.angle_increment > 0 else scan.angle_min + scan.angle_increment * (len(scan.ranges) - 1)
-    off = np.mod(a0 + inc * np.arange(beams) - yaw - first + 0.5 * own, 2 * math.pi)
-    return float(np.mean(off <= own * len(scan.ranges) + 1e-9))
+    return float(np.mean(_in_view(a0 + inc * np.arange(beams), float(scan.origin[2]), float(scan.angle_min),
+                                  float(scan.angle_increment), len(scan.ranges))))
 
 
 def centred(scan: LaserScan, onto: Grid | None = None) -> LaserScan:

@@ -141,6 +141,8 @@ def test_a_laser_whose_beams_go_clockwise_is_centred_on_its_own_beams():
     cw = centred(_scan(ranges[::-1], (0.15, 0.05, 0.0), angle_min=math.pi / 2, angle_increment=-math.pi / 511))
     assert cw.angle_min == pytest.approx(math.pi / 2) and cw.angle_increment == pytest.approx(-math.pi / 511)
     assert np.array_equal(cw.ranges[::-1], ccw.ranges, equal_nan=True)
+    unseen = blind(_scan(ranges[::-1], (0.15, 0.05, 0.0), angle_min=math.pi / 2, angle_increment=-math.pi / 511))
+    assert np.array_equal(unseen[::-1], blind(_scan(ranges, (0.15, 0.05, 0.0)))) and unseen.any()
 
 
 def test_beams_no_reading_reaches_are_no_measurement():
