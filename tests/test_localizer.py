@@ -148,13 +148,13 @@ def test_lost_and_found_have_a_margin_between_them():
         LostRule(spread=-1.0)
 
 
-def _localizer(router):
+def _localizer(router, relocate_after: float = 3.0):
     """A Localizer on a real node, with the campus map, started at the world's start."""
     world = load_world("campus")
     node = router.node("localizer")
     mcl = Mcl(world.static_occupancy, seed=0)
     mcl.reset(world.robot_start)
-    return node, Localizer(node, mcl)
+    return node, Localizer(node, mcl, relocate_after=relocate_after)
 
 
 def test_the_node_drops_bad_odometry_and_scans_and_counts_them(router):
@@ -276,8 +276,9 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
     """Carried 4 m away, the robot is where the filter no longer looks, and its particles stay
     together: the filter is sure and wrong. Its lasers then see through the map's walls at the
     pose, so it says it is lost and publishes no pose; a pose said on `initialpose` starts the
-    filter again there, and it tracks the robot on."""
-    node, loc = _localizer(router)
+    filter again there, and it tracks the robot on (the search of the whole map off, so that it is
+    the person's pose that finds it)."""
+    node, loc = _localizer(router, relocate_after=0.0)
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
     with router.node("watch") as watch, node:
         statuses, odom = [], []
@@ -309,6 +310,32 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
         assert not loc.tracking and loc.correction is None  # nothing is published until a scan matches
         _feed(sim, loc, 4.0)
         assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+    sim.close()
+
+
+def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
+    """Carried 4 m with nobody to say where: lost at once, and `relocate_after` seconds later the
+    search of the whole map finds it; the filter starts again there, and once the scans fit it the
+    robot is tracked on, its status saying where it was found."""
+    node, loc = _localizer(router)
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    with router.node("watch") as watch, node:
+        statuses = []
+        watch.subscribe(keys.STATUS, statuses.append)
+        _feed(sim, loc, 3.0)
+        assert loc.tracking
+        x, y, yaw = sim.robot_pose
+        sim.set_robot_pose((x - 4.0, y, yaw))
+        _feed(sim, loc, 2.5)
+        assert not loc.tracking and node.counters.get("relocate.found") == 0  # lost, and not searched for yet
+        _feed(sim, loc, 1.5)
+        assert node.counters.get("relocate.found") == 1
+        assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+        assert wait_until(lambda: (watch.spin_once(0.05), any(s.state == messages.State.IDLE for s in statuses))[1], 5.0)
+        reasons = [s.reason for s in statuses]
+        found = [r for r in reasons if r.startswith("found on the whole map")]
+        assert found and reasons.index(found[0]) < len(reasons) - 1, reasons  # then localised there
+        assert reasons[-1].startswith("localised at"), reasons
     sim.close()
 
 
@@ -347,12 +374,13 @@ def test_the_navigator_arrives_on_the_localizers_pose(router, tmp_path):
 
 
 def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
-    """Real processes: the simulator (wheel odometry only), `snhi localize` and the navigator. The
-    robot, carried 3 m on `sim/carry`, is said lost and no pose goes out; sent to the fountain
-    meanwhile it does not move. `snhi pose` with a pose off the map is refused, with one where the
-    lasers do not fit it is not found; with its pose, it is found and the robot drives on there."""
+    """Real processes: the simulator (wheel odometry only), `snhi localize` (not searching the whole
+    map) and the navigator. The robot, carried 3 m on `sim/carry`, is said lost and no pose goes
+    out; sent to the fountain meanwhile it does not move. `snhi pose` with a pose off the map is
+    refused, with one where the lasers do not fit it is not found; with its pose, it is found and
+    the robot drives on there."""
     procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry", "--no-people"),
-             router.spawn("localize", "--world", "campus"),
+             router.spawn("localize", "--world", "campus", "--relocate-after", "0"),
              router.spawn("onboard", "--world", "campus", "--no-record")]
     diagnose = lambda: output(procs[2]) + output(procs[1]) + output(procs[0])  # noqa: E731
     try:
@@ -399,6 +427,41 @@ def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
             spin()
             assert math.dist(truth[-1].robot_pose[:2], fountain) < 0.6
             assert any(s.node == "localizer" and s.state == messages.State.IDLE for s in statuses)
+    finally:
+        for p in reversed(procs):
+            stop(p)
+
+
+def test_a_robot_carried_off_finds_itself_and_drives_on(router):
+    """Real processes, the localizer searching the whole map (its default): the robot, carried 3 m
+    among the campus's people while sent to the fountain, holds still while lost, is found where
+    it was set down, and drives on to the fountain."""
+    procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry"),
+             router.spawn("localize", "--world", "campus"),
+             router.spawn("onboard", "--world", "campus", "--no-record")]
+    diagnose = lambda: output(procs[2]) + output(procs[1]) + output(procs[0])  # noqa: E731
+    try:
+        with router.node("e2e") as node:
+            statuses, truth = [], []
+            node.subscribe(keys.STATUS, statuses.append)
+            node.subscribe(keys.SIM_TRUTH, truth.append)
+            spin = lambda: node.spin_once(0.05)  # noqa: E731
+            assert wait_until(lambda: (spin(), any(s.node == "localizer" and s.state == messages.State.IDLE
+                                                   for s in statuses) and bool(truth))[1], 60.0), diagnose()
+            x, y, yaw = truth[-1].robot_pose
+            carry = node.publisher(keys.SIM_CARRY)
+            assert carry.wait_for_subscribers(10.0), diagnose()
+            carry.put(messages.Odometry(x=x - 3.0, y=y, yaw=yaw, frame="map"))
+            localizer = lambda start: [s for s in statuses if s.node == "localizer" and s.reason.startswith(start)]  # noqa: E731
+            assert wait_until(lambda: (spin(), bool(localizer("lost")))[1], 10.0), diagnose()
+            send_to_fountain(node, diagnose)
+            assert wait_until(lambda: (spin(), bool(localizer("found on the whole map")))[1], 15.0), diagnose()
+            held = truth[-1].robot_pose  # it drives on only once the scans fit the pose found
+            assert math.dist(held[:2], (x - 3.0, y)) < 0.05, diagnose()  # held still while lost
+            wait_arrived(node, statuses, diagnose)
+            time.sleep(0.5)
+            spin()
+            assert math.dist(truth[-1].robot_pose[:2], load_world("campus").semantic["fountain"].xy) < 0.6
     finally:
         for p in reversed(procs):
             stop(p)

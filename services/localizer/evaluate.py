@@ -98,21 +98,24 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         sim.close()
 
 
-def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = 5.0) -> dict:
+def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = 15.0,
+            relocate_after: float = 3.0) -> dict:
     """Drive towards the world's first place; after `after_s` lift the robot `distance` m in a random
     direction (the seed's) to free space, its wheels still, and drive on towards the place for
-    `watch_s`. How many seconds the filter takes to say it is lost, by its rule and by its spread
-    alone (None: not within `watch_s`), and how far off its pose is when it does."""
+    `watch_s`, held still while the filter says it is lost (as the navigator holds it). How many
+    seconds the filter takes to say it is lost, by its rule and by its spread alone, and to find the
+    robot again (None: not within `watch_s`; by its search of the whole map, or its search round
+    the pose it had), and how far off its pose is when it says each."""
     sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, wheel=WheelNoise()))
     try:
         occ = sim.world.static_occupancy
         clearance = occ.distance_field()
         routes = RouteMap(clearance, occ.resolution, occ.origin, clearance=0.35)
-        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed)
+        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed, relocate_after=relocate_after)
         goal = np.asarray(sim.world.places[0].xy, np.float64)
         field, rng = routes.field(goal), np.random.default_rng(seed)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
-        lifted_at, lost_s, spread_s, error = None, None, None, None
+        lifted_at, lost_s, spread_s, error, found_s, found_error = None, None, None, None, None, None
         step = 0
         while sim.time < after_s + watch_s:
             if lifted_at is None and sim.time >= after_s:
@@ -126,7 +129,10 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
                     raise RuntimeError(f"no free space {distance} m from ({x:.1f}, {y:.1f}) to carry the robot to")
                 sim.set_robot_pose((xy[0], xy[1], yaw))
                 lifted_at = sim.time
-            _step_towards(sim, field)
+            if loc.lost and lost_s is not None:
+                sim.step(0.0, 0.0)  # held, as the navigator holds a robot whose localizer is lost
+            else:
+                _step_towards(sim, field)
             step += 1
             if step % steps_per_scan:
                 continue
@@ -135,10 +141,13 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
                 continue
             if lost_s is None and loc.lost:
                 lost_s, error = sim.time - lifted_at, _errors(loc.pose(), sim.robot_pose)[0]
+            if lost_s is not None and found_s is None and not loc.lost:
+                found_s, found_error = sim.time - lifted_at, _errors(loc.pose(), sim.robot_pose)[0]
             if spread_s is None and loc.mcl.spread() > LostRule().spread:
                 spread_s = sim.time - lifted_at
         return {"world": world, "distance_m": distance, "seed": seed, "lost_after_s": lost_s,
-                "spread_alone_after_s": spread_s, "error_when_lost_m": error,
+                "spread_alone_after_s": spread_s, "error_when_lost_m": error, "found_after_s": found_s,
+                "error_when_found_m": found_error, "searches": loc.relocator.searches,
                 "error_end_m": _errors(loc.pose(), sim.robot_pose)[0]}
     finally:
         sim.close()

@@ -2,6 +2,7 @@
 localisation, services/localizer/mcl.py), for a base whose driver knows only its odometry.
 
     snhi localize --world campus [--initial-pose X Y YAW] [--lost-spread 0.5] [--lost-see-through 0.35]
+                  [--relocate-after 3]
 
 In:  odom/wheel (Odometry in frame "odom": it drifts), scan and scan/rear (LaserScan, newest only),
      initialpose (Odometry in frame "map": where the robot is, said by a person; the filter starts
@@ -12,8 +13,11 @@ Out: odom (Odometry in frame "map": every wheel odometry sample, corrected; what
      robot is found or lost).
 
 The filter starts round the world's robot start (or `--initial-pose`), known to 0.25 m; it tracks
-the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m: it does no global
-localisation), so a robot carried elsewhere needs its pose on `initialpose`. Each front
+the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m). A robot lost for
+`--relocate-after` seconds is searched for on the whole map (services/localizer/relocate.py), again
+every as many seconds while it stays lost: where its scan fits one place, and no other alike, the
+filter starts again there and is judged as after a pose a person gives; where it fits two places
+alike, or none, the status says so, and its pose on `initialpose` settles it. Each front
 scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
 of its stamp (interpolated between the wheel samples round it). The robot is lost while the
 particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
@@ -34,6 +38,7 @@ import numpy as np
 
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
+from services.localizer.relocate import Relocation, Relocator
 from shared import keys, messages
 from shared.poses import compose
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -58,6 +63,9 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="so is a pose at which this share of the readings goes through the map's walls, on "
                              f"the mean of {LostRule.window} scans (1 s at 10 Hz; default %(default)s; 1: never; "
                              "raise it for a map that lacks doors left open)")
+    parser.add_argument("--relocate-after", type=float, default=3.0, metavar="S",
+                        help="search the whole map for a robot lost this long, and again as often while it stays "
+                             "lost (default %(default)s; 0: never, only a pose given on initialpose finds it)")
     parser.add_argument("--seed", type=int, default=0, help="the filter's random stream (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many seconds")
 
@@ -69,8 +77,9 @@ def _finite(*values) -> bool:
 class Localizer:
     """The filter and its node; everything runs on the node's loop thread."""
 
-    def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule()):
+    def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule(), relocate_after: float = 3.0):
         self.node, self.mcl, self.lost = node, mcl, LostCheck(lost)
+        self.relocator = Relocator(mcl, relocate_after)
         self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()
         # ^ (stamp, pose, (v, w)), oldest first
         self.rear: messages.LaserScan | None = None  # the newest rear scan
@@ -118,6 +127,7 @@ class Localizer:
             self.wheel.clear()
             self.mcl.last_odom = None  # the particles stay where they are; no motion from the old frame
             self.correction, self.pending = None, None
+            self.relocator.reset()
             self.restart("the wheel odometry started again (a driver restarted)")
         pose = (odom.x, odom.y, odom.yaw)
         self.wheel.append((odom.stamp, pose, (odom.v, odom.w)))
@@ -133,13 +143,33 @@ class Localizer:
             return self.refuse_pose(f"a pose on the map (frame 'map', finite) is needed, not {pose.frame!r}")
         if not self.mcl.map.is_free(np.array([pose.x, pose.y])):
             return self.refuse_pose(f"({pose.x:g}, {pose.y:g}) is not in free space of the map")
-        self.mcl.reset((pose.x, pose.y, pose.yaw))
-        self.correction = None  # matched afresh at the next scan; until then no pose is published
-        self.restart(f"initial pose ({pose.x:g}, {pose.y:g}, {pose.yaw:g})")
+        self.start_at((pose.x, pose.y, pose.yaw), f"initial pose ({pose.x:g}, {pose.y:g}, {pose.yaw:g})")
+        self.node.log.info("initial pose", x=pose.x, y=pose.y, yaw=pose.yaw)
+
+    def start_at(self, pose: tuple[float, float, float], why: str) -> None:
+        """The filter starts again round `pose` (a person's, or the search's): no pose is published
+        until the scans fit it."""
+        self.mcl.reset(pose)
+        self.correction = None  # matched afresh at the next scan
+        self.relocator.reset()
+        self.restart(why)
         # perception holds the last correction: told it is void, it places no frame until the next one
         self.pubs[keys.LOCALIZATION].put(messages.Localization(map_to_odom=[0.0, 0.0, 0.0], spread=math.inf,
                                                                state="lost", stamp=messages.now()))
-        self.node.log.info("initial pose", x=pose.x, y=pose.y, yaw=pose.yaw)
+
+    def on_search(self, answer: Relocation) -> None:
+        """A search of the whole map: the filter starts again at its answer, or the status says why
+        there is none (the robot still holds, and is searched for again)."""
+        self.node.counters.inc("relocate.found" if answer.pose else "relocate.no_answer")
+        if answer.pose is not None:
+            self.node.log.info("found on the whole map", reason=answer.reason, took_s=round(answer.seconds, 2))
+            return self.start_at(answer.pose, answer.reason)
+        self.node.log.warning("a search of the whole map gave no pose", reason=answer.reason,
+                              took_s=round(answer.seconds, 2))
+        self.pubs[keys.STATUS].put(messages.Status(
+            node="localizer", state=messages.State.BLOCKED,
+            reason=f"lost: a search of the whole map gave no pose: {answer.reason}; searched again in "
+                   f"{self.relocator.after:g} s, or give its pose on initialpose (snhi pose X Y YAW)"))
 
     def on_scan(self, scan: messages.LaserScan) -> None:
         if problem := scan.problem():
@@ -214,6 +244,8 @@ class Localizer:
                                                        else messages.State.BLOCKED, reason=reason))
             (self.node.log.info if self.tracking else self.node.log.warning)(
                 "tracking" if self.tracking else "lost", reason=reason)
+        if (answer := self.relocator.step(scan.stamp, self.tracking, readings)) is not None:
+            self.on_search(answer)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -228,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
     mcl.reset(start)
     node = Node("localizer", args.robot, config_from_args(args), log_level=args.log_level)
     try:
-        Localizer(node, mcl, lost)
+        Localizer(node, mcl, lost, args.relocate_after)
         node.log.info("localising", world=args.world, start=[round(v, 3) for v in start], particles=args.particles)
         node.spin(args.duration)
     finally:

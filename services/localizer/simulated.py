@@ -3,13 +3,15 @@
 It is fed as `snhi localize` is by `snhi sim --wheel-odometry`: the wheel odometry (which drifts)
 and the front and rear scans of one instant, and it says what the node would publish: the map
 pose (the newest correction composed with the wheel odometry), or nothing while it is lost (the
-node's rule, services/localizer/lost.py).
+node's rule, services/localizer/lost.py). Lost, it searches the whole map as the node does
+(services/localizer/relocate.py).
 """
 
 from __future__ import annotations
 
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
+from services.localizer.relocate import Relocator
 from services.sim.simulation import Simulation
 from shared.poses import compose
 from shared.scans import rays
@@ -17,9 +19,10 @@ from shared.scans import rays
 
 class SimulatedLocalizer:
     def __init__(self, sim: Simulation, config: MclConfig = MclConfig(), seed: int = 0, use_rear: bool = True,
-                 lost: LostRule = LostRule()):
+                 lost: LostRule = LostRule(), relocate_after: float = 3.0):
         self.sim, self.use_rear, self.check = sim, use_rear, LostCheck(lost)
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
+        self.relocator = Relocator(self.mcl, relocate_after)
         self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
         self.update()  # the first scan is always matched: from it on there is a correction
 
@@ -36,6 +39,12 @@ class SimulatedLocalizer:
             readings += rays(self.sim.laser_scan(rear=True))
         moved = self.mcl.update(self.wheel_pose(), readings, search=self.lost)
         self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), readings))
+        answer = self.relocator.step(self.sim.time, self.check.tracking, readings)
+        if answer is not None and answer.pose is not None:  # started again there, as the node's start_at
+            self.mcl.reset(answer.pose)
+            self.check.reset()
+            self.relocator.reset()
+            self.mcl.update(self.wheel_pose(), readings)  # (the node weighs it at its next scan)
         return moved
 
     @property
