@@ -435,7 +435,8 @@ def test_a_robot_carried_off_holds_still_until_a_person_gives_its_pose(router):
 def test_a_robot_carried_off_finds_itself_and_drives_on(router):
     """Real processes, the localizer searching the whole map (its default): the robot, carried 3 m
     among the campus's people while sent to the fountain, holds still while lost, is found where
-    it was set down, and drives on to the fountain."""
+    it was set down, and drives on to the fountain. There, a wrong pose given with `snhi pose` is
+    put right by the search: the robot is found where it stands, and the command says so."""
     procs = [router.spawn("sim", "--world", "campus", "--rgbd-rate", "0", "--wheel-odometry"),
              router.spawn("localize", "--world", "campus"),
              router.spawn("onboard", "--world", "campus", "--no-record")]
@@ -461,7 +462,13 @@ def test_a_robot_carried_off_finds_itself_and_drives_on(router):
             wait_arrived(node, statuses, diagnose)
             time.sleep(0.5)
             spin()
-            assert math.dist(truth[-1].robot_pose[:2], load_world("campus").semantic["fountain"].xy) < 0.6
+            here = truth[-1].robot_pose
+            assert math.dist(here[:2], load_world("campus").semantic["fountain"].xy) < 0.6
+            wrong = subprocess.run(snhi_cmd("pose", str(x + 4.0), str(y), str(yaw), "--timeout", "20", *router.args()),
+                                   cwd=ROOT, capture_output=True, text=True, timeout=60)
+            assert wrong.returncode == 0 and "not at the pose given, but found on the whole map" in wrong.stderr, wrong
+            x, y = (float(v) for v in wrong.stdout.split("localised at (")[1].split(",")[:2])
+            assert math.dist((x, y), here[:2]) < 0.3, (wrong.stdout, here)
     finally:
         for p in reversed(procs):
             stop(p)

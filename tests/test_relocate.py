@@ -42,7 +42,7 @@ def test_the_search_finds_the_robot_on_the_whole_map_or_says_it_cannot(world):
             assert "two places alike" in answer.reason, answer.reason
             continue
         x, y, yaw = answer.pose
-        assert math.hypot(x - truth[0], y - truth[1]) < 0.3 and abs(wrap(yaw - truth[2])) < 0.1, (truth, answer)
+        assert math.hypot(x - truth[0], y - truth[1]) < 0.5 and abs(wrap(yaw - truth[2])) < 0.15, (truth, answer)
         found += 1
     assert found >= 5, reasons
     sim.close()

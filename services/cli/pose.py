@@ -3,7 +3,9 @@ or switched on away from its start), then wait until it has the robot there.
 
     snhi pose 24.0 13.8 0.0            # metres and radians, in the map frame
 
-It publishes on `initialpose` and prints the localizer's answer: "localised at ..." (exit 0), the
+It publishes on `initialpose` and prints the localizer's answer: "localised at ..." (exit 0; when the
+lasers did not fit the pose given, but the localizer's search of the whole map found the robot
+elsewhere, that is said on stderr), the
 pose refused (not in free space of its map: exit 3), or, when the lasers do not fit the map there
 within --timeout (or no answer came), what the filter last said (exit 1). Exit 2: no localizer of
 the robot is running.
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         pub.put(messages.Odometry(x=args.x, y=args.y, yaw=args.yaw, frame="map"))
         # its statuses come in order: first its answer to this pose (matching it, or refused), then
         # "localised" once the scans fit; a status from before the answer is no answer to this pose
-        acknowledged = False
+        acknowledged, searched = False, ""
         end = time.monotonic() + args.timeout
         while time.monotonic() < end:
             node.spin_once(0.1)
@@ -63,8 +65,12 @@ def run(args: argparse.Namespace) -> int:
                 if s.reason.startswith("initial pose ("):
                     acknowledged = True
                     localizations.clear()  # what it said before is of the old pose
+                elif acknowledged and s.reason.startswith("found on the whole map"):
+                    searched = s.reason  # the lasers did not fit the pose given: its search found the robot
                 elif acknowledged and s.state == messages.State.IDLE:
                     print(f"localizer: {s.reason}", flush=True)
+                    if searched:
+                        print(f"localizer: not at the pose given, but {searched}", file=sys.stderr)
                     return 0
             answers.clear()
         if not acknowledged:

@@ -8,7 +8,13 @@ wheel odometry (services/sim/odometry.py). At every scan (10 Hz) the filter is g
 odometry and the scan, and two poses are set against the truth: the filter's, and dead reckoning
 (the wheel odometry from the known start, what the robot would have without the localizer).
 `carried` lifts the robot a few metres elsewhere on the way, and measures how soon the filter
-says it is lost (services/localizer/lost.py), next to its spread alone.
+says it is lost (services/localizer/lost.py), next to its spread alone, and how soon it finds the
+robot again. `set_down` puts the robot at random poses of the map, with nothing known of where,
+and asks the search of the whole map (services/localizer/relocate.py) where it is, next to the
+textbook answer: particles spread over the whole map (AMCL's global localisation), weighed scan
+after scan.
+
+    python -m services.localizer.evaluate --set-down 60 --world lab
 """
 
 from __future__ import annotations
@@ -21,13 +27,15 @@ import time
 import numpy as np
 
 from services.localizer.lost import LostRule
-from services.localizer.mcl import MclConfig
+from services.localizer.mcl import Mcl, MclConfig
+from services.localizer.relocate import GlobalSearch
 from services.localizer.simulated import SimulatedLocalizer
 from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise
 from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import compose
+from shared.scans import rays
 
 SCAN_PERIOD = 0.1  # s, as `snhi sim` publishes it
 
@@ -153,6 +161,65 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
         sim.close()
 
 
+def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_000, uniform_s: float = 3.0) -> dict:
+    """Set the robot down at `poses` random poses among the world's people (0.3 m from obstacles,
+    any heading), held still. Each pose is asked of the search of the whole map, on the scan there;
+    and of the filter with `uniform_particles` spread uniformly over where a robot can stand, given
+    `uniform_s` of scans (10 Hz, the people moving). Right: within 0.5 m and 0.15 rad, from where
+    the filter started round it settles on the pose; for the particles over the whole map only once
+    they gather within the lost rule's spread (else they have no answer)."""
+    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False))
+    try:
+        occ = sim.world.static_occupancy
+        mcl = Mcl(occ, MclConfig(), seed=seed)
+        search = GlobalSearch(mcl)
+        uniform = Mcl(occ, MclConfig(particles=uniform_particles), seed=seed)
+        standing = occ.cell_to_world(np.argwhere(occ.distance_field() >= 0.15))
+        cells = np.argwhere(sim.world.reachable_mask(0.3))
+        rng = np.random.default_rng(seed)
+        tally = {"search": {"right": 0, "wrong": 0, "no answer": 0}, "uniform": {"right": 0, "wrong": 0, "no answer": 0}}
+        search_s, uniform_s_taken, right_errors = [], [], []
+
+        def judge(who, pose, truth):
+            if pose is None:
+                tally[who]["no answer"] += 1
+                return
+            e, ey = _errors(pose, truth)
+            right = e < 0.5 and ey < 0.15
+            tally[who]["right" if right else "wrong"] += 1
+            if right and who == "search":
+                right_errors.append(e)
+
+        steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
+        for r, c in cells[rng.choice(len(cells), poses, replace=False)]:
+            x, y = occ.cell_to_world(np.array([r, c]))
+            sim.set_robot_pose((x, y, rng.uniform(-math.pi, math.pi)))
+            sim.step(0.0, 0.0)
+            truth = sim.robot_pose
+            answer = search.find(rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)))
+            search_s.append(answer.seconds)
+            judge("search", answer.pose, truth)
+            pick = rng.integers(len(standing), size=uniform_particles)
+            uniform.particles = np.column_stack([standing[pick], rng.uniform(-math.pi, math.pi, uniform_particles)])
+            uniform.weights = np.full(uniform_particles, 1.0 / uniform_particles)
+            uniform.last_odom = None
+            t0 = time.perf_counter()
+            for _ in range(round(uniform_s / SCAN_PERIOD)):
+                for _ in range(steps_per_scan):
+                    sim.step(0.0, 0.0)
+                uniform.update((0.0, 0.0, 0.0), rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)), search=True)
+            uniform_s_taken.append(time.perf_counter() - t0)
+            judge("uniform", uniform.estimate() if uniform.spread() <= LostRule().spread else None, truth)
+        return {"world": world, "poses": poses, "seed": seed, "search": tally["search"],
+                "search_s_median": round(float(np.median(search_s)), 2), "search_s_max": round(max(search_s), 2),
+                "search_right_error_median_m": round(float(np.median(right_errors)), 3) if right_errors else None,
+                "search_right_error_max_m": round(max(right_errors), 3) if right_errors else None,
+                f"uniform {uniform_particles} particles, {uniform_s:g} s": tally["uniform"],
+                "uniform_s_median": round(float(np.median(uniform_s_taken)), 2)}
+    finally:
+        sim.close()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--world", default="campus")
@@ -161,7 +228,12 @@ def main(argv=None) -> int:
     parser.add_argument("--no-people", action="store_true")
     parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                         help="where the front laser sits on the robot (m; the rear one opposite)")
+    parser.add_argument("--set-down", type=int, metavar="N",
+                        help="instead of a drive: set the robot down at N random poses, and find it on the whole map")
     args = parser.parse_args(argv)
+    if args.set_down:
+        print(json.dumps(set_down(args.world, args.set_down, args.seed), indent=1))
+        return 0
     print(json.dumps(drive(args.world, args.places.split(","), args.seed, people=not args.no_people,
                                 laser_mount=tuple(args.laser_mount)), indent=1))
     return 0

@@ -1,7 +1,9 @@
 """The localizer (services/localizer/mcl.py): its error against the simulator's truth on drives through
 the campus among its people, next to dead reckoning on the same wheel odometry; how soon it says it
-is lost when the robot is carried off, next to its particles' spread alone; and the time one filter
-update takes (both lasers, 500 particles), next to scoring every reading."""
+is lost when the robot is carried off, next to its particles' spread alone, and how soon it finds
+the robot again; where the search of the whole map (relocate.py) finds a robot set down anywhere,
+next to particles spread over the whole map; and the time one filter update takes (both lasers,
+500 particles), next to scoring every reading."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import time
 
 import numpy as np
 
-from services.localizer.evaluate import carried, drive
+from services.localizer.evaluate import carried, drive, set_down
 from services.localizer.mcl import Mcl, MclConfig
 from services.sim.odometry import WheelNoise
 from services.sim.simulation import SimConfig, Simulation
@@ -72,10 +74,32 @@ def run(quick: bool = False) -> dict:
         runs = [carried("campus", distance, seed) for seed in (range(2) if quick else range(6))]
         said = [r["lost_after_s"] for r in runs if r["lost_after_s"] is not None]
         spread = [r for r in runs if r["spread_alone_after_s"] is not None]
-        rows.append({"metric": f"carried {distance:g} m: said lost within 5 s, runs; median s after",
+        rows.append({"metric": f"carried {distance:g} m: said lost within 15 s, runs; median s after",
                      "value": f"{len(said)} of {len(runs)}; {np.median(said):.1f} s" if said else f"0 of {len(runs)}",
                      "baseline": f"spread alone: {len(spread)} of {len(runs)}",
                      "target": "every run, within 1 s", "ok": len(said) == len(runs) and max(said) <= 1.0})
+        found = [r for r in runs if r["found_after_s"] is not None]
+        alone = carried("campus", distance, 0, relocate_after=0.0)
+        rows.append({"metric": f"carried {distance:g} m, held while lost: found again within 15 s, runs; median / max s "
+                               "after the carry; worst error then m",
+                     "value": f"{len(found)} of {len(runs)}; " + (
+                         f"{np.median([r['found_after_s'] for r in found]):.1f} / {max(r['found_after_s'] for r in found):.1f} s; "
+                         f"{max(r['error_when_found_m'] for r in found):.2f} m" if found else "-"),
+                     "baseline": "without the search of the whole map (seed 0): "
+                                 + ("found" if alone["found_after_s"] is not None else "not found"),
+                     "target": "every run, the error under 0.3 m",
+                     "ok": len(found) == len(runs) and max(r["error_when_found_m"] for r in found) < 0.3})
+    for world in ("campus", "lab"):
+        r = set_down(world, 5 if quick else 20)
+        ours, uniform = r["search"], next(v for k, v in r.items() if k.startswith("uniform ") and isinstance(v, dict))
+        rows.append({"metric": f"set down at {r['poses']} random poses of the {world} among its people: right / wrong / "
+                               "no answer (search of the whole map; s a search, median / max)",
+                     "value": f"{ours['right']} / {ours['wrong']} / {ours['no answer']} "
+                              f"({r['search_s_median']:.2f} / {r['search_s_max']:.2f} s; right ones off by "
+                              f"{r['search_right_error_median_m']} / {r['search_right_error_max_m']} m)",
+                     "baseline": f"10,000 particles over the whole map, 3 s of scans (AMCL's global localisation): "
+                                 f"{uniform['right']} / {uniform['wrong']} / {uniform['no answer']}",
+                     "target": "no wrong answer", "ok": ours["wrong"] == 0})
     n = 50 if quick else 300
     ours, checks = update_times(MclConfig(), n)
     every, _ = update_times(MclConfig(beams=10_000), n // 3)
@@ -97,5 +121,8 @@ def run(quick: bool = False) -> dict:
                      "Wider motion noise (alpha) or a wider sigma_hit did not bring the worst case under the new "
                      "noise down (0.34-0.54 m at three times it, seeds 0-2). Carried: driving towards the first "
                      "place, the robot is lifted after 15 s to free space the distance away (a random direction, "
-                     "seeds 0-5), its wheels still; lost is the node's rule (services/localizer/lost.py: the "
-                     "spread, or the readings through the map's walls at the pose, the mean of 1 s of scans)."}
+                     "seeds 0-5), its wheels still, and held still while lost, as the navigator holds it; lost is "
+                     "the node's rule (services/localizer/lost.py: the spread, or the readings through the map's "
+                     "walls at the pose, the mean of 1 s of scans); lost 3 s, the map is searched. Set down: "
+                     "evaluate.py set_down, seed 0 (right: within 0.5 m and 0.15 rad, where the filter started round "
+                     "it settles; the particles' answer counts only once they gather within 0.5 m)."}
