@@ -30,8 +30,9 @@ from services.localizer.lost import LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.relocate import GlobalSearch
 from services.localizer.simulated import SimulatedLocalizer
-from services.sim.laser import LaserConfig
+from services.sim.laser import LaserConfig, add_laser_args, laser_from_args
 from services.sim.odometry import WheelNoise
+from services.sim.robot import RobotConfig
 from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import compose
@@ -54,15 +55,15 @@ def _step_towards(sim: Simulation, field) -> None:
 
 def drive(world: str, places: list[str], seed: int = 0, people: bool = True, config: MclConfig = MclConfig(),
           wheel: WheelNoise = WheelNoise(), use_rear: bool = True, max_time: float = 240.0,
-          laser_mount: tuple[float, float] = (0.0, 0.0)) -> dict:
-    """laser_mount: where the front laser sits on the robot (the rear one opposite), as `snhi sim --laser-mount`."""
+          laser: LaserConfig = LaserConfig()) -> dict:
+    """laser: the robot's front laser (a rear one opposite a 180-degree one), as `snhi sim`'s flags set it."""
     sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, people=people, wheel=wheel,
-                                                        laser=LaserConfig(mount=(*laser_mount, 0.0))))
+                                                        laser=laser))
     try:
         occ = sim.world.static_occupancy
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
         start = sim.robot_pose
-        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear)
+        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear and laser.fov == math.pi)  # (a 180-degree one)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
         rows, update_s, step, found = [], [], 0, False
         for name in places:
@@ -226,16 +227,19 @@ def main(argv=None) -> int:
     parser.add_argument("--places", default="fountain,cafe,library,playground")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-people", action="store_true")
-    parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
-                        help="where the front laser sits on the robot (m; the rear one opposite)")
+    add_laser_args(parser)
     parser.add_argument("--set-down", type=int, metavar="N",
                         help="instead of a drive: set the robot down at N random poses, and find it on the whole map")
     args = parser.parse_args(argv)
+    try:
+        laser = laser_from_args(args, RobotConfig().radius)
+    except ValueError as e:
+        parser.error(str(e))
     if args.set_down:
         print(json.dumps(set_down(args.world, args.set_down, args.seed), indent=1))
         return 0
     print(json.dumps(drive(args.world, args.places.split(","), args.seed, people=not args.no_people,
-                                laser_mount=tuple(args.laser_mount)), indent=1))
+                                laser=laser), indent=1))
     return 0
 
 

@@ -62,9 +62,9 @@ import numpy as np
 from services.onboard import core
 from services.localizer.simulated import SimulatedLocalizer
 from services.onboard.control import POLICY_PATH, PolicyController, PursuitController
-from services.sim.laser import LaserConfig
+from services.sim.laser import LaserConfig, add_laser_args, laser_from_args
 from services.sim.render import CameraConfig
-from services.sim.robot import wrap
+from services.sim.robot import RobotConfig, wrap
 from services.sim.simulation import SimConfig, Simulation
 from shared import messages as m
 from shared.coco import LABELS
@@ -302,7 +302,6 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     (its field of view, beams and mount, as `snhi sim`'s flags set them; a rear laser opposite a
     180-degree one); None: the one the policy was trained with, at the centre."""
     controller = make_controller(ep.controller, policy)
-    # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
     if laser is None:  # the robot carries the laser the policy was trained with (pursuit: the default 180 deg one)
         laser = LaserConfig(fov=controller.policy.layout.fov) if isinstance(controller, PolicyController) else LaserConfig()
     labels = parse_setting(ep.setting)
@@ -548,11 +547,7 @@ def main(argv=None) -> int:
     p.add_argument("--poses", nargs="+", default=["truth"], choices=POSES,
                    help="what the navigator drives on: the simulator's true pose, and/or the localizer's from "
                         "drifting wheel odometry and the lasers (as `just up` runs it)")
-    p.add_argument("--laser-fov", type=float, metavar="DEG", help="the robot's laser's field of view, as snhi sim's "
-                   "(default: the policy's)")
-    p.add_argument("--laser-beams", type=int, metavar="N", help="its beams (default 512)")
-    p.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
-                   help="where it sits on the robot (m; a rear laser opposite), as snhi sim's")
+    add_laser_args(p)
     p.add_argument("--json", help="write every run and both tables here")
     p.add_argument("--markdown", help="write the tables here")
     args = p.parse_args(argv)
@@ -566,10 +561,10 @@ def main(argv=None) -> int:
     routes = {w: pls for w, pls in routes.items() if pls}
     if not routes:
         p.error("no route left: --places names none of ROUTES' places in --worlds")
-    laser = None
-    if args.laser_fov is not None or args.laser_beams is not None or any(args.laser_mount):
-        fov = math.radians(args.laser_fov) if args.laser_fov is not None else LaserConfig().fov
-        laser = LaserConfig(beams=args.laser_beams or LaserConfig().beams, fov=fov, mount=(*args.laser_mount, 0.0))
+    try:
+        laser = laser_from_args(args, RobotConfig().radius)
+    except ValueError as e:
+        p.error(str(e))
     policy = policy_snapshot(args.controllers, args.policy)
     policy_step = policy.meta.get("step") if policy else None
     segmenter = None
@@ -587,7 +582,7 @@ def main(argv=None) -> int:
               + f"{len(settings)} constraint settings; a = {args.radius} m, "
               f"limit {args.max_seconds:g} s" + (f"; policy step {policy_step}" if policy else "")
               + f"; perception {args.perception}" + ("" if args.laser_zones else ", no laser zones")
-              + ("" if laser is None else f"; laser {math.degrees(laser.fov):g} deg, {laser.beams} beams, at "
+              + ("" if laser == LaserConfig() else f"; laser {math.degrees(laser.fov):g} deg, {laser.beams} beams, at "
                                           f"({laser.mount[0]:g}, {laser.mount[1]:g}) m")
               + f"; {time.perf_counter() - t0:.0f} s wall")
     text = report(result, header)

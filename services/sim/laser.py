@@ -7,6 +7,7 @@ Long et al.'s policy expects as input), not inf.
 
 from __future__ import annotations
 
+import argparse
 import math
 from dataclasses import dataclass
 
@@ -39,6 +40,29 @@ class LaserConfig:
 
     def angles(self) -> np.ndarray:
         return self.angle_min + self.angle_increment * np.arange(self.beams)
+
+
+def add_laser_args(parser: argparse.ArgumentParser) -> None:
+    """The robot's laser, as `snhi sim` and the evaluations that run the simulator set it."""
+    parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
+                        help="the laser's field of view, centred ahead; the RL policy reads any that looks along the "
+                             "180 deg it was trained on (default %(default)s)")
+    parser.add_argument("--laser-beams", type=int, default=512, metavar="N",
+                        help="its beams, evenly over the field of view (default %(default)s)")
+    parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                        help="where the front laser sits on the robot (m, in base_link; a rear laser sits opposite, "
+                             "at -X -Y, turned round); the scans say so in their origin (default: the centre)")
+
+
+def laser_from_args(args: argparse.Namespace, robot_radius: float) -> LaserConfig:
+    """The LaserConfig `add_laser_args`'s flags name; ValueError, naming the flag, for one that cannot be."""
+    if not 0 < args.laser_fov <= 360:
+        raise ValueError("--laser-fov must be in (0, 360] degrees")
+    if args.laser_beams < 2:
+        raise ValueError("--laser-beams must be at least 2")
+    if not math.hypot(*args.laser_mount) < robot_radius:
+        raise ValueError(f"--laser-mount must be on the robot: within its radius of {robot_radius:g} m of the centre")
+    return LaserConfig(args.laser_beams, math.radians(args.laser_fov), mount=(*args.laser_mount, 0.0))
 
 
 def cast(origin, yaw: float, angles: np.ndarray, segments: np.ndarray, circles: np.ndarray,

@@ -37,6 +37,7 @@ import time
 
 import numpy as np
 
+from services.sim.laser import add_laser_args, laser_from_args
 from shared import images, keys, messages
 from shared.runtime import Node, add_zenoh_args, config_from_args
 
@@ -60,17 +61,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="publish drifting wheel odometry on odom/wheel (frame odom) instead of the true pose on "
                              "odom, as a real base does: run `snhi localize` for the map pose")
     parser.add_argument("--no-people", action="store_true", help="spawn no pedestrians")
-    parser.add_argument("--laser-fov", type=float, default=180.0, metavar="DEG",
-                        help="the laser's field of view, centred ahead; the RL policy reads any that looks along the "
-                             "180 deg it was trained on (default %(default)s)")
-    parser.add_argument("--laser-beams", type=int, default=512, metavar="N",
-                        help="its beams, evenly over the field of view (default %(default)s)")
+    add_laser_args(parser)
     parser.add_argument("--no-rear-laser", dest="rear_laser", action="store_false",
                         help="no second laser looking back on scan/rear (it needs a 180-degree front laser; "
                              "the policy's shield uses it to see all round)")
-    parser.add_argument("--laser-mount", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
-                        help="where the front laser sits on the robot (m, in base_link; the rear one sits opposite, "
-                             "at -X -Y, turned round); the scans say so in their origin (default: the centre)")
     parser.add_argument("--cmd-timeout", type=float, default=0.5, metavar="S",
                         help="stop the robot when cmd_vel is older than this (default %(default)s)")
     parser.add_argument("--duration", type=float, metavar="S", help="stop after this many simulated seconds")
@@ -287,20 +281,17 @@ class SimNode:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.sim import LaserConfig, RobotConfig, Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
+    from services.sim import RobotConfig, Simulation, SimConfig  # sets MUJOCO_GL before MuJoCo loads
 
     if args.dt <= 0:
         raise SystemExit("--dt must be positive")
     if args.cmd_timeout <= 0:
         raise SystemExit("--cmd-timeout must be positive")
-    if not 0 < args.laser_fov <= 360:
-        raise SystemExit("--laser-fov must be in (0, 360] degrees")
-    if args.laser_beams < 2:
-        raise SystemExit("--laser-beams must be at least 2")
+    try:
+        laser = laser_from_args(args, RobotConfig().radius)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     args.rear_laser = args.rear_laser and args.laser_fov == 180.0  # it completes a 180-degree laser only
-    radius = RobotConfig().radius
-    if not math.hypot(*args.laser_mount) < radius:
-        raise SystemExit(f"--laser-mount must be on the robot: within its radius of {radius:g} m of the centre")
     # SIGINT/SIGTERM during start-up (loading the world, opening the session) still stop cleanly;
     # node.spin() installs the Node's own handlers. A background job inherits SIGINT ignored.
     early = {"stop": False, "node": None}
@@ -315,8 +306,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, on_signal)
     sim = Simulation(args.world, seed=args.seed,
                      config=SimConfig(dt=args.dt, people=not args.no_people, camera_enabled=args.rgbd_rate > 0,
-                                      laser=LaserConfig(args.laser_beams, math.radians(args.laser_fov),
-                                                        mount=(*args.laser_mount, 0.0))))
+                                      laser=laser))
     try:
         node = Node("sim", args.robot, config_from_args(args), log_level=args.log_level)
         try:

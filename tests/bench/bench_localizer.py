@@ -13,6 +13,7 @@ import numpy as np
 
 from services.localizer.evaluate import carried, drive, set_down
 from services.localizer.mcl import Mcl, MclConfig
+from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise
 from services.sim.simulation import SimConfig, Simulation
 from shared.scans import rays
@@ -63,7 +64,7 @@ def run(quick: bool = False) -> dict:
                      **({"target": "0 % at the default noise (no false alarm)", "ok": lost == 0}
                         if label.startswith("default") else {})})
     mount = (0.15, 0.05)  # the front laser ahead and to the left, the rear one opposite
-    runs = [drive("campus", PLACES, seed, laser_mount=mount) for seed in seeds]
+    runs = [drive("campus", PLACES, seed, laser=LaserConfig(mount=(*mount, 0.0))) for seed in seeds]
     loc = [r["localizer"] for r in runs]
     worst = max(x["max_m"] for x in loc)
     rows.append({"metric": f"pose error, lasers at ({mount[0]:g}, {mount[1]:g}) m and opposite, default wheel noise: "
