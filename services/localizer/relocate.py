@@ -132,7 +132,8 @@ class GlobalSearch:
         H, W = self.coarse.shape
         pad = int(math.ceil(np.hypot(bx, by).max() / cell)) + 1
         grids = ((np.pad(self.coarse, pad), bx, by, 1.0), (np.pad(self.coarse_occupied, pad), fx, fy, -c.free_weight))
-        scores = np.empty((len(self.headings), H, W), np.float32)
+        rows, cols = np.nonzero(self.free)
+        best = []  # (score, heading, position) of each heading's best: the best overall are among them
         for i, yaw in enumerate(self.headings):
             cos, sin = math.cos(yaw), math.sin(yaw)
             total = np.zeros((H, W), np.float32)
@@ -142,13 +143,14 @@ class GlobalSearch:
                 shifts, count = np.unique(shifts.astype(int), axis=0, return_counts=True)
                 for (dr, dc), n in zip(shifts, count):
                     total += (weight * n) * grid[pad + dr: pad + dr + H, pad + dc: pad + dc + W]
-            scores[i] = total
-        rows, cols = np.nonzero(self.free)
-        standing = scores[:, rows, cols]  # (headings, free positions)
-        top = np.argpartition(standing.ravel(), -c.candidates)[-c.candidates:]
-        i, j = np.unravel_index(top, standing.shape)
-        x, y = self._coarse_cell_to_world(rows[j], cols[j])
-        return np.column_stack([x, y, self.headings[i]])
+            standing = total[rows, cols]
+            top = np.argpartition(standing, -c.candidates)[-c.candidates:] if len(standing) > c.candidates \
+                else np.arange(len(standing))
+            best.append((standing[top], np.full(len(top), i), top))
+        score, heading, at = (np.concatenate(a) for a in zip(*best))
+        top = np.argsort(-score)[: c.candidates]
+        x, y = self._coarse_cell_to_world(rows[at[top]], cols[at[top]])
+        return np.column_stack([x, y, self.headings[heading[top]]])
 
     def _refine(self, poses, bx, by, fx, fy) -> np.ndarray:
         """Each coarse pose moved to the best fine pose round it, grid by grid (`refine`)."""
