@@ -314,9 +314,10 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
 
 
 def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
-    """Carried 4 m with nobody to say where: lost at once, and `relocate_after` seconds later the
-    search of the whole map finds it; the filter starts again there, and once the scans fit it the
-    robot is tracked on, its status saying where it was found."""
+    """Carried 4 m with nobody to say where, and held there (as the navigator holds a lost robot):
+    lost at once; `relocate_after` seconds later the search of the whole map finds a place, a
+    second search a second later finds the same, and the filter starts again there; once the scans
+    fit it the robot is tracked on as it drives, its status saying where it was found."""
     node, loc = _localizer(router)
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
     with router.node("watch") as watch, node:
@@ -326,16 +327,23 @@ def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
         assert loc.tracking
         x, y, yaw = sim.robot_pose
         sim.set_robot_pose((x - 4.0, y, yaw))
-        _feed(sim, loc, 2.5)
-        assert not loc.tracking and node.counters.get("relocate.found") == 0  # lost, and not searched for yet
-        _feed(sim, loc, 1.5)
-        assert node.counters.get("relocate.found") == 1
+        held = (0.0, 0.0)
+        _feed(sim, loc, 2.5, cmd=held)
+        assert not loc.tracking and node.counters.get("relocate.checking") == 0  # lost, and not searched for yet
+        _feed(sim, loc, 1.5, cmd=held)
+        assert node.counters.get("relocate.checking") == 1 and node.counters.get("relocate.found") == 0
+        _feed(sim, loc, 1.5, cmd=held)
+        assert node.counters.get("relocate.found") == 1 and node.counters.get("relocate.no_answer") == 0
+        assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.3
+        _feed(sim, loc, 1.0)  # settling on it
         assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
-        assert wait_until(lambda: (watch.spin_once(0.05), any(s.state == messages.State.IDLE for s in statuses))[1], 5.0)
+        said = lambda start: [s for s in statuses if s.reason.startswith(start)]  # noqa: E731
+        assert wait_until(lambda: (watch.spin_once(0.05), bool(said("localised at")) and
+                                   said("localised at")[-1] is statuses[-1] and len(said("localised at")) == 2)[1], 5.0)
         reasons = [s.reason for s in statuses]
-        found = [r for r in reasons if r.startswith("found on the whole map")]
-        assert found and reasons.index(found[0]) < len(reasons) - 1, reasons  # then localised there
-        assert reasons[-1].startswith("localised at"), reasons
+        checked, found = said("lost: a search of the whole map: found"), said("found on the whole map")
+        assert checked and found and "as 1 s before" in found[0].reason, reasons
+        assert statuses.index(checked[0]) < statuses.index(found[0]) < statuses.index(said("localised at")[-1])
     sim.close()
 
 
@@ -453,7 +461,8 @@ def test_a_robot_carried_off_finds_itself_and_drives_on(router):
             carry = node.publisher(keys.SIM_CARRY)
             assert carry.wait_for_subscribers(10.0), diagnose()
             carry.put(messages.Odometry(x=x - 3.0, y=y, yaw=yaw, frame="map"))
-            localizer = lambda start: [s for s in statuses if s.node == "localizer" and s.reason.startswith(start)]  # noqa: E731
+            localizer = lambda start: [s for s in statuses  # noqa: E731
+                                       if s.node == "localizer" and s.reason.startswith(start)]
             assert wait_until(lambda: (spin(), bool(localizer("lost")))[1], 10.0), diagnose()
             send_to_fountain(node, diagnose)
             assert wait_until(lambda: (spin(), bool(localizer("found on the whole map")))[1], 15.0), diagnose()

@@ -4,12 +4,13 @@ answer only where one place fits and no other alike, and when a lost filter sear
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from services.localizer.mcl import Mcl
-from services.localizer.relocate import GlobalSearch, Relocator
+from services.localizer.relocate import GlobalSearch, Relocation, Relocator
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import wrap
 from shared.scans import Rays, rays
@@ -26,9 +27,10 @@ def _poses(sim: Simulation, n: int, seed: int) -> list[tuple[float, float, float
 
 @pytest.mark.parametrize("world", ["campus", "lab"])
 def test_the_search_finds_the_robot_on_the_whole_map_or_says_it_cannot(world):
-    """Set down at random poses among the world's people, both lasers: the answer is the true pose,
-    or none (two places fit alike); never a wrong pose. Most poses have one (52 of 60 on the campus
-    and 50 of 60 in the lab at this size of search)."""
+    """Set down at random poses among the world's people, both lasers: the answer is the true pose
+    (within 0.5 m and 0.15 rad: along a corridor one scan places the robot to a third of a metre),
+    or none (two places fit alike); never a wrong pose. Most poses have one (46 and 47 of 60 on the
+    campus and in the lab, `python -m services.localizer.evaluate --set-down 60`)."""
     sim = Simulation(world, seed=0, config=SimConfig(camera_enabled=False, people=True))
     search = GlobalSearch(Mcl(sim.world.static_occupancy))
     found, reasons = 0, []
@@ -93,18 +95,88 @@ def test_a_scan_that_sees_nothing_has_no_answer():
     assert answer.pose is None and "too few to place" in answer.reason
 
 
+class _Scripted:
+    """Stands in for the search in the schedule's test: its answers in turn, each taking 0.5 s."""
+
+    def __init__(self, config, *poses):
+        self.config, self.poses = config, list(poses)
+
+    def find(self, _rays) -> Relocation:
+        pose = self.poses.pop(0)
+        return Relocation(pose, None, None, 0, "found" if pose else "two places alike", seconds=0.5)
+
+
 def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
+    """Searched 3 s after it is lost and again 3 s after each search ends; an answer is taken when
+    a second search 1 s later finds the same place, the odometry's motion allowed for."""
     mcl = Mcl(_two_rooms())
     readings = _scan_on(mcl, (1.5, 1.2, 0.3))
     relocator = Relocator(mcl, after=3.0)
-    due = [t for t in np.arange(0.0, 10.0, 0.1).round(1) if relocator.step(float(t), False, readings) is not None]
-    assert due == [3.0, 6.0, 9.0]
-    assert relocator.step(9.5, True, readings) is None and relocator.since is None  # found: nothing is due
-    assert relocator.step(10.0, False, readings) is None and relocator.step(12.9, False, readings) is None
-    assert relocator.step(13.0, False, readings) is not None
+    relocator.search = _Scripted(relocator.search.config, None, None, None)
+    due = [t for t in np.arange(0.0, 12.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
+    assert due == [3.0, 6.5, 10.0]  # each from when the last ended
+    assert relocator.step(10.5, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
+    # two answers that agree once the odometry's motion is allowed for: taken
+    relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.5, 1.0, 0.0))
+    assert relocator.step(20.0, False, readings, (5.0, 5.0, 0.0)) is None
+    first = relocator.step(23.0, False, readings, (5.0, 5.0, 0.0))
+    assert first.pose is None and relocator.pending is not None
+    assert relocator.step(23.9, False, readings, (5.5, 5.0, 0.0)) is None  # checked on a scan 1 s later
+    assert relocator.step(24.0, False, readings, (5.5, 5.0, 0.0)).pose == (2.5, 1.0, 0.0)  # it drove 0.5 m on
+    # two that do not: none, and it looks again 3 s later
+    relocator.reset()
+    relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.0, 3.0, 0.0))
+    relocator.step(30.0, False, readings, (0, 0, 0))
+    relocator.step(33.0, False, readings, (0, 0, 0))
+    second = relocator.step(34.0, False, readings, (0, 0, 0))
+    assert second.pose is None and "disagree" in second.reason and relocator.pending is None
     relocator.reset()  # a pose given: it has its time to fit first
-    assert relocator.step(13.5, False, readings) is None and relocator.step(16.4, False, readings) is None
+    assert relocator.step(40.0, False, readings, (0, 0, 0)) is None
+    assert relocator.step(42.9, False, readings, (0, 0, 0)) is None
     never = Relocator(mcl, after=0.0)
-    assert all(never.step(float(t), False, readings) is None for t in range(20))
-    with pytest.raises(ValueError, match="--relocate-after"):
-        Relocator(mcl, after=-1.0)
+    assert all(never.step(float(t), False, readings, (0, 0, 0)) is None for t in range(20))
+    for bad in (-1.0, math.nan):
+        with pytest.raises(ValueError, match="--relocate-after"):
+            Relocator(mcl, after=bad)
+
+
+def _crowd(readings: Rays, seed: int) -> Rays:
+    """People at arm's length (0.4-1 m) over 200-300 degrees of the view, in groups of 10-30 beams."""
+    rng = np.random.default_rng(seed)
+    r = readings.range.copy()
+    width, start = math.radians(rng.uniform(200, 300)), rng.uniform(-math.pi, math.pi)
+    beams = np.flatnonzero(np.abs(wrap(readings.heading - start - width / 2)) < width / 2)
+    i = 0
+    while i < len(beams):
+        n = int(rng.integers(10, 30))
+        r[beams[i:i + n]] = np.minimum(r[beams[i:i + n]], rng.uniform(0.4, 1.0))
+        i += n
+    return Rays(readings.x, readings.y, readings.heading, r, readings.range_max)
+
+
+@pytest.mark.parametrize("world", ["campus", "lab"])
+def test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose(world):
+    """Scans a review found (tests/support/crowded_scans.npz): a crowd round the robot whose readings
+    end where the map has clutter at a place 10 m off. One search takes that place (the hazard this
+    test is about); the relocator, whose second search a second later sees the people moved, does
+    not: it gives the true pose or none."""
+    data = np.load(Path(__file__).parent / "support" / "crowded_scans.npz")
+    crowded = Rays(*(data[f"{world}_{k}"].astype(np.float64) for k in "xyhr"), range_max=6.0)
+    truth, wrong = tuple(data[f"{world}_truth"]), tuple(data[f"{world}_wrong"])
+    sim = Simulation(world, seed=0, config=SimConfig(camera_enabled=False, people=False))
+    mcl = Mcl(sim.world.static_occupancy)
+    fooled = GlobalSearch(mcl).find(crowded)
+    assert fooled.pose is not None and math.dist(fooled.pose[:2], wrong[:2]) < 0.3, fooled.reason
+    assert math.dist(fooled.pose[:2], truth[:2]) > 5.0
+    sim.set_robot_pose(truth)
+    bare = rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True))
+    relocator = Relocator(mcl, after=3.0)
+    still = (0.0, 0.0, 0.0)  # held: the odometry does not move
+    assert relocator.step(0.0, False, crowded, still) is None
+    first = relocator.step(3.0, False, crowded, still)
+    assert first.pose is None and relocator.pending is not None and "checked on a scan 1 s" in first.reason
+    for seed in range(3):  # the people, a second later, stand elsewhere
+        relocator.pending, relocator.since = (fooled.pose, still), 3.0
+        second = relocator.step(4.0, False, _crowd(bare, seed), still)
+        assert second.pose is None or math.dist(second.pose[:2], truth[:2]) < 0.5, second.reason
+    sim.close()

@@ -5,7 +5,7 @@ or switched on away from its start), then wait until it has the robot there.
 
 It publishes on `initialpose` and prints the localizer's answer: "localised at ..." (exit 0; when the
 lasers did not fit the pose given, but the localizer's search of the whole map found the robot
-elsewhere, that is said on stderr), the
+more than 0.5 m from it, that is said on stderr), the
 pose refused (not in free space of its map: exit 3), or, when the lasers do not fit the map there
 within --timeout (or no answer came), what the filter last said (exit 1). Exit 2: no localizer of
 the robot is running.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import time
 
@@ -69,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
                     searched = s.reason  # the lasers did not fit the pose given: its search found the robot
                 elif acknowledged and s.state == messages.State.IDLE:
                     print(f"localizer: {s.reason}", flush=True)
-                    if searched:
+                    at = re.search(r"at \((-?[\d.]+), (-?[\d.]+)", searched)
+                    if at and math.dist((float(at[1]), float(at[2])), (args.x, args.y)) > 0.5:
                         print(f"localizer: not at the pose given, but {searched}", file=sys.stderr)
                     return 0
             answers.clear()

@@ -63,7 +63,8 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         occ = sim.world.static_occupancy
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
         start = sim.robot_pose
-        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear and laser.fov == math.pi)  # (a 180-degree one)
+        # the simulator has a rear laser only behind a 180-degree front one
+        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear and laser.fov == math.pi)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
         rows, update_s, step, found = [], [], 0, False
         for name in places:
@@ -166,9 +167,10 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
     """Set the robot down at `poses` random poses among the world's people (0.3 m from obstacles,
     any heading), held still. Each pose is asked of the search of the whole map, on the scan there;
     and of the filter with `uniform_particles` spread uniformly over where a robot can stand, given
-    `uniform_s` of scans (10 Hz, the people moving). Right: within 0.5 m and 0.15 rad, from where
-    the filter started round it settles on the pose; for the particles over the whole map only once
-    they gather within the lost rule's spread (else they have no answer)."""
+    `uniform_s` of scans (10 Hz, the people moving). Right: within 0.5 m and 0.15 rad (a filter
+    started round a pose that near settles on the truth); the particles over the whole map answer
+    only once they gather within the lost rule's spread. One search is judged here, not the
+    relocator's two agreeing (services/localizer/relocate.py)."""
     sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False))
     try:
         occ = sim.world.static_occupancy
@@ -178,7 +180,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
         standing = occ.cell_to_world(np.argwhere(occ.distance_field() >= 0.15))
         cells = np.argwhere(sim.world.reachable_mask(0.3))
         rng = np.random.default_rng(seed)
-        tally = {"search": {"right": 0, "wrong": 0, "no answer": 0}, "uniform": {"right": 0, "wrong": 0, "no answer": 0}}
+        tally = {who: {"right": 0, "wrong": 0, "no answer": 0} for who in ("search", "uniform")}
         search_s, uniform_s_taken, right_errors = [], [], []
 
         def judge(who, pose, truth):

@@ -77,6 +77,6 @@ class LostCheck:
             return f"the particles spread over {self.spread:.2f} m (over {r.spread:g})"
         if self.see_through > r.found_see_through:
             return f"{through} (lost over {100 * r.see_through:.0f}%, found under " \
-                   f"{100 * r.found_see_through:.0f}%): the pose is wrong; if the robot was carried, the map is " \
-                   "searched for it, or give its pose on initialpose (snhi pose X Y YAW)"
+                   f"{100 * r.found_see_through:.0f}%): the pose is wrong; if the robot was carried, give its " \
+                   "pose on initialpose (snhi pose X Y YAW)"
         return f"matching the scans to the pose ({self.scans} so far)"

@@ -79,7 +79,7 @@ class Localizer:
 
     def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule(), relocate_after: float = 3.0):
         self.node, self.mcl, self.lost = node, mcl, LostCheck(lost)
-        self.relocator = Relocator(mcl, relocate_after)
+        self.relocator = Relocator(mcl, relocate_after, lost)
         self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()
         # ^ (stamp, pose, (v, w)), oldest first
         self.rear: messages.LaserScan | None = None  # the newest rear scan
@@ -158,18 +158,19 @@ class Localizer:
                                                                state="lost", stamp=messages.now()))
 
     def on_search(self, answer: Relocation) -> None:
-        """A search of the whole map: the filter starts again at its answer, or the status says why
-        there is none (the robot still holds, and is searched for again)."""
-        self.node.counters.inc("relocate.found" if answer.pose else "relocate.no_answer")
+        """A search of the whole map: the filter starts again at its answer (two searches agreed), or
+        the status says what it found and when it looks again (the robot holds meanwhile)."""
+        checking = self.relocator.pending is not None
+        self.node.counters.inc("relocate.found" if answer.pose else "relocate.checking" if checking
+                               else "relocate.no_answer")
+        (self.node.log.info if answer.pose or checking else self.node.log.warning)(
+            "a search of the whole map", reason=answer.reason, took_s=round(answer.seconds, 2))
         if answer.pose is not None:
-            self.node.log.info("found on the whole map", reason=answer.reason, took_s=round(answer.seconds, 2))
             return self.start_at(answer.pose, answer.reason)
-        self.node.log.warning("a search of the whole map gave no pose", reason=answer.reason,
-                              took_s=round(answer.seconds, 2))
-        self.pubs[keys.STATUS].put(messages.Status(
-            node="localizer", state=messages.State.BLOCKED,
-            reason=f"lost: a search of the whole map gave no pose: {answer.reason}; searched again in "
-                   f"{self.relocator.after:g} s, or give its pose on initialpose (snhi pose X Y YAW)"))
+        then = "" if checking else f"; searched again in {self.relocator.after:g} s, or give its pose on " \
+                                   "initialpose (snhi pose X Y YAW)"
+        self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.BLOCKED,
+                                                   reason=f"lost: a search of the whole map: {answer.reason}{then}"))
 
     def on_scan(self, scan: messages.LaserScan) -> None:
         if problem := scan.problem():
@@ -240,11 +241,13 @@ class Localizer:
                       else "lost: ") + self.lost.reason()
             if not self.tracking:
                 reason += "; no pose is published, so the robot holds still"
+                if self.relocator.after:
+                    reason += f"; the whole map is searched for it after {self.relocator.after:g} s"
             self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.IDLE if self.tracking
                                                        else messages.State.BLOCKED, reason=reason))
             (self.node.log.info if self.tracking else self.node.log.warning)(
                 "tracking" if self.tracking else "lost", reason=reason)
-        if (answer := self.relocator.step(scan.stamp, self.tracking, readings)) is not None:
+        if (answer := self.relocator.step(scan.stamp, self.tracking, readings, odom)) is not None:
             self.on_search(answer)
 
 

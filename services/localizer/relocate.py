@@ -10,17 +10,25 @@ pose among the tables and chairs, where every end lies near something, outscores
   3 degrees apart. For one heading the scores of all positions come at once: the sum, over the
   readings, of the coarse grid shifted by where that reading ends (a slice each). A coarse cell's
   likelihood is that of a distance half a cell shorter, so that the true pose, up to 0.1 m from
-  its cell's centre, is not scored as a miss.
+  its cell's centre, is not scored as a miss. (It is no strict bound: each reading's shift is
+  rounded too, and a heading up to 1.5 degrees off moves a 6 m reading's end by 0.16 m. The
+  refinement takes the best 300, and the true pose is nearly always among them.)
 - **Fine.** The best 300 coarse poses are refined on finer grids (0.1 m, then 5 cm and half a degree).
 - **Checked.** The best distinct poses are weighed by their share of readings that go through the
-  map's walls (the lost rule's sign, `Mcl.see_through`); one where over a fifth do is no answer.
+  map's walls (the lost rule's sign, `Mcl.see_through`); one where over a fifth do is no answer,
+  nor one refined into an obstacle's reach.
 
-The answer is the best pose when no other pose, a metre or 30 degrees from it, fits nearly as well
-(`ambiguity`): two rooms alike, or a scan that sees only people, has more than one answer, and then
-none is given. Set down at 60 random poses among the people, the campus had an answer at 52 (all
-right) and the lab at 50 (all right); 1.5-3 s a search on one core. The filter is started round an
-answer and judged by the lost rule as after a pose a person gives, so that a wrong one is found
-out by the next scans.
+The answer is the best pose when no other pose, a metre or 30 degrees from it, fits 90% as well
+(`ambiguity`): two rooms alike have more than one answer, and then none is given.
+
+One search can still be fooled: people close round the robot over most of its view shorten the
+readings, and where their ends happen to fall on the map's clutter at a wrong place, that place
+fits better than the true one, whose readings end on the people, in free space. No test on the one
+scan tells it (see-through only sees readings that are too long; people only shorten them), and the
+lost rule would then accept it. So `Relocator` takes an answer only when a second search, a second
+later, finds the same place: the people have moved by then
+(`test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose`). A crowd that stands
+still round the robot the whole time is not told apart by this.
 """
 
 from __future__ import annotations
@@ -31,8 +39,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from services.localizer.lost import LostRule
 from services.localizer.mcl import Mcl, _in_range
-from shared.poses import wrap
+from shared.poses import compose, inverse, wrap
 from shared.scans import Rays
 
 ROBOT_CLEARANCE = 0.15  # m: a position nearer than this to the map's obstacles is not where a robot stands
@@ -189,6 +198,8 @@ class GlobalSearch:
             if any(math.hypot(p[0] - q.pose[0], p[1] - q.pose[1]) < c.distinct_xy
                    and abs(wrap(p[2] - q.pose[2])) < c.distinct_yaw for q in picked):
                 continue  # the same answer, found from another coarse pose
+            if not self.mcl.map.is_free(p[:2], ROBOT_CLEARANCE):
+                continue  # refined into an obstacle's reach: not where a robot stands
             through = self.mcl.see_through(tuple(p), rays)
             if through is not None and through > c.max_see_through:
                 continue  # the lasers would see through walls there
@@ -200,46 +211,72 @@ class GlobalSearch:
         best, runner = (picked + [None, None])[:2]
         if best is None or best.fit < c.min_score:
             return Relocation(None, best, runner, scored, "the readings fit nowhere on the map" +
-                              (f" (the best pose {_where(best)}, fit {best.fit:.2f} under {c.min_score:g})"
+                              (f" (the best pose {_where(best.pose)}, fit {best.fit:.2f} under {c.min_score:g})"
                                if best else ""))
         if runner is not None and runner.fit >= c.ambiguity * best.fit:
-            return Relocation(None, best, runner, scored, f"the readings fit two places alike: {_where(best)} "
-                              f"(fit {best.fit:.2f}) and {_where(runner)} ({runner.fit:.2f})")
-        return Relocation(best.pose, best, runner, scored, f"found on the whole map at {_where(best)}, fit "
+            return Relocation(None, best, runner, scored, f"the readings fit two places alike: {_where(best.pose)} "
+                              f"(fit {best.fit:.2f}) and {_where(runner.pose)} ({runner.fit:.2f})")
+        return Relocation(best.pose, best, runner, scored, f"found on the whole map at {_where(best.pose)}, fit "
                           f"{best.fit:.2f}" + (f" (the next place {runner.fit:.2f})" if runner else ""))
 
 
-def _where(c: Candidate) -> str:
-    x, y, yaw = c.pose
+def _where(pose) -> str:
+    x, y, yaw = pose
     return f"({x:.2f}, {y:.2f}, {math.degrees(yaw):.0f} deg)"
 
 
 class Relocator:
-    """When a lost filter searches the whole map: once it has been lost `after` seconds (its own
-    search round where it lost the robot had that long), and again every `after` seconds while it
-    stays lost, each time on the scan of that moment (the people round it have moved). 0: never."""
+    """When a lost filter searches the whole map, and when it takes an answer.
 
-    def __init__(self, mcl: Mcl, after: float = 3.0, config: SearchConfig = SearchConfig()):
-        if after < 0:
+    It searches once it has been lost `after` seconds (its own search round where it lost the robot
+    had that long), and again every `after` seconds while it stays lost (0: never). An answer is
+    taken only when a second search, on a scan `confirm_after` seconds later, finds the same place
+    (the odometry's motion between the two allowed for): the people round the robot have moved by
+    then, and a crowd whose readings happened to fit some wrong place fits it no more."""
+
+    def __init__(self, mcl: Mcl, after: float = 3.0, lost: LostRule = LostRule(), confirm_after: float = 1.0):
+        if not (math.isfinite(after) and after >= 0):
             raise ValueError("--relocate-after must be 0 (never) or a positive number of seconds")
-        self.search, self.after = GlobalSearch(mcl, config), after
+        # below the lost rule's own "found" limit: its scans after the start are no second test otherwise
+        config = SearchConfig(max_see_through=0.8 * lost.found_see_through)
+        self.search, self.after, self.confirm_after = GlobalSearch(mcl, config), after, confirm_after
         self.since: float | None = None  # the stamp it was last found lost, or searched, from
+        self.took = 0.0  # s the last search took
+        self.pending: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+        # ^ a first answer and the odometry pose at its scan, waiting for the second search
         self.searches = 0
 
     def reset(self) -> None:
         """A pose was given (or the driver started again): it has `after` seconds to fit first."""
-        self.since = None
+        self.since, self.pending = None, None
 
-    def step(self, stamp: float, tracking: bool, rays: Rays) -> Relocation | None:
-        """At every scan judged: the search's answer when one is due, else None."""
+    def step(self, stamp: float, tracking: bool, rays: Rays, odom) -> Relocation | None:
+        """At every scan judged (its readings, and the odometry pose at it): the search's verdict when
+        one is due, else None. A verdict has a pose only when two searches agree."""
         if tracking or not self.after:
-            self.since = None
+            self.reset()
             return None
         if self.since is None or stamp < self.since:  # lost from now (a clock that went back: from now too)
-            self.since = stamp
+            self.since, self.took = stamp, 0.0
             return None
-        if stamp - self.since < self.after:
+        # the check follows on the next scan a second on; a new search waits `after` from when the
+        # last one ended, so that slow searches do not take the node's every moment
+        if stamp - self.since < (self.confirm_after if self.pending else self.after + self.took):
             return None
-        self.since = stamp
+        answer = self.search.find(rays)
         self.searches += 1
-        return self.search.find(rays)
+        self.since, self.took = stamp, answer.seconds
+        first, self.pending = self.pending, None
+        if answer.pose is None:
+            return answer
+        if first is None:
+            self.pending = (answer.pose, tuple(odom))
+            return replace(answer, pose=None, reason=f"{answer.reason}: checked on a scan {self.confirm_after:g} s "
+                                                     "from now, once the people round the robot have moved")
+        expected = compose(first[0], compose(inverse(first[1]), tuple(odom)))
+        c = self.search.config
+        if math.dist(expected[:2], answer.pose[:2]) < c.distinct_xy / 2 and \
+                abs(wrap(expected[2] - answer.pose[2])) < c.distinct_yaw / 2:
+            return replace(answer, reason=f"{answer.reason}, as {self.confirm_after:g} s before")
+        return replace(answer, pose=None, reason=f"two searches {self.confirm_after:g} s apart disagree: first "
+                                                 f"{_where(expected)}, then {_where(answer.pose)}")

@@ -22,7 +22,7 @@ class SimulatedLocalizer:
                  lost: LostRule = LostRule(), relocate_after: float = 3.0):
         self.sim, self.use_rear, self.check = sim, use_rear, LostCheck(lost)
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
-        self.relocator = Relocator(self.mcl, relocate_after)
+        self.relocator = Relocator(self.mcl, relocate_after, lost)
         self.mcl.reset(sim.robot_pose)  # the world's start, as the node's default
         self.update()  # the first scan is always matched: from it on there is a correction
 
@@ -39,7 +39,7 @@ class SimulatedLocalizer:
             readings += rays(self.sim.laser_scan(rear=True))
         moved = self.mcl.update(self.wheel_pose(), readings, search=self.lost)
         self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), readings))
-        answer = self.relocator.step(self.sim.time, self.check.tracking, readings)
+        answer = self.relocator.step(self.sim.time, self.check.tracking, readings, self.wheel_pose())
         if answer is not None and answer.pose is not None:  # started again there, as the node's start_at
             self.mcl.reset(answer.pose)
             self.check.reset()
