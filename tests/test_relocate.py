@@ -93,6 +93,11 @@ def test_a_scan_that_sees_nothing_has_no_answer():
     nothing = Rays(nothing.x, nothing.y, nothing.heading, np.full(len(nothing), 6.0), 6.0)  # no return anywhere
     answer = GlobalSearch(mcl).find(nothing)
     assert answer.pose is None and "too few to place" in answer.reason
+    # readings of some other place: they fit nowhere on this map well enough to be an answer
+    rng = np.random.default_rng(0)
+    elsewhere = Rays(nothing.x, nothing.y, nothing.heading, rng.uniform(0.3, 1.2, len(nothing)), 6.0)
+    answer = GlobalSearch(mcl).find(elsewhere)
+    assert answer.pose is None and "fit nowhere" in answer.reason, answer.reason
 
 
 class _Scripted:

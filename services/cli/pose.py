@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
         pub.put(messages.Odometry(x=args.x, y=args.y, yaw=args.yaw, frame="map"))
         # its statuses come in order: first its answer to this pose (matching it, or refused), then
         # "localised" once the scans fit; a status from before the answer is no answer to this pose
-        acknowledged, searched = False, ""
+        acknowledged, searched, search_said = False, "", ""
         end = time.monotonic() + args.timeout
         while time.monotonic() < end:
             node.spin_once(0.1)
@@ -68,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
                     localizations.clear()  # what it said before is of the old pose
                 elif acknowledged and s.reason.startswith("found on the whole map"):
                     searched = s.reason  # the lasers did not fit the pose given: its search found the robot
+                elif acknowledged and s.reason.startswith("lost: a search of the whole map"):
+                    search_said = s.reason.removeprefix("lost: ")
                 elif acknowledged and s.state == messages.State.IDLE:
                     print(f"localizer: {s.reason}", flush=True)
                     at = re.search(r"at \((-?[\d.]+), (-?[\d.]+)", searched)
@@ -82,5 +84,6 @@ def run(args: argparse.Namespace) -> int:
         how = (f"its particles within {last.spread:.2f} m, {100 * last.see_through:.0f}% of the readings through "
                "the map's walls" if last is not None else "no scan matched since (is the robot's laser running?)")
         print(f"the localizer did not find the robot at ({args.x:g}, {args.y:g}, {args.yaw:g}) within "
-              f"{args.timeout:g} s: {how}; is the pose right?", file=sys.stderr)
+              f"{args.timeout:g} s: {how}; is the pose right?" + (f" Then {search_said}" if search_said else ""),
+              file=sys.stderr)
         return 1

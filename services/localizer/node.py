@@ -146,10 +146,10 @@ class Localizer:
         self.start_at((pose.x, pose.y, pose.yaw), f"initial pose ({pose.x:g}, {pose.y:g}, {pose.yaw:g})")
         self.node.log.info("initial pose", x=pose.x, y=pose.y, yaw=pose.yaw)
 
-    def start_at(self, pose: tuple[float, float, float], why: str) -> None:
-        """The filter starts again round `pose` (a person's, or the search's): no pose is published
-        until the scans fit it."""
-        self.mcl.reset(pose)
+    def start_at(self, pose: tuple[float, float, float], why: str, sigma: tuple[float, float] | None = None) -> None:
+        """The filter starts again round `pose` (a person's, or the search's, known to `sigma`, m and
+        rad: default the initial pose's): no pose is published until the scans fit it."""
+        self.mcl.reset(pose, *(sigma or (None, None)))
         self.correction = None  # matched afresh at the next scan
         self.relocator.reset()
         self.restart(why)
@@ -166,7 +166,7 @@ class Localizer:
         (self.node.log.info if answer.pose or checking else self.node.log.warning)(
             "a search of the whole map", reason=answer.reason, took_s=round(answer.seconds, 2))
         if answer.pose is not None:
-            return self.start_at(answer.pose, answer.reason)
+            return self.start_at(answer.pose, answer.reason, self.relocator.start_sigma)
         then = "" if checking else f"; searched again in {self.relocator.after:g} s, or give its pose on " \
                                    "initialpose (snhi pose X Y YAW)"
         self.pubs[keys.STATUS].put(messages.Status(node="localizer", state=messages.State.BLOCKED,

@@ -140,7 +140,9 @@ class GlobalSearch:
         cell = c.coarse_step * occ.resolution
         H, W = self.coarse.shape
         pad = int(math.ceil(np.hypot(bx, by).max() / cell)) + 1
-        grids = ((np.pad(self.coarse, pad), bx, by, 1.0), (np.pad(self.coarse_occupied, pad), fx, fy, -c.free_weight))
+        # off the map a reading's end is no wall's, and a point its beam passed is a wall (as in `_score`)
+        grids = ((np.pad(self.coarse, pad), bx, by, 1.0),
+                 (np.pad(self.coarse_occupied, pad, constant_values=1.0), fx, fy, -c.free_weight))
         rows, cols = np.nonzero(self.free)
         best = []  # (score, heading, position) of each heading's best: the best overall are among them
         for i, yaw in enumerate(self.headings):
@@ -245,6 +247,9 @@ class Relocator:
         self.pending: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
         # ^ a first answer and the odometry pose at its scan, waiting for the second search
         self.searches = 0
+        # how well an answer is known, for the particles round it: better than a person's pose, but
+        # along a corridor up to a third of a metre off
+        self.start_sigma = (0.15, 0.05)  # m, rad
 
     def reset(self) -> None:
         """A pose was given (or the driver started again): it has `after` seconds to fit first."""

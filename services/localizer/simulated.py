@@ -41,7 +41,7 @@ class SimulatedLocalizer:
         self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), readings))
         answer = self.relocator.step(self.sim.time, self.check.tracking, readings, self.wheel_pose())
         if answer is not None and answer.pose is not None:  # started again there, as the node's start_at
-            self.mcl.reset(answer.pose)
+            self.mcl.reset(answer.pose, *self.relocator.start_sigma)
             self.check.reset()
             self.relocator.reset()
             self.mcl.update(self.wheel_pose(), readings)  # (the node weighs it at its next scan)
