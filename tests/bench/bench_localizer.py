@@ -124,6 +124,8 @@ def run(quick: bool = False) -> dict:
                      "place, the robot is lifted after 15 s to free space the distance away (a random direction, "
                      "seeds 0-5), its wheels still, and held still while lost, as the navigator holds it; lost is "
                      "the node's rule (services/localizer/lost.py: the spread, or the readings through the map's "
-                     "walls at the pose, the mean of 1 s of scans); lost 3 s, the map is searched. Set down: "
+                     "walls at the pose, the mean of 1 s of scans); lost 3 s, the map is searched, and found is "
+                     "when the lost rule first says so after two searches a second apart agreed (or the filter's "
+                     "own search found it first), the error that of the pose then. Set down: "
                      "evaluate.py set_down, seed 0 (right: within 0.5 m and 0.15 rad, where the filter started round "
                      "it settles; the particles' answer counts only once they gather within 0.5 m)."}
