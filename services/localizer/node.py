@@ -15,9 +15,10 @@ Out: odom (Odometry in frame "map": every wheel odometry sample, corrected; what
 The filter starts round the world's robot start (or `--initial-pose`), known to 0.25 m; it tracks
 the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m). A robot lost for
 `--relocate-after` seconds is searched for on the whole map (services/localizer/relocate.py), again
-every as many seconds while it stays lost: where its scan fits one place, and no other alike, the
-filter starts again there and is judged as after a pose a person gives; where it fits two places
-alike, or none, the status says so, and its pose on `initialpose` settles it. Each front
+every as many seconds while it stays lost: where its scan fits one place, and no other alike, and a
+second search a second later finds the same place, the filter starts again there and is judged as
+after a pose a person gives; where it fits two places alike, or none, the status says so, and its
+pose on `initialpose` settles it. Each front
 scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
 of its stamp (interpolated between the wheel samples round it). The robot is lost while the
 particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
