@@ -108,7 +108,7 @@ class _Scripted:
 
     def find(self, _rays) -> Relocation:
         pose = self.poses.pop(0)
-        return Relocation(pose, None, None, 0, "found" if pose else "two places alike", seconds=0.5)
+        return Relocation(pose, None, None, "found" if pose else "two places alike", seconds=0.5)
 
 
 def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():

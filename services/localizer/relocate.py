@@ -83,7 +83,6 @@ class Relocation:
     pose: tuple[float, float, float] | None  # None: no answer, `reason` says why
     best: Candidate | None
     runner_up: Candidate | None  # the best pose distinct from `best`
-    poses_scored: int
     reason: str
     seconds: float = 0.0  # how long the search took
 
@@ -122,7 +121,7 @@ class GlobalSearch:
         c = self.config
         valid = _in_range(rays)
         if len(valid) < 10:
-            return Relocation(None, None, None, 0, f"{len(valid)} readings hit anything in range: too few to place")
+            return Relocation(None, None, None, f"{len(valid)} readings hit anything in range: too few to place")
         use = valid[np.linspace(0, len(valid) - 1, min(c.readings, len(valid))).astype(int)]
         r, h = rays.range[use], rays.heading[use]
         bx, by = rays.x[use] + r * np.cos(h), rays.y[use] + r * np.sin(h)  # the readings' ends in base_link
@@ -132,7 +131,7 @@ class GlobalSearch:
         coarse = self._coarse(bx, by, fx, fy)
         poses = self._refine(coarse, bx, by, fx, fy)
         scores = self._score(poses, bx, by, fx, fy)
-        return self._decide(poses, scores, len(self.headings) * int(self.free.sum()), rays)
+        return self._decide(poses, scores, rays)
 
     def _coarse(self, bx, by, fx, fy) -> np.ndarray:
         """(candidates, 3) the best coarse poses: x, y, heading."""
@@ -192,7 +191,7 @@ class GlobalSearch:
         inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
         return np.where(inside, grid.ravel()[np.where(inside, row * w + col, 0)], outside)
 
-    def _decide(self, poses: np.ndarray, scores: np.ndarray, scored: int, rays: Rays) -> Relocation:
+    def _decide(self, poses: np.ndarray, scores: np.ndarray, rays: Rays) -> Relocation:
         c = self.config
         picked: list[Candidate] = []
         for i in np.argsort(-scores):
@@ -212,13 +211,13 @@ class GlobalSearch:
         picked.sort(key=lambda q: -q.fit)
         best, runner = (picked + [None, None])[:2]
         if best is None or best.fit < c.min_score:
-            return Relocation(None, best, runner, scored, "the readings fit nowhere on the map" +
+            return Relocation(None, best, runner, "the readings fit nowhere on the map" +
                               (f" (the best pose {_where(best.pose)}, fit {best.fit:.2f} under {c.min_score:g})"
                                if best else ""))
         if runner is not None and runner.fit >= c.ambiguity * best.fit:
-            return Relocation(None, best, runner, scored, f"the readings fit two places alike: {_where(best.pose)} "
+            return Relocation(None, best, runner, f"the readings fit two places alike: {_where(best.pose)} "
                               f"(fit {best.fit:.2f}) and {_where(runner.pose)} ({runner.fit:.2f})")
-        return Relocation(best.pose, best, runner, scored, f"found on the whole map at {_where(best.pose)}, fit "
+        return Relocation(best.pose, best, runner, f"found on the whole map at {_where(best.pose)}, fit "
                           f"{best.fit:.2f}" + (f" (the next place {runner.fit:.2f})" if runner else ""))
 
 
@@ -231,7 +230,7 @@ class Relocator:
     """When a lost filter searches the whole map, and when it takes an answer.
 
     It searches once it has been lost `after` seconds (its own search round where it lost the robot
-    had that long), and again every `after` seconds while it stays lost (0: never). An answer is
+    had that long), and again `after` seconds after each search ends while it stays lost (0: never). An answer is
     taken only when a second search, on a scan `confirm_after` seconds later, finds the same place
     (the odometry's motion between the two allowed for): the people round the robot have moved by
     then, and a crowd whose readings happened to fit some wrong place fits it no more."""
