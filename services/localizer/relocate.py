@@ -182,7 +182,9 @@ class GlobalSearch:
         return (like - self.config.free_weight * walls) / n
 
     def _lookup(self, grid: np.ndarray, poses: np.ndarray, x: np.ndarray, y: np.ndarray, outside: float) -> np.ndarray:
-        """grid at the points (x, y) of base_link at each pose: (N, points); `outside` off the map."""
+        """grid at the points (x, y) of base_link at each pose: (N, points); `outside` off the map.
+        (OccupancyMap.world_to_cell's stacking was most of a search's time: the refinement looks up
+        millions of points.)"""
         occ = self.mcl.map
         cos, sin = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
         col = np.floor((poses[:, 0:1] + cos * x - sin * y - occ.origin[0]) / occ.resolution).astype(np.int64)
