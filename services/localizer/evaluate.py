@@ -28,7 +28,7 @@ import numpy as np
 
 from services.localizer.lost import LostRule
 from services.localizer.mcl import Mcl, MclConfig
-from services.localizer.relocate import GlobalSearch
+from services.localizer.relocate import RELOCATE_AFTER, ROBOT_CLEARANCE, GlobalSearch
 from services.localizer.simulated import SimulatedLocalizer
 from services.sim.laser import LaserConfig, add_laser_args, laser_from_args
 from services.sim.odometry import WheelNoise
@@ -109,7 +109,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
 
 
 def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = 15.0,
-            relocate_after: float = 3.0) -> dict:
+            relocate_after: float = RELOCATE_AFTER) -> dict:
     """Drive towards the world's first place; after `after_s` lift the robot `distance` m in a random
     direction (the seed's) to free space, its wheels still, and drive on towards the place for
     `watch_s`, held still while the filter says it is lost (as the navigator holds it). How many
@@ -177,7 +177,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
         mcl = Mcl(occ, MclConfig(), seed=seed)
         search = GlobalSearch(mcl)
         uniform = Mcl(occ, MclConfig(particles=uniform_particles), seed=seed)
-        standing = occ.cell_to_world(np.argwhere(occ.distance_field() >= 0.15))
+        standing = occ.cell_to_world(np.argwhere(occ.distance_field() >= ROBOT_CLEARANCE))
         cells = np.argwhere(sim.world.reachable_mask(0.3))
         rng = np.random.default_rng(seed)
         tally = {who: {"right": 0, "wrong": 0, "no answer": 0} for who in ("search", "uniform")}

@@ -39,7 +39,7 @@ import numpy as np
 
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
-from services.localizer.relocate import Relocation, Relocator
+from services.localizer.relocate import RELOCATE_AFTER, Relocation, Relocator
 from shared import keys, messages
 from shared.poses import compose
 from shared.runtime import Node, add_zenoh_args, config_from_args
@@ -64,7 +64,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="so is a pose at which this share of the readings goes through the map's walls, on "
                              f"the mean of {LostRule.window} scans (1 s at 10 Hz; default %(default)s; 1: never; "
                              "raise it for a map that lacks doors left open)")
-    parser.add_argument("--relocate-after", type=float, default=3.0, metavar="S",
+    parser.add_argument("--relocate-after", type=float, default=RELOCATE_AFTER, metavar="S",
                         help="search the whole map for a robot lost this long, and again as often while it stays "
                              "lost (default %(default)s; 0: never, only a pose given on initialpose finds it)")
     parser.add_argument("--seed", type=int, default=0, help="the filter's random stream (default %(default)s)")
@@ -78,7 +78,7 @@ def _finite(*values) -> bool:
 class Localizer:
     """The filter and its node; everything runs on the node's loop thread."""
 
-    def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule(), relocate_after: float = 3.0):
+    def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule(), relocate_after: float = RELOCATE_AFTER):
         self.node, self.mcl, self.lost = node, mcl, LostCheck(lost)
         self.relocator = Relocator(mcl, relocate_after, lost)
         self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()

@@ -45,6 +45,7 @@ from shared.poses import compose, inverse, wrap
 from shared.scans import Rays
 
 ROBOT_CLEARANCE = 0.15  # m: a position nearer than this to the map's obstacles is not where a robot stands
+RELOCATE_AFTER = 3.0  # s lost before the whole map is searched (`snhi localize --relocate-after`)
 
 
 @dataclass(frozen=True)
@@ -237,7 +238,7 @@ class Relocator:
     (the odometry's motion between the two allowed for): the people round the robot have moved by
     then, and a crowd whose readings happened to fit some wrong place fits it no more."""
 
-    def __init__(self, mcl: Mcl, after: float = 3.0, lost: LostRule = LostRule(), confirm_after: float = 1.0):
+    def __init__(self, mcl: Mcl, after: float = RELOCATE_AFTER, lost: LostRule = LostRule(), confirm_after: float = 1.0):
         if not (math.isfinite(after) and after >= 0):
             raise ValueError("--relocate-after must be 0 (never) or a positive number of seconds")
         # below the lost rule's own "found" limit: its scans after the start are no second test otherwise

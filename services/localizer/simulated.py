@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
-from services.localizer.relocate import Relocator
+from services.localizer.relocate import RELOCATE_AFTER, Relocator
 from services.sim.simulation import Simulation
 from shared.poses import compose
 from shared.scans import rays
@@ -19,7 +19,7 @@ from shared.scans import rays
 
 class SimulatedLocalizer:
     def __init__(self, sim: Simulation, config: MclConfig = MclConfig(), seed: int = 0, use_rear: bool = True,
-                 lost: LostRule = LostRule(), relocate_after: float = 3.0):
+                 lost: LostRule = LostRule(), relocate_after: float = RELOCATE_AFTER):
         self.sim, self.use_rear, self.check = sim, use_rear, LostCheck(lost)
         self.mcl = Mcl(sim.world.static_occupancy, config, seed=seed)
         self.relocator = Relocator(self.mcl, relocate_after, lost)
