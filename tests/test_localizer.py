@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import threading
 import time
 from dataclasses import replace
 
@@ -15,6 +16,7 @@ from services.localizer.evaluate import drive
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl
 from services.localizer.node import Localizer
+from services.localizer.relocate import Relocation
 from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise, WheelOdometry
 from services.sim.simulation import SimConfig, Simulation
@@ -267,6 +269,17 @@ def _feed(sim: Simulation, loc: Localizer, seconds: float, cmd=(0.3, 0.2), clock
             loc.on_rear(sim.laser_scan(rear=True, stamp=stamp))
 
 
+def _feed_until(sim: Simulation, loc: Localizer, done, cmd, within: float = 30.0) -> bool:
+    """`_feed` a tenth of a second at a time until `done()`, for at most `within` s of wall time: the
+    search of the whole map runs on its own thread, in wall time, as the scans come on."""
+    end = time.monotonic() + within
+    while not done():
+        if time.monotonic() > end:
+            return False
+        _feed(sim, loc, 0.1, cmd=cmd)
+    return True
+
+
 def _map_pose(loc: Localizer, sim: Simulation):
     o = sim.odometry()
     return compose(loc.correction, (o["x"], o["y"], o["yaw"]))
@@ -330,10 +343,9 @@ def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
         held = (0.0, 0.0)
         _feed(sim, loc, 2.5, cmd=held)
         assert not loc.tracking and node.counters.get("relocate.checking") == 0  # lost, and not searched for yet
-        _feed(sim, loc, 1.5, cmd=held)
-        assert node.counters.get("relocate.checking") == 1 and node.counters.get("relocate.found") == 0
-        _feed(sim, loc, 1.5, cmd=held)
-        assert node.counters.get("relocate.found") == 1 and node.counters.get("relocate.no_answer") == 0
+        assert _feed_until(sim, loc, lambda: node.counters.get("relocate.found") == 1, cmd=held)
+        assert node.counters.get("relocate.checking") == 1 and node.counters.get("relocate.no_answer") == 0
+        _feed(sim, loc, 0.5, cmd=held)  # three scans to fit where it was found
         assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.3
         _feed(sim, loc, 1.0)  # settling on it
         assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
@@ -344,6 +356,49 @@ def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
         checked, found = said("lost: a search of the whole map: found"), said("found on the whole map")
         assert checked and found and "as 1 s before" in found[0].reason, reasons
         assert statuses.index(checked[0]) < statuses.index(found[0]) < statuses.index(said("localised at")[-1])
+    sim.close()
+
+
+class _Held:
+    """Stands in for the search of the whole map: it answers `pose` only once let go."""
+
+    def __init__(self, config, pose):
+        self.config, self.pose, self.go = config, pose, threading.Event()
+
+    def find(self, _rays) -> Relocation:
+        self.go.wait(10.0)
+        return Relocation(self.pose, None, None, "found on the whole map (held till let go)")
+
+
+def test_the_filter_goes_on_while_the_map_is_searched_and_a_pose_given_meanwhile_is_taken(router):
+    """The search runs beside the filter: while it is under way every scan is still matched and
+    judged, and a pose a person gives is taken at once; the search's answer, come after it, is not
+    heard (it would start the filter again at a place nobody asked for)."""
+    node, loc = _localizer(router)
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    with router.node("watch") as watch, node:
+        judged = []
+        watch.subscribe(keys.LOCALIZATION, judged.append)
+        _feed(sim, loc, 3.0)
+        x, y, yaw = sim.robot_pose
+        sim.set_robot_pose((x - 4.0, y, yaw))
+        held = _Held(loc.relocator.search.config, (x + 10.0, y, yaw))
+        loc.relocator.search = held
+        _feed(sim, loc, 3.5, cmd=(0.0, 0.0))
+        assert not loc.tracking and loc.relocator.running is not None  # lost 3 s: the search is under way
+        assert wait_until(lambda: (watch.spin_once(0.05), bool(judged))[1], 5.0)
+        time.sleep(0.3)
+        watch.spin_once(0.05)
+        judged.clear()
+        _feed(sim, loc, 1.0, cmd=(0.0, 0.0))  # ten scans, the search still held
+        assert wait_until(lambda: (watch.spin_once(0.05), len(judged) == 10)[1], 5.0)
+        assert all(j.state == "lost" for j in judged) and node.counters.get("relocate.checking") == 0
+        loc.on_initial_pose(messages.Odometry(x=sim.robot_pose[0], y=sim.robot_pose[1], yaw=sim.robot_pose[2],
+                                              frame="map"))
+        held.go.set()
+        _feed(sim, loc, 2.0, cmd=(0.0, 0.0))
+        assert loc.tracking and math.dist(_map_pose(loc, sim)[:2], sim.robot_pose[:2]) < 0.15
+        assert node.counters.get("relocate.checking") == 0 and node.counters.get("relocate.found") == 0
     sim.close()
 
 

@@ -4,6 +4,7 @@ answer only where one place fits and no other alike, and when a lost filter sear
 from __future__ import annotations
 
 import math
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -101,12 +102,15 @@ def test_a_scan_that_sees_nothing_has_no_answer():
 
 
 class _Scripted:
-    """Stands in for the search in the schedule's test: its answers in turn, each taking 0.5 s."""
+    """Stands in for the search in the schedule's test: its answers in turn, each taking 0.5 s (and,
+    on a thread of its own, not given before `go` is set)."""
 
     def __init__(self, config, *poses):
-        self.config, self.poses = config, list(poses)
+        self.config, self.poses, self.go = config, list(poses), threading.Event()
+        self.go.set()
 
     def find(self, _rays) -> Relocation:
+        self.go.wait(5.0)
         pose = self.poses.pop(0)
         return Relocation(pose, None, None, "found" if pose else "two places alike", seconds=0.5)
 
@@ -118,26 +122,40 @@ def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
     readings = _scan_on(mcl, (1.5, 1.2, 0.3))
     relocator = Relocator(mcl, after=3.0)
     relocator.search = _Scripted(relocator.search.config, None, None, None)
-    due = [t for t in np.arange(0.0, 12.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
-    assert due == [3.0, 6.5, 10.0]  # each from when the last ended
-    assert relocator.step(10.5, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
+    heard = [t for t in np.arange(0.0, 12.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
+    assert heard == [3.5, 7.0, 10.5]  # searched 3 s after it was lost, then 3 s after each ended, 0.5 s later heard
+    assert relocator.step(11.0, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
     # two answers that agree once the odometry's motion is allowed for: taken
     relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.5, 1.0, 0.0))
     assert relocator.step(20.0, False, readings, (5.0, 5.0, 0.0)) is None
-    first = relocator.step(23.0, False, readings, (5.0, 5.0, 0.0))
+    assert relocator.step(23.0, False, readings, (5.0, 5.0, 0.0)) is None  # searched, not yet heard
+    first = relocator.step(23.5, False, readings, (5.0, 5.0, 0.0))
     assert first.pose is None and relocator.pending is not None
     assert relocator.step(23.9, False, readings, (5.5, 5.0, 0.0)) is None  # checked on a scan 1 s later
-    assert relocator.step(24.0, False, readings, (5.5, 5.0, 0.0)).pose == (2.5, 1.0, 0.0)  # it drove 0.5 m on
+    assert relocator.step(24.0, False, readings, (5.5, 5.0, 0.0)) is None
+    assert relocator.step(24.5, False, readings, (5.5, 5.0, 0.0)).pose == (2.5, 1.0, 0.0)  # it drove 0.5 m on
     # two that do not: none, and it looks again 3 s later
     relocator.reset()
     relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.0, 3.0, 0.0))
-    relocator.step(30.0, False, readings, (0, 0, 0))
-    relocator.step(33.0, False, readings, (0, 0, 0))
-    second = relocator.step(34.0, False, readings, (0, 0, 0))
+    for t in (30.0, 33.0, 33.5, 34.0):
+        relocator.step(t, False, readings, (0, 0, 0))
+    second = relocator.step(34.5, False, readings, (0, 0, 0))
     assert second.pose is None and "disagree" in second.reason and relocator.pending is None
     relocator.reset()  # a pose given: it has its time to fit first
     assert relocator.step(40.0, False, readings, (0, 0, 0)) is None
     assert relocator.step(42.9, False, readings, (0, 0, 0)) is None
+    # on a thread of its own the verdict comes at a scan after the search, carried on by the motion since its scan
+    beside = Relocator(mcl, after=3.0, background=True)
+    beside.search = _Scripted(beside.search.config, (2.0, 1.0, 0.0), (2.0, 1.0, 0.0))
+    assert beside.step(0.0, False, readings, (0, 0, 0)) is None
+    for t in (3.0, 4.0):
+        beside.search.go.clear()
+        assert beside.step(t, False, readings, (0, 0, 0)) is None and beside.running is not None  # under way
+        beside.search.go.set()
+        beside.running[2].result(5.0)  # its thread is done
+        verdict = beside.step(t + 0.1, False, readings, (0.3, 0.0, 0.0) if t == 4.0 else (0, 0, 0))
+    assert verdict.pose == pytest.approx((2.3, 1.0, 0.0)) and beside.searches == 2
+    beside.close()
     never = Relocator(mcl, after=0.0)
     assert all(never.step(float(t), False, readings, (0, 0, 0)) is None for t in range(20))
     for bad in (-1.0, math.nan):
@@ -178,10 +196,12 @@ def test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose(world)
     relocator = Relocator(mcl, after=3.0)
     still = (0.0, 0.0, 0.0)  # held: the odometry does not move
     assert relocator.step(0.0, False, crowded, still) is None
-    first = relocator.step(3.0, False, crowded, still)
+    assert relocator.step(3.0, False, crowded, still) is None  # searched; heard at a scan once it is done
+    first = relocator.step(9.0, False, crowded, still)
     assert first.pose is None and relocator.pending is not None and "checked on a scan 1 s" in first.reason
     for seed in range(3):  # the people, a second later, stand elsewhere
         relocator.pending, relocator.since = (fooled.pose, still), 3.0
-        second = relocator.step(4.0, False, _crowd(bare, seed), still)
+        assert relocator.step(4.0, False, _crowd(bare, seed), still) is None
+        second = relocator.step(10.0, False, bare, still)
         assert second.pose is None or math.dist(second.pose[:2], truth[:2]) < 0.5, second.reason
     sim.close()

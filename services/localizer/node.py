@@ -14,18 +14,18 @@ Out: odom (Odometry in frame "map": every wheel odometry sample, corrected; what
 
 The filter starts round the world's robot start (or `--initial-pose`), known to 0.25 m; it tracks
 the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m). A robot lost for
-`--relocate-after` seconds is searched for on the whole map (services/localizer/relocate.py), again
-every as many seconds while it stays lost: where its scan fits one place, and no other alike, and a
-second search a second later finds the same place, the filter starts again there and is judged as
-after a pose a person gives; where it fits two places alike, or none, the status says so, and its
-pose on `initialpose` settles it. Each front
-scan, with the rear one taken at the same time when there is one, is matched at the odometry pose
-of its stamp (interpolated between the wheel samples round it). The robot is lost while the
-particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
-the pose (`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then,
-and the navigator, told so on `localization`, holds the robot still, and the status says why; the filter
-searches meanwhile, weighing every scan with its particles wandering, and the robot goes on once
-it has the pose again.
+`--relocate-after` seconds is searched for on the whole map (services/localizer/relocate.py, on a
+thread of its own while the filter goes on), again every as many seconds while it stays lost: where
+its scan fits one place, and no other alike, and a second search a second later finds the same
+place, the filter starts again there and is judged as after a pose a person gives; where it fits two
+places alike, or none, the status says so, and its pose on `initialpose` settles it. Each front
+scan, with the rear one taken at the same time when there is one, is matched at the odometry pose of
+its stamp (interpolated between the wheel samples round it). The robot is lost while the particles
+spread over more than `--lost-spread`, or while the lasers see through the map's walls at the pose
+(`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then, and the
+navigator, told so on `localization`, holds the robot still, and the status says why; the filter
+searches meanwhile, weighing every scan with its particles wandering, and the robot goes on once it
+has the pose again.
 """
 
 from __future__ import annotations
@@ -76,11 +76,12 @@ def _finite(*values) -> bool:
 
 
 class Localizer:
-    """The filter and its node; everything runs on the node's loop thread."""
+    """The filter and its node. Everything runs on the node's loop thread but the search of the
+    whole map, which runs on its own (services/localizer/relocate.py, `Relocator`)."""
 
     def __init__(self, node: Node, mcl: Mcl, lost: LostRule = LostRule(), relocate_after: float = RELOCATE_AFTER):
         self.node, self.mcl, self.lost = node, mcl, LostCheck(lost)
-        self.relocator = Relocator(mcl, relocate_after, lost)
+        self.relocator = Relocator(mcl, relocate_after, lost, background=True)
         self.wheel: deque[tuple[float, tuple[float, float, float], tuple[float, float]]] = deque()
         # ^ (stamp, pose, (v, w)), oldest first
         self.rear: messages.LaserScan | None = None  # the newest rear scan
@@ -263,10 +264,13 @@ def run(args: argparse.Namespace) -> int:
     mcl = Mcl(world.static_occupancy, MclConfig(particles=args.particles), seed=args.seed)
     mcl.reset(start)
     node = Node("localizer", args.robot, config_from_args(args), log_level=args.log_level)
+    localizer = None
     try:
-        Localizer(node, mcl, lost, args.relocate_after)
+        localizer = Localizer(node, mcl, lost, args.relocate_after)
         node.log.info("localising", world=args.world, start=[round(v, 3) for v in start], particles=args.particles)
         node.spin(args.duration)
     finally:
+        if localizer is not None:
+            localizer.relocator.close()  # a search under way is not waited for
         node.close()
     return 0

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -236,16 +237,29 @@ class Relocator:
     had that long), and again `after` seconds after each search ends while it stays lost (0: never). An answer is
     taken only when a second search, on a scan `confirm_after` seconds later, finds the same place
     (the odometry's motion between the two allowed for): the people round the robot have moved by
-    then, and a crowd whose readings happened to fit some wrong place fits it no more."""
+    then, and a crowd whose readings happened to fit some wrong place fits it no more.
 
-    def __init__(self, mcl: Mcl, after: float = RELOCATE_AFTER, lost: LostRule = LostRule(), confirm_after: float = 1.0):
+    A verdict comes at the first scan after its search ended, its pose carried on by the odometry's
+    motion since the scan searched. With `background` the search runs on a thread of its own (the
+    node's: it takes 1.5-2.5 s, in which the filter goes on matching scans and a pose a person gives
+    is taken at once); without, it runs within `step` (the evaluations, whose simulated time stands
+    still meanwhile), and its verdict is heard at the first scan stamped as long after the one it
+    searched, as the node would hear it. A search still running when the robot is found, or given a
+    pose, is not heard from."""
+
+    def __init__(self, mcl: Mcl, after: float = RELOCATE_AFTER, lost: LostRule = LostRule(), confirm_after: float = 1.0,
+                 background: bool = False):
         if not (math.isfinite(after) and after >= 0):
             raise ValueError("--relocate-after must be 0 (never) or a positive number of seconds")
         # below the lost rule's own "found" limit: its scans after the start are no second test otherwise
         config = SearchConfig(max_see_through=0.8 * lost.found_see_through)
         self.search, self.after, self.confirm_after = GlobalSearch(mcl, config), after, confirm_after
+        # the search reads only the map and the rays it is given, so it may run beside the filter
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="relocate") if background else None
         self.since: float | None = None  # the stamp it was last found lost, or searched, from
         self.took = 0.0  # s the last search took
+        self.running: tuple[float, tuple[float, float, float], Future] | None = None
+        # ^ the search under way: its scan's stamp and odometry pose, and its verdict to come
         self.pending: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
         # ^ a first answer and the odometry pose at its scan, waiting for the second search
         self.searches = 0
@@ -255,35 +269,57 @@ class Relocator:
 
     def reset(self) -> None:
         """A pose was given (or the driver started again): it has `after` seconds to fit first."""
-        self.since, self.pending = None, None
+        self.since, self.pending, self.running = None, None, None
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
 
     def step(self, stamp: float, tracking: bool, rays: Rays, odom) -> Relocation | None:
         """At every scan judged (its readings, and the odometry pose at it): the search's verdict when
-        one is due, else None. A verdict has a pose only when two searches agree."""
+        one has come, else None. A verdict has a pose, where the robot is at this scan, only when two
+        searches agree."""
         if tracking or not self.after:
             self.reset()
             return None
-        if self.since is None or stamp < self.since:  # lost from now (a clock that went back: from now too)
-            self.since, self.took = stamp, 0.0
-            return None
-        # the check follows on the next scan a second on; a new search waits `after` from when the
-        # last one ended, so that slow searches do not take the node's every moment
-        if stamp - self.since < (self.confirm_after if self.pending else self.after + self.took):
-            return None
-        answer = self.search.find(rays)
+        if self.running is None:
+            if self.since is None or stamp < self.since:  # lost from now (a clock that went back: from now too)
+                self.since, self.took = stamp, 0.0
+                return None
+            # the check follows on the next scan a second on; a new search waits `after` from when the
+            # last one ended, so that slow searches do not take a core's every moment
+            if stamp - self.since < (self.confirm_after if self.pending else self.after + self.took):
+                return None
+            self.running = (stamp, tuple(odom), self._start(rays))
+        searched_at, searched_odom, verdict = self.running
+        if not verdict.done() or (self.pool is None and stamp < searched_at + verdict.result().seconds):
+            return None  # (in the loop, it is heard as late as from a thread of its own)
+        self.running = None
+        answer = verdict.result()
         self.searches += 1
-        self.since, self.took = stamp, answer.seconds
+        self.since, self.took = searched_at, answer.seconds
+        return self._judge(answer, searched_odom, tuple(odom))
+
+    def _start(self, rays: Rays) -> Future:
+        if self.pool is not None:
+            return self.pool.submit(self.search.find, rays)
+        done = Future()
+        done.set_result(self.search.find(rays))
+        return done
+
+    def _judge(self, answer: Relocation, searched_odom, odom) -> Relocation:
         first, self.pending = self.pending, None
         if answer.pose is None:
             return answer
         if first is None:
-            self.pending = (answer.pose, tuple(odom))
+            self.pending = (answer.pose, searched_odom)
             return replace(answer, pose=None, reason=f"{answer.reason}: checked on a scan {self.confirm_after:g} s "
                                                      "from now, once the people round the robot have moved")
-        expected = compose(first[0], compose(inverse(first[1]), tuple(odom)))
+        expected = compose(first[0], compose(inverse(first[1]), searched_odom))
         c = self.search.config
         if math.dist(expected[:2], answer.pose[:2]) < c.distinct_xy / 2 and \
                 abs(wrap(expected[2] - answer.pose[2])) < c.distinct_yaw / 2:
-            return replace(answer, reason=f"{answer.reason}, as {self.confirm_after:g} s before")
+            now = compose(answer.pose, compose(inverse(searched_odom), odom))  # moved on since its scan
+            return replace(answer, pose=now, reason=f"{answer.reason}, as {self.confirm_after:g} s before")
         return replace(answer, pose=None, reason=f"two searches {self.confirm_after:g} s apart disagree: first "
                                                  f"{_where(expected)}, then {_where(answer.pose)}")

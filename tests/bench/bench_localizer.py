@@ -8,11 +8,13 @@ next to particles spread over the whole map; and the time one filter update take
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from services.localizer.evaluate import carried, drive, set_down
 from services.localizer.mcl import Mcl, MclConfig
+from services.localizer.relocate import GlobalSearch
 from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise
 from services.sim.simulation import SimConfig, Simulation
@@ -38,6 +40,28 @@ def update_times(config: MclConfig, n: int) -> tuple[np.ndarray, np.ndarray]:
         updates.append(t1 - t0), checks.append(time.perf_counter() - t1)
     sim.close()
     return 1e3 * np.asarray(updates), 1e3 * np.asarray(checks)
+
+
+def beside_a_search(searches: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ms per update, at 10 Hz, while a search of the whole map runs on a thread of its own (as in
+    the node), and s per search, alone and beside the updates."""
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False))
+    readings = rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True))
+    mcl = Mcl(sim.world.static_occupancy)
+    mcl.reset(sim.robot_pose)
+    search, updates, alone, beside = GlobalSearch(mcl), [], [], []
+    with ThreadPoolExecutor(1) as pool:
+        for _ in range(searches):
+            alone.append(search.find(readings).seconds)
+            verdict = pool.submit(search.find, readings)
+            while not verdict.done():
+                t0 = time.perf_counter()
+                mcl.update((0.1 * len(updates), 0.0, 0.0), readings)
+                updates.append(time.perf_counter() - t0)
+                time.sleep(max(0.0, 0.1 - updates[-1]))
+            beside.append(verdict.result().seconds)
+    sim.close()
+    return 1e3 * np.asarray(updates), np.asarray(alone), np.asarray(beside)
 
 
 def run(quick: bool = False) -> dict:
@@ -108,6 +132,13 @@ def run(quick: bool = False) -> dict:
                  "value": f"{np.median(ours):.2f} / {np.percentile(ours, 99):.2f}",
                  "baseline": f"every reading scored (1,022): {np.median(every):.2f} ms p50",
                  "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(ours, 99) < 20)})
+    during, alone, beside = beside_a_search(2 if quick else 6)
+    rows.append({"metric": f"one update while a search of the whole map runs on its own thread ({len(during)} updates "
+                           f"at 10 Hz, {len(alone)} searches), p50 / p99 ms; the search's s, median",
+                 "value": f"{np.median(during):.2f} / {np.percentile(during, 99):.2f}; {np.median(beside):.2f} s",
+                 "baseline": f"alone: {np.median(ours):.2f} ms p50 an update, {np.median(alone):.2f} s a search "
+                             "(in the loop, it held every scan that long)",
+                 "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(during, 99) < 20)})
     rows.append({"metric": "the see-through check at every scan (120 readings ray-cast), p50 / p99 ms",
                  "value": f"{np.median(checks):.2f} / {np.percentile(checks, 99):.2f}",
                  "baseline": f"{np.median(checks) / np.median(ours):.2f} x an update"})
