@@ -270,13 +270,15 @@ def _feed(sim: Simulation, loc: Localizer, seconds: float, cmd=(0.3, 0.2), clock
 
 
 def _feed_until(sim: Simulation, loc: Localizer, done, cmd, within: float = 30.0) -> bool:
-    """`_feed` a tenth of a second at a time until `done()`, for at most `within` s of wall time: the
-    search of the whole map runs on its own thread, in wall time, as the scans come on."""
-    end = time.monotonic() + within
+    """`_feed` a tenth of a second at a time, as fast as the clock goes, until `done()`, for at most
+    `within` s: the search of the whole map runs on its own thread, in wall time, as the scans come."""
+    start = time.monotonic()
     while not done():
-        if time.monotonic() > end:
+        if time.monotonic() - start > within:
             return False
+        t0 = time.monotonic()
         _feed(sim, loc, 0.1, cmd=cmd)
+        time.sleep(max(0.0, 0.1 - (time.monotonic() - t0)))
     return True
 
 
@@ -329,7 +331,7 @@ def test_a_kidnapped_robot_is_lost_and_found_again_from_the_pose_a_person_gives(
 def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
     """Carried 4 m with nobody to say where, and held there (as the navigator holds a lost robot):
     lost at once; `relocate_after` seconds later the search of the whole map finds a place, a
-    second search a second later finds the same, and the filter starts again there; once the scans
+    second search on a later scan finds the same, and the filter starts again there; once the scans
     fit it the robot is tracked on as it drives, its status saying where it was found."""
     node, loc = _localizer(router)
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
@@ -354,7 +356,7 @@ def test_a_kidnapped_robot_is_found_by_a_search_of_the_whole_map(router):
                                    said("localised at")[-1] is statuses[-1] and len(said("localised at")) == 2)[1], 5.0)
         reasons = [s.reason for s in statuses]
         checked, found = said("lost: a search of the whole map: found"), said("found on the whole map")
-        assert checked and found and "as 1 s before" in found[0].reason, reasons
+        assert checked and found and "as on a scan" in found[0].reason, reasons
         assert statuses.index(checked[0]) < statuses.index(found[0]) < statuses.index(said("localised at")[-1])
     sim.close()
 
@@ -366,7 +368,7 @@ class _Held:
         self.config, self.pose, self.go = config, pose, threading.Event()
 
     def find(self, _rays) -> Relocation:
-        self.go.wait(10.0)
+        self.go.wait(60.0)
         return Relocation(self.pose, None, None, "found on the whole map (held till let go)")
 
 
@@ -391,7 +393,7 @@ def test_the_filter_goes_on_while_the_map_is_searched_and_a_pose_given_meanwhile
         watch.spin_once(0.05)
         judged.clear()
         _feed(sim, loc, 1.0, cmd=(0.0, 0.0))  # ten scans, the search still held
-        assert wait_until(lambda: (watch.spin_once(0.05), len(judged) == 10)[1], 5.0)
+        assert wait_until(lambda: (watch.spin_once(0.05), len(judged) >= 10)[1], 5.0)
         assert all(j.state == "lost" for j in judged) and node.counters.get("relocate.checking") == 0
         loc.on_initial_pose(messages.Odometry(x=sim.robot_pose[0], y=sim.robot_pose[1], yaw=sim.robot_pose[2],
                                               frame="map"))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.localizer.mcl import Mcl
-from services.localizer.relocate import GlobalSearch, Relocation, Relocator
+from services.localizer.relocate import SEARCH_S, GlobalSearch, Relocation, Relocator
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import wrap
 from shared.scans import Rays, rays
@@ -102,8 +102,8 @@ def test_a_scan_that_sees_nothing_has_no_answer():
 
 
 class _Scripted:
-    """Stands in for the search in the schedule's test: its answers in turn, each taking 0.5 s (and,
-    on a thread of its own, not given before `go` is set)."""
+    """Stands in for the search in the schedule's test: its answers in turn (on a thread of its own,
+    not before `go` is set)."""
 
     def __init__(self, config, *poses):
         self.config, self.poses, self.go = config, list(poses), threading.Event()
@@ -112,34 +112,40 @@ class _Scripted:
     def find(self, _rays) -> Relocation:
         self.go.wait(5.0)
         pose = self.poses.pop(0)
-        return Relocation(pose, None, None, "found" if pose else "two places alike", seconds=0.5)
+        if isinstance(pose, Exception):
+            raise pose
+        return Relocation(pose, None, None, "found" if pose else "two places alike")
 
 
 def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
     """Searched 3 s after it is lost and again 3 s after each search ends; an answer is taken when
-    a second search 1 s later finds the same place, the odometry's motion allowed for."""
+    a second search at least 1 s later finds the same place, the odometry's motion allowed for; a
+    search that fails is said, and tried again as after no answer."""
     mcl = Mcl(_two_rooms())
     readings = _scan_on(mcl, (1.5, 1.2, 0.3))
     relocator = Relocator(mcl, after=3.0)
     relocator.search = _Scripted(relocator.search.config, None, None, None)
-    heard = [t for t in np.arange(0.0, 12.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
-    assert heard == [3.5, 7.0, 10.5]  # searched 3 s after it was lost, then 3 s after each ended, 0.5 s later heard
-    assert relocator.step(11.0, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
+    assert SEARCH_S == 2.0  # in the loop, a verdict is heard this long after the scan searched
+    heard = [t for t in np.arange(0.0, 16.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
+    assert heard == [5.0, 10.0, 15.0]  # searched 3 s after it was lost, then 3 s after each ended
+    assert relocator.step(15.5, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
     # two answers that agree once the odometry's motion is allowed for: taken
     relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.5, 1.0, 0.0))
     assert relocator.step(20.0, False, readings, (5.0, 5.0, 0.0)) is None
     assert relocator.step(23.0, False, readings, (5.0, 5.0, 0.0)) is None  # searched, not yet heard
-    first = relocator.step(23.5, False, readings, (5.0, 5.0, 0.0))
-    assert first.pose is None and relocator.pending is not None
-    assert relocator.step(23.9, False, readings, (5.5, 5.0, 0.0)) is None  # checked on a scan 1 s later
-    assert relocator.step(24.0, False, readings, (5.5, 5.0, 0.0)) is None
-    assert relocator.step(24.5, False, readings, (5.5, 5.0, 0.0)).pose == (2.5, 1.0, 0.0)  # it drove 0.5 m on
+    first = relocator.step(25.0, False, readings, (5.0, 5.0, 0.0))
+    assert first.pose is None and relocator.pending is not None and "checked by a second search" in first.reason
+    assert relocator.step(25.1, False, readings, (5.5, 5.0, 0.0)) is None  # 2.1 s on: the second search
+    assert relocator.step(27.0, False, readings, (5.5, 5.0, 0.0)) is None
+    second = relocator.step(27.1, False, readings, (5.8, 5.0, 0.0))
+    assert second.pose == pytest.approx((2.8, 1.0, 0.0))  # it drove 0.5 m between the scans, 0.3 m since
+    assert "as on a scan 2.1 s before" in second.reason
     # two that do not: none, and it looks again 3 s later
     relocator.reset()
     relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.0, 3.0, 0.0))
-    for t in (30.0, 33.0, 33.5, 34.0):
+    for t in (30.0, 33.0, 35.0, 35.1):
         relocator.step(t, False, readings, (0, 0, 0))
-    second = relocator.step(34.5, False, readings, (0, 0, 0))
+    second = relocator.step(37.1, False, readings, (0, 0, 0))
     assert second.pose is None and "disagree" in second.reason and relocator.pending is None
     relocator.reset()  # a pose given: it has its time to fit first
     assert relocator.step(40.0, False, readings, (0, 0, 0)) is None
@@ -155,6 +161,14 @@ def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
         beside.running[2].result(5.0)  # its thread is done
         verdict = beside.step(t + 0.1, False, readings, (0.3, 0.0, 0.0) if t == 4.0 else (0, 0, 0))
     assert verdict.pose == pytest.approx((2.3, 1.0, 0.0)) and beside.searches == 2
+    beside.reset()
+    beside.search = _Scripted(beside.search.config, RuntimeError("out of memory"))
+    beside.step(10.0, False, readings, (0, 0, 0))
+    beside.step(13.0, False, readings, (0, 0, 0))
+    beside.running[2].exception(5.0)
+    failed = beside.step(13.1, False, readings, (0, 0, 0))
+    assert failed.pose is None and "the search failed (RuntimeError: out of memory)" in failed.reason
+    assert beside.step(15.9, False, readings, (0, 0, 0)) is None and beside.running is None  # 3 s after it
     beside.close()
     never = Relocator(mcl, after=0.0)
     assert all(never.step(float(t), False, readings, (0, 0, 0)) is None for t in range(20))
@@ -198,7 +212,7 @@ def test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose(world)
     assert relocator.step(0.0, False, crowded, still) is None
     assert relocator.step(3.0, False, crowded, still) is None  # searched; heard at a scan once it is done
     first = relocator.step(9.0, False, crowded, still)
-    assert first.pose is None and relocator.pending is not None and "checked on a scan 1 s" in first.reason
+    assert first.pose is None and relocator.pending is not None and "checked by a second search" in first.reason
     for seed in range(3):  # the people, a second later, stand elsewhere
         relocator.pending, relocator.since = (fooled.pose, still), 3.0
         assert relocator.step(4.0, False, _crowd(bare, seed), still) is None

@@ -39,6 +39,7 @@ from shared.poses import compose
 from shared.scans import rays
 
 SCAN_PERIOD = 0.1  # s, as `snhi sim` publishes it
+WATCH_S = 20.0  # s a carried robot is watched: four searches of the whole map fit in it, with their waits
 
 
 def _errors(est, truth) -> tuple[float, float]:
@@ -108,7 +109,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         sim.close()
 
 
-def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = 15.0,
+def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = WATCH_S,
             relocate_after: float = RELOCATE_AFTER) -> dict:
     """Drive towards the world's first place; after `after_s` lift the robot `distance` m in a random
     direction (the seed's) to free space, its wheels still, and drive on towards the place for
@@ -163,15 +164,22 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
         sim.close()
 
 
-def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_000, uniform_s: float = 3.0) -> dict:
+def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_000, uniform_s: float = 3.0,
+             laser: LaserConfig = LaserConfig(), use_rear: bool = True) -> dict:
     """Set the robot down at `poses` random poses among the world's people (0.3 m from obstacles,
-    any heading), held still. Each pose is asked of the search of the whole map, on the scan there;
+    any heading), held still, its lasers `laser` (and the rear one behind a 180-degree front laser,
+    with `use_rear`). Each pose is asked of the search of the whole map, on the scan there;
     and of the filter with `uniform_particles` spread uniformly over where a robot can stand, given
     `uniform_s` of scans (10 Hz, the people moving). Right: within 0.5 m and 0.15 rad (a filter
     started round a pose that near settles on the truth); the particles over the whole map answer
     only once they gather within the lost rule's spread. One search is judged here, not the
     relocator's two agreeing (services/localizer/relocate.py)."""
-    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False))
+    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, laser=laser))
+    use_rear = use_rear and laser.fov == math.pi
+
+    def scan():
+        return rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)) if use_rear else rays(sim.laser_scan())
+
     try:
         occ = sim.world.static_occupancy
         mcl = Mcl(occ, MclConfig(), seed=seed)
@@ -199,7 +207,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
             sim.set_robot_pose((x, y, rng.uniform(-math.pi, math.pi)))
             sim.step(0.0, 0.0)
             truth = sim.robot_pose
-            answer = search.find(rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)))
+            answer = search.find(scan())
             search_s.append(answer.seconds)
             judge("search", answer.pose, truth)
             pick = rng.integers(len(standing), size=uniform_particles)
@@ -210,10 +218,11 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
             for _ in range(round(uniform_s / SCAN_PERIOD)):
                 for _ in range(steps_per_scan):
                     sim.step(0.0, 0.0)
-                uniform.update((0.0, 0.0, 0.0), rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)), search=True)
+                uniform.update((0.0, 0.0, 0.0), scan(), search=True)
             uniform_s_taken.append(time.perf_counter() - t0)
             judge("uniform", uniform.estimate() if uniform.spread() <= LostRule().spread else None, truth)
-        return {"world": world, "poses": poses, "seed": seed, "search": tally["search"],
+        lasers = f"{math.degrees(laser.fov):.0f} deg" + (" + rear" if use_rear else "")
+        return {"world": world, "poses": poses, "seed": seed, "lasers": lasers, "search": tally["search"],
                 "search_s_median": round(float(np.median(search_s)), 2), "search_s_max": round(max(search_s), 2),
                 "search_right_error_median_m": round(float(np.median(right_errors)), 3) if right_errors else None,
                 "search_right_error_max_m": round(max(right_errors), 3) if right_errors else None,
@@ -232,16 +241,19 @@ def main(argv=None) -> int:
     add_laser_args(parser)
     parser.add_argument("--set-down", type=int, metavar="N",
                         help="instead of a drive: set the robot down at N random poses, and find it on the whole map")
+    parser.add_argument("--no-rear-laser", action="store_true",
+                        help="no rear laser behind a 180-degree front one (a robot with one laser)")
     args = parser.parse_args(argv)
     try:
         laser = laser_from_args(args, RobotConfig().radius)
     except ValueError as e:
         parser.error(str(e))
     if args.set_down:
-        print(json.dumps(set_down(args.world, args.set_down, args.seed), indent=1))
+        print(json.dumps(set_down(args.world, args.set_down, args.seed, laser=laser, use_rear=not args.no_rear_laser),
+                         indent=1))
         return 0
     print(json.dumps(drive(args.world, args.places.split(","), args.seed, people=not args.no_people,
-                                laser=laser), indent=1))
+                           laser=laser, use_rear=not args.no_rear_laser), indent=1))
     return 0
 
 

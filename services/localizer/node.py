@@ -16,16 +16,16 @@ The filter starts round the world's robot start (or `--initial-pose`), known to 
 the robot from there (it finds it again from 1.5 m or 0.5 rad off, not from 2-3 m). A robot lost for
 `--relocate-after` seconds is searched for on the whole map (services/localizer/relocate.py, on a
 thread of its own while the filter goes on), again every as many seconds while it stays lost: where
-its scan fits one place, and no other alike, and a second search a second later finds the same
-place, the filter starts again there and is judged as after a pose a person gives; where it fits two
-places alike, or none, the status says so, and its pose on `initialpose` settles it. Each front
-scan, with the rear one taken at the same time when there is one, is matched at the odometry pose of
-its stamp (interpolated between the wheel samples round it). The robot is lost while the particles
-spread over more than `--lost-spread`, or while the lasers see through the map's walls at the pose
-(`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then, and the
-navigator, told so on `localization`, holds the robot still, and the status says why; the filter
-searches meanwhile, weighing every scan with its particles wandering, and the robot goes on once it
-has the pose again.
+its scan fits one place, and no other alike, and a second search at least a second later finds the
+same place, the filter starts again there and is judged as after a pose a person gives; where it
+fits two places alike, or none, the status says so, and its pose on `initialpose` settles it. Each
+front scan, with the rear one taken at the same time when there is one, is matched at the odometry
+pose of its stamp (interpolated between the wheel samples round it). The robot is lost while the
+particles spread over more than `--lost-spread`, or while the lasers see through the map's walls at
+the pose (`--lost-see-through`, services/localizer/lost.py): nothing is published on `odom` then,
+and the navigator, told so on `localization`, holds the robot still, and the status says why; the
+filter searches meanwhile, weighing every scan with its particles wandering, and the robot goes on
+once it has the pose again.
 """
 
 from __future__ import annotations
@@ -271,6 +271,6 @@ def run(args: argparse.Namespace) -> int:
         node.spin(args.duration)
     finally:
         if localizer is not None:
-            localizer.relocator.close()  # a search under way is not waited for
+            localizer.relocator.close()  # none begun any more
         node.close()
     return 0

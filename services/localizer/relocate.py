@@ -47,6 +47,7 @@ from shared.scans import Rays
 
 ROBOT_CLEARANCE = 0.15  # m: a position nearer than this to the map's obstacles is not where a robot stands
 RELOCATE_AFTER = 3.0  # s lost before the whole map is searched (`snhi localize --relocate-after`)
+SEARCH_S = 2.0  # s a search is taken to last where it runs in the loop (the evaluations): 1.4-1.9 s median, 2.4 at most
 
 
 @dataclass(frozen=True)
@@ -234,18 +235,19 @@ class Relocator:
     """When a lost filter searches the whole map, and when it takes an answer.
 
     It searches once it has been lost `after` seconds (its own search round where it lost the robot
-    had that long), and again `after` seconds after each search ends while it stays lost (0: never). An answer is
-    taken only when a second search, on a scan `confirm_after` seconds later, finds the same place
-    (the odometry's motion between the two allowed for): the people round the robot have moved by
-    then, and a crowd whose readings happened to fit some wrong place fits it no more.
+    had that long), and again `after` seconds after each search ends while it stays lost (0: never).
+    An answer is taken only when a second search, on a scan at least `confirm_after` seconds later,
+    finds the same place (the odometry's motion between the two allowed for): the people round the
+    robot have moved by then, and a crowd whose readings happened to fit some wrong place fits it no
+    more.
 
     A verdict comes at the first scan after its search ended, its pose carried on by the odometry's
     motion since the scan searched. With `background` the search runs on a thread of its own (the
     node's: it takes 1.5-2.5 s, in which the filter goes on matching scans and a pose a person gives
     is taken at once); without, it runs within `step` (the evaluations, whose simulated time stands
-    still meanwhile), and its verdict is heard at the first scan stamped as long after the one it
-    searched, as the node would hear it. A search still running when the robot is found, or given a
-    pose, is not heard from."""
+    still meanwhile), and its verdict is heard at the first scan stamped `SEARCH_S` after the one it
+    searched, as the node would hear it, the same on any machine. A search still under way when the
+    robot is found, or given a pose, is not heard from (one not yet begun is not run)."""
 
     def __init__(self, mcl: Mcl, after: float = RELOCATE_AFTER, lost: LostRule = LostRule(), confirm_after: float = 1.0,
                  background: bool = False):
@@ -260,8 +262,8 @@ class Relocator:
         self.took = 0.0  # s the last search took
         self.running: tuple[float, tuple[float, float, float], Future] | None = None
         # ^ the search under way: its scan's stamp and odometry pose, and its verdict to come
-        self.pending: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-        # ^ a first answer and the odometry pose at its scan, waiting for the second search
+        self.pending: tuple[tuple[float, float, float], tuple[float, float, float], float] | None = None
+        # ^ a first answer, the odometry pose and the stamp of its scan, waiting for the second search
         self.searches = 0
         # how well an answer is known, for the particles round it: better than a person's pose, but
         # along a corridor up to a third of a metre off
@@ -269,9 +271,12 @@ class Relocator:
 
     def reset(self) -> None:
         """A pose was given (or the driver started again): it has `after` seconds to fit first."""
+        if self.running is not None:
+            self.running[2].cancel()  # (one under way runs on, unheard)
         self.since, self.pending, self.running = None, None, None
 
     def close(self) -> None:
+        """No search is begun any more; one under way ends (within its 2.5 s) before the process does."""
         if self.pool is not None:
             self.pool.shutdown(wait=False, cancel_futures=True)
 
@@ -292,13 +297,16 @@ class Relocator:
                 return None
             self.running = (stamp, tuple(odom), self._start(rays))
         searched_at, searched_odom, verdict = self.running
-        if not verdict.done() or (self.pool is None and stamp < searched_at + verdict.result().seconds):
-            return None  # (in the loop, it is heard as late as from a thread of its own)
+        if not verdict.done() or (self.pool is None and stamp < searched_at + SEARCH_S):
+            return None
         self.running = None
-        answer = verdict.result()
+        try:
+            answer = verdict.result()
+        except Exception as e:  # a fault of the search: said, and tried again as after no answer
+            answer = Relocation(None, None, None, f"the search failed ({type(e).__name__}: {e})")
         self.searches += 1
-        self.since, self.took = searched_at, answer.seconds
-        return self._judge(answer, searched_odom, tuple(odom))
+        self.since, self.took = searched_at, answer.seconds if self.pool is not None else SEARCH_S
+        return self._judge(answer, searched_odom, tuple(odom), searched_at)
 
     def _start(self, rays: Rays) -> Future:
         if self.pool is not None:
@@ -307,19 +315,20 @@ class Relocator:
         done.set_result(self.search.find(rays))
         return done
 
-    def _judge(self, answer: Relocation, searched_odom, odom) -> Relocation:
+    def _judge(self, answer: Relocation, searched_odom, odom, searched_at: float) -> Relocation:
         first, self.pending = self.pending, None
         if answer.pose is None:
             return answer
         if first is None:
-            self.pending = (answer.pose, searched_odom)
-            return replace(answer, pose=None, reason=f"{answer.reason}: checked on a scan {self.confirm_after:g} s "
-                                                     "from now, once the people round the robot have moved")
+            self.pending = (answer.pose, searched_odom, searched_at)
+            return replace(answer, pose=None, reason=f"{answer.reason}: checked by a second search, on a scan at "
+                                                     f"least {self.confirm_after:g} s later, once the people round "
+                                                     "the robot have moved")
         expected = compose(first[0], compose(inverse(first[1]), searched_odom))
-        c = self.search.config
+        c, apart = self.search.config, searched_at - first[2]
         if math.dist(expected[:2], answer.pose[:2]) < c.distinct_xy / 2 and \
                 abs(wrap(expected[2] - answer.pose[2])) < c.distinct_yaw / 2:
             now = compose(answer.pose, compose(inverse(searched_odom), odom))  # moved on since its scan
-            return replace(answer, pose=now, reason=f"{answer.reason}, as {self.confirm_after:g} s before")
-        return replace(answer, pose=None, reason=f"two searches {self.confirm_after:g} s apart disagree: first "
+            return replace(answer, pose=now, reason=f"{answer.reason}, as on a scan {apart:.1f} s before")
+        return replace(answer, pose=None, reason=f"two searches {apart:.1f} s apart disagree: first "
                                                  f"{_where(expected)}, then {_where(answer.pose)}")

@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from services.localizer.evaluate import carried, drive, set_down
+from services.localizer.evaluate import WATCH_S, carried, drive, set_down
 from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.relocate import GlobalSearch
 from services.sim.laser import LaserConfig
@@ -99,13 +99,13 @@ def run(quick: bool = False) -> dict:
         runs = [carried("campus", distance, seed) for seed in (range(2) if quick else range(6))]
         said = [r["lost_after_s"] for r in runs if r["lost_after_s"] is not None]
         spread = [r for r in runs if r["spread_alone_after_s"] is not None]
-        rows.append({"metric": f"carried {distance:g} m: said lost within 15 s, runs; median s after",
+        rows.append({"metric": f"carried {distance:g} m: said lost within {WATCH_S:g} s, runs; median s after",
                      "value": f"{len(said)} of {len(runs)}; {np.median(said):.1f} s" if said else f"0 of {len(runs)}",
                      "baseline": f"spread alone: {len(spread)} of {len(runs)}",
                      "target": "every run, within 1 s", "ok": len(said) == len(runs) and max(said) <= 1.0})
         found = [r for r in runs if r["found_after_s"] is not None]
         alone = carried("campus", distance, 0, relocate_after=0.0)
-        rows.append({"metric": f"carried {distance:g} m, held while lost: found again within 15 s, runs; median / max s "
+        rows.append({"metric": f"carried {distance:g} m, held while lost: found again within {WATCH_S:g} s, runs; median / max s "
                                "after the carry; worst error then m",
                      "value": f"{len(found)} of {len(runs)}; " + (
                          f"{np.median([r['found_after_s'] for r in found]):.1f} / {max(r['found_after_s'] for r in found):.1f} s; "
@@ -157,6 +157,9 @@ def run(quick: bool = False) -> dict:
                      "the node's rule (services/localizer/lost.py: the spread, or the readings through the map's "
                      "walls at the pose, the mean of 1 s of scans); lost 3 s, the map is searched, and found is "
                      "when the lost rule first says so after two searches a second apart agreed (or the filter's "
-                     "own search found it first), the error that of the pose then. Set down: "
+                     "own search found it first), the error that of the pose then; each search's verdict is heard "
+                     "at the first scan stamped as long after the one it searched as it took, as the node hears "
+                     "it from the search's thread (before 2026-12-25's forty-fourth session the evaluation heard it "
+                     "at once: 4.6-5.1 s at 2 and 4 m). Set down: "
                      "evaluate.py set_down, seed 0 (right: within 0.5 m and 0.15 rad, where the filter started round "
                      "it settles; the particles' answer counts only once they gather within 0.5 m)."}
