@@ -14,7 +14,7 @@ import pytest
 
 from services.localizer.evaluate import drive
 from services.localizer.lost import LostCheck, LostRule
-from services.localizer.mcl import Mcl
+from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.node import Localizer
 from services.localizer.relocate import Relocation
 from services.sim.laser import LaserConfig
@@ -230,6 +230,26 @@ def test_a_lost_filter_standing_still_finds_the_pose_again():
     x, y, yaw = mcl.estimate()
     assert mcl.spread() < 0.2 and math.hypot(x - truth[0], y - truth[1]) < 0.15
     assert abs((yaw - truth[2] + math.pi) % (2 * math.pi) - math.pi) < 0.1
+    sim.close()
+
+
+def test_a_lost_filter_searches_no_further_than_its_reach():
+    """The robot carried 4 m, its filter searching where it lost it: scan after scan, led by readings
+    that fit nothing round there, its particles climb away; they stop at `search_reach` (2 m) from
+    where the search began. Left to wander, they went further still."""
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    readings = _scan_at_start(sim)
+    x, y, yaw = sim.robot_pose
+    furthest = {}
+    for reach in (MclConfig.search_reach, math.inf):
+        mcl = Mcl(sim.world.static_occupancy, MclConfig(search_reach=reach), seed=1)
+        mcl.reset((x + 4.0, y, yaw), sigma_xy=0.1, sigma_yaw=0.05)
+        mcl.update((0.0, 0.0, 0.0), readings)
+        start = np.array(mcl.estimate()[:2])
+        for _ in range(300):  # 30 s at 10 Hz
+            mcl.update((0.0, 0.0, 0.0), readings, search=True)
+        furthest[reach] = float(np.hypot(*(mcl.particles[:, :2] - start).T).max())
+    assert furthest[MclConfig.search_reach] <= MclConfig.search_reach + 1e-6 < furthest[math.inf], furthest
     sim.close()
 
 

@@ -110,19 +110,21 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
 
 
 def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, watch_s: float = WATCH_S,
-            relocate_after: float = RELOCATE_AFTER) -> dict:
+            relocate_after: float = RELOCATE_AFTER, laser: LaserConfig = LaserConfig(), use_rear: bool = True) -> dict:
     """Drive towards the world's first place; after `after_s` lift the robot `distance` m in a random
     direction (the seed's) to free space, its wheels still, and drive on towards the place for
-    `watch_s`, held still while the filter says it is lost (as the navigator holds it). How many
+    `watch_s`, held still while the filter says it is lost (as the navigator holds it), its lasers
+    `laser` (and the rear one behind a 180-degree front laser, with `use_rear`). How many
     seconds the filter takes to say it is lost, by its rule and by its spread alone, and to find the
     robot again (None: not within `watch_s`; by its search of the whole map, or its search round
     the pose it had), and how far off its pose is when it says each."""
-    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, wheel=WheelNoise()))
+    sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, wheel=WheelNoise(), laser=laser))
     try:
         occ = sim.world.static_occupancy
         clearance = occ.distance_field()
         routes = RouteMap(clearance, occ.resolution, occ.origin, clearance=0.35)
-        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed, relocate_after=relocate_after)
+        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed, relocate_after=relocate_after,
+                                 use_rear=use_rear and laser.fov == math.pi)
         goal = np.asarray(sim.world.places[0].xy, np.float64)
         field, rng = routes.field(goal), np.random.default_rng(seed)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)

@@ -16,7 +16,9 @@
   last one: a robot standing still keeps its particles' spread instead of collapsing it on the
   same scan again and again. A filter that has lost the robot (which is then held still) searches
   instead: at every scan its particles wander a few centimetres and are weighed again, so that it
-  finds the pose again near where it lost it.
+  finds the pose again near where it lost it: within `search_reach` of its estimate then. Left to
+  wander on, led by scans that fit nothing round there, they climbed to wrong places metres off
+  (7 m in 12 s, with one laser turning on the spot), which the lost rule could then take.
 
 The estimate is the particles' weighted mean (the circular mean for the heading), and `spread`
 how far they lie from it (m, the root of the xy variance): a filter whose particles have spread
@@ -57,6 +59,7 @@ class MclConfig:
     initial_sigma_yaw: float = 0.1  # rad
     search_sigma_xy: float = 0.05  # m: how far the particles of a lost filter wander each update, to ...
     search_sigma_yaw: float = 0.02  # rad ... find the pose again round where it lost it, standing still
+    search_reach: float = 2.0  # m: ... and no further from there (beyond, the search of the whole map finds it)
     see_through_beams: int = 120  # readings ray-cast on the map for `see_through`
     see_through_margin: float = 0.5  # m: a reading this much longer than the map's wall went through it
     see_through_min_walls: int = 8  # readings with a wall of the map in reach, for `see_through` to tell
@@ -80,6 +83,7 @@ class Mcl:
         self.last_odom: tuple[float, float, float] | None = None
         self.updates = 0
         self.match = 1.0
+        self.searched_from: np.ndarray | None = None  # (x, y): where the search began, while it goes on
 
     def reset(self, pose, sigma_xy: float | None = None, sigma_yaw: float | None = None) -> None:
         """Particles round a pose in the map, the spread the initial pose is known to."""
@@ -91,6 +95,7 @@ class Mcl:
                                           wrap(self.rng.normal(pose[2], syaw, n))])
         self.weights = np.full(n, 1.0 / n)
         self.last_odom = None
+        self.searched_from = None
 
     # -- the filter --------------------------------------------------------------------------------
     def update(self, odom_pose, rays: Rays, search: bool = False) -> bool:
@@ -107,7 +112,11 @@ class Mcl:
                 return False
             self._move(self.last_odom, odom_pose)
         valid = _in_range(rays)
-        if search and self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
+        if not search:
+            self.searched_from = None
+        elif self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
+            if self.searched_from is None:
+                self.searched_from = np.asarray(self.estimate()[:2])
             self._wander()
         self.last_odom = odom_pose
         self._weigh(rays, valid)
@@ -139,6 +148,10 @@ class Mcl:
         c, p = self.config, self.particles
         p[:, :2] += self.rng.normal(0.0, c.search_sigma_xy, (len(p), 2))
         p[:, 2] = wrap(p[:, 2] + self.rng.normal(0.0, c.search_sigma_yaw, len(p)))
+        off = p[:, :2] - self.searched_from
+        d = np.hypot(off[:, 0], off[:, 1])
+        far = d > c.search_reach  # back to the edge of the reach
+        p[far, :2] = self.searched_from + off[far] * (c.search_reach / d[far])[:, None]
 
     def _weigh(self, rays: Rays, valid: np.ndarray) -> None:
         c = self.config

@@ -296,12 +296,12 @@ class Relocator:
             if stamp - self.since < (self.confirm_after if self.pending else self.after + self.took):
                 return None
             self.running = (stamp, tuple(odom), self._start(rays))
-        searched_at, searched_odom, verdict = self.running
-        if not verdict.done() or (self.pool is None and stamp < searched_at + SEARCH_S):
+        searched_at, searched_odom, under_way = self.running
+        if not under_way.done() or (self.pool is None and stamp < searched_at + SEARCH_S):
             return None
         self.running = None
         try:
-            answer = verdict.result()
+            answer = under_way.result()
         except Exception as e:  # a fault of the search: said, and tried again as after no answer
             answer = Relocation(None, None, None, f"the search failed ({type(e).__name__}: {e})")
         self.searches += 1
@@ -312,7 +312,10 @@ class Relocator:
         if self.pool is not None:
             return self.pool.submit(self.search.find, rays)
         done = Future()
-        done.set_result(self.search.find(rays))
+        try:
+            done.set_result(self.search.find(rays))
+        except Exception as e:  # heard as from the thread
+            done.set_exception(e)
         return done
 
     def _judge(self, answer: Relocation, searched_odom, odom, searched_at: float) -> Relocation:
