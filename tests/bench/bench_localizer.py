@@ -114,6 +114,14 @@ def run(quick: bool = False) -> dict:
                                  + ("found" if alone["found_after_s"] is not None else "not found"),
                      "target": "every run, the error under 0.3 m",
                      "ok": len(found) == len(runs) and max(r["error_when_found_m"] for r in found) < 0.3})
+    one = [carried("campus", 2.0, seed, use_rear=False) for seed in (range(2) if quick else range(6))]
+    found = [r for r in one if r["found_after_s"] is not None]
+    rows.append({"metric": f"carried 2 m with one 180-degree laser (no rear), held while lost: found again within "
+                           f"{WATCH_S:g} s, runs; median s after the carry; worst error then m",
+                 "value": f"{len(found)} of {len(one)}; " + (
+                     f"{np.median([r['found_after_s'] for r in found]):.1f} s; "
+                     f"{max(r['error_when_found_m'] for r in found):.2f} m" if found else "-"),
+                 "baseline": "both lasers: the carried 2 m row"})
     for world in ("campus", "lab"):
         r = set_down(world, 5 if quick else 20)
         ours, uniform = r["search"], next(v for k, v in r.items() if k.startswith("uniform ") and isinstance(v, dict))
