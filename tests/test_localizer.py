@@ -12,13 +12,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.localizer.evaluate import drive
+from services.localizer.evaluate import drive, step_towards
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.node import Localizer
 from services.localizer.relocate import Relocation
 from services.sim.laser import LaserConfig
 from services.sim.odometry import WheelNoise, WheelOdometry
+from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
 from shared import keys, messages
 from shared.poses import compose, inverse
@@ -253,6 +254,26 @@ def test_a_lost_filter_searches_no_further_than_its_reach():
     sim.close()
 
 
+def test_a_lost_filter_driven_on_keeps_its_reach_round_the_robot():
+    """Not held (driven by hand while lost): the search's reach moves with the odometry, so the
+    filter follows the robot 4 m on instead of being held back where it began."""
+    sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False, people=False))
+    occ = sim.world.static_occupancy
+    field = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35).field(
+        np.asarray(sim.world.places[0].xy, np.float64))
+    mcl = Mcl(occ, seed=0)
+    mcl.reset(sim.robot_pose, 0.05, 0.02)
+    start = np.array(sim.robot_pose[:2])
+    for _ in range(100):  # 10 s at 10 Hz, searching all the while
+        for _ in range(2):
+            step_towards(sim, field)
+        o = sim.odometry()
+        mcl.update((o["x"], o["y"], o["yaw"]), _scan_at_start(sim), search=True)
+    assert math.dist(sim.robot_pose[:2], start) > 3.0
+    assert math.dist(mcl.estimate()[:2], sim.robot_pose[:2]) < 0.15
+    sim.close()
+
+
 def test_a_driver_started_again_is_localised_afresh(router):
     """Its wheel odometry starts again at zero with an earlier clock: the history and the correction
     are dropped (no pose until a scan matches), and the filter goes on from where the robot was."""
@@ -388,7 +409,7 @@ class _Held:
         self.config, self.pose, self.go = config, pose, threading.Event()
 
     def find(self, _rays) -> Relocation:
-        self.go.wait(60.0)
+        self.go.wait(20.0)
         return Relocation(self.pose, None, None, "found on the whole map (held till let go)")
 
 
@@ -408,13 +429,11 @@ def test_the_filter_goes_on_while_the_map_is_searched_and_a_pose_given_meanwhile
         loc.relocator.search = held
         _feed(sim, loc, 3.5, cmd=(0.0, 0.0))
         assert not loc.tracking and loc.relocator.running is not None  # lost 3 s: the search is under way
-        assert wait_until(lambda: (watch.spin_once(0.05), bool(judged))[1], 5.0)
-        time.sleep(0.3)
-        watch.spin_once(0.05)
-        judged.clear()
+        since = sim.time
         _feed(sim, loc, 1.0, cmd=(0.0, 0.0))  # ten scans, the search still held
-        assert wait_until(lambda: (watch.spin_once(0.05), len(judged) >= 10)[1], 5.0)
-        assert all(j.state == "lost" for j in judged) and node.counters.get("relocate.checking") == 0
+        meanwhile = lambda: [j for j in judged if j.stamp > since + 1e-6]  # noqa: E731
+        assert wait_until(lambda: (watch.spin_once(0.05), len(meanwhile()) == 10)[1], 5.0)
+        assert all(j.state == "lost" for j in meanwhile()) and node.counters.get("relocate.checking") == 0
         loc.on_initial_pose(messages.Odometry(x=sim.robot_pose[0], y=sim.robot_pose[1], yaw=sim.robot_pose[2],
                                               frame="map"))
         held.go.set()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from services.localizer.mcl import Mcl
-from services.localizer.relocate import SEARCH_S, GlobalSearch, Relocation, Relocator
+from services.localizer.relocate import SEARCH_S, GlobalSearch, Relocation, Relocator, Searched
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import wrap
 from shared.scans import Rays, rays
@@ -125,9 +125,9 @@ def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
     readings = _scan_on(mcl, (1.5, 1.2, 0.3))
     relocator = Relocator(mcl, after=3.0)
     relocator.search = _Scripted(relocator.search.config, None, None, None)
-    assert SEARCH_S == 2.0  # in the loop, a verdict is heard this long after the scan searched
     heard = [t for t in np.arange(0.0, 16.0, 0.1).round(1) if relocator.step(float(t), False, readings, (0, 0, 0))]
-    assert heard == [5.0, 10.0, 15.0]  # searched 3 s after it was lost, then 3 s after each ended
+    # searched 3 s after it was lost, then 3 s after each ended (SEARCH_S on), each heard SEARCH_S after its scan
+    assert heard == pytest.approx([3.0 + SEARCH_S, 6.0 + 2 * SEARCH_S, 9.0 + 3 * SEARCH_S])
     assert relocator.step(15.5, True, readings, (0, 0, 0)) is None and relocator.since is None  # found
     # two answers that agree once the odometry's motion is allowed for: taken
     relocator.search = _Scripted(relocator.search.config, (2.0, 1.0, 0.0), (2.5, 1.0, 0.0))
@@ -158,17 +158,20 @@ def test_a_lost_filter_searches_after_a_while_and_again_while_it_stays_lost():
         beside.search.go.clear()
         assert beside.step(t, False, readings, (0, 0, 0)) is None and beside.running is not None  # under way
         beside.search.go.set()
-        beside.running[2].result(5.0)  # its thread is done
+        beside.running[1].result(5.0)  # its thread is done
         verdict = beside.step(t + 0.1, False, readings, (0.3, 0.0, 0.0) if t == 4.0 else (0, 0, 0))
     assert verdict.pose == pytest.approx((2.3, 1.0, 0.0)) and beside.searches == 2
     beside.reset()
     beside.search = _Scripted(beside.search.config, RuntimeError("out of memory"))
     beside.step(10.0, False, readings, (0, 0, 0))
     beside.step(13.0, False, readings, (0, 0, 0))
-    beside.running[2].exception(5.0)
+    beside.running[1].exception(5.0)
     failed = beside.step(13.1, False, readings, (0, 0, 0))
     assert failed.pose is None and "the search failed (RuntimeError: out of memory)" in failed.reason
-    assert beside.step(15.9, False, readings, (0, 0, 0)) is None and beside.running is None  # 3 s after it
+    beside.search = _Scripted(beside.search.config, None)
+    assert beside.step(15.9, False, readings, (0, 0, 0)) is None and beside.running is None  # 3 s after it began
+    beside.step(16.0, False, readings, (0, 0, 0))
+    assert beside.running is not None  # tried again
     beside.close()
     never = Relocator(mcl, after=0.0)
     assert all(never.step(float(t), False, readings, (0, 0, 0)) is None for t in range(20))
@@ -214,7 +217,7 @@ def test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose(world)
     first = relocator.step(9.0, False, crowded, still)
     assert first.pose is None and relocator.pending is not None and "checked by a second search" in first.reason
     for seed in range(3):  # the people, a second later, stand elsewhere
-        relocator.pending, relocator.since = (fooled.pose, still), 3.0
+        relocator.pending, relocator.since = (fooled.pose, Searched(3.0, still)), 3.0
         assert relocator.step(4.0, False, _crowd(bare, seed), still) is None
         second = relocator.step(10.0, False, bare, still)
         assert second.pose is None or math.dist(second.pose[:2], truth[:2]) < 0.5, second.reason

@@ -29,14 +29,13 @@ import numpy as np
 from services.localizer.lost import LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.relocate import RELOCATE_AFTER, ROBOT_CLEARANCE, GlobalSearch
-from services.localizer.simulated import SimulatedLocalizer
+from services.localizer.simulated import SimulatedLocalizer, has_rear, scan_rays
 from services.sim.laser import LaserConfig, add_laser_args, laser_from_args
 from services.sim.odometry import WheelNoise
 from services.sim.robot import RobotConfig
 from services.sim.routes import RouteMap
 from services.sim.simulation import SimConfig, Simulation
 from shared.poses import compose
-from shared.scans import rays
 
 SCAN_PERIOD = 0.1  # s, as `snhi sim` publishes it
 WATCH_S = 20.0  # s a carried robot is watched: four searches of the whole map fit in it, with their waits
@@ -46,7 +45,7 @@ def _errors(est, truth) -> tuple[float, float]:
     return math.hypot(est[0] - truth[0], est[1] - truth[1]), abs((est[2] - truth[2] + math.pi) % (2 * math.pi) - math.pi)
 
 
-def _step_towards(sim: Simulation, field) -> None:
+def step_towards(sim: Simulation, field) -> None:
     """One simulator step after a carrot 1 m along the route, steered on the true pose."""
     x, y, yaw = sim.robot_pose
     cx, cy = field.carrot((x, y), 1.0)
@@ -65,7 +64,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
         start = sim.robot_pose
         # the simulator has a rear laser only behind a 180-degree front one
-        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear and laser.fov == math.pi)
+        loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
         rows, update_s, step, found = [], [], 0, False
         for name in places:
@@ -77,7 +76,7 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
                 if math.hypot(*(goal - (x, y))) < 0.4:
                     break
                 if found:
-                    _step_towards(sim, field)
+                    step_towards(sim, field)
                 else:  # held, as the navigator holds it, until the localizer has its first fix
                     sim.step(0.0, 0.0)
                 step += 1
@@ -123,8 +122,7 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
         occ = sim.world.static_occupancy
         clearance = occ.distance_field()
         routes = RouteMap(clearance, occ.resolution, occ.origin, clearance=0.35)
-        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed, relocate_after=relocate_after,
-                                 use_rear=use_rear and laser.fov == math.pi)
+        loc = SimulatedLocalizer(sim, MclConfig(), seed=seed, relocate_after=relocate_after, use_rear=use_rear)
         goal = np.asarray(sim.world.places[0].xy, np.float64)
         field, rng = routes.field(goal), np.random.default_rng(seed)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
@@ -145,7 +143,7 @@ def carried(world: str, distance: float, seed: int = 0, after_s: float = 15.0, w
             if loc.lost and lost_s is not None:
                 sim.step(0.0, 0.0)  # held, as the navigator holds a robot whose localizer is lost
             else:
-                _step_towards(sim, field)
+                step_towards(sim, field)
             step += 1
             if step % steps_per_scan:
                 continue
@@ -177,11 +175,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
     only once they gather within the lost rule's spread. One search is judged here, not the
     relocator's two agreeing (services/localizer/relocate.py)."""
     sim = Simulation(world, seed=seed, config=SimConfig(camera_enabled=False, laser=laser))
-    use_rear = use_rear and laser.fov == math.pi
-
-    def scan():
-        return rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True)) if use_rear else rays(sim.laser_scan())
-
+    use_rear = use_rear and has_rear(laser)
     try:
         occ = sim.world.static_occupancy
         mcl = Mcl(occ, MclConfig(), seed=seed)
@@ -209,7 +203,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
             sim.set_robot_pose((x, y, rng.uniform(-math.pi, math.pi)))
             sim.step(0.0, 0.0)
             truth = sim.robot_pose
-            answer = search.find(scan())
+            answer = search.find(scan_rays(sim, use_rear))
             search_s.append(answer.seconds)
             judge("search", answer.pose, truth)
             pick = rng.integers(len(standing), size=uniform_particles)
@@ -220,7 +214,7 @@ def set_down(world: str, poses: int, seed: int = 0, uniform_particles: int = 10_
             for _ in range(round(uniform_s / SCAN_PERIOD)):
                 for _ in range(steps_per_scan):
                     sim.step(0.0, 0.0)
-                uniform.update((0.0, 0.0, 0.0), scan(), search=True)
+                uniform.update((0.0, 0.0, 0.0), scan_rays(sim, use_rear), search=True)
             uniform_s_taken.append(time.perf_counter() - t0)
             judge("uniform", uniform.estimate() if uniform.spread() <= LostRule().spread else None, truth)
         lasers = f"{math.degrees(laser.fov):.0f} deg" + (" + rear" if use_rear else "")

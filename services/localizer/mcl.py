@@ -105,16 +105,19 @@ class Mcl:
         unless `search`: a lost robot is held still, so its particles wander a little and are
         weighed at every scan, moved or not."""
         odom_pose = tuple(float(v) for v in odom_pose)
+        if not search:
+            self.searched_from = None
         if self.last_odom is not None:
             fwd, left, turn = compose(inverse(self.last_odom), odom_pose)
             moved = math.hypot(fwd, left) >= self.config.update_distance or abs(turn) >= self.config.update_angle
             if not moved and not search:
                 return False
+            if self.searched_from is not None:  # a robot moved while lost (not held): its reach moves with it
+                c, s = math.cos(self.estimate()[2]), math.sin(self.estimate()[2])
+                self.searched_from += (c * fwd - s * left, s * fwd + c * left)
             self._move(self.last_odom, odom_pose)
         valid = _in_range(rays)
-        if not search:
-            self.searched_from = None
-        elif self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
+        if search and self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
             if self.searched_from is None:
                 self.searched_from = np.asarray(self.estimate()[:2])
             self._wander()

@@ -25,8 +25,8 @@ One search can still be fooled: people close round the robot over most of its vi
 readings, and where their ends happen to fall on the map's clutter at a wrong place, that place
 fits better than the true one, whose readings end on the people, in free space. No test on the one
 scan tells it (see-through only sees readings that are too long; people only shorten them), and the
-lost rule would then accept it. So `Relocator` takes an answer only when a second search, a second
-later, finds the same place: the people have moved by then
+lost rule would then accept it. So `Relocator` takes an answer only when a second search, on a scan
+at least a second later, finds the same place: the people have moved by then
 (`test_a_crowd_that_fits_a_wrong_place_is_not_taken_for_the_robots_pose`). A crowd that stands
 still round the robot the whole time is not told apart by this.
 """
@@ -37,6 +37,7 @@ import math
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -79,6 +80,13 @@ class Candidate:
     @property
     def fit(self) -> float:
         return self.score * (1.0 - (self.see_through or 0.0))
+
+
+class Searched(NamedTuple):
+    """The scan a search was run on."""
+
+    stamp: float
+    odom: tuple[float, float, float]  # the odometry pose at it
 
 
 @dataclass(frozen=True)
@@ -260,10 +268,9 @@ class Relocator:
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="relocate") if background else None
         self.since: float | None = None  # the stamp it was last found lost, or searched, from
         self.took = 0.0  # s the last search took
-        self.running: tuple[float, tuple[float, float, float], Future] | None = None
-        # ^ the search under way: its scan's stamp and odometry pose, and its verdict to come
-        self.pending: tuple[tuple[float, float, float], tuple[float, float, float], float] | None = None
-        # ^ a first answer, the odometry pose and the stamp of its scan, waiting for the second search
+        self.running: tuple[Searched, Future] | None = None  # the search under way, and its verdict to come
+        self.pending: tuple[tuple[float, float, float], Searched] | None = None
+        # ^ a first answer, and the scan it was found on, waiting for the second search
         self.searches = 0
         # how well an answer is known, for the particles round it: better than a person's pose, but
         # along a corridor up to a third of a metre off
@@ -272,7 +279,7 @@ class Relocator:
     def reset(self) -> None:
         """A pose was given (or the driver started again): it has `after` seconds to fit first."""
         if self.running is not None:
-            self.running[2].cancel()  # (one under way runs on, unheard)
+            self.running[1].cancel()  # (one under way runs on, unheard)
         self.since, self.pending, self.running = None, None, None
 
     def close(self) -> None:
@@ -291,13 +298,13 @@ class Relocator:
             if self.since is None or stamp < self.since:  # lost from now (a clock that went back: from now too)
                 self.since, self.took = stamp, 0.0
                 return None
-            # the check follows on the next scan a second on; a new search waits `after` from when the
-            # last one ended, so that slow searches do not take a core's every moment
+            # the second search starts on the first scan `confirm_after` after the first's; a new one
+            # waits `after` from when the last ended, so that slow searches do not take a core's every moment
             if stamp - self.since < (self.confirm_after if self.pending else self.after + self.took):
                 return None
-            self.running = (stamp, tuple(odom), self._start(rays))
-        searched_at, searched_odom, under_way = self.running
-        if not under_way.done() or (self.pool is None and stamp < searched_at + SEARCH_S):
+            self.running = (Searched(stamp, tuple(odom)), self._start(rays))
+        searched, under_way = self.running
+        if not under_way.done() or (self.pool is None and stamp < searched.stamp + SEARCH_S):
             return None
         self.running = None
         try:
@@ -305,8 +312,9 @@ class Relocator:
         except Exception as e:  # a fault of the search: said, and tried again as after no answer
             answer = Relocation(None, None, None, f"the search failed ({type(e).__name__}: {e})")
         self.searches += 1
-        self.since, self.took = searched_at, answer.seconds if self.pool is not None else SEARCH_S
-        return self._judge(answer, searched_odom, tuple(odom), searched_at)
+        # in the loop the search took no simulated time: it is taken to have lasted as in the node
+        self.since, self.took = searched.stamp, answer.seconds if self.pool is not None else SEARCH_S
+        return self._judge(answer, searched, tuple(odom))
 
     def _start(self, rays: Rays) -> Future:
         if self.pool is not None:
@@ -318,20 +326,21 @@ class Relocator:
             done.set_exception(e)
         return done
 
-    def _judge(self, answer: Relocation, searched_odom, odom, searched_at: float) -> Relocation:
+    def _judge(self, answer: Relocation, searched: Searched, odom) -> Relocation:
         first, self.pending = self.pending, None
         if answer.pose is None:
             return answer
         if first is None:
-            self.pending = (answer.pose, searched_odom, searched_at)
+            self.pending = (answer.pose, searched)
             return replace(answer, pose=None, reason=f"{answer.reason}: checked by a second search, on a scan at "
                                                      f"least {self.confirm_after:g} s later, once the people round "
                                                      "the robot have moved")
-        expected = compose(first[0], compose(inverse(first[1]), searched_odom))
-        c, apart = self.search.config, searched_at - first[2]
+        (first_pose, first_scan), c = first, self.search.config
+        expected = compose(first_pose, compose(inverse(first_scan.odom), searched.odom))
+        apart = searched.stamp - first_scan.stamp
         if math.dist(expected[:2], answer.pose[:2]) < c.distinct_xy / 2 and \
                 abs(wrap(expected[2] - answer.pose[2])) < c.distinct_yaw / 2:
-            now = compose(answer.pose, compose(inverse(searched_odom), odom))  # moved on since its scan
+            now = compose(answer.pose, compose(inverse(searched.odom), odom))  # moved on since its scan
             return replace(answer, pose=now, reason=f"{answer.reason}, as on a scan {apart:.1f} s before")
         return replace(answer, pose=None, reason=f"two searches {apart:.1f} s apart disagree: first "
                                                  f"{_where(expected)}, then {_where(answer.pose)}")

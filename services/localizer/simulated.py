@@ -9,12 +9,28 @@ node's rule, services/localizer/lost.py). Lost, it searches the whole map as the
 
 from __future__ import annotations
 
+import math
+
 from services.localizer.lost import LostCheck, LostRule
 from services.localizer.mcl import Mcl, MclConfig
 from services.localizer.relocate import RELOCATE_AFTER, Relocator
+from services.sim.laser import LaserConfig
 from services.sim.simulation import Simulation
 from shared.poses import compose
-from shared.scans import rays
+from shared.scans import Rays, rays
+
+
+def scan_rays(sim: Simulation, use_rear: bool = True) -> Rays:
+    """The readings of this instant: the front laser's, with the rear one's where `use_rear` and the
+    simulator has one (only behind a 180-degree front laser)."""
+    readings = rays(sim.laser_scan())
+    if use_rear and has_rear(sim.config.laser):
+        readings += rays(sim.laser_scan(rear=True))
+    return readings
+
+
+def has_rear(laser: LaserConfig) -> bool:
+    return abs(laser.fov - math.pi) < 1e-9
 
 
 class SimulatedLocalizer:
@@ -34,9 +50,7 @@ class SimulatedLocalizer:
         """One scan instant: the filter given the wheel odometry and the scans taken now. False when
         the robot had not moved enough for an update (the correction holds). Lost, it searches at
         every scan, as the node does."""
-        readings = rays(self.sim.laser_scan())
-        if self.use_rear:  # the simulator has one only behind a 180 deg front laser
-            readings += rays(self.sim.laser_scan(rear=True))
+        readings = scan_rays(self.sim, self.use_rear)
         moved = self.mcl.update(self.wheel_pose(), readings, search=self.lost)
         self.check.judge(self.mcl.spread(), self.mcl.see_through(self.pose(), readings))
         answer = self.relocator.step(self.sim.time, self.check.tracking, readings, self.wheel_pose())

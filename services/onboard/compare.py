@@ -318,7 +318,7 @@ def run_episode(world: World, ep: Episode, *, max_seconds: float = 90.0, radius:
     # the shield sees all round with the second laser looking back
     rear_laser = controller.shield_config is not None and laser.fov == math.pi
     # the localizer reads the rear laser where `snhi sim` has one: behind a 180 deg front laser
-    loc = SimulatedLocalizer(sim, seed=ep.seed, use_rear=laser.fov == math.pi) if ep.pose == "localizer" else None
+    loc = SimulatedLocalizer(sim, seed=ep.seed) if ep.pose == "localizer" else None
     pose_errors, lost_s, found = [], 0.0, False
     st, _ = core.step(st, core.Inputs(now=0.0, task=task))
     modes = defaultdict(float)  # seconds spent in each navigator mode

@@ -3,7 +3,8 @@ the campus among its people, next to dead reckoning on the same wheel odometry; 
 is lost when the robot is carried off, next to its particles' spread alone, and how soon it finds
 the robot again; where the search of the whole map (relocate.py) finds a robot set down anywhere,
 next to particles spread over the whole map; and the time one filter update takes (both lasers,
-500 particles), next to scoring every reading."""
+500 particles), next to scoring every reading, and beside a search of the whole map on its thread,
+next to the same loop with none."""
 
 from __future__ import annotations
 
@@ -42,26 +43,32 @@ def update_times(config: MclConfig, n: int) -> tuple[np.ndarray, np.ndarray]:
     return 1e3 * np.asarray(updates), 1e3 * np.asarray(checks)
 
 
-def beside_a_search(searches: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ms per update, at 10 Hz, while a search of the whole map runs on a thread of its own (as in
-    the node), and s per search, alone and beside the updates."""
+def beside_a_search(searches: int) -> dict[str, np.ndarray]:
+    """ms per update at 10 Hz while a search of the whole map runs on a thread of its own (as in the
+    node), and in the same loop with none; s per search, beside the updates and alone."""
     sim = Simulation("campus", seed=0, config=SimConfig(camera_enabled=False))
     readings = rays(sim.laser_scan()) + rays(sim.laser_scan(rear=True))
     mcl = Mcl(sim.world.static_occupancy)
     mcl.reset(sim.robot_pose)
-    search, updates, alone, beside = GlobalSearch(mcl), [], [], []
+    search, t = GlobalSearch(mcl), {k: [] for k in ("beside", "quiet", "search_beside", "search_alone")}
+
+    def update(into: list) -> None:  # one scan's update, then the rest of its tenth of a second
+        t0 = time.perf_counter()
+        mcl.update((0.1 * mcl.updates, 0.0, 0.0), readings)
+        into.append(time.perf_counter() - t0)
+        time.sleep(max(0.0, 0.1 - into[-1]))
+
     with ThreadPoolExecutor(1) as pool:
         for _ in range(searches):
-            alone.append(search.find(readings).seconds)
+            t["search_alone"].append(search.find(readings).seconds)
+            for _ in range(10):
+                update(t["quiet"])
             verdict = pool.submit(search.find, readings)
             while not verdict.done():
-                t0 = time.perf_counter()
-                mcl.update((0.1 * len(updates), 0.0, 0.0), readings)
-                updates.append(time.perf_counter() - t0)
-                time.sleep(max(0.0, 0.1 - updates[-1]))
-            beside.append(verdict.result().seconds)
+                update(t["beside"])
+            t["search_beside"].append(verdict.result().seconds)
     sim.close()
-    return 1e3 * np.asarray(updates), np.asarray(alone), np.asarray(beside)
+    return {k: np.asarray(v) * (1e3 if k in ("beside", "quiet") else 1.0) for k, v in t.items()}
 
 
 def run(quick: bool = False) -> dict:
@@ -140,12 +147,15 @@ def run(quick: bool = False) -> dict:
                  "value": f"{np.median(ours):.2f} / {np.percentile(ours, 99):.2f}",
                  "baseline": f"every reading scored (1,022): {np.median(every):.2f} ms p50",
                  "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(ours, 99) < 20)})
-    during, alone, beside = beside_a_search(2 if quick else 6)
+    t = beside_a_search(2 if quick else 6)
+    during, quiet = t["beside"], t["quiet"]
     rows.append({"metric": f"one update while a search of the whole map runs on its own thread ({len(during)} updates "
-                           f"at 10 Hz, {len(alone)} searches), p50 / p99 ms; the search's s, median",
-                 "value": f"{np.median(during):.2f} / {np.percentile(during, 99):.2f}; {np.median(beside):.2f} s",
-                 "baseline": f"alone: {np.median(ours):.2f} ms p50 an update, {np.median(alone):.2f} s a search "
-                             "(in the loop, it held every scan that long)",
+                           f"at 10 Hz, {len(t['search_alone'])} searches), p50 / p99 ms; the search's s, median",
+                 "value": f"{np.median(during):.2f} / {np.percentile(during, 99):.2f}; "
+                          f"{np.median(t['search_beside']):.2f} s",
+                 "baseline": f"the same loop with no search: {np.median(quiet):.2f} / {np.percentile(quiet, 99):.2f} ms; "
+                             f"a search alone {np.median(t['search_alone']):.2f} s (in the loop, it held every scan "
+                             "that long)",
                  "target": "p99 < 20 ms (10 Hz scans)", "ok": bool(np.percentile(during, 99) < 20)})
     rows.append({"metric": "the see-through check at every scan (120 readings ray-cast), p50 / p99 ms",
                  "value": f"{np.median(checks):.2f} / {np.percentile(checks, 99):.2f}",
@@ -164,10 +174,11 @@ def run(quick: bool = False) -> dict:
                      "seeds 0-5), its wheels still, and held still while lost, as the navigator holds it; lost is "
                      "the node's rule (services/localizer/lost.py: the spread, or the readings through the map's "
                      "walls at the pose, the mean of 1 s of scans); lost 3 s, the map is searched, and found is "
-                     "when the lost rule first says so after two searches a second apart agreed (or the filter's "
+                     "when the lost rule first says so after two searches, the second on a scan at least a second "
+                     "after the first, agreed (or the filter's "
                      "own search found it first), the error that of the pose then; each search's verdict is heard "
-                     "at the first scan stamped as long after the one it searched as it took, as the node hears "
-                     "it from the search's thread (before 2026-12-25's forty-fourth session the evaluation heard it "
-                     "at once: 4.6-5.1 s at 2 and 4 m). Set down: "
+                     "at the first scan 2 s (relocate.py SEARCH_S) after the one it searched, about as late as the "
+                     "node hears it from the search's thread (until 2026-12-25 the evaluation heard it at once: "
+                     "4.6-5.1 s at 2 and 4 m). Set down: "
                      "evaluate.py set_down, seed 0 (right: within 0.5 m and 0.15 rad, where the filter started round "
                      "it settles; the particles' answer counts only once they gather within 0.5 m)."}
