@@ -63,7 +63,6 @@ def drive(world: str, places: list[str], seed: int = 0, people: bool = True, con
         occ = sim.world.static_occupancy
         routes = RouteMap(occ.distance_field(), occ.resolution, occ.origin, clearance=0.35)
         start = sim.robot_pose
-        # the simulator has a rear laser only behind a 180-degree front one
         loc = SimulatedLocalizer(sim, config, seed=seed, use_rear=use_rear)
         steps_per_scan = round(SCAN_PERIOD / sim.config.dt)
         rows, update_s, step, found = [], [], 0, False

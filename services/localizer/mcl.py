@@ -18,7 +18,8 @@
   instead: at every scan its particles wander a few centimetres and are weighed again, so that it
   finds the pose again near where it lost it: within `search_reach` of its estimate then. Left to
   wander on, led by scans that fit nothing round there, they climbed to wrong places metres off
-  (7 m in 12 s, with one laser turning on the spot), which the lost rule could then take.
+  (7 m in 12 s in a trial with one laser, the robot turning on the spot), which the lost rule
+  could then take.
 
 The estimate is the particles' weighted mean (the circular mean for the heading), and `spread`
 how far they lie from it (m, the root of the xy variance): a filter whose particles have spread
@@ -113,8 +114,9 @@ class Mcl:
             if not moved and not search:
                 return False
             if self.searched_from is not None:  # a robot moved while lost (not held): its reach moves with it
-                c, s = math.cos(self.estimate()[2]), math.sin(self.estimate()[2])
-                self.searched_from += (c * fwd - s * left, s * fwd + c * left)
+                yaw = self.estimate()[2]
+                self.searched_from += (math.cos(yaw) * fwd - math.sin(yaw) * left,
+                                       math.sin(yaw) * fwd + math.cos(yaw) * left)
             self._move(self.last_odom, odom_pose)
         valid = _in_range(rays)
         if search and self.last_odom is not None and len(valid):  # a scan that says nothing: no search, no spread
